@@ -1,0 +1,17 @@
+# One set of gains for every shipped scenario (never tuned per scenario).
+lambda_vs: 0.3
+lambda_oa: 0.3
+lambda_ob: 0.5
+beta_oa: 0.02
+beta_ob: 0.002
+k: 0.6
+v_r: 0.2
+D_minus: 40.0          # px (paper, section IV)
+D_0: 60.0
+D_plus: 75.0
+d_minus: 0.45          # m (paper, section IV)
+d_0: 0.55
+d_plus: 0.70
+interaction: desired
+leave_tolerance: 0.02  # rad, |θ_pl − θ| that counts as θ = θ_pl
+d_occ_min_px: 1.0      # e_occ saturation

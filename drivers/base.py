@@ -1,0 +1,188 @@
+"""The driver protocol: an explicit lifecycle around read/write.
+
+    unconfigured --configure--> inactive --activate--> active
+    active --deactivate--> inactive;  any --close--> finalized (idempotent)
+
+``read`` returns an ``Observation`` (what the robot's sensors give), ``write``
+takes (v, ω, ϖ). Simulated backends also ``advance`` their world by one period;
+real-time backends run on the wall clock and do not implement it.
+"""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from drivers.errors import DriverStateError
+
+
+@dataclass(frozen=True)
+class Command:
+    v: float
+    omega: float
+    varpi: float
+
+    @staticmethod
+    def zero() -> "Command":
+        return Command(0.0, 0.0, 0.0)
+
+    def as_array(self) -> np.ndarray:
+        return np.array([self.v, self.omega, self.varpi])
+
+
+@dataclass(frozen=True)
+class TargetFeatures:
+    """The 4 target points in pixels (nan rows where a point is not detected), in
+    the pattern's fixed order, with their depths in F_C (m)."""
+
+    points_px: np.ndarray   # (4, 2) columns u, v
+    depths: np.ndarray      # (4,)
+
+
+@dataclass(frozen=True)
+class OccluderPx:
+    """Occluding object's borders in the image (pixel columns, u_left < u_right) and
+    the depths of the points they are the image of."""
+
+    u_left: float
+    u_right: float
+    z_left: float
+    z_right: float
+
+
+@dataclass(frozen=True)
+class Observation:
+    """One time-stamped sensor reading."""
+
+    t: float                        # seconds since activation (sim or monotonic)
+    phi: float                      # pan encoder: θ_pl − θ (rad)
+    l: float                        # odometry: curvilinear abscissa (m)
+    features: TargetFeatures | None = None
+    occluder: OccluderPx | None = None
+    obstacle: Any = None            # harness.control.ObstacleModel or None (nothing within range)
+    image: np.ndarray | None = None
+    depth_image: np.ndarray | None = None
+    sonar: np.ndarray | None = None
+
+    def numeric_fields(self) -> list[float]:
+        vals = [self.t, self.phi, self.l]
+        if self.features is not None:
+            vals += [x for x in self.features.depths if math.isfinite(x)]
+        return vals
+
+
+@dataclass(frozen=True)
+class GroundTruth:
+    """Simulator truth, independent of perception."""
+
+    x: float
+    y: float
+    theta: float
+    theta_pl: float
+    clearance_m: float
+    collision: bool
+    occluded: int          # target points hidden by an obstacle
+    out_of_view: int       # target points outside the image
+    pixels: np.ndarray = field(default_factory=lambda: np.full((4, 2), np.nan))
+
+
+class Driver(ABC):
+    """Base of every backend. Subclasses implement the ``_on_*`` hooks and
+    ``_read``/``_write``; the lifecycle is enforced here."""
+
+    name: str = "abstract"
+    simulated: bool = True
+
+    def __init__(self, scenario, **options):
+        self.scenario = scenario
+        self.options = options
+        self.state = "unconfigured"
+
+    # -- lifecycle -------------------------------------------------------------
+    def configure(self) -> None:
+        if self.state != "unconfigured":
+            raise DriverStateError(f"{self.name}: configure() in state {self.state!r}")
+        self._on_configure()
+        self.state = "inactive"
+
+    def activate(self) -> None:
+        if self.state != "inactive":
+            raise DriverStateError(f"{self.name}: activate() in state {self.state!r} (configure first)")
+        self._on_activate()
+        self.state = "active"
+
+    def deactivate(self) -> None:
+        if self.state != "active":
+            raise DriverStateError(f"{self.name}: deactivate() in state {self.state!r}")
+        try:
+            self._write(Command.zero())
+        finally:
+            self._on_deactivate()
+            self.state = "inactive"
+
+    def close(self) -> None:
+        if self.state == "finalized":
+            return
+        try:
+            if self.state == "active":
+                self.deactivate()
+        finally:
+            if self.state != "unconfigured":
+                self._on_close()
+            self.state = "finalized"
+
+    def __enter__(self) -> "Driver":
+        if self.state == "unconfigured":
+            self.configure()
+        if self.state == "inactive":
+            self.activate()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # -- I/O -------------------------------------------------------------------
+    def read(self) -> Observation:
+        self._require_active("read")
+        return self._read()
+
+    def write(self, cmd: Command) -> None:
+        self._require_active("write")
+        self._write(cmd)
+
+    def advance(self, dt: float) -> None:
+        """Advance simulated time by ``dt`` (one control period)."""
+        self._require_active("advance")
+        if not self.simulated:
+            raise DriverStateError(f"{self.name}: runs on the wall clock, advance() is for simulators")
+        self._advance(dt)
+
+    def ground_truth(self) -> GroundTruth | None:
+        return None
+
+    def info(self) -> dict:
+        """Backend facts for the run summary."""
+        return {}
+
+    def _require_active(self, what: str) -> None:
+        if self.state != "active":
+            raise DriverStateError(f"{self.name}: {what}() in state {self.state!r} (activate first)")
+
+    # -- hooks -------------------------------------------------------------------
+    def _on_configure(self) -> None: ...
+    def _on_activate(self) -> None: ...
+    def _on_deactivate(self) -> None: ...
+    def _on_close(self) -> None: ...
+
+    @abstractmethod
+    def _read(self) -> Observation: ...
+
+    @abstractmethod
+    def _write(self, cmd: Command) -> None: ...
+
+    def _advance(self, dt: float) -> None:
+        raise NotImplementedError

@@ -1,0 +1,88 @@
+"""Kinematic backend: exact eq. 1 kinematics and exact pinhole sensors, pure numpy.
+
+It is the reference every other backend is compared with: features are the
+projections of the 4 target points (hidden when occluded or outside the image),
+the occluder is the exact silhouette of the closest cylinder in front of the
+target, and the obstacle model is the exact (d_av, normal, radius) of the nearest
+cylinder. Optional Gaussian pixel noise comes from the scenario's seed.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from drivers.base import Command, Driver, GroundTruth, Observation, OccluderPx, TargetFeatures
+from drivers.errors import DriverConfigurationError
+from harness import world
+from harness.control import ObstacleModel
+
+
+class KinematicDriver(Driver):
+    name = "kinematic"
+    simulated = True
+
+    def _on_configure(self) -> None:
+        sc = self.scenario
+        try:
+            self.intr = sc.intrinsics
+            self.geom = sc.geometry
+        except Exception as exc:   # a scenario object that bypassed the loader
+            raise DriverConfigurationError(f"kinematic: bad scenario: {exc}") from exc
+        self.cyl = sc.cylinders
+        self.points = sc.points
+        from harness.scenario import min_target_height
+        self.min_height = min_target_height(sc)
+        self.noise = float(sc.sensors.pixel_noise_px)
+        self._reset()
+
+    def _reset(self) -> None:
+        self.rng = np.random.default_rng(self.scenario.seed)
+        self.st = self.scenario.start_state()
+        self.t = 0.0
+        self.cmd = Command.zero()
+
+    def _on_activate(self) -> None:
+        self._reset()
+
+    def _camera(self):
+        r = self.scenario.robot
+        return world.camera_pose(self.st, self.geom.Dx, self.geom.a, self.geom.b, r.camera_height)
+
+    def _read(self) -> Observation:
+        C, R = self._camera()
+        view = world.observe_target(self.points, C, R, self.cyl, self.intr)
+        seen = view.in_image & ~view.occluded
+        px = np.column_stack([view.u, view.v])
+        if self.noise > 0:
+            px = px + self.rng.normal(0.0, self.noise, px.shape)
+        px[~seen] = np.nan
+        depths = np.where(seen, view.z, np.nan)
+        occ = None
+        sil = world.select_occluder(view, C, R, self.cyl, self.intr, self.min_height)
+        if sil is not None:
+            f, cx = self.intr.fx, self.intr.cx
+            occ = OccluderPx(cx - f * sil.Y_plus, cx - f * sil.Y_minus, sil.z_plus, sil.z_minus)
+        near = world.nearest_obstacle(self.st, self.cyl)
+        obstacle = None if near is None else ObstacleModel(near[0], near[1], near[2])
+        return Observation(self.t, self.st.phi, self.st.l, TargetFeatures(px, depths), occ, obstacle)
+
+    def _write(self, cmd: Command) -> None:
+        self.cmd = cmd
+
+    def _advance(self, dt: float) -> None:
+        c = self.cmd
+        self.st = world.integrate(self.st, c.v, c.omega, c.varpi, dt)
+        self.t += dt
+
+    def ground_truth(self) -> GroundTruth:
+        C, R = self._camera()
+        view = world.observe_target(self.points, C, R, self.cyl, self.intr)
+        clearance = world.body_clearance(self.st, self.cyl, self.scenario.robot.body_radius)
+        return GroundTruth(self.st.x, self.st.y, self.st.theta, self.st.theta_pl, clearance, clearance < 0,
+                           int(np.count_nonzero(view.occluded & view.in_image)),
+                           int(np.count_nonzero(~view.in_image)), np.column_stack([view.u, view.v]))
+
+    def info(self) -> dict:
+        return {"plant": "exact unicycle + pan kinematics (eq. 1)", "sensors": "exact geometric"}

@@ -1,0 +1,46 @@
+"""Lazy registry of backends by name; packages add theirs with the entry-point
+group ``harness.drivers`` (``name = "module:Class"``)."""
+
+from __future__ import annotations
+
+import importlib
+from importlib.metadata import entry_points
+
+from drivers.errors import DriverConfigurationError
+
+_BUILTIN = {
+    "kinematic": "drivers.kinematic:KinematicDriver",
+}
+_extra: dict[str, str] = {}
+
+
+def register(name: str, target: str) -> None:
+    """Register ``module:Class`` under ``name`` (imported only when used)."""
+    _extra[name] = target
+
+
+def _table() -> dict[str, str]:
+    table = dict(_BUILTIN)
+    for ep in entry_points(group="harness.drivers"):
+        table.setdefault(ep.name, ep.value)
+    table.update(_extra)
+    return table
+
+
+def available() -> list[str]:
+    return sorted(_table())
+
+
+def get_driver_class(name: str):
+    table = _table()
+    if name not in table:
+        raise DriverConfigurationError(f"unknown driver {name!r}; available: {', '.join(sorted(table))}")
+    module, _, cls = table[name].partition(":")
+    try:
+        return getattr(importlib.import_module(module), cls)
+    except (ImportError, AttributeError) as exc:
+        raise DriverConfigurationError(f"driver {name!r} ({table[name]}) cannot be loaded: {exc}") from exc
+
+
+def create(name: str, scenario, **options):
+    return get_driver_class(name)(scenario, **options)

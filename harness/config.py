@@ -1,0 +1,145 @@
+"""Strict typed YAML: dataclasses in, unknown/missing/mistyped keys rejected with
+the file and the key path in the message."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import types
+import typing
+from pathlib import Path
+from typing import Any, Literal, get_args, get_origin
+
+import yaml
+
+
+class ConfigError(ValueError):
+    """A bad configuration file: ``path`` names the file, ``key`` the dotted key."""
+
+    def __init__(self, path: str | Path | None, key: str, reason: str):
+        self.path = str(path) if path is not None else "<memory>"
+        self.key = key
+        self.reason = reason
+        super().__init__(f"{self.path}: {key or '<root>'}: {reason}")
+
+
+def _type_name(tp: Any) -> str:
+    return getattr(tp, "__name__", None) or str(tp).replace("typing.", "")
+
+
+def _convert(value: Any, tp: Any, path, key: str) -> Any:
+    origin = get_origin(tp)
+    if tp is Any:
+        return value
+    if origin is typing.Union or origin is types.UnionType:
+        args = get_args(tp)
+        if value is None and type(None) in args:
+            return None
+        errors = []
+        for arg in args:
+            if arg is type(None):
+                continue
+            try:
+                return _convert(value, arg, path, key)
+            except ConfigError as exc:
+                errors.append(exc.reason)
+        raise ConfigError(path, key, " or ".join(errors))
+    if origin is Literal:
+        choices = get_args(tp)
+        if value not in choices:
+            raise ConfigError(path, key, f"must be one of {list(choices)}, got {value!r}")
+        return value
+    if origin in (list, tuple):
+        if not isinstance(value, list):
+            raise ConfigError(path, key, f"must be a list, got {type(value).__name__}")
+        args = get_args(tp)
+        if origin is tuple and args and args[-1] is not Ellipsis:
+            if len(value) != len(args):
+                raise ConfigError(path, key, f"must have exactly {len(args)} items, got {len(value)}")
+            return tuple(_convert(v, a, path, f"{key}[{i}]") for i, (v, a) in enumerate(zip(value, args)))
+        item = args[0] if args else Any
+        out = [_convert(v, item, path, f"{key}[{i}]") for i, v in enumerate(value)]
+        return tuple(out) if origin is tuple else out
+    if dataclasses.is_dataclass(tp):
+        return from_dict(tp, value, path, key)
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(path, key, f"must be true or false, got {value!r}")
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(path, key, f"must be an integer, got {value!r}")
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(path, key, f"must be a number, got {value!r}")
+        if not math.isfinite(value):
+            raise ConfigError(path, key, f"must be finite, got {value!r}")
+        return float(value)
+    if tp is str:
+        if not isinstance(value, str):
+            raise ConfigError(path, key, f"must be a string, got {value!r}")
+        return value
+    raise TypeError(f"unsupported config type {tp!r} at {key}")
+
+
+def from_dict(cls: type, data: Any, path=None, key: str = "") -> Any:
+    """Build dataclass ``cls`` from ``data``; every error names ``path`` and ``key``."""
+    if not isinstance(data, dict):
+        raise ConfigError(path, key, f"must be a mapping, got {type(data).__name__}")
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
+    for name in data:
+        if name not in fields:
+            known = ", ".join(sorted(fields))
+            raise ConfigError(path, _join(key, str(name)), f"unknown key (known keys: {known})")
+    kwargs = {}
+    for name, f in fields.items():
+        sub = _join(key, name)
+        if name in data:
+            kwargs[name] = _convert(data[name], hints[name], path, sub)
+        elif f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
+            raise ConfigError(path, sub, "missing required key")
+    try:
+        obj = cls(**kwargs)
+    except ConfigError as exc:
+        if exc.path == "<memory>":
+            raise ConfigError(path, _join(key, exc.key), exc.reason) from None
+        raise
+    validate = getattr(obj, "validate", None)
+    if validate is not None:
+        try:
+            validate()
+        except ConfigError as exc:
+            raise ConfigError(path, _join(key, exc.key), exc.reason) from None
+    return obj
+
+
+def _join(a: str, b: str) -> str:
+    if not a:
+        return b
+    if not b:
+        return a
+    return f"{a}.{b}"
+
+
+def load_yaml(path: str | Path) -> Any:
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise ConfigError(path, "", "file not found") from None
+    except OSError as exc:
+        raise ConfigError(path, "", f"cannot read: {exc.strerror}") from None
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ConfigError(path, "", f"invalid YAML: {exc}") from None
+
+
+def to_dict(obj: Any) -> Any:
+    if dataclasses.is_dataclass(obj):
+        return {f.name: to_dict(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+    if isinstance(obj, (list, tuple)):
+        return [to_dict(v) for v in obj]
+    return obj

@@ -1,0 +1,215 @@
+"""One control period of the paper's global controller: perception in, q̇ out."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from harness.control import laws
+from harness.control.geometry import J_red, L_red, stack_features
+from harness.control.params import ControlParams, Intrinsics, Limits, RobotGeometry
+from harness.control.supervisor import Supervisor, blend
+
+
+@dataclass(frozen=True)
+class Occluder:
+    """Borders of the occluding object in the image (normalized ordinates, Y_minus <
+    Y_plus) and the depths in F_C of the points they are the image of."""
+
+    Y_minus: float
+    Y_plus: float
+    z_minus: float
+    z_plus: float
+
+
+@dataclass(frozen=True)
+class ObstacleModel:
+    """Local model of the closest obstacle (section III-C, fig. 4).
+
+    d_av: distance from M to the closest point Q; normal_angle: direction of Q→M
+    in the robot frame (rad); radius: curvature radius at Q (inf for a flat wall).
+    """
+
+    d_av: float
+    normal_angle: float
+    radius: float
+
+
+@dataclass(frozen=True)
+class ControlInput:
+    t: float
+    X: np.ndarray          # (4,) paper convention, nan where the point is not seen
+    Y: np.ndarray
+    z: np.ndarray
+    phi: float             # θ_pl − θ from the pan encoder
+    l: float               # curvilinear abscissa from odometry
+    occluder: Occluder | None = None
+    obstacle: ObstacleModel | None = None
+
+
+@dataclass
+class ControlOutput:
+    command: np.ndarray
+    qdot_vs: np.ndarray | None
+    qdot_oa: np.ndarray | None
+    qdot_ob: np.ndarray | None
+    mu_oa: float
+    mu_ob: float
+    occlu: bool
+    avoid: bool
+    leave: bool
+    d_occ_px: float
+    d_bord_px: float
+    d_av: float
+    alpha: float
+    visible: int
+    lost: bool
+    e_vs: np.ndarray | None = field(default=None)
+    fault: str | None = None
+
+
+class Controller:
+    """The paper's controller with its hysteresis state; ``step`` once per period.
+
+    s* (``X_star``, ``Y_star``) and the desired depths ``z_star`` follow from the
+    desired camera pose. Commands are saturated in velocity (uniform scaling, so the
+    blended direction of eq. 18 is kept) and then in acceleration per axis.
+    """
+
+    def __init__(self, params: ControlParams, geom: RobotGeometry, intr: Intrinsics, limits: Limits,
+                 X_star, Y_star, z_star):
+        self.p, self.geom, self.intr, self.limits = params, geom, intr, limits
+        self.X_star = np.asarray(X_star, float)
+        self.Y_star = np.asarray(Y_star, float)
+        self.z_star = np.asarray(z_star, float)
+        self.s_star = stack_features(self.X_star, self.Y_star)
+        f = intr.fx  # Y is the horizontal ordinate: pixel distances along u scale with f_x
+        self.f = f
+        self.D_plus = params.D_plus / f
+        self.d_min = params.d_occ_min_px / f
+        self.supervisor = Supervisor(params.D_minus / f, params.D_0 / f, params.D_plus / f,
+                                     params.d_minus, params.d_0, params.d_plus)
+        self._C_desired = laws.combination_matrix("desired", None, None, None,
+                                                  self.X_star, self.Y_star, self.z_star)
+        self._vmax = np.array([limits.v_max, limits.omega_max, limits.varpi_max])
+        self._amax = np.array([limits.dv_max, limits.domega_max, limits.dvarpi_max]) * params.Ts
+        self.reset()
+
+    def reset(self) -> None:
+        self.supervisor.reset()
+        self.prev_command = np.zeros(3)
+        self._prev_mu_ob = 0.0
+        self._sense = 1
+        self._l_ref0 = 0.0
+        self._t0 = 0.0
+        self._leave_armed = False
+        self._prev_phi: float | None = None
+
+    # -- helpers ---------------------------------------------------------------
+
+    def saturate(self, q: np.ndarray) -> np.ndarray:
+        """Velocity bounds (uniform scaling), then acceleration bounds per axis."""
+        ratio = np.max(np.abs(q) / self._vmax)
+        if ratio > 1.0:
+            q = q / ratio
+        return self.prev_command + np.clip(q - self.prev_command, -self._amax, self._amax)
+
+    def _leave_condition(self, phi: float) -> bool:
+        """θ = θ_pl: |φ| within tolerance, or φ crossing zero between two periods.
+        Armed only once φ has left the tolerance after AVOID, so that an obstacle met
+        head-on (φ ≈ 0 already) is still followed before leaving."""
+        st = self.supervisor.state
+        prev = self._prev_phi
+        if not st.AVOID or st.LEAVE:
+            self._leave_armed = False
+            return False
+        tol = self.p.leave_tolerance
+        if not self._leave_armed:
+            self._leave_armed = abs(phi) > tol
+            return False
+        crossed = prev is not None and prev * phi < 0 and abs(prev) < 0.5 * math.pi and abs(phi) < 0.5 * math.pi
+        return abs(phi) <= tol or crossed
+
+    def stop_output(self, visible: int, fault: str | None = None) -> ControlOutput:
+        self.prev_command = np.zeros(3)
+        st = self.supervisor.state
+        return ControlOutput(np.zeros(3), None, None, None, 0.0, 0.0, st.OCCLU, st.AVOID, st.LEAVE,
+                             math.nan, math.nan, math.nan, math.nan, visible, True, None, fault)
+
+    # -- one period --------------------------------------------------------------
+
+    def step(self, inp: ControlInput) -> ControlOutput:
+        p, geom = self.p, self.geom
+        X = np.asarray(inp.X, float)
+        Y = np.asarray(inp.Y, float)
+        z = np.asarray(inp.z, float)
+        ok = np.isfinite(X) & np.isfinite(Y) & np.isfinite(z) & (z > 0)
+        visible = int(np.count_nonzero(ok))
+        if visible < X.size or X.size != self.X_star.size:
+            return self.stop_output(visible)
+        phi = float(inp.phi)
+        J = J_red(phi, geom)
+        s = stack_features(X, Y)
+
+        # A. visual servoing
+        if p.interaction == "desired":
+            C = self._C_desired
+        else:
+            C = laws.combination_matrix(p.interaction, X, Y, z, self.X_star, self.Y_star, self.z_star)
+        e_vs = laws.e_vs(C, s, self.s_star)
+        q_vs = laws.qdot_vs(e_vs, phi, geom, p.lambda_vs)
+
+        # B. occlusion avoidance
+        occ = inp.occluder
+        if occ is not None and not all(map(math.isfinite, (occ.Y_minus, occ.Y_plus, occ.z_minus, occ.z_plus))):
+            occ = None
+        if occ is not None and (occ.z_minus <= 0 or occ.z_plus <= 0):
+            occ = None
+        og = laws.occlusion_geometry(Y, z, occ, self.intr.Y_min, self.intr.Y_max)
+        st = self.supervisor.state
+        q_oa = None
+        if og.occluder or st.OCCLU:
+            L = L_red(X, Y, z)
+            W = laws.W_occ(og, J, self.D_plus, self.d_min)
+            q_oa = laws.qdot_oa(W, laws.e_occ(og, self.D_plus, self.d_min),
+                                laws.g_s(s, self.s_star, L, J), p.beta_oa, p.lambda_oa)
+
+        # C. obstacle avoidance
+        obs = inp.obstacle
+        q_ob, d_av, alpha = None, math.inf, math.nan
+        if obs is not None and math.isfinite(obs.d_av) and obs.d_av <= p.d_plus and math.isfinite(obs.normal_angle):
+            d_av = float(obs.d_av)
+            if self._prev_mu_ob == 0.0:   # not yet acting: keep sense and e_av in steady state
+                self._sense = laws.choose_sense(obs.normal_angle, phi)
+                self._t0 = inp.t
+                self._l_ref0 = inp.l + p.v_r / p.lambda_ob
+            radius = obs.radius if obs.radius > 0 else math.inf
+            ag = laws.avoidance_geometry(d_av, obs.normal_angle, radius, self._sense, p.d_0)
+            alpha = ag.alpha
+            l_ref = self._l_ref0 + p.v_r * (inp.t - self._t0)
+            q_ob = laws.qdot_ob(laws.W_av(ag, p.k), laws.e_av(inp.l, l_ref, ag, p.k),
+                                laws.g_occ(og, J, self.d_min), p.beta_ob, p.lambda_ob)
+
+        # D. supervisor and eq. 18
+        leave = self._leave_condition(phi)
+        self._prev_phi = phi
+        mu_ob = self.supervisor.mu_ob(d_av, leave)
+        if og.occluder:
+            mu_oa = self.supervisor.mu_oa(og.d_occ, og.d_bord, True)
+        else:
+            mu_oa = self.supervisor.mu_oa(og.d_occ, 0.0, False)
+        self._prev_mu_ob = mu_ob
+        zero = np.zeros(3)
+        q = blend(mu_oa, mu_ob, q_vs, q_oa if q_oa is not None else zero, q_ob if q_ob is not None else zero)
+        fault = None
+        if not np.all(np.isfinite(q)):
+            q, fault = zero, "non-finite command replaced by zero"
+        cmd = self.saturate(q)
+        self.prev_command = cmd
+        st = self.supervisor.state
+        return ControlOutput(cmd, q_vs, q_oa, q_ob, mu_oa, mu_ob, st.OCCLU, st.AVOID, st.LEAVE,
+                             og.d_occ * self.f if og.occluder else math.nan,
+                             og.d_bord * self.f if og.occluder else math.nan,
+                             d_av, alpha, visible, False, e_vs, fault)

@@ -1,0 +1,144 @@
+"""Parameters of the control core, validated at construction."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from harness.control.errors import ParameterError
+
+
+def _positive(name: str, value: float) -> None:
+    if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+        raise ParameterError(name, f"must be a finite number > 0, got {value!r}")
+
+
+def _finite(name: str, value: float) -> None:
+    if not (isinstance(value, (int, float)) and math.isfinite(value)):
+        raise ParameterError(name, f"must be a finite number, got {value!r}")
+
+
+@dataclass(frozen=True)
+class RobotGeometry:
+    """Hand-eye geometry of eq. 2: P is D_x ahead of M, C is (a, b) from P in F_P."""
+
+    Dx: float
+    a: float
+    b: float
+
+    def __post_init__(self) -> None:
+        _finite("Dx", self.Dx)
+        _finite("a", self.a)
+        _finite("b", self.b)
+        if self.Dx == 0:
+            raise ParameterError("Dx", "must be non-zero: det(J_red) = D_x (eq. 2)")
+
+
+@dataclass(frozen=True)
+class Intrinsics:
+    """Pinhole intrinsics in pixels. Pixel (u, v) relates to the paper's (X, Y) by
+    u = cx - fx·Y, v = cy + fy·X (x_C down, y_C left)."""
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    width: int
+    height: int
+
+    def __post_init__(self) -> None:
+        for n in ("fx", "fy"):
+            _positive(n, getattr(self, n))
+        for n in ("width", "height"):
+            v = getattr(self, n)
+            if not (isinstance(v, int) and v > 0):
+                raise ParameterError(n, f"must be a positive integer, got {v!r}")
+        if not (0 < self.cx < self.width):
+            raise ParameterError("cx", f"must lie inside the image (0, {self.width}), got {self.cx}")
+        if not (0 < self.cy < self.height):
+            raise ParameterError("cy", f"must lie inside the image (0, {self.height}), got {self.cy}")
+
+    @property
+    def Y_min(self) -> float:
+        """Normalized ordinate of the right image side (u = width)."""
+        return -(self.width - self.cx) / self.fx
+
+    @property
+    def Y_max(self) -> float:
+        """Normalized ordinate of the left image side (u = 0)."""
+        return self.cx / self.fx
+
+    def to_pixels(self, X, Y):
+        import numpy as np
+
+        X = np.asarray(X, float)
+        Y = np.asarray(Y, float)
+        return self.cx - self.fx * Y, self.cy + self.fy * X
+
+    def to_normalized(self, u, v):
+        import numpy as np
+
+        u = np.asarray(u, float)
+        v = np.asarray(v, float)
+        return (v - self.cy) / self.fy, (self.cx - u) / self.fx
+
+
+@dataclass(frozen=True)
+class Limits:
+    """Saturation of the sent command: velocity and acceleration bounds."""
+
+    v_max: float
+    omega_max: float
+    varpi_max: float
+    dv_max: float
+    domega_max: float
+    dvarpi_max: float
+
+    def __post_init__(self) -> None:
+        for n in ("v_max", "omega_max", "varpi_max", "dv_max", "domega_max", "dvarpi_max"):
+            _positive(n, getattr(self, n))
+
+
+INTERACTIONS = ("desired", "current", "mean")
+
+
+@dataclass(frozen=True)
+class ControlParams:
+    """Gains and thresholds of section III. D_* are in pixels, d_* in metres."""
+
+    lambda_vs: float
+    lambda_oa: float
+    lambda_ob: float
+    beta_oa: float
+    beta_ob: float
+    k: float
+    v_r: float
+    D_minus: float = 40.0
+    D_0: float = 60.0
+    D_plus: float = 75.0
+    d_minus: float = 0.45
+    d_0: float = 0.55
+    d_plus: float = 0.70
+    interaction: str = "desired"
+    leave_tolerance: float = 0.02
+    d_occ_min_px: float = 1.0
+    Ts: float = 0.15
+
+    def __post_init__(self) -> None:
+        for n in ("lambda_vs", "lambda_oa", "lambda_ob", "beta_oa", "beta_ob", "k", "v_r",
+                  "leave_tolerance", "d_occ_min_px", "Ts"):
+            _positive(n, getattr(self, n))
+        for n in ("D_minus", "D_0", "D_plus", "d_minus", "d_0", "d_plus"):
+            _positive(n, getattr(self, n))
+        if not (self.D_minus < self.D_0 < self.D_plus):
+            raise ParameterError(
+                "D_minus/D_0/D_plus",
+                f"need D- < D0 < D+, got {self.D_minus}, {self.D_0}, {self.D_plus}")
+        if not (self.d_minus < self.d_0 < self.d_plus):
+            raise ParameterError(
+                "d_minus/d_0/d_plus",
+                f"need d- < d0 < d+, got {self.d_minus}, {self.d_0}, {self.d_plus}")
+        if self.d_occ_min_px >= self.D_minus:
+            raise ParameterError("d_occ_min_px", "saturation distance must be below D-")
+        if self.interaction not in INTERACTIONS:
+            raise ParameterError("interaction", f"must be one of {INTERACTIONS}, got {self.interaction!r}")

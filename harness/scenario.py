@@ -1,0 +1,317 @@
+"""Scenario files: typed, strict, validated before any run."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+
+from harness import world
+from harness.config import ConfigError, from_dict, load_yaml
+from harness.control import ControlParams, Intrinsics, Limits, ParameterError, RobotGeometry
+
+REPO = Path(__file__).resolve().parent.parent
+SCENARIO_DIR = REPO / "configs" / "scenarios"
+
+
+@dataclass(frozen=True)
+class LimitsCfg:
+    v_max: float
+    omega_max: float
+    varpi_max: float
+    dv_max: float
+    domega_max: float
+    dvarpi_max: float
+
+
+@dataclass(frozen=True)
+class RobotCfg:
+    Dx: float
+    a: float
+    b: float
+    camera_height: float
+    body_radius: float
+    wheel_radius: float
+    wheel_separation: float
+    limits: LimitsCfg
+
+    def validate(self) -> None:
+        for n in ("camera_height", "body_radius", "wheel_radius", "wheel_separation"):
+            if getattr(self, n) <= 0:
+                raise ConfigError(None, n, "must be > 0")
+        try:
+            RobotGeometry(self.Dx, self.a, self.b)
+            Limits(**vars(self.limits))
+        except ParameterError as e:
+            raise ConfigError(None, e.name if e.name in ("Dx", "a", "b") else f"limits.{e.name}", e.reason) from None
+
+
+@dataclass(frozen=True)
+class CameraCfg:
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    width: int
+    height: int
+
+    def validate(self) -> None:
+        try:
+            Intrinsics(**vars(self))
+        except ParameterError as e:
+            raise ConfigError(None, e.name, e.reason) from None
+
+
+@dataclass(frozen=True)
+class ControlCfg:
+    lambda_vs: float
+    lambda_oa: float
+    lambda_ob: float
+    beta_oa: float
+    beta_ob: float
+    k: float
+    v_r: float
+    D_minus: float
+    D_0: float
+    D_plus: float
+    d_minus: float
+    d_0: float
+    d_plus: float
+    interaction: Literal["desired", "current", "mean"] = "desired"
+    leave_tolerance: float = 0.02
+    d_occ_min_px: float = 1.0
+
+    def validate(self) -> None:
+        try:
+            ControlParams(**vars(self))
+        except ParameterError as e:
+            raise ConfigError(None, e.name, e.reason) from None
+
+
+@dataclass(frozen=True)
+class TargetCfg:
+    position: tuple[float, float, float]
+    yaw: float
+    size: float
+
+    def validate(self) -> None:
+        if self.size <= 0:
+            raise ConfigError(None, "size", "must be > 0")
+
+
+@dataclass(frozen=True)
+class DesiredCfg:
+    """Desired camera pose: ``distance`` in front of the target centre along its
+    normal, shifted by ``lateral`` to the viewer's left, facing the target."""
+
+    distance: float
+    lateral: float = 0.0
+
+    def validate(self) -> None:
+        if self.distance <= 0:
+            raise ConfigError(None, "distance", "must be > 0")
+
+
+@dataclass(frozen=True)
+class StartCfg:
+    x: float
+    y: float
+    theta: float
+    pan: float = 0.0
+
+
+@dataclass(frozen=True)
+class CylinderCfg:
+    x: float
+    y: float
+    radius: float
+    height: float
+
+    def validate(self) -> None:
+        if self.radius <= 0:
+            raise ConfigError(None, "radius", "must be > 0")
+        if self.height <= 0:
+            raise ConfigError(None, "height", "must be > 0")
+
+
+@dataclass(frozen=True)
+class SensorsCfg:
+    mode: Literal["geometric", "rendered"] = "geometric"
+    pixel_noise_px: float = 0.0
+
+    def validate(self) -> None:
+        if self.pixel_noise_px < 0:
+            raise ConfigError(None, "pixel_noise_px", "must be >= 0")
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    seed: int
+    driver: str
+    Ts: float
+    duration: float
+    robot: RobotCfg | str
+    control: ControlCfg | str
+    camera: CameraCfg
+    target: TargetCfg
+    desired: DesiredCfg
+    start: StartCfg
+    obstacles: list[CylinderCfg] = field(default_factory=list)
+    sensors: SensorsCfg = field(default_factory=SensorsCfg)
+    success_px: float = 1.5
+    converged_px: float = 0.25
+    path: str = field(default="<memory>", compare=False)
+
+    def validate(self) -> None:
+        if self.Ts <= 0:
+            raise ConfigError(None, "Ts", "sampling period must be > 0")
+        if self.duration < self.Ts:
+            raise ConfigError(None, "duration", f"must be at least one period Ts = {self.Ts}")
+        if self.success_px <= 0:
+            raise ConfigError(None, "success_px", "must be > 0")
+        if not 0 < self.converged_px <= self.success_px:
+            raise ConfigError(None, "converged_px", "must be in (0, success_px]")
+
+    # -- derived objects ----------------------------------------------------------
+    @property
+    def intrinsics(self) -> Intrinsics:
+        return Intrinsics(**vars(self.camera))
+
+    @property
+    def geometry(self) -> RobotGeometry:
+        return RobotGeometry(self.robot.Dx, self.robot.a, self.robot.b)
+
+    @property
+    def limits(self) -> Limits:
+        return Limits(**vars(self.robot.limits))
+
+    @property
+    def params(self) -> ControlParams:
+        return ControlParams(**vars(self.control), Ts=self.Ts)
+
+    @property
+    def cylinders(self) -> list[world.Cylinder]:
+        return [world.Cylinder(o.x, o.y, o.radius, o.height) for o in self.obstacles]
+
+    @property
+    def points(self) -> np.ndarray:
+        return world.target_points(self.target.position, self.target.yaw, self.target.size)
+
+    def start_state(self) -> world.RobotState:
+        return world.RobotState(self.start.x, self.start.y, self.start.theta, self.start.pan, 0.0)
+
+    def desired_camera(self):
+        """(C*, R*) of the desired camera pose."""
+        t = self.target
+        n = np.array([math.cos(t.yaw), math.sin(t.yaw), 0.0])
+        left = np.array([n[1], -n[0], 0.0])
+        C = np.array(t.position, float) + self.desired.distance * n + self.desired.lateral * left
+        C[2] = self.robot.camera_height
+        yaw = t.yaw + math.pi
+        cp, sp = math.cos(yaw), math.sin(yaw)
+        R = np.array([[0.0, 0.0, -1.0], [-sp, cp, 0.0], [cp, sp, 0.0]])
+        return C, R
+
+    def s_star(self):
+        """Desired features (X*, Y*) and depths z* from the desired camera pose."""
+        C, R = self.desired_camera()
+        return world.project(self.points, C, R)
+
+
+def _include(value, cls, scenario_path: Path, key: str):
+    if not isinstance(value, str):
+        return value
+    inc = (scenario_path.parent / value).resolve()
+    return from_dict(cls, load_yaml(inc), inc, "")
+
+
+def load_scenario(path: str | Path, check: bool = True) -> Scenario:
+    """Load a scenario; ``robot`` and ``control`` may name files relative to it."""
+    path = Path(path)
+    data = load_yaml(path)
+    sc = from_dict(Scenario, data, path, "")
+    sc = replace(sc, robot=_include(sc.robot, RobotCfg, path, "robot"),
+                 control=_include(sc.control, ControlCfg, path, "control"), path=str(path))
+    if check:
+        check_scope(sc)
+    return sc
+
+
+def resolve_scenario(name: str | None) -> Path:
+    """A path, or a shipped scenario's name (``paper`` → configs/scenarios/paper.yaml)."""
+    if name is None:
+        name = "paper"
+    p = Path(name)
+    if p.suffix in (".yaml", ".yml") or p.exists():
+        return p
+    cand = SCENARIO_DIR / f"{name}.yaml"
+    if cand.exists():
+        return cand
+    known = ", ".join(sorted(q.stem for q in SCENARIO_DIR.glob("*.yaml")))
+    raise ConfigError(p, "", f"no such scenario file or shipped scenario (shipped: {known})")
+
+
+def check_scope(sc: Scenario) -> None:
+    """Reject what lies outside the paper's assumptions before running it."""
+    path = sc.path
+    intr = sc.intrinsics
+    cyl = sc.cylinders
+    st = sc.start_state()
+    for i, c in enumerate(cyl):
+        clearance = math.hypot(st.x - c.x, st.y - c.y) - c.radius - sc.robot.body_radius
+        if clearance <= 0:
+            raise ConfigError(path, f"obstacles[{i}]", f"overlaps the robot's body at the start (clearance {clearance:.3f} m)")
+    pts = sc.points
+    for i, c in enumerate(cyl):
+        for j, p in enumerate(pts):
+            if math.hypot(p[0] - c.x, p[1] - c.y) <= c.radius:
+                raise ConfigError(path, f"obstacles[{i}]", f"contains target point {j}")
+    Cs, Rs = sc.desired_camera()
+    Xs, Ys, zs = world.project(pts, Cs, Rs)
+    if np.any(zs <= 0):
+        raise ConfigError(path, "desired", "the target is behind the desired camera pose")
+    us, vs = intr.to_pixels(Xs, Ys)
+    if np.any((us < 0) | (us > intr.width) | (vs < 0) | (vs > intr.height)):
+        raise ConfigError(path, "desired", "the target does not fit in the image at the desired pose")
+    C, R = world.camera_pose(st, sc.robot.Dx, sc.robot.a, sc.robot.b, sc.robot.camera_height)
+    view = world.observe_target(pts, C, R, cyl, intr)
+    if np.any(view.z <= 0):
+        raise ConfigError(path, "start", "the target is behind the camera at the start")
+    if not np.all(view.in_image):
+        raise ConfigError(path, "start", "the target is not entirely in the image at the start "
+                          "(outside the paper's scope)")
+    if np.any(view.occluded):
+        raise ConfigError(path, "start", "the target is occluded at the start (outside the paper's scope: "
+                          "only avoidable occlusions are handled)")
+    occ = world.select_occluder(view, C, R, cyl, intr, min_target_height(sc))
+    if occ is not None:
+        from harness.control.laws import occlusion_geometry
+        from harness.control import Occluder
+        g = occlusion_geometry(view.Y, view.z, Occluder(occ.Y_minus, occ.Y_plus, occ.z_minus, occ.z_plus),
+                               intr.Y_min, intr.Y_max)
+        if g.d_occ * intr.fx < sc.control.D_minus:
+            raise ConfigError(path, f"obstacles[{occ.index}]",
+                              f"is {g.d_occ * intr.fx:.1f} px from the target at the start, within D- = "
+                              f"{sc.control.D_minus} px (outside the paper's scope)")
+
+
+def min_target_height(sc: Scenario) -> float:
+    """A cylinder must reach this height to hide the target (2-D silhouette model)."""
+    return float(min(sc.robot.camera_height, np.min(sc.points[:, 2])))
+
+
+def spacing_warnings(sc: Scenario) -> list[str]:
+    """Obstacles closer than 2 d+ break the paper's single-obstacle assumption."""
+    out = []
+    cyl = sc.cylinders
+    for i in range(len(cyl)):
+        for j in range(i + 1, len(cyl)):
+            gap = math.hypot(cyl[i].x - cyl[j].x, cyl[i].y - cyl[j].y) - cyl[i].radius - cyl[j].radius
+            if gap < 2 * sc.control.d_plus:
+                out.append(f"obstacles {i} and {j} are {gap:.2f} m apart, less than 2 d+ = "
+                           f"{2 * sc.control.d_plus:.2f} m (section III-C assumes more)")
+    return out

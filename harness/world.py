@@ -1,0 +1,216 @@
+"""Exact geometry of the paper's world: unicycle + pan kinematics (eq. 1), the
+hand-eye camera, the 4-point target, cylinders as occluders and obstacles.
+
+Shared by the kinematic backend, the geometric sensors of simulators, the
+ground truth and the scenario checks. Pure numpy.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass
+class RobotState:
+    x: float
+    y: float
+    theta: float
+    phi: float          # pan angle relative to the base, θ_pl − θ
+    l: float = 0.0      # curvilinear abscissa
+
+    @property
+    def theta_pl(self) -> float:
+        return self.theta + self.phi
+
+    def copy(self) -> "RobotState":
+        return RobotState(self.x, self.y, self.theta, self.phi, self.l)
+
+
+@dataclass(frozen=True)
+class Cylinder:
+    x: float
+    y: float
+    radius: float
+    height: float
+
+
+def integrate(st: RobotState, v: float, omega: float, varpi: float, dt: float) -> RobotState:
+    """Exact solution of eq. 1 over dt for constant (v, ω, ϖ)."""
+    th = st.theta
+    dth = omega * dt
+    if abs(dth) < 1e-9:
+        c = 1.0 - dth * dth / 6.0           # sin(x)/x
+        s = dth / 2.0                        # (1 − cos x)/x
+    else:
+        c = math.sin(dth) / dth
+        s = (1.0 - math.cos(dth)) / dth
+    dx = v * dt * (c * math.cos(th) - s * math.sin(th))
+    dy = v * dt * (c * math.sin(th) + s * math.cos(th))
+    return RobotState(st.x + dx, st.y + dy, th + dth, st.phi + varpi * dt, st.l + v * dt)
+
+
+def camera_pose(st: RobotState, Dx: float, a: float, b: float, height: float):
+    """Optical centre C (world) and R whose rows are x_C (down), y_C (left), z_C (pan direction)."""
+    tp = st.theta_pl
+    cp, sp = math.cos(tp), math.sin(tp)
+    C = np.array([
+        st.x + Dx * math.cos(st.theta) + a * cp - b * sp,
+        st.y + Dx * math.sin(st.theta) + a * sp + b * cp,
+        height,
+    ])
+    R = np.array([[0.0, 0.0, -1.0], [-sp, cp, 0.0], [cp, sp, 0.0]])
+    return C, R
+
+
+def target_points(center, yaw: float, size: float) -> np.ndarray:
+    """The 4 corners of a square board of side ``size`` facing direction ``yaw``,
+    ordered as seen by a viewer in front of it: top-left, top-right, bottom-right,
+    bottom-left (the order of an ArUco marker's corners)."""
+    c = np.asarray(center, float)
+    n = np.array([math.cos(yaw), math.sin(yaw), 0.0])
+    left = np.array([n[1], -n[0], 0.0])       # viewer's left, viewer looking along −n
+    up = np.array([0.0, 0.0, 1.0])
+    h = 0.5 * size
+    return np.array([c + h * left + h * up, c - h * left + h * up, c - h * left - h * up, c + h * left - h * up])
+
+
+def project(points: np.ndarray, C: np.ndarray, R: np.ndarray):
+    """Camera-frame coordinates → the paper's normalized (X, Y) and depth z."""
+    pc = (np.asarray(points, float) - C) @ R.T
+    z = pc[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return pc[:, 0] / z, pc[:, 1] / z, z
+
+
+def segment_hits_cylinder(p0: np.ndarray, p1: np.ndarray, cyl: Cylinder) -> bool:
+    """Whether the segment p0→p1 (3-D) passes through the cylinder's volume."""
+    d = p1[:2] - p0[:2]
+    f = p0[:2] - np.array([cyl.x, cyl.y])
+    A = float(d @ d)
+    if A < 1e-18:
+        return False
+    B = 2.0 * float(f @ d)
+    Cc = float(f @ f) - cyl.radius ** 2
+    disc = B * B - 4 * A * Cc
+    if disc <= 0:
+        return False
+    sq = math.sqrt(disc)
+    t1 = (-B - sq) / (2 * A)
+    t2 = (-B + sq) / (2 * A)
+    lo, hi = max(t1, 0.0), min(t2, 1.0)
+    if lo >= hi:
+        return False
+    # lowest height of the segment inside the circle
+    z_lo = min(p0[2] + lo * (p1[2] - p0[2]), p0[2] + hi * (p1[2] - p0[2]))
+    return z_lo <= cyl.height
+
+
+@dataclass(frozen=True)
+class Silhouette:
+    """A cylinder's image in normalized ordinates, clipped to the image sides."""
+
+    index: int
+    Y_minus: float
+    Y_plus: float
+    z_minus: float
+    z_plus: float
+    range: float        # distance from C to the closest point of the cylinder
+
+
+def silhouette(C: np.ndarray, R: np.ndarray, cyl: Cylinder, index: int, Y_min: float, Y_max: float) -> Silhouette | None:
+    """Borders of the cylinder's silhouette: tangent lines from C (exact for a circle).
+    None when it is behind the camera or outside the horizontal field of view."""
+    w = np.array([cyl.x - C[0], cyl.y - C[1]])
+    d = math.hypot(*w)
+    if d <= cyl.radius:
+        return None
+    zc = w @ R[2, :2]
+    yc = w @ R[1, :2]
+    beta = math.atan2(yc, zc)
+    gamma = math.asin(cyl.radius / d)
+    lo, hi = beta - gamma, beta + gamma
+    if lo >= 0.5 * math.pi or hi <= -0.5 * math.pi:
+        return None
+    L = math.sqrt(d * d - cyl.radius ** 2)
+
+    def border(angle: float, side: float):
+        if abs(angle) < 0.5 * math.pi:
+            Y = math.tan(angle)
+            z = L * math.cos(angle)
+            if Y_min < Y < Y_max:
+                return Y, z
+        return side, max(zc, 1e-3)   # clipped at the image side
+
+    Ym, zm = border(lo, Y_min)
+    Yp, zp = border(hi, Y_max)
+    if Yp <= Y_min or Ym >= Y_max or Yp <= Ym:
+        return None
+    return Silhouette(index, Ym, Yp, zm, zp, d - cyl.radius)
+
+
+def nearest_obstacle(st: RobotState, cylinders: list[Cylinder]):
+    """(d_av, normal_angle, radius, index) of the closest cylinder to M, or None.
+    normal_angle is the direction of Q→M in the robot frame."""
+    best = None
+    for i, c in enumerate(cylinders):
+        dx, dy = st.x - c.x, st.y - c.y
+        rho = math.hypot(dx, dy)
+        d_av = rho - c.radius
+        if best is None or d_av < best[0]:
+            normal = math.atan2(dy, dx) - st.theta
+            best = (d_av, (normal + math.pi) % (2 * math.pi) - math.pi, c.radius, i)
+    return best
+
+
+def body_clearance(st: RobotState, cylinders: list[Cylinder], body_radius: float) -> float:
+    """Distance between the round body (centred on M) and the nearest cylinder; < 0: collision."""
+    if not cylinders:
+        return math.inf
+    return min(math.hypot(st.x - c.x, st.y - c.y) - c.radius - body_radius for c in cylinders)
+
+
+@dataclass(frozen=True)
+class View:
+    """What the exact camera sees of the target at one instant."""
+
+    X: np.ndarray
+    Y: np.ndarray
+    z: np.ndarray
+    u: np.ndarray
+    v: np.ndarray
+    in_image: np.ndarray      # bool per point
+    occluded: np.ndarray      # bool per point (ground truth, ray against cylinders)
+
+
+def observe_target(points: np.ndarray, C, R, cylinders: list[Cylinder], intr) -> View:
+    X, Y, z = project(points, C, R)
+    u, v = intr.to_pixels(X, Y)
+    in_image = (z > 0) & (u >= 0) & (u <= intr.width) & (v >= 0) & (v <= intr.height)
+    occluded = np.array([any(segment_hits_cylinder(C, p, c) for c in cylinders) for p in points])
+    return View(X, Y, z, u, v, in_image, occluded)
+
+
+def select_occluder(view: View, C, R, cylinders: list[Cylinder], intr, min_height: float) -> Silhouette | None:
+    """The occluding object O of section III-B: among the cylinders in the image,
+    nearer than the target and taller than ``min_height`` (so that they can hide
+    it: cylinders are treated by their 2-D silhouette), the one closest in the
+    image to the features."""
+    if not np.all(view.z > 0):
+        return None
+    dist_target = float(np.min(view.z))
+    best, best_d = None, math.inf
+    for i, c in enumerate(cylinders):
+        if c.height < min_height:
+            continue
+        sil = silhouette(C, R, c, i, intr.Y_min, intr.Y_max)
+        if sil is None or sil.range >= dist_target:
+            continue
+        Y = view.Y
+        inside = np.any((Y >= sil.Y_minus) & (Y <= sil.Y_plus))
+        d = 0.0 if inside else float(min(np.min(np.abs(Y - sil.Y_minus)), np.min(np.abs(Y - sil.Y_plus))))
+        if d < best_d:
+            best, best_d = sil, d
+    return best
