@@ -1,10 +1,10 @@
 # One set of gains for every shipped scenario (never tuned per scenario).
 lambda_vs: 0.3
 lambda_oa: 0.3
-lambda_ob: 0.5
+lambda_ob: 0.8
 beta_oa: 0.02
-beta_ob: 0.002
-k: 0.6
+beta_ob: 0.1
+k: 0.5
 v_r: 0.2
 D_minus: 40.0          # px (paper, section IV)
 D_0: 60.0
@@ -13,5 +13,5 @@ d_minus: 0.45          # m (paper, section IV)
 d_0: 0.55
 d_plus: 0.70
 interaction: desired
-leave_tolerance: 0.02  # rad, |θ_pl − θ| that counts as θ = θ_pl
+leave_tolerance: 0.05  # rad, |θ_pl − θ| that counts as θ = θ_pl
 d_occ_min_px: 1.0      # e_occ saturation

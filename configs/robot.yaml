@@ -9,7 +9,7 @@ wheel_separation: 0.36
 limits:
   v_max: 0.5           # m/s
   omega_max: 1.0       # rad/s
-  varpi_max: 1.5       # rad/s
+  varpi_max: 2.0        # rad/s
   dv_max: 0.5          # m/s^2
   domega_max: 2.0      # rad/s^2
-  dvarpi_max: 3.0      # rad/s^2
+  dvarpi_max: 6.0      # rad/s^2 (light pan platform)

@@ -18,11 +18,17 @@ def _cmd_run(args) -> int:
     out = args.out or f"results/{sc.name}"
     print(f"harness: running {sc.name} ({sc.path}) on {driver}, writing {out}/", file=sys.stderr)
     s = run_scenario(sc, driver, out, progress=not args.quiet, plots=not args.no_plots)
+    def fmt(x, spec):
+        return "n/a" if x is None else format(x, spec)
+
     print(f"{'SUCCESS' if s['success'] else 'FAILURE'}: {sc.name} on {driver}: "
-          f"final error {s['final_feature_error_px']:.3f} px, "
+          f"final error {fmt(s['final_feature_error_px'], '.3f')} px, "
           f"collision={s['collision']}, occluded_steps={s['occluded_steps']}, "
-          f"out_of_view_steps={s['out_of_view_steps']}, min clearance {s['min_clearance_m']:.3f} m, "
-          f"{s['steps']} steps, {s['sim_time_s']:.1f} s simulated, x{s['realtime_factor']:.0f} real time")
+          f"out_of_view_steps={s['out_of_view_steps']}, min clearance {fmt(s['min_clearance_m'], '.3f')} m, "
+          f"{s['steps']} steps, {s['sim_time_s']:.1f} s simulated, x{fmt(s['realtime_factor'], '.0f')} real time")
+    for e in s["episodes"]:
+        extra = "".join(f", {k}={e[k]}" for k in ("obstacle", "mu_oa_peak", "rises_again") if k in e)
+        print(f"  mu_{e['controller']}: {e['t_start']:.2f}-{e['t_end']:.2f} s, peak {e['mu_peak']:.2f}{extra}")
     for w in s["warnings"]:
         print(f"warning: {w}", file=sys.stderr)
     return 0 if s["success"] else 1

@@ -30,6 +30,10 @@ TRACE_COLUMNS = (
 )
 
 
+def _finite_or_none(x):
+    return float(x) if x is not None and math.isfinite(x) else None
+
+
 def make_controller(sc: Scenario) -> Controller:
     Xs, Ys, zs = sc.s_star()
     return Controller(sc.params, sc.geometry, sc.intrinsics, sc.limits, Xs, Ys, zs)
@@ -75,6 +79,7 @@ class Recorder:
         self.last_true_error_px = math.nan
         self.xy: list[tuple[float, float, float, float]] = []
         self.cmd: list[np.ndarray] = []
+        self.leave: list[bool] = []
 
     def feature_error_px(self, u, v) -> float:
         return float(np.max(np.hypot(u - self.u_star, v - self.v_star)))
@@ -97,6 +102,7 @@ class Recorder:
         self.mu_oa.append(out.mu_oa)
         self.mu_ob.append(out.mu_ob)
         self.cmd.append(np.array(out.command))
+        self.leave.append(bool(out.leave))
 
         def three(q):
             return [""] * 3 if q is None else [_num(c) for c in q]
@@ -121,23 +127,43 @@ class Recorder:
         atomic_write(path, w)
 
 
-def episodes(t: list[float], mu: list[float], controller: str) -> list[dict]:
-    """Each maximal interval where μ > 0: {controller, t_start, t_end, mu_peak}."""
-    out, start, peak = [], None, 0.0
-    for ti, m in zip(t, mu):
-        if m > 0:
-            if start is None:
-                start, peak = ti, 0.0
-            peak = max(peak, m)
-            end = ti
-        elif start is not None:
-            out.append({"controller": controller, "t_start": round(start, 6), "t_end": round(end, 6),
-                        "mu_peak": round(peak, 6)})
-            start = None
-    if start is not None:
-        out.append({"controller": controller, "t_start": round(start, 6), "t_end": round(end, 6),
-                    "mu_peak": round(peak, 6)})
+def episodes(t, mu, controller: str, xy=None, cylinders=(), other_mu=None, leave=None) -> list[dict]:
+    """Each maximal interval where μ > 0: {controller, t_start, t_end, mu_peak}, plus
+    ``obstacle`` (nearest cylinder at the peak, when the trajectory is known), and for
+    ob episodes ``mu_oa_peak`` (μ_oa's peak meanwhile) and ``rises_again`` (μ_ob
+    rose again after the leaving condition instead of vanishing)."""
+    out = []
+    n = len(mu)
+    i = 0
+    while i < n:
+        if mu[i] <= 0:
+            i += 1
+            continue
+        j = i
+        while j + 1 < n and mu[j + 1] > 0:
+            j += 1
+        seg = np.asarray(mu[i:j + 1], float)
+        k = i + int(np.argmax(seg))
+        ep = {"controller": controller, "t_start": round(float(t[i]), 6), "t_end": round(float(t[j]), 6),
+              "mu_peak": round(float(seg.max()), 6)}
+        if xy is not None and len(cylinders) and k < len(xy):
+            x, y = xy[k][0], xy[k][1]
+            ep["obstacle"] = int(np.argmin([math.hypot(x - c.x, y - c.y) - c.radius for c in cylinders]))
+        if other_mu is not None:
+            ep["mu_oa_peak"] = round(float(np.max(other_mu[i:j + 1])), 6)
+        if leave is not None:
+            ep["rises_again"] = _rises_again(seg, np.asarray(leave[i:j + 1], bool))
+        out.append(ep)
+        i = j + 1
     return out
+
+
+def _rises_again(mu: np.ndarray, leave: np.ndarray, margin: float = 0.05) -> bool:
+    if not leave.any():
+        return False
+    after = mu[int(np.argmax(leave)):]
+    low = np.minimum.accumulate(after)
+    return bool(np.any(after - low >= margin))
 
 
 def run_scenario(sc: Scenario, driver_name: str | None = None, out_dir: str | Path | None = None,
@@ -186,7 +212,7 @@ def run_scenario(sc: Scenario, driver_name: str | None = None, out_dir: str | Pa
         "success": bool(success),
         "stopped_by": interrupted or (stats.stopped_by if stats else "error"),
         "collision": bool(rec.collision),
-        "min_clearance_m": float(min(rec.clearance)) if rec.clearance else None,
+        "min_clearance_m": _finite_or_none(min(rec.clearance, default=math.inf)),
         "occluded_steps": int(rec.occluded_steps),
         "out_of_view_steps": int(rec.out_of_view_steps),
         "lost_steps": int(rec.lost_steps),
@@ -201,7 +227,8 @@ def run_scenario(sc: Scenario, driver_name: str | None = None, out_dir: str | Pa
         "deadline_misses": stats.deadline_misses if stats else None,
         "mu_oa_max": float(max(rec.mu_oa, default=0.0)),
         "mu_ob_max": float(max(rec.mu_ob, default=0.0)),
-        "episodes": sorted(episodes(rec.t, rec.mu_oa, "oa") + episodes(rec.t, rec.mu_ob, "ob"),
+        "episodes": sorted(episodes(rec.t, rec.mu_oa, "oa", rec.xy, sc.cylinders)
+                           + episodes(rec.t, rec.mu_ob, "ob", rec.xy, sc.cylinders, rec.mu_oa, rec.leave),
                            key=lambda e: (e["t_start"], e["controller"])),
         "camera": {k: getattr(sc.camera, k) for k in ("fx", "fy", "cx", "cy", "width", "height")},
         "robot": {"Dx": sc.robot.Dx, "a": sc.robot.a, "b": sc.robot.b,

@@ -136,17 +136,21 @@ def silhouette(C: np.ndarray, R: np.ndarray, cyl: Cylinder, index: int, Y_min: f
         return None
     L = math.sqrt(d * d - cyl.radius ** 2)
 
-    def border(angle: float, side: float):
+    def border(angle: float):
+        # beyond ±π/2 the border lies behind the image plane: clip to that side
         if abs(angle) < 0.5 * math.pi:
-            Y = math.tan(angle)
-            z = L * math.cos(angle)
-            if Y_min < Y < Y_max:
-                return Y, z
-        return side, max(zc, 1e-3)   # clipped at the image side
+            Y, z = math.tan(angle), L * math.cos(angle)
+        else:
+            Y, z = math.copysign(math.inf, angle), max(zc, 1e-3)
+        if Y <= Y_min:
+            return Y_min, max(zc, 1e-3)
+        if Y >= Y_max:
+            return Y_max, max(zc, 1e-3)
+        return Y, z
 
-    Ym, zm = border(lo, Y_min)
-    Yp, zp = border(hi, Y_max)
-    if Yp <= Y_min or Ym >= Y_max or Yp <= Ym:
+    Ym, zm = border(lo)
+    Yp, zp = border(hi)
+    if Yp <= Ym:          # entirely beyond one side of the image
         return None
     return Silhouette(index, Ym, Yp, zm, zp, d - cyl.radius)
 

@@ -74,8 +74,8 @@ class Controller:
     """The paper's controller with its hysteresis state; ``step`` once per period.
 
     s* (``X_star``, ``Y_star``) and the desired depths ``z_star`` follow from the
-    desired camera pose. Commands are saturated in velocity (uniform scaling, so the
-    blended direction of eq. 18 is kept) and then in acceleration per axis.
+    desired camera pose. Commands are saturated in velocity (uniform scaling),
+    then in acceleration per axis.
     """
 
     def __init__(self, params: ControlParams, geom: RobotGeometry, intr: Intrinsics, limits: Limits,
@@ -104,33 +104,25 @@ class Controller:
         self._sense = 1
         self._l_ref0 = 0.0
         self._t0 = 0.0
-        self._leave_armed = False
         self._prev_phi: float | None = None
 
     # -- helpers ---------------------------------------------------------------
 
     def saturate(self, q: np.ndarray) -> np.ndarray:
-        """Velocity bounds (uniform scaling), then acceleration bounds per axis."""
-        ratio = np.max(np.abs(q) / self._vmax)
+        """Velocity bounds by uniform scaling (keeps the direction eq. 18 asks for,
+        which is what keeps the target in view), then acceleration bounds per axis."""
+        ratio = float(np.max(np.abs(q) / self._vmax))
         if ratio > 1.0:
             q = q / ratio
         return self.prev_command + np.clip(q - self.prev_command, -self._amax, self._amax)
 
     def _leave_condition(self, phi: float) -> bool:
-        """θ = θ_pl: |φ| within tolerance, or φ crossing zero between two periods.
-        Armed only once φ has left the tolerance after AVOID, so that an obstacle met
-        head-on (φ ≈ 0 already) is still followed before leaving."""
-        st = self.supervisor.state
+        """θ = θ_pl: |φ| within tolerance, or φ crossing zero between two periods (a
+        crossing between samples must not be missed, or the robot would go on
+        following ξ0 around the obstacle). The supervisor uses it only while AVOID."""
         prev = self._prev_phi
-        if not st.AVOID or st.LEAVE:
-            self._leave_armed = False
-            return False
-        tol = self.p.leave_tolerance
-        if not self._leave_armed:
-            self._leave_armed = abs(phi) > tol
-            return False
         crossed = prev is not None and prev * phi < 0 and abs(prev) < 0.5 * math.pi and abs(phi) < 0.5 * math.pi
-        return abs(phi) <= tol or crossed
+        return abs(phi) <= self.p.leave_tolerance or crossed
 
     def stop_output(self, visible: int, fault: str | None = None) -> ControlOutput:
         self.prev_command = np.zeros(3)
@@ -141,6 +133,19 @@ class Controller:
     # -- one period --------------------------------------------------------------
 
     def step(self, inp: ControlInput) -> ControlOutput:
+        """One period. Numerical breakdowns (degenerate inputs such as a depth near 0
+        or M inside an obstacle) give a zero command and a ``fault``, never inf/NaN."""
+        try:
+            with np.errstate(over="raise", divide="raise", invalid="raise", under="ignore"):
+                return self._step(inp)
+        except (ArithmeticError, np.linalg.LinAlgError, ValueError) as exc:
+            X = np.asarray(inp.X, float)
+            visible = int(np.count_nonzero(np.isfinite(X)))
+            out = self.stop_output(visible, f"numerical fault: {type(exc).__name__}: {exc}")
+            out.lost = False
+            return out
+
+    def _step(self, inp: ControlInput) -> ControlOutput:
         p, geom = self.p, self.geom
         X = np.asarray(inp.X, float)
         Y = np.asarray(inp.Y, float)
@@ -189,8 +194,15 @@ class Controller:
             ag = laws.avoidance_geometry(d_av, obs.normal_angle, radius, self._sense, p.d_0)
             alpha = ag.alpha
             l_ref = self._l_ref0 + p.v_r * (inp.t - self._t0)
+            # h_occ = 1/d_occ keeps off both the occluder and the image sides (target
+            # loss): d_occ is the nearer of the two, the paper's d_occ when only one exists
+            og_h = og
+            if og.occluder:
+                og_b = laws.occlusion_geometry(Y, z, None, self.intr.Y_min, self.intr.Y_max)
+                if og_b.d_occ < og.d_occ:
+                    og_h = og_b
             q_ob = laws.qdot_ob(laws.W_av(ag, p.k), laws.e_av(inp.l, l_ref, ag, p.k),
-                                laws.g_occ(og, J, self.d_min), p.beta_ob, p.lambda_ob)
+                                laws.g_occ(og_h, J, self.d_min), p.beta_ob, p.lambda_ob)
 
         # D. supervisor and eq. 18
         leave = self._leave_condition(phi)

@@ -1,0 +1,84 @@
+"""The loop leaves the robot commanded to zero, however it ends; real-time
+deadline accounting."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from drivers.kinematic import KinematicDriver
+from harness.loop import run_loop
+from harness.run import make_controller
+
+
+class Recording(KinematicDriver):
+    name = "recording"
+
+    def _on_configure(self):
+        super()._on_configure()
+        self.writes = []
+
+    def _write(self, cmd):
+        self.writes.append(cmd)
+        super()._write(cmd)
+
+
+class Exploding:
+    """A controller that fails at step ``at``."""
+
+    def __init__(self, inner, at, exc):
+        self.inner, self.at, self.exc, self.n = inner, at, exc, 0
+        self.prev_command = np.zeros(3)
+
+    def step(self, inp):
+        self.n += 1
+        if self.n == self.at:
+            raise self.exc
+        return self.inner.step(inp)
+
+
+def _is_zero(c):
+    return (c.v, c.omega, c.varpi) == (0.0, 0.0, 0.0)
+
+
+def test_normal_end_commands_zero(nominal):
+    with Recording(nominal) as d:
+        stats = run_loop(d, make_controller(nominal), nominal.intrinsics, nominal.Ts, 20)
+        assert stats.steps == 20 and stats.final_zero_sent
+        assert not _is_zero(d.writes[-2])     # it was moving
+        assert _is_zero(d.writes[-1])
+
+
+@pytest.mark.parametrize("exc", [RuntimeError("boom"), KeyboardInterrupt()])
+def test_exception_still_commands_zero(nominal, exc):
+    with Recording(nominal) as d:
+        with pytest.raises(type(exc)):
+            run_loop(d, Exploding(make_controller(nominal), 10, exc), nominal.intrinsics, nominal.Ts, 50)
+        assert len(d.writes) == 10
+        assert _is_zero(d.writes[-1])
+
+
+class FakeRealtime(KinematicDriver):
+    name = "fake-rt"
+    simulated = False
+
+
+def test_realtime_loop_sleeps_to_absolute_deadlines_and_counts_misses(nominal):
+    now = [100.0]
+    slept = []
+    work = iter([0.01, 0.01, 0.30, 0.01, 0.01, 0.01] + [0.01] * 10)
+
+    def clock():
+        now[0] += next(work)       # time spent in read/control/write
+        return now[0]
+
+    def sleep(dt):
+        slept.append(dt)
+        now[0] += dt
+
+    with FakeRealtime(nominal) as d:
+        stats = run_loop(d, make_controller(nominal), nominal.intrinsics, 0.15, 6, clock=clock, sleep=sleep)
+    assert stats.steps == 6
+    assert stats.deadline_misses == 1
+    assert stats.max_overrun_s == pytest.approx(0.15, abs=1e-9)
+    assert all(s > 0 for s in slept)
