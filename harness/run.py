@@ -227,7 +227,7 @@ def run_scenario(sc: Scenario, driver_name: str | None = None, out_dir: str | Pa
         "deadline_misses": stats.deadline_misses if stats else None,
         "mu_oa_max": float(max(rec.mu_oa, default=0.0)),
         "mu_ob_max": float(max(rec.mu_ob, default=0.0)),
-        "episodes": sorted(episodes(rec.t, rec.mu_oa, "oa", rec.xy, sc.cylinders)
+        "episodes": sorted(episodes(rec.t, rec.mu_oa, "oa")
                            + episodes(rec.t, rec.mu_ob, "ob", rec.xy, sc.cylinders, rec.mu_oa, rec.leave),
                            key=lambda e: (e["t_start"], e["controller"])),
         "camera": {k: getattr(sc.camera, k) for k in ("fx", "fy", "cx", "cy", "width", "height")},

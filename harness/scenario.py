@@ -266,7 +266,14 @@ def check_scope(sc: Scenario) -> None:
         if clearance <= 0:
             raise ConfigError(path, f"obstacles[{i}]", f"overlaps the robot's body at the start (clearance {clearance:.3f} m)")
     pts = sc.points
+    Cs, _ = sc.desired_camera()
+    reach = sc.control.d_plus + abs(sc.robot.Dx) + abs(sc.robot.a) + abs(sc.robot.b)
     for i, c in enumerate(cyl):
+        gap = math.hypot(Cs[0] - c.x, Cs[1] - c.y) - c.radius
+        if gap < reach:
+            raise ConfigError(path, f"obstacles[{i}]", f"is {gap:.2f} m from the desired camera pose: the robot "
+                              f"could not stand there outside ξ+ (needs {reach:.2f} m; the paper assumes no "
+                              "obstacle in a close neighbourhood of the target)")
         for j, p in enumerate(pts):
             if math.hypot(p[0] - c.x, p[1] - c.y) <= c.radius:
                 raise ConfigError(path, f"obstacles[{i}]", f"contains target point {j}")

@@ -3,7 +3,7 @@ name: nominal
 seed: 0
 driver: kinematic
 Ts: 0.15
-duration: 90.0
+duration: 120.0
 robot: ../robot.yaml
 control: ../controller.yaml
 camera: {fx: 500.0, fy: 500.0, cx: 320.0, cy: 240.0, width: 640, height: 480}

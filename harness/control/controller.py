@@ -104,7 +104,6 @@ class Controller:
         self._sense = 1
         self._l_ref0 = 0.0
         self._t0 = 0.0
-        self._prev_phi: float | None = None
 
     # -- helpers ---------------------------------------------------------------
 
@@ -117,12 +116,15 @@ class Controller:
         return self.prev_command + np.clip(q - self.prev_command, -self._amax, self._amax)
 
     def _leave_condition(self, phi: float) -> bool:
-        """θ = θ_pl: |φ| within tolerance, or φ crossing zero between two periods (a
-        crossing between samples must not be missed, or the robot would go on
-        following ξ0 around the obstacle). The supervisor uses it only while AVOID."""
-        prev = self._prev_phi
-        crossed = prev is not None and prev * phi < 0 and abs(prev) < 0.5 * math.pi and abs(phi) < 0.5 * math.pi
-        return abs(phi) <= self.p.leave_tolerance or crossed
+        """θ = θ_pl reached or passed in the sense of the avoidance motion.
+
+        Following ξ0 clockwise (sense +1) turns the base right, so φ = θ_pl − θ goes
+        from negative to positive as θ passes θ_pl; counter-clockwise the other way.
+        Testing sense·φ ≥ −tolerance catches the crossing between two samples and a
+        base that already heads past the camera when AVOID is raised; a point test
+        of θ = θ_pl misses both, and the robot then circles the obstacle for ever.
+        The supervisor uses it only while AVOID."""
+        return self._sense * laws.wrap(phi) >= -self.p.leave_tolerance
 
     def stop_output(self, visible: int, fault: str | None = None) -> ControlOutput:
         self.prev_command = np.zeros(3)
@@ -206,7 +208,6 @@ class Controller:
 
         # D. supervisor and eq. 18
         leave = self._leave_condition(phi)
-        self._prev_phi = phi
         mu_ob = self.supervisor.mu_ob(d_av, leave)
         if og.occluder:
             mu_oa = self.supervisor.mu_oa(og.d_occ, og.d_bord, True)

@@ -1,0 +1,103 @@
+"""The shipped missions end to end through the CLI, and the run contract."""
+
+from __future__ import annotations
+
+import csv
+import json
+from dataclasses import replace
+
+import pytest
+
+from harness.cli import main
+from harness.run import TRACE_COLUMNS, run_scenario
+from harness.scenario import SCENARIO_DIR, SensorsCfg, load_scenario
+
+SUMMARY_KEYS = {"scenario", "driver", "success", "collision", "min_clearance_m", "occluded_steps",
+                "out_of_view_steps", "final_feature_error_px", "steps", "sim_time_s", "wall_time_s",
+                "realtime_factor", "mu_oa_max", "mu_ob_max", "episodes", "camera", "robot", "control",
+                "s_star", "z_star"}
+
+
+def _run_cli(name, tmp_path, capsys):
+    out = tmp_path / name
+    rc = main(["run", name, "--out", str(out), "--quiet"])
+    summary = json.loads((out / "summary.json").read_text())
+    return rc, summary, out
+
+
+def _safe(s):
+    assert s["success"] and not s["collision"]
+    assert s["occluded_steps"] == 0 and s["out_of_view_steps"] == 0 and s["lost_steps"] == 0
+    assert s["final_feature_error_px"] <= 1.5
+    assert s["numerical_faults"] == 0
+
+
+def test_paper_mission_contract_and_phases(tmp_path, capsys):
+    rc, s, out = _run_cli("paper", tmp_path, capsys)
+    assert rc == 0
+    assert SUMMARY_KEYS <= s.keys()
+    _safe(s)
+    assert set(s["camera"]) == {"fx", "fy", "cx", "cy", "width", "height"}
+    assert set(s["robot"]) == {"Dx", "a", "b", "wheel_radius", "wheel_separation"}
+    assert {"lambda_vs", "D_minus", "d_plus", "interaction", "k", "v_r"} <= set(s["control"])
+    assert len(s["s_star"]) == 8 and len(s["z_star"]) == 4
+    ob = [e for e in s["episodes"] if e["controller"] == "ob"]
+    # phase 1: the first obstacle raises μ_ob to 1 and is bypassed with μ_oa = 0 throughout
+    assert ob[0]["obstacle"] == 0 and ob[0]["mu_peak"] == 1.0 and ob[0]["mu_oa_peak"] == 0.0
+    assert ob[0]["t_end"] < ob[1]["t_start"]          # μ_ob vanishes, visual servoing alone again
+    # the second obstacle is met later and bypassed the same way (the search found no
+    # placement where μ_oa also reaches 1 there: README, "The paper mission")
+    later = [e for e in ob if e["obstacle"] == 1]
+    assert later and max(e["mu_peak"] for e in later) == 1.0
+    assert s["mu_oa_max"] > 0.0                          # an occlusion risk at the start
+    with open(out / "trace.csv") as fh:
+        rows = list(csv.reader(fh))
+    assert rows[0] == TRACE_COLUMNS
+    assert len(rows) - 1 == s["steps"]
+    for name in ("trajectory.png", "mu_distances.png", "controls.png"):
+        data = (out / "plots" / name).read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
+
+
+def test_obstacle_only(tmp_path, capsys):
+    rc, s, _ = _run_cli("obstacle_only", tmp_path, capsys)
+    assert rc == 0
+    _safe(s)
+    assert s["mu_ob_max"] == 1.0 and s["mu_oa_max"] == 0.0
+
+
+def test_occlusion_only(tmp_path, capsys):
+    rc, s, _ = _run_cli("occlusion_only", tmp_path, capsys)
+    assert rc == 0
+    _safe(s)
+    assert s["mu_oa_max"] > 0.5 and s["mu_ob_max"] == 0.0
+
+
+def test_nominal(tmp_path, capsys):
+    rc, s, _ = _run_cli("nominal", tmp_path, capsys)
+    assert rc == 0
+    _safe(s)
+    assert s["episodes"] == []
+
+
+def test_same_seed_same_trace(tmp_path):
+    sc = load_scenario(SCENARIO_DIR / "paper.yaml")
+    sc = replace(sc, sensors=SensorsCfg(mode="geometric", pixel_noise_px=0.3), seed=3)
+    run_scenario(sc, None, tmp_path / "a", plots=False)
+    run_scenario(sc, None, tmp_path / "b", plots=False)
+    run_scenario(replace(sc, seed=4), None, tmp_path / "c", plots=False)
+    a, b, c = ((tmp_path / d / "trace.csv").read_text() for d in "abc")
+    assert a == b
+    assert a != c
+
+
+def test_bad_scenario_exits_2_naming_file_and_key(tmp_path, capsys):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text((SCENARIO_DIR / "nominal.yaml").read_text().replace("robot: ../robot.yaml",
+                   f"robot: {SCENARIO_DIR.parent / 'robot.yaml'}").replace(
+                   "control: ../controller.yaml", f"control: {SCENARIO_DIR.parent / 'controller.yaml'}")
+                   .replace("Ts: 0.15", "Ts: -1.0"))
+    assert main(["run", str(bad), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert str(bad) in err and "Ts" in err
+    assert not (tmp_path / "o").exists()
