@@ -250,3 +250,11 @@ def test_invalid_parameters_name_the_parameter(kw, name):
 def test_Dx_zero_is_rejected():
     with pytest.raises(ParameterError, match="Dx"):
         RobotGeometry(0.0, 0.1, 0.0)
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_closed_form_pseudo_inverse_matches_svd(seed):
+    W = np.random.default_rng(seed).normal(size=(2, 3))
+    np.testing.assert_allclose(laws.pinv_rows(W), np.linalg.pinv(W), atol=1e-12)
+    W[0] = 0.0                                   # rank deficient: falls back to the SVD
+    np.testing.assert_allclose(laws.pinv_rows(W), np.linalg.pinv(W), atol=1e-12)

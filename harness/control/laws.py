@@ -12,11 +12,21 @@ import numpy as np
 from harness.control.geometry import J_red_inv, L_red, dY_dq, stack_features
 
 
+def pinv_rows(W: np.ndarray) -> np.ndarray:
+    """W⁺ = Wᵀ(WWᵀ)⁻¹ for a full-row-rank W (closed form for 2 rows), SVD otherwise."""
+    if W.shape[0] == 2:
+        A = W @ W.T
+        det = A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]
+        if det > 1e-9 * (A[0, 0] * A[1, 1] + 1e-300):
+            inv = np.array([[A[1, 1], -A[0, 1]], [-A[1, 0], A[0, 0]]]) / det
+            return W.T @ inv
+    return np.linalg.pinv(W)
+
+
 def redundant_task(W: np.ndarray, e1: np.ndarray, beta: float, g: np.ndarray) -> np.ndarray:
     """e = W⁺ e1 + β (I − W⁺W) g, the redundant task function of section III-B."""
-    W_pinv = np.linalg.pinv(W)
-    P = np.eye(W.shape[1]) - W_pinv @ W
-    return W_pinv @ e1 + beta * (P @ g)
+    W_pinv = pinv_rows(W)
+    return W_pinv @ e1 + beta * (g - W_pinv @ (W @ g))
 
 
 # --- A. visual servoing -------------------------------------------------------
