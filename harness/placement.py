@@ -13,7 +13,7 @@ from __future__ import annotations
 import argparse
 import itertools
 import json
-import math
+import tempfile
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
 
@@ -50,7 +50,8 @@ def _evaluate(args):
         check_scope(sc)
     except ConfigError as exc:
         return obstacles, None, str(exc)
-    s = run_scenario(sc, "kinematic", f"/tmp/harness-placement/{abs(hash(tuple(obstacles)))}", plots=False)
+    with tempfile.TemporaryDirectory() as tmp:
+        s = run_scenario(sc, "kinematic", tmp, plots=False)
     return obstacles, phases(s), None
 
 
