@@ -23,10 +23,6 @@ class ConfigError(ValueError):
         super().__init__(f"{self.path}: {key or '<root>'}: {reason}")
 
 
-def _type_name(tp: Any) -> str:
-    return getattr(tp, "__name__", None) or str(tp).replace("typing.", "")
-
-
 def _convert(value: Any, tp: Any, path, key: str) -> Any:
     origin = get_origin(tp)
     if tp is Any:

@@ -70,5 +70,6 @@ def run_loop(driver, controller, intr, Ts: float, max_steps: int,
                 stats.final_zero_sent = True
             except DriverError as exc:
                 stats.errors.append(f"could not command zero: {exc}")
+        # the robot was told to stop: the acceleration limiter restarts from rest
         controller.prev_command = controller.prev_command * 0.0
     return stats

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from harness.control.geometry import J_red_inv, L_red, dY_dq, stack_features
+from harness.control.geometry import J_red_inv, L_red, dY_dq
 
 
 def pinv_rows(W: np.ndarray) -> np.ndarray:
@@ -228,6 +228,3 @@ def qdot_ob(W: np.ndarray, e: np.ndarray, g: np.ndarray, beta_ob: float, lambda_
     """q̇_ob = −λ_ob e_ob with e_ob = W_av⁺ e_av + β_ob (I − W_av⁺W_av) g_occ, eq. 16-17."""
     return -lambda_ob * redundant_task(W, e, beta_ob, g)
 
-
-def features(X, Y) -> np.ndarray:
-    return stack_features(np.asarray(X, float), np.asarray(Y, float))
