@@ -266,7 +266,7 @@ def check_scope(sc: Scenario) -> None:
         if clearance <= 0:
             raise ConfigError(path, f"obstacles[{i}]", f"overlaps the robot's body at the start (clearance {clearance:.3f} m)")
     pts = sc.points
-    Cs, _ = sc.desired_camera()
+    Cs, Rs = sc.desired_camera()
     reach = sc.control.d_plus + abs(sc.robot.Dx) + abs(sc.robot.a) + abs(sc.robot.b)
     for i, c in enumerate(cyl):
         gap = math.hypot(Cs[0] - c.x, Cs[1] - c.y) - c.radius
@@ -277,7 +277,6 @@ def check_scope(sc: Scenario) -> None:
         for j, p in enumerate(pts):
             if math.hypot(p[0] - c.x, p[1] - c.y) <= c.radius:
                 raise ConfigError(path, f"obstacles[{i}]", f"contains target point {j}")
-    Cs, Rs = sc.desired_camera()
     Xs, Ys, zs = world.project(pts, Cs, Rs)
     if np.any(zs <= 0):
         raise ConfigError(path, "desired", "the target is behind the desired camera pose")

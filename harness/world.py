@@ -138,15 +138,12 @@ def silhouette(C: np.ndarray, R: np.ndarray, cyl: Cylinder, index: int, Y_min: f
 
     def border(angle: float):
         # beyond ±π/2 the border lies behind the image plane: clip to that side
-        if abs(angle) < 0.5 * math.pi:
-            Y, z = math.tan(angle), L * math.cos(angle)
-        else:
-            Y, z = math.copysign(math.inf, angle), max(zc, 1e-3)
+        Y = math.tan(angle) if abs(angle) < 0.5 * math.pi else math.copysign(math.inf, angle)
         if Y <= Y_min:
             return Y_min, max(zc, 1e-3)
         if Y >= Y_max:
             return Y_max, max(zc, 1e-3)
-        return Y, z
+        return Y, L * math.cos(angle)
 
     Ym, zm = border(lo)
     Yp, zp = border(hi)

@@ -42,17 +42,22 @@ class KinematicDriver(Driver):
         self.st = self.scenario.start_state()
         self.t = 0.0
         self.cmd = Command.zero()
+        self._view_cache = None
 
     def _on_activate(self) -> None:
         self._reset()
 
-    def _camera(self):
-        r = self.scenario.robot
-        return world.camera_pose(self.st, self.geom.Dx, self.geom.a, self.geom.b, r.camera_height)
+    def _view(self):
+        """Camera pose and exact view of the current state, computed once per state
+        (``read`` and ``ground_truth`` of one period share it)."""
+        if self._view_cache is None or self._view_cache[0] is not self.st:
+            r = self.scenario.robot
+            C, R = world.camera_pose(self.st, self.geom.Dx, self.geom.a, self.geom.b, r.camera_height)
+            self._view_cache = (self.st, C, R, world.observe_target(self.points, C, R, self.cyl, self.intr))
+        return self._view_cache[1:]
 
     def _read(self) -> Observation:
-        C, R = self._camera()
-        view = world.observe_target(self.points, C, R, self.cyl, self.intr)
+        C, R, view = self._view()
         seen = view.in_image & ~view.occluded
         px = np.column_stack([view.u, view.v])
         if self.noise > 0:
@@ -77,8 +82,7 @@ class KinematicDriver(Driver):
         self.t += dt
 
     def ground_truth(self) -> GroundTruth:
-        C, R = self._camera()
-        view = world.observe_target(self.points, C, R, self.cyl, self.intr)
+        _, _, view = self._view()
         clearance = world.body_clearance(self.st, self.cyl, self.scenario.robot.body_radius)
         return GroundTruth(self.st.x, self.st.y, self.st.theta, self.st.theta_pl, clearance, clearance < 0,
                            int(np.count_nonzero(view.occluded & view.in_image)),
