@@ -1,11 +1,9 @@
 # Super-Scout-like cart with a camera on a pan platform (paper, fig. 1).
-Dx: 0.10               # M (wheel-axis middle) to P (pan axis), m
-a: 0.05                # camera offset along x_P, m
-b: 0.02                # camera offset along y_P, m
-camera_height: 0.60
-body_radius: 0.20
-wheel_radius: 0.08
-wheel_separation: 0.36
+# Geometry comes from the URDF, the single source of truth: Dx = 0.10 m (M, the
+# wheel-axis middle, to the pan axis), a = 0.05 m and b = 0.02 m (camera offset in the
+# pan frame), camera height 0.60 m, body radius 0.20 m, wheel radius 0.08 m, wheel
+# separation 0.36 m. A key stated here must agree with it.
+urdf: ../urdf/scout.urdf
 limits:
   v_max: 0.5           # m/s
   omega_max: 1.0       # rad/s

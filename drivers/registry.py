@@ -10,6 +10,7 @@ from drivers.errors import DriverConfigurationError
 
 _BUILTIN = {
     "kinematic": "drivers.kinematic:KinematicDriver",
+    "pybullet": "drivers.pybullet:PyBulletDriver",
 }
 _extra: dict[str, str] = {}
 

@@ -1,11 +1,25 @@
-"""From what the sensors give to what the controller needs (normalized features)."""
+"""From what the sensors give to what the controller needs.
+
+- ``perceive``: pixels → the paper's normalized (X, Y) (geometric sensors).
+- ``TargetDetector``: the 4 target points from a camera image (OpenCV ArUco, sub-pixel
+  corners in the marker's fixed order) and their depths (solvePnP on the known size).
+- ``occluder_from_depth``: the occluding object's borders Y_obs−, Y_obs+ and depths
+  from a linear depth image, as an RGB-D camera gives them.
+- ``obstacle_from_sonar``: the local obstacle model of section III-C (d_av, the
+  normal at Q, curvature radius, σ) from the ultrasonic ring's ranges.
+- ``Perception``: the pipeline the loop runs on each observation.
+"""
 
 from __future__ import annotations
 
+import math
+import time
+from dataclasses import dataclass, replace
+
 import numpy as np
 
-from drivers.base import Observation
-from harness.control import ControlInput, Intrinsics, Occluder
+from drivers.base import Observation, OccluderPx, TargetFeatures
+from harness.control import ControlInput, Intrinsics, ObstacleModel, Occluder
 
 
 def perceive(obs: Observation, intr: Intrinsics) -> ControlInput:
@@ -23,3 +37,265 @@ def perceive(obs: Observation, intr: Intrinsics) -> ControlInput:
         occ = Occluder(Y_minus=(intr.cx - o.u_right) / intr.fx, Y_plus=(intr.cx - o.u_left) / intr.fx,
                        z_minus=o.z_right, z_plus=o.z_left)
     return ControlInput(obs.t, X, Y, z, obs.phi, obs.l, occ, obs.obstacle)
+
+
+# -- camera ---------------------------------------------------------------------------
+
+def camera_matrix(intr: Intrinsics) -> np.ndarray:
+    return np.array([[intr.fx, 0.0, intr.cx], [0.0, intr.fy, intr.cy], [0.0, 0.0, 1.0]])
+
+
+class TargetDetector:
+    """One ArUco marker whose outer corners are the 4 target points (top-left,
+    top-right, bottom-right, bottom-left as the viewer sees them, the order of
+    ``harness.world.target_points``)."""
+
+    def __init__(self, intr: Intrinsics, size: float, dictionary: int | None = None, marker_id: int = 0):
+        import cv2
+
+        self.cv2 = cv2
+        self.intr = intr
+        self.K = camera_matrix(intr)
+        self.dist = np.zeros(5)
+        self.marker_id = marker_id
+        h = 0.5 * size
+        self.obj = np.array([[-h, h, 0.0], [h, h, 0.0], [h, -h, 0.0], [-h, -h, 0.0]])
+        params = cv2.aruco.DetectorParameters()
+        params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
+        params.cornerRefinementWinSize = 3
+        params.cornerRefinementMaxIterations = 50
+        params.cornerRefinementMinAccuracy = 0.01
+        d = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50 if dictionary is None else dictionary)
+        self.detector = cv2.aruco.ArucoDetector(d, params)
+
+    def detect(self, image: np.ndarray) -> TargetFeatures | None:
+        cv2 = self.cv2
+        gray = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY) if image.ndim == 3 else image
+        corners, ids, _ = self.detector.detectMarkers(gray)
+        if ids is None:
+            return None
+        hit = np.flatnonzero(ids.ravel() == self.marker_id)
+        if hit.size == 0:
+            return None
+        px = corners[int(hit[0])].reshape(4, 2).astype(float)
+        ok, rvec, tvec = cv2.solvePnP(self.obj, px, self.K, self.dist, flags=cv2.SOLVEPNP_IPPE_SQUARE)
+        if not ok:
+            return None
+        Rm, _ = cv2.Rodrigues(rvec)
+        depths = (self.obj @ Rm.T + tvec.reshape(1, 3))[:, 2]
+        return TargetFeatures(px, depths)
+
+
+def occluder_from_depth(depth: np.ndarray, intr: Intrinsics, target_px: np.ndarray, target_depth: float,
+                        camera_height: float, margin: float = 0.10, min_height: float = 0.05,
+                        split_jump: float = 0.30) -> OccluderPx | None:
+    """Borders of the object most likely to occlude the target, from a linear depth
+    image (distance along the optical axis, m).
+
+    Candidate pixels lie in the image rows the target spans, nearer than the target
+    by ``margin`` and higher than ``min_height`` above the floor (back-projected with
+    the camera's known height; the camera axis is horizontal). Columns holding
+    candidates form objects, split where the depth jumps by ``split_jump``; the
+    object closest in the image to the target points is returned, its borders on
+    pixel edges and its depth at each border column.
+    """
+    if not np.all(np.isfinite(target_px)) or not math.isfinite(target_depth):
+        return None
+    H, W = depth.shape
+    v0 = max(int(math.floor(np.min(target_px[:, 1]))), 0)
+    v1 = min(int(math.ceil(np.max(target_px[:, 1]))) + 1, H)
+    if v1 <= v0:
+        return None
+    band = depth[v0:v1]
+    rows = (np.arange(v0, v1, dtype=float) - intr.cy) / intr.fy
+    height = camera_height - rows[:, None] * band       # X = (v − cy)/fy points down
+    cand = (band < target_depth - margin) & (height > min_height)
+    cols = np.flatnonzero(cand.any(axis=0))
+    if cols.size == 0:
+        return None
+    col_depth = np.where(cand[:, cols], band[:, cols], np.inf).min(axis=0)
+    breaks = np.flatnonzero((np.diff(cols) > 1) | (np.abs(np.diff(col_depth)) > split_jump)) + 1
+    u_t = target_px[:, 0]
+    best, best_d = None, math.inf
+    for seg in np.split(np.arange(cols.size), breaks):
+        i0, i1 = seg[0], seg[-1]
+        u_left, u_right = cols[i0] - 0.5, cols[i1] + 0.5
+        inside = np.any((u_t >= u_left) & (u_t <= u_right))
+        d = 0.0 if inside else float(min(np.min(np.abs(u_t - u_left)), np.min(np.abs(u_t - u_right))))
+        if d < best_d:
+            best_d = d
+            best = OccluderPx(max(u_left, 0.0), min(u_right, float(W)), float(col_depth[i0]), float(col_depth[i1]))
+    return best
+
+
+# -- ultrasonic ring ------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class SonarLayout:
+    """Sensor positions (x, y) and axis directions ``yaw`` in the robot frame (M at
+    the origin, x forward), horizontal half-beam, and range limits."""
+
+    x: np.ndarray
+    y: np.ndarray
+    yaw: np.ndarray
+    half_beam: float
+    range_min: float
+    range_max: float
+
+
+def _predicted_ranges(layout: SonarLayout, idx: np.ndarray, c: np.ndarray, rho: float) -> np.ndarray:
+    """First echo of each sensor's (horizontal) beam on a circle (c, rho)."""
+    sx, sy, yaw = layout.x[idx], layout.y[idx], layout.yaw[idx]
+    wx, wy = c[0] - sx, c[1] - sy
+    dist = np.hypot(wx, wy)
+    psi = np.arctan2(np.cos(yaw) * wy - np.sin(yaw) * wx, np.cos(yaw) * wx + np.sin(yaw) * wy)
+    inside = np.abs(psi) <= layout.half_beam
+    edge = yaw + np.sign(psi) * layout.half_beam
+    ex, ey = np.cos(edge), np.sin(edge)
+    along = ex * wx + ey * wy
+    perp = np.abs(ex * wy - ey * wx)
+    edge_hit = along - np.sqrt(np.maximum(rho * rho - perp * perp, 0.0))
+    return np.where(inside, dist - rho, np.where(perp < rho, edge_hit, dist - rho))
+
+
+def _fit_circle(layout: SonarLayout, idx: np.ndarray, r: np.ndarray, pts: np.ndarray):
+    """Algebraic (Kåsa) circle through the echo points, refined by Gauss–Newton on the
+    beam model of each sensor. Returns (centre, radius) or None."""
+    A = np.column_stack([2 * pts, np.ones(len(pts))])
+    b = (pts ** 2).sum(axis=1)
+    sol, *_ = np.linalg.lstsq(A, b, rcond=None)
+    c = sol[:2]
+    rho2 = sol[2] + c @ c
+    if not rho2 > 0:
+        return None
+    x = np.array([c[0], c[1], math.sqrt(rho2)])
+    for _ in range(10):
+        res = _predicted_ranges(layout, idx, x[:2], x[2]) - r
+        J = np.empty((len(idx), 3))
+        for k in range(3):
+            dx = np.zeros(3)
+            dx[k] = 1e-6
+            J[:, k] = (_predicted_ranges(layout, idx, x[:2] + dx[:2], x[2] + dx[2]) - r - res) / 1e-6
+        step, *_ = np.linalg.lstsq(J, -res, rcond=None)
+        x = x + step
+        if not np.all(np.isfinite(x)) or x[2] <= 0:
+            return None
+        if np.max(np.abs(step)) < 1e-6:
+            break
+    return x[:2], float(x[2])
+
+
+@dataclass(frozen=True)
+class SonarEstimate:
+    model: ObstacleModel | None
+    clusters: int                      # separate objects echoing within range
+    centre: np.ndarray | None = None   # fitted circle centre, robot frame (for drawing)
+
+
+def obstacle_from_sonar(ranges: np.ndarray, layout: SonarLayout, max_radius: float = 5.0,
+                        join_gap: float = 0.35) -> SonarEstimate:
+    """Local model of the closest obstacle from the ring's ranges (section III-C).
+
+    Echo points (on each sensor's axis) are grouped into objects by adjacency on the
+    ring. Each object with 3 or more echoes gets a circle fit (σ = +1 when the
+    centre lies beyond the points: convex, −1 otherwise); with fewer echoes, or a
+    radius beyond ``max_radius``, it is treated as flat (radius inf). The object
+    whose closest point Q is nearest to M is returned.
+    """
+    r = np.asarray(ranges, float)
+    valid = np.isfinite(r) & (r < layout.range_max)
+    if not valid.any():
+        return SonarEstimate(None, 0)
+    px = layout.x + r * np.cos(layout.yaw)
+    py = layout.y + r * np.sin(layout.yaw)
+    n = len(r)
+    ids = np.flatnonzero(valid)
+    # group consecutive echoing sensors around the ring
+    groups: list[list[int]] = []
+    for i in ids:
+        if groups and groups[-1][-1] == i - 1 and math.hypot(px[i] - px[i - 1], py[i] - py[i - 1]) < join_gap:
+            groups[-1].append(int(i))
+        else:
+            groups.append([int(i)])
+    if len(groups) > 1 and groups[0][0] == 0 and groups[-1][-1] == n - 1 \
+            and math.hypot(px[0] - px[n - 1], py[0] - py[n - 1]) < join_gap:
+        groups[0] = groups.pop() + groups[0]
+    best: SonarEstimate | None = None
+    best_d = math.inf
+    for g in groups:
+        idx = np.array(g)
+        pts = np.column_stack([px[idx], py[idx]])
+        model, centre = None, None
+        if len(g) >= 3:
+            fit = _fit_circle(layout, idx, r[idx], pts)
+            if fit is not None and fit[1] <= max_radius:
+                c, rho = fit
+                rc = math.hypot(*c)
+                sigma = 1 if rc > float(np.mean(np.hypot(pts[:, 0], pts[:, 1]))) else -1
+                d_av = rc - rho if sigma > 0 else rho - rc
+                normal = math.atan2(-c[1], -c[0]) if sigma > 0 else math.atan2(c[1], c[0])
+                model, centre = ObstacleModel(d_av, normal, rho, sigma), c
+        if model is None:
+            # flat: the plane through the echoes (one echo: normal along its sensor axis)
+            if len(g) >= 2:
+                mean = pts.mean(axis=0)
+                _, _, vt = np.linalg.svd(pts - mean)
+                nrm = vt[-1]
+                if nrm @ mean > 0:
+                    nrm = -nrm                      # point from the wall towards M
+                d_av = float(-(nrm @ mean))
+            else:
+                nrm = -np.array([math.cos(layout.yaw[g[0]]), math.sin(layout.yaw[g[0]])])
+                d_av = float(-(nrm @ pts[0]))
+            model = ObstacleModel(d_av, math.atan2(nrm[1], nrm[0]), math.inf, 1)
+        if model.d_av < best_d:
+            best_d = model.d_av
+            best = SonarEstimate(model, len(groups), centre)
+    return best
+
+
+# -- the pipeline -------------------------------------------------------------------
+
+class Perception:
+    """Runs on each observation: detectors where the backend gave raw sensor data,
+    pass-through where it gave exact (geometric) data. Stage times go to ``stages``."""
+
+    def __init__(self, intr: Intrinsics, target_size: float | None = None, camera_height: float | None = None,
+                 sonar_layout: SonarLayout | None = None, stages=None):
+        self.intr = intr
+        self.detector = TargetDetector(intr, target_size) if target_size is not None else None
+        self.camera_height = camera_height
+        self.sonar_layout = sonar_layout
+        self.stages = stages
+        self.last_sonar: SonarEstimate | None = None
+
+    @classmethod
+    def for_run(cls, sc, driver, stages=None) -> "Perception":
+        return cls(sc.intrinsics, sc.target.size, sc.robot.camera_height,
+                   getattr(driver, "sonar_layout", None), stages)
+
+    def _t(self, name: str, t0: float) -> float:
+        t1 = time.perf_counter()
+        if self.stages is not None:
+            self.stages.add(name, t1 - t0)
+        return t1
+
+    def __call__(self, obs: Observation) -> tuple[Observation, ControlInput]:
+        changes = {}
+        t0 = time.perf_counter()
+        if obs.image is not None and obs.features is None and self.detector is not None:
+            feats = self.detector.detect(obs.image)
+            changes["features"] = feats
+            t0 = self._t("detect_pnp", t0)
+            if feats is not None and obs.depth_image is not None and self.camera_height is not None:
+                changes["occluder"] = occluder_from_depth(obs.depth_image, self.intr, feats.points_px,
+                                                          float(np.min(feats.depths)), self.camera_height)
+            t0 = self._t("occluder", t0)
+        if obs.sonar is not None and obs.obstacle is None and self.sonar_layout is not None:
+            est = obstacle_from_sonar(obs.sonar, self.sonar_layout)
+            self.last_sonar = est
+            changes["obstacle"] = est.model
+            t0 = self._t("sonar_fit", t0)
+        if changes:
+            obs = replace(obs, **changes)
+        return obs, perceive(obs, self.intr)

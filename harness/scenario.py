@@ -27,18 +27,33 @@ class LimitsCfg:
     dvarpi_max: float
 
 
+GEOMETRY_KEYS = ("Dx", "a", "b", "camera_height", "body_radius", "wheel_radius", "wheel_separation")
+
+
 @dataclass(frozen=True)
 class RobotCfg:
-    Dx: float
-    a: float
-    b: float
-    camera_height: float
-    body_radius: float
-    wheel_radius: float
-    wheel_separation: float
+    """Robot limits and geometry. With ``urdf`` the geometry comes from that file (the
+    single source of truth): a geometry key may then be left out, and one that is
+    stated must agree with the URDF."""
+
     limits: LimitsCfg
+    urdf: str | None = None
+    Dx: float | None = None
+    a: float | None = None
+    b: float | None = None
+    camera_height: float | None = None
+    body_radius: float | None = None
+    wheel_radius: float | None = None
+    wheel_separation: float | None = None
 
     def validate(self) -> None:
+        if self.urdf is None:
+            missing = [k for k in GEOMETRY_KEYS if getattr(self, k) is None]
+            if missing:
+                raise ConfigError(None, missing[0], "required when no urdf is given")
+            self.check_geometry()
+
+    def check_geometry(self) -> None:
         for n in ("camera_height", "body_radius", "wheel_radius", "wheel_separation"):
             if getattr(self, n) <= 0:
                 raise ConfigError(None, n, "must be > 0")
@@ -138,9 +153,40 @@ class CylinderCfg:
 
 
 @dataclass(frozen=True)
+class SonarCfg:
+    """The ultrasonic ring: each sensor is a cone of ``beam_deg`` × ``beam_vertical_deg``
+    sampled by ``rays`` rays, echoing the nearest surface with Gaussian range noise."""
+
+    range_min: float = 0.15
+    range_max: float = 3.0
+    beam_deg: float = 25.0
+    beam_vertical_deg: float = 8.0
+    rays: int = 9
+    noise_m: float = 0.01
+
+    def validate(self) -> None:
+        if not 0 < self.range_min < self.range_max:
+            raise ConfigError(None, "range_min", "must satisfy 0 < range_min < range_max")
+        if not 0 < self.beam_deg < 180:
+            raise ConfigError(None, "beam_deg", "must be in (0, 180)")
+        if not 0 <= self.beam_vertical_deg < 90:
+            raise ConfigError(None, "beam_vertical_deg", "must be in [0, 90)")
+        if self.rays < 1:
+            raise ConfigError(None, "rays", "must be >= 1")
+        if self.noise_m < 0:
+            raise ConfigError(None, "noise_m", "must be >= 0")
+
+
+@dataclass(frozen=True)
 class SensorsCfg:
-    mode: Literal["geometric", "rendered"] = "geometric"
+    """``mode``: ``geometric`` (exact features and obstacle model from the simulator
+    state) or ``rendered`` (camera image + depth, ultrasonic ring, and the detectors of
+    harness.perception). Left out, each backend takes its default (kinematic:
+    geometric, the only mode it has; pybullet: rendered)."""
+
+    mode: Literal["geometric", "rendered"] | None = None
     pixel_noise_px: float = 0.0
+    sonar: SonarCfg = field(default_factory=SonarCfg)
 
     def validate(self) -> None:
         if self.pixel_noise_px < 0:
@@ -229,13 +275,42 @@ def _include(value, cls, scenario_path: Path, key: str):
     return from_dict(cls, load_yaml(inc), inc, "")
 
 
+def _with_urdf(robot: RobotCfg, base: Path, where: Path, key: str) -> RobotCfg:
+    """Fill the geometry from the URDF; a stated value that disagrees is an error."""
+    if robot.urdf is None:
+        return robot
+    from harness.urdf import load_robot_description
+    urdf = (base.parent / robot.urdf).resolve()
+    if not urdf.is_file():
+        raise ConfigError(where, f"{key}urdf", f"URDF file not found: {urdf}")
+    desc = load_robot_description(urdf)
+    vals = {}
+    for k in GEOMETRY_KEYS:
+        truth = float(getattr(desc, k))
+        stated = getattr(robot, k)
+        if stated is not None and abs(stated - truth) > 1e-6:
+            raise ConfigError(where, f"{key}{k}", f"states {stated} but the URDF {urdf.name} gives {truth:.6g} "
+                              "(the URDF is the single source of truth: drop the key or fix one of them)")
+        vals[k] = truth
+    out = replace(robot, urdf=str(urdf), **vals)
+    try:
+        out.check_geometry()
+    except ConfigError as exc:
+        raise ConfigError(urdf, exc.key, exc.reason) from None
+    return out
+
+
 def load_scenario(path: str | Path, check: bool = True) -> Scenario:
     """Load a scenario; ``robot`` and ``control`` may name files relative to it."""
     path = Path(path)
     data = load_yaml(path)
     sc = from_dict(Scenario, data, path, "")
-    sc = replace(sc, robot=_include(sc.robot, RobotCfg, path, "robot"),
-                 control=_include(sc.control, ControlCfg, path, "control"), path=str(path))
+    if isinstance(sc.robot, str):
+        inc = (path.parent / sc.robot).resolve()
+        robot = _with_urdf(from_dict(RobotCfg, load_yaml(inc), inc, ""), inc, inc, "")
+    else:
+        robot = _with_urdf(sc.robot, path, path, "robot.")
+    sc = replace(sc, robot=robot, control=_include(sc.control, ControlCfg, path, "control"), path=str(path))
     if check:
         check_scope(sc)
     return sc

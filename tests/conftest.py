@@ -28,6 +28,7 @@ def write_yaml(tmp_path: Path):
     shutil.copy(cfg / "robot.yaml", tmp_path / "configs" / "robot.yaml")
     shutil.copy(cfg / "controller.yaml", tmp_path / "configs" / "controller.yaml")
     (tmp_path / "configs" / "scenarios").mkdir()
+    shutil.copytree(cfg.parent / "urdf", tmp_path / "urdf")
 
     def write(text: str, name: str = "s.yaml") -> Path:
         p = tmp_path / "configs" / "scenarios" / name

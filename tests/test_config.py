@@ -79,10 +79,46 @@ def test_invalid_yaml(write_yaml):
 
 def test_zero_Dx_names_the_key(write_yaml, tmp_path):
     robot = tmp_path / "configs" / "robot.yaml"
-    robot.write_text(robot.read_text().replace("Dx: 0.10", "Dx: 0.0"))
+    geometry = ("Dx: 0.0\na: 0.05\nb: 0.02\ncamera_height: 0.6\nbody_radius: 0.2\n"
+                "wheel_radius: 0.08\nwheel_separation: 0.36\n")
+    robot.write_text(robot.read_text().replace("urdf: ../urdf/scout.urdf\n", geometry))
     with pytest.raises(ConfigError) as ei:
         load_scenario(write_yaml(NOMINAL))
     assert ei.value.key == "Dx"
+
+
+def test_geometry_comes_from_the_urdf():
+    sc = load_scenario(SCENARIO_DIR / "nominal.yaml")
+    r = sc.robot
+    assert (r.Dx, r.a, r.b, r.wheel_radius, r.wheel_separation, r.body_radius) == (0.1, 0.05, 0.02, 0.08, 0.36, 0.2)
+    assert abs(r.camera_height - 0.6) < 1e-12
+
+
+def test_geometry_stated_against_the_urdf_is_an_error(write_yaml, tmp_path):
+    robot = tmp_path / "configs" / "robot.yaml"
+    robot.write_text(robot.read_text() + "Dx: 0.12\n")
+    with pytest.raises(ConfigError) as ei:
+        load_scenario(write_yaml(NOMINAL))
+    assert ei.value.key == "Dx" and ei.value.path == str(robot.resolve())
+    assert "0.12" in ei.value.reason and "scout.urdf gives 0.1" in ei.value.reason
+    robot.write_text(robot.read_text().replace("Dx: 0.12", "Dx: 0.10"))   # agreeing is fine
+    assert load_scenario(write_yaml(NOMINAL)).robot.Dx == 0.1
+
+
+def test_unknown_urdf_path(write_yaml, tmp_path):
+    robot = tmp_path / "configs" / "robot.yaml"
+    robot.write_text(robot.read_text().replace("scout.urdf", "nope.urdf"))
+    with pytest.raises(ConfigError) as ei:
+        load_scenario(write_yaml(NOMINAL))
+    assert ei.value.key == "urdf" and "nope.urdf" in ei.value.reason and "not found" in ei.value.reason
+
+
+def test_urdf_without_a_pan_joint(write_yaml, tmp_path):
+    u = tmp_path / "urdf" / "scout.urdf"
+    u.write_text(u.read_text().replace('name="pan_joint"', 'name="tilt_joint"'))
+    with pytest.raises(ConfigError) as ei:
+        load_scenario(write_yaml(NOMINAL))
+    assert ei.value.path == str(u.resolve()) and ei.value.key == "joint pan_joint"
 
 
 @pytest.mark.parametrize("obstacle,key,reason", [

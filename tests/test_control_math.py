@@ -258,3 +258,23 @@ def test_closed_form_pseudo_inverse_matches_svd(seed):
     np.testing.assert_allclose(laws.pinv_rows(W), np.linalg.pinv(W), atol=1e-12)
     W[0] = 0.0                                   # rank deficient: falls back to the SVD
     np.testing.assert_allclose(laws.pinv_rows(W), np.linalg.pinv(W), atol=1e-12)
+
+
+def _e_av_concave(st, sense, centre=(1.5, 0.9), rho=3.0):
+    """Inside a round room (concave wall): Q is where the ray centre→M meets the wall."""
+    dx, dy = st.x - centre[0], st.y - centre[1]
+    d_av = rho - math.hypot(dx, dy)
+    normal = laws.wrap(math.atan2(-dy, -dx) - st.theta)
+    a = laws.avoidance_geometry(d_av, normal, rho, sense, D0, sigma=-1)
+    return laws.e_av(st.l, 0.0, a, K), a
+
+
+@pytest.mark.parametrize("sense", [1, -1])
+def test_eq14_dynamics_hold_for_a_concave_wall(sense):
+    """σ = −1: α̇ = sense·ω + v χ cos α with χ = −1/(R − δ), R = ρ − d_0."""
+    st = world.RobotState(1.0, 0.1, 0.5, 0.0)
+    _, a = _e_av_concave(st, sense)
+    assert a.chi < 0
+    fd = fd_jacobian(lambda s: np.array([_e_av_concave(s, sense)[1].delta, _e_av_concave(s, sense)[1].alpha]), st)
+    np.testing.assert_allclose(fd[0], [math.sin(a.alpha), 0, 0], atol=1e-8)
+    np.testing.assert_allclose(fd[1], [a.chi * math.cos(a.alpha), sense, 0], atol=1e-7)

@@ -13,10 +13,10 @@ import math
 
 import numpy as np
 
-from drivers.base import Command, Driver, GroundTruth, Observation, OccluderPx, TargetFeatures
+from drivers.base import Command, Driver, GroundTruth, Observation
 from drivers.errors import DriverConfigurationError
+from drivers.geometric import exact_sensors
 from harness import world
-from harness.control import ObstacleModel
 
 
 class KinematicDriver(Driver):
@@ -30,6 +30,9 @@ class KinematicDriver(Driver):
             self.geom = sc.geometry
         except Exception as exc:   # a scenario object that bypassed the loader
             raise DriverConfigurationError(f"kinematic: bad scenario: {exc}") from exc
+        if sc.sensors.mode == "rendered":
+            raise DriverConfigurationError(f"{sc.path}: sensors.mode: the kinematic backend has no renderer "
+                                           "(use geometric, or --driver pybullet)")
         self.cyl = sc.cylinders
         self.points = sc.points
         from harness.scenario import min_target_height
@@ -58,20 +61,9 @@ class KinematicDriver(Driver):
 
     def _read(self) -> Observation:
         C, R, view = self._view()
-        seen = view.in_image & ~view.occluded
-        px = np.column_stack([view.u, view.v])
-        if self.noise > 0:
-            px = px + self.rng.normal(0.0, self.noise, px.shape)
-        px[~seen] = np.nan
-        depths = np.where(seen, view.z, np.nan)
-        occ = None
-        sil = world.select_occluder(view, C, R, self.cyl, self.intr, self.min_height)
-        if sil is not None:
-            f, cx = self.intr.fx, self.intr.cx
-            occ = OccluderPx(cx - f * sil.Y_plus, cx - f * sil.Y_minus, sil.z_plus, sil.z_minus)
-        near = world.nearest_obstacle(self.st, self.cyl)
-        obstacle = None if near is None else ObstacleModel(near[0], near[1], near[2])
-        return Observation(self.t, self.st.phi, self.st.l, TargetFeatures(px, depths), occ, obstacle)
+        feats, occ, obstacle = exact_sensors(self.scenario, self.st, C, R, view, self.rng, self.noise,
+                                             self.min_height)
+        return Observation(self.t, self.st.phi, self.st.l, feats, occ, obstacle)
 
     def _write(self, cmd: Command) -> None:
         self.cmd = cmd

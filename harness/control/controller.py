@@ -29,12 +29,14 @@ class ObstacleModel:
     """Local model of the closest obstacle (section III-C, fig. 4).
 
     d_av: distance from M to the closest point Q; normal_angle: direction of Q→M
-    in the robot frame (rad); radius: curvature radius at Q (inf for a flat wall).
+    in the robot frame (rad); radius: curvature radius at Q (inf for a flat wall);
+    sigma: +1 for a convex obstacle, −1 for a concave one.
     """
 
     d_av: float
     normal_angle: float
     radius: float
+    sigma: int = 1
 
 
 @dataclass(frozen=True)
@@ -193,7 +195,7 @@ class Controller:
                 self._t0 = inp.t
                 self._l_ref0 = inp.l + p.v_r / p.lambda_ob
             radius = obs.radius if obs.radius > 0 else math.inf
-            ag = laws.avoidance_geometry(d_av, obs.normal_angle, radius, self._sense, p.d_0)
+            ag = laws.avoidance_geometry(d_av, obs.normal_angle, radius, self._sense, p.d_0, obs.sigma)
             alpha = ag.alpha
             l_ref = self._l_ref0 + p.v_r * (inp.t - self._t0)
             # h_occ = 1/d_occ keeps off both the occluder and the image sides (target

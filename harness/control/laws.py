@@ -191,17 +191,20 @@ def choose_sense(normal_angle: float, phi: float) -> int:
     return 1 if cw >= ccw else -1
 
 
-def avoidance_geometry(d_av: float, normal_angle: float, radius: float, sense: int, d_0: float) -> AvoidanceGeometry:
+def avoidance_geometry(d_av: float, normal_angle: float, radius: float, sense: int, d_0: float,
+                       sigma: int = 1) -> AvoidanceGeometry:
     """δ, α, χ from the local obstacle model; ``normal_angle`` is the direction of
-    Q→M in the robot frame, ``radius`` the obstacle's curvature radius at Q (inf: flat)."""
+    Q→M in the robot frame, ``radius`` the obstacle's curvature radius at Q (inf: flat),
+    ``sigma`` +1 convex, −1 concave. χ is the curvature of the level set of d_av
+    through M: σ/(R + σδ) with R = radius + σ d_0 the radius of ξ0 (eq. 14)."""
     tau = normal_angle - 0.5 * math.pi * sense
     alpha = wrap(-sense * tau)
     delta = d_av - d_0
     if math.isinf(radius):
         chi = 0.0
     else:
-        R = radius + d_0
-        chi = (1.0 / R) / (1.0 + delta / R)
+        R = radius + sigma * d_0
+        chi = (sigma / R) / (1.0 + sigma * delta / R)
     return AvoidanceGeometry(delta, alpha, chi, sense)
 
 

@@ -1,0 +1,32 @@
+"""Exact (geometric) sensors from a simulator's state, shared by every simulated
+backend: the projections of the 4 target points (hidden when occluded or outside
+the image), the exact silhouette of the occluder and the exact local model of the
+nearest cylinder."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from drivers.base import OccluderPx, TargetFeatures
+from harness import world
+from harness.control import ObstacleModel
+
+
+def exact_sensors(sc, st: world.RobotState, C, R, view: world.View, rng: np.random.Generator,
+                  noise_px: float, min_height: float):
+    """(TargetFeatures, OccluderPx | None, ObstacleModel | None) of one instant."""
+    intr = sc.intrinsics
+    cyl = sc.cylinders
+    seen = view.in_image & ~view.occluded
+    px = np.column_stack([view.u, view.v])
+    if noise_px > 0:
+        px = px + rng.normal(0.0, noise_px, px.shape)
+    px[~seen] = np.nan
+    depths = np.where(seen, view.z, np.nan)
+    occ = None
+    sil = world.select_occluder(view, C, R, cyl, intr, min_height)
+    if sil is not None:
+        occ = OccluderPx(intr.cx - intr.fx * sil.Y_plus, intr.cx - intr.fx * sil.Y_minus, sil.z_plus, sil.z_minus)
+    near = world.nearest_obstacle(st, cyl)
+    obstacle = None if near is None else ObstacleModel(near[0], near[1], near[2])
+    return TargetFeatures(px, depths), occ, obstacle

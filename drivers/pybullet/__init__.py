@@ -1,0 +1,351 @@
+"""PyBullet backend: the URDF robot on a floor with the scenario's cylinders and a
+fiducial target board, driven by velocity motors, sensed by a rendered camera
+(RGB + depth) and a ray-cast ultrasonic ring — or, with ``sensors: geometric``, by
+the exact sensors computed from the simulator's state.
+
+Every PyBullet call passes this client's ``physicsClientId``. The control period
+must be a whole number of physics steps. The robot's geometry (Dx, a, b, wheel
+radius and separation, camera and sonar frames) is read from the URDF.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+from drivers.base import Command, Driver, GroundTruth, Observation
+from drivers.errors import DriverConfigurationError, DriverOperationError
+from drivers.geometric import exact_sensors
+from harness import world
+from harness.perception import SonarLayout
+from harness.timing import Stages
+
+ASSETS = Path(__file__).resolve().parents[2] / "urdf"
+BOARD_MESH = ASSETS / "target_board.obj"
+BOARD_TEXTURE = ASSETS / "target_aruco.png"
+BOARD_MARGIN = 512 / 384          # board side / marker side in target_aruco.png
+OPTIONS = {"gui", "physics_hz", "renderer", "sensors", "solver_iterations"}
+
+
+@contextlib.contextmanager
+def _quiet_stdout():
+    """PyBullet's C code prints URDF merge chatter on fd 1; keep the CLI output clean."""
+    try:
+        fd = os.dup(1)
+    except OSError:
+        yield
+        return
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 1)
+            yield
+    finally:
+        os.dup2(fd, 1)
+        os.close(fd)
+
+
+def _yaw(q) -> float:
+    x, y, z, w = q
+    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+def _matrix(q) -> np.ndarray:
+    x, y, z, w = q
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+class PyBulletDriver(Driver):
+    name = "pybullet"
+    simulated = True
+
+    def __init__(self, scenario, **options):
+        unknown = set(options) - OPTIONS
+        if unknown:
+            raise DriverConfigurationError(f"pybullet: unknown option(s) {sorted(unknown)} (known: {sorted(OPTIONS)})")
+        super().__init__(scenario, **options)
+        self.stages = Stages()
+        self.cid = None
+
+    # -- lifecycle ---------------------------------------------------------------
+    def _on_configure(self) -> None:
+        import pybullet as p
+
+        from harness.urdf import load_robot_description
+
+        self.p = p
+        sc = self.scenario
+        if not sc.robot.urdf:
+            raise DriverConfigurationError(f"{sc.path}: robot.urdf: the pybullet backend needs the robot's URDF")
+        self.desc = load_robot_description(sc.robot.urdf)
+        self.hz = int(self.options.get("physics_hz", 240))
+        n = sc.Ts * self.hz
+        if self.hz <= 0 or abs(n - round(n)) > 1e-6:
+            raise DriverConfigurationError(
+                f"pybullet: Ts = {sc.Ts} s is not a whole number of physics steps at {self.hz} Hz ({n:g}); "
+                "choose physics_hz so that Ts·physics_hz is an integer (e.g. 240 for Ts = 0.15)")
+        self.substeps = int(round(n))
+        mode = self.options.get("sensors") or sc.sensors.mode or "rendered"
+        if mode not in ("rendered", "geometric"):
+            raise DriverConfigurationError(f"pybullet: sensors must be rendered or geometric, not {mode!r}")
+        self.mode = mode
+        self.intr = sc.intrinsics
+        self.cyl = sc.cylinders
+        self.points = sc.points
+        from harness.scenario import min_target_height
+        self.min_height = min_target_height(sc)
+        gui = bool(self.options.get("gui", False))
+        self.cid = p.connect(p.GUI if gui else p.DIRECT)
+        if self.cid < 0:
+            raise DriverConfigurationError("pybullet: could not connect (GUI needs a display; use DIRECT)")
+        # the EGL plugin only draws shapes created after it is loaded
+        self.renderer = None
+        if mode == "rendered":
+            from drivers.pybullet.camera import Renderer, projection_matrix
+            want = self.options.get("renderer", "auto")
+            if want not in ("auto", "egl", "tiny"):
+                raise DriverConfigurationError(f"pybullet: renderer must be auto, egl or tiny, not {want!r}")
+            self.renderer = Renderer(p, self.cid, prefer_egl=want != "tiny")
+            if want == "egl" and self.renderer.name != "egl":
+                raise DriverConfigurationError(f"pybullet: renderer egl requested but {self.renderer.reason}")
+            self.proj = projection_matrix(self.intr)
+        self._build_world(int(self.options.get("solver_iterations", 10)))
+        self._sonar_setup()
+
+    def _build_world(self, solver_iterations: int) -> None:
+        p, cid, sc = self.p, self.cid, self.scenario
+        p.resetSimulation(physicsClientId=cid)
+        p.setGravity(0, 0, -9.81, physicsClientId=cid)
+        p.setPhysicsEngineParameter(fixedTimeStep=1.0 / self.hz, numSolverIterations=solver_iterations,
+                                    deterministicOverlappingPairs=1, physicsClientId=cid)
+        p.configureDebugVisualizer(p.COV_ENABLE_GUI, 0, physicsClientId=cid)
+        floor_c = p.createCollisionShape(p.GEOM_PLANE, physicsClientId=cid)
+        floor_v = p.createVisualShape(p.GEOM_BOX, halfExtents=[40, 40, 0.001], rgbaColor=[0.62, 0.62, 0.6, 1],
+                                      visualFramePosition=[0, 0, -0.001], physicsClientId=cid)
+        self.floor = p.createMultiBody(0, floor_c, floor_v, physicsClientId=cid)
+        self.obstacle_ids = []
+        for c in self.cyl:
+            cs = p.createCollisionShape(p.GEOM_CYLINDER, radius=c.radius, height=c.height, physicsClientId=cid)
+            vs = p.createVisualShape(p.GEOM_CYLINDER, radius=c.radius, length=c.height,
+                                     rgbaColor=[0.75, 0.45, 0.2, 1], physicsClientId=cid)
+            self.obstacle_ids.append(p.createMultiBody(0, cs, vs, [c.x, c.y, 0.5 * c.height], physicsClientId=cid))
+        t = sc.target
+        side = t.size * BOARD_MARGIN
+        q = p.getQuaternionFromEuler([0, 0, t.yaw])
+        cs = p.createCollisionShape(p.GEOM_BOX, halfExtents=[0.01, side / 2, side / 2],
+                                    collisionFramePosition=[-0.011, 0, 0], physicsClientId=cid)
+        vs = p.createVisualShape(p.GEOM_MESH, fileName=str(BOARD_MESH), meshScale=[1, side, side],
+                                 rgbaColor=[1, 1, 1, 1], physicsClientId=cid)
+        self.board = p.createMultiBody(0, cs, vs, list(t.position), q, physicsClientId=cid)
+        self.texture = p.loadTexture(str(BOARD_TEXTURE), physicsClientId=cid)
+        p.changeVisualShape(self.board, -1, textureUniqueId=self.texture, physicsClientId=cid)
+        post_h = t.position[2] - side / 2
+        if post_h > 0:
+            n = np.array([math.cos(t.yaw), math.sin(t.yaw)])
+            base = np.array(t.position[:2]) - 0.05 * n
+            cs = p.createCollisionShape(p.GEOM_CYLINDER, radius=0.025, height=post_h, physicsClientId=cid)
+            vs = p.createVisualShape(p.GEOM_CYLINDER, radius=0.025, length=post_h, rgbaColor=[0.3, 0.3, 0.3, 1],
+                                     physicsClientId=cid)
+            self.post = p.createMultiBody(0, cs, vs, [base[0], base[1], post_h / 2], physicsClientId=cid)
+        with _quiet_stdout():
+            self.robot = p.loadURDF(self.desc.path, [0, 0, self.desc.base_height],
+                                    flags=p.URDF_MERGE_FIXED_LINKS, physicsClientId=cid)
+        joints = {p.getJointInfo(self.robot, j, physicsClientId=cid)[1].decode(): j
+                  for j in range(p.getNumJoints(self.robot, physicsClientId=cid))}
+        links = {p.getJointInfo(self.robot, j, physicsClientId=cid)[12].decode(): j
+                 for j in range(p.getNumJoints(self.robot, physicsClientId=cid))}
+        try:
+            self.j_left, self.j_right = joints["wheel_left_joint"], joints["wheel_right_joint"]
+            self.j_pan = joints["pan_joint"]
+            self.l_pan = links["pan_link"]
+        except KeyError as exc:
+            raise DriverConfigurationError(f"pybullet: {self.desc.path}: missing {exc}") from None
+        for j in range(-1, p.getNumJoints(self.robot, physicsClientId=cid)):
+            p.changeDynamics(self.robot, j, linearDamping=0.0, angularDamping=0.0, physicsClientId=cid)
+        # base pose is reported at the COM: keep the link-frame (M) offset
+        dyn = p.getDynamicsInfo(self.robot, -1, physicsClientId=cid)
+        self._com_to_link = p.invertTransform(dyn[3], dyn[4])
+        self._joints = [self.j_left, self.j_right, self.j_pan]
+        wl, pl = self.desc.wheel_limits, self.desc.pan_limits
+        self._forces = [wl.effort, wl.effort, pl.effort]
+        self._vmax = np.array([wl.velocity, wl.velocity, pl.velocity])
+
+    def _sonar_setup(self) -> None:
+        cfg = self.scenario.sensors.sonar
+        F = self.desc.sonar_frames
+        self.sonar_layout = None
+        if len(F) == 0:
+            return
+        self.sonar_layout = SonarLayout(x=F[:, 0, 3].copy(), y=F[:, 1, 3].copy(),
+                                        yaw=np.arctan2(F[:, 1, 0], F[:, 0, 0]),
+                                        half_beam=math.radians(cfg.beam_deg) / 2,
+                                        range_min=cfg.range_min, range_max=cfg.range_max)
+        h, vv = math.radians(cfg.beam_deg) / 2, math.radians(cfg.beam_vertical_deg) / 2
+        k = np.arange(cfg.rays - 1) * 2 * math.pi / max(cfg.rays - 1, 1)
+        az = np.concatenate([[0.0], h * np.cos(k)])
+        el = np.concatenate([[0.0], vv * np.sin(k)])
+        d = np.column_stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])  # sensor frame
+        # per sensor, ray directions and origins in the base frame
+        self._ray_dirs = np.einsum("sij,rj->sri", F[:, :3, :3], d)          # (S, rays, 3)
+        self._ray_orig = F[:, :3, 3]
+        self._ray_start = 0.002
+
+    def _on_activate(self) -> None:
+        p, cid, sc = self.p, self.cid, self.scenario
+        st = sc.start_state()
+        q = p.getQuaternionFromEuler([0, 0, st.theta])
+        com_pos, com_orn = p.multiplyTransforms([st.x, st.y, self.desc.base_height], q,
+                                                *p.invertTransform(*self._com_to_link))
+        p.resetBasePositionAndOrientation(self.robot, com_pos, com_orn, physicsClientId=cid)
+        p.resetBaseVelocity(self.robot, [0, 0, 0], [0, 0, 0], physicsClientId=cid)
+        for j, v in ((self.j_left, 0.0), (self.j_right, 0.0), (self.j_pan, st.phi)):
+            p.resetJointState(self.robot, j, v, 0.0, physicsClientId=cid)
+        self.rng = np.random.default_rng(sc.seed)
+        self.t = 0.0
+        self._theta = st.theta
+        self._state_cache = None
+        self._write(Command.zero())
+
+    def _on_close(self) -> None:
+        if self.cid is not None:
+            if self.renderer is not None:
+                self.renderer.close()
+            try:
+                self.p.disconnect(physicsClientId=self.cid)
+            except Exception:      # already disconnected (GUI closed by the user)
+                pass
+            self.cid = None
+
+    # -- state --------------------------------------------------------------------
+    def _state(self):
+        """(RobotState, camera C, camera R, base position, base rotation), once per physics state."""
+        if self._state_cache is not None:
+            return self._state_cache
+        p, cid = self.p, self.cid
+        t0 = time.perf_counter()
+        com = p.getBasePositionAndOrientation(self.robot, physicsClientId=cid)
+        pos, orn = p.multiplyTransforms(com[0], com[1], *self._com_to_link)
+        js = p.getJointStates(self.robot, self._joints, physicsClientId=cid)
+        pan = p.getLinkState(self.robot, self.l_pan, computeForwardKinematics=1, physicsClientId=cid)
+        self.stages.add("pb_state", time.perf_counter() - t0)
+        yaw = _yaw(orn)
+        self._theta += (yaw - self._theta + math.pi) % (2 * math.pi) - math.pi     # unwrapped heading
+        r = self.desc.wheel_radius
+        st = world.RobotState(pos[0], pos[1], self._theta, js[2][0], r * 0.5 * (js[0][0] + js[1][0]))
+        Rp = _matrix(pan[5])
+        T = self.desc.pan_to_camera
+        C = np.asarray(pan[4]) + Rp @ T[:3, 3]
+        R = (Rp @ T[:3, :3]).T          # rows: x_C, y_C, z_C in the world
+        self._state_cache = (st, C, R, np.asarray(pos), _matrix(orn))
+        return self._state_cache
+
+    def _sonar(self, base_pos, base_R) -> np.ndarray:
+        cfg = self.scenario.sensors.sonar
+        S, n = self._ray_dirs.shape[:2]
+        dirs = (self._ray_dirs.reshape(-1, 3)) @ base_R.T
+        orig = np.repeat(self._ray_orig @ base_R.T + base_pos, n, axis=0)
+        start = orig + self._ray_start * dirs
+        end = orig + cfg.range_max * dirs
+        t0 = time.perf_counter()
+        hits = self.p.rayTestBatch(start.tolist(), end.tolist(), physicsClientId=self.cid)
+        self.stages.add("pb_sonar_rays", time.perf_counter() - t0)
+        frac = np.array([h[2] if h[0] >= 0 and h[0] != self.robot else 1.0 for h in hits]).reshape(S, n)
+        dist = self._ray_start + frac * (cfg.range_max - self._ray_start)
+        r = dist.min(axis=1)
+        echo = frac.min(axis=1) < 1.0
+        if cfg.noise_m > 0:
+            r = r + self.rng.normal(0.0, cfg.noise_m, S)
+        r = np.maximum(r, cfg.range_min)
+        return np.where(echo & (r < cfg.range_max), r, np.inf)
+
+    # -- I/O --------------------------------------------------------------------------
+    def _read(self) -> Observation:
+        st, C, R, bpos, bR = self._state()
+        if self.mode == "geometric":
+            t0 = time.perf_counter()
+            view = world.observe_target(self.points, C, R, self.cyl, self.intr)
+            feats, occ, obstacle = exact_sensors(self.scenario, st, C, R, view, self.rng,
+                                                 float(self.scenario.sensors.pixel_noise_px), self.min_height)
+            self.stages.add("geometric_sensors", time.perf_counter() - t0)
+            return Observation(self.t, st.phi, st.l, feats, occ, obstacle)
+        from drivers.pybullet.camera import linear_depth
+        t0 = time.perf_counter()
+        rgb, dbuf = self.renderer.render(self.intr, C, R, self.proj)
+        t1 = time.perf_counter()
+        depth = linear_depth(dbuf)
+        t2 = time.perf_counter()
+        self.stages.add("pb_render", t1 - t0)
+        self.stages.add("depth_linearise", t2 - t1)
+        sonar = None
+        if self.sonar_layout is not None:
+            rays_before = self.stages.total.get("pb_sonar_rays", 0.0)
+            sonar = self._sonar(bpos, bR)
+            self.stages.add("sonar_model", time.perf_counter() - t2
+                            - (self.stages.total["pb_sonar_rays"] - rays_before))
+        return Observation(self.t, st.phi, st.l, image=rgb, depth_image=depth, sonar=sonar)
+
+    def _write(self, cmd: Command) -> None:
+        r, s = self.desc.wheel_radius, self.desc.wheel_separation
+        target = np.array([(cmd.v - 0.5 * s * cmd.omega) / r, (cmd.v + 0.5 * s * cmd.omega) / r, cmd.varpi])
+        if not np.all(np.isfinite(target)):
+            raise DriverOperationError(f"pybullet: non-finite command {cmd}")
+        target = np.clip(target, -self._vmax, self._vmax)
+        self.p.setJointMotorControlArray(self.robot, self._joints, self.p.VELOCITY_CONTROL,
+                                         targetVelocities=target.tolist(), forces=self._forces,
+                                         physicsClientId=self.cid)
+
+    def _advance(self, dt: float) -> None:
+        n = int(round(dt * self.hz))
+        if abs(n - dt * self.hz) > 1e-6:
+            raise DriverOperationError(f"pybullet: advance({dt}) is not a whole number of {self.hz} Hz steps")
+        t0 = time.perf_counter()
+        step = self.p.stepSimulation
+        for _ in range(n):
+            step(physicsClientId=self.cid)
+        self.stages.add("pb_physics", time.perf_counter() - t0)
+        self._state_cache = None
+        self.t += dt
+
+    # -- truth ----------------------------------------------------------------------------
+    def ground_truth(self) -> GroundTruth:
+        p, cid = self.p, self.cid
+        st, C, R, _, _ = self._state()
+        t0 = time.perf_counter()
+        ends = self.points + (C - self.points) * (0.01 / np.linalg.norm(C - self.points, axis=1))[:, None]
+        hits = p.rayTestBatch([C.tolist()] * 4, ends.tolist(), physicsClientId=cid)
+        collision = False
+        clearance = math.inf
+        for ob in self.obstacle_ids:
+            if p.getContactPoints(self.robot, ob, physicsClientId=cid):
+                collision = True
+            for cp in p.getClosestPoints(self.robot, ob, 5.0, linkIndexA=-1, physicsClientId=cid):
+                clearance = min(clearance, cp[8])
+        self.stages.add("pb_ground_truth", time.perf_counter() - t0)
+        occluded = np.array([h[0] >= 0 for h in hits])
+        X, Y, z = world.project(self.points, C, R)
+        u, v = self.intr.to_pixels(X, Y)
+        in_image = (z > 0) & (u >= 0) & (u <= self.intr.width) & (v >= 0) & (v <= self.intr.height)
+        return GroundTruth(st.x, st.y, st.theta, st.theta_pl, clearance, collision or clearance < 0,
+                           int(np.count_nonzero(occluded & in_image)), int(np.count_nonzero(~in_image)),
+                           np.column_stack([u, v]))
+
+    def info(self) -> dict:
+        out = {"plant": f"PyBullet rigid bodies, {self.hz} Hz ({self.substeps} steps per period), "
+                        "velocity-controlled wheels and pan joint",
+               "urdf": self.desc.path, "physics_hz": self.hz, "sensors": self.mode}
+        if self.renderer is not None:
+            out["renderer"] = self.renderer.name
+            out["renderer_reason"] = self.renderer.reason
+        if self.sonar_layout is not None:
+            c = self.scenario.sensors.sonar
+            out["sonar"] = {"sensors": len(self.sonar_layout.x), "rays_per_sensor": c.rays,
+                            "beam_deg": c.beam_deg, "range_m": [c.range_min, c.range_max], "noise_m": c.noise_m}
+        return out

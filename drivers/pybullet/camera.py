@@ -1,0 +1,87 @@
+"""Pinhole camera rendered by PyBullet with a projection built from the intrinsics.
+
+OpenCV pixel convention: pixel (i, j) has its centre at u = i, v = j, so a point
+projecting to u = cx + fx·x/z lands on column cx + fx·x/z. OpenGL puts pixel
+centres at i + 0.5, hence the half-pixel shift in ``projection_matrix``.
+"""
+
+from __future__ import annotations
+
+import pkgutil
+
+import numpy as np
+
+NEAR = 0.05
+FAR = 30.0
+# A low light: the EGL renderer's shadow-map pass costs in proportion to the floor
+# area the light sees (33 ms a frame with light from above on llvmpipe, 14 ms grazing).
+LIGHT_DIRECTION = (1.0, 0.4, 0.12)
+
+
+def projection_matrix(intr, near: float = NEAR, far: float = FAR) -> list[float]:
+    """Column-major OpenGL projection whose image is exactly the pinhole (fx, fy, cx, cy)."""
+    w, h = intr.width, intr.height
+    cx, cy = intr.cx + 0.5, intr.cy + 0.5
+    P = np.array([
+        [2 * intr.fx / w, 0.0, 1.0 - 2 * cx / w, 0.0],
+        [0.0, 2 * intr.fy / h, 2 * cy / h - 1.0, 0.0],
+        [0.0, 0.0, -(far + near) / (far - near), -2 * far * near / (far - near)],
+        [0.0, 0.0, -1.0, 0.0],
+    ])
+    return P.T.reshape(-1).tolist()
+
+
+def view_matrix(C: np.ndarray, R: np.ndarray) -> list[float]:
+    """Column-major OpenGL view matrix for an optical centre C and R whose rows are
+    x_C (down), y_C (left), z_C (forward) in world coordinates."""
+    gl = np.array([-R[1], -R[0], -R[2]])      # OpenGL camera: x right, y up, looking along −z
+    V = np.eye(4)
+    V[:3, :3] = gl
+    V[:3, 3] = -gl @ C
+    return V.T.reshape(-1).tolist()
+
+
+def linear_depth(buf: np.ndarray, near: float = NEAR, far: float = FAR) -> np.ndarray:
+    """Depth-buffer values in [0, 1] → distance along the optical axis (m)."""
+    return far * near / (far - (far - near) * buf)
+
+
+class Renderer:
+    """EGL (hardware OpenGL: Mesa llvmpipe on a CPU, a GPU elsewhere) when its plugin
+    loads, TinyRenderer otherwise."""
+
+    def __init__(self, p, cid: int, prefer_egl: bool = True):
+        self.p, self.cid = p, cid
+        self.plugin = -1
+        self.name = "tinyrenderer"
+        self.reason = "EGL not requested"
+        if prefer_egl:
+            loader = pkgutil.get_loader("eglRenderer")
+            if loader is None:
+                self.reason = "the eglRenderer module is not installed with pybullet"
+            else:
+                self.plugin = p.loadPlugin(loader.get_filename(), "_eglRendererPlugin", physicsClientId=cid)
+                if self.plugin >= 0:
+                    self.name = "egl"
+                    self.reason = "eglRenderer plugin loaded"
+                else:
+                    self.reason = "eglRenderer plugin failed to load (no EGL/Mesa libraries?)"
+        self.flag = p.ER_BULLET_HARDWARE_OPENGL if self.plugin >= 0 else p.ER_TINY_RENDERER
+
+    def render(self, intr, C, R, proj: list[float]) -> tuple[np.ndarray, np.ndarray]:
+        """(RGB uint8 H×W×3, depth buffer float H×W in [0, 1])."""
+        p = self.p
+        _, _, rgba, depth, _ = p.getCameraImage(
+            intr.width, intr.height, viewMatrix=view_matrix(C, R), projectionMatrix=proj,
+            renderer=self.flag, shadow=0, lightDirection=LIGHT_DIRECTION, flags=p.ER_NO_SEGMENTATION_MASK, physicsClientId=self.cid)
+        rgba = np.asarray(rgba, np.uint8).reshape(intr.height, intr.width, 4)
+        depth = np.asarray(depth, np.float32).reshape(intr.height, intr.width)
+        return rgba[:, :, :3], depth
+
+    def close(self) -> None:
+        if self.plugin >= 0:
+            try:
+                self.p.unloadPlugin(self.plugin, physicsClientId=self.cid)
+            except Exception:   # the client may already be gone
+                pass
+            self.plugin = -1
