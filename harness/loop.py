@@ -15,7 +15,8 @@ from typing import Callable
 
 from drivers.base import Command
 from drivers.errors import DriverError
-from harness.perception import perceive
+from harness.control import Intrinsics
+from harness.perception import Perception
 
 
 @dataclass
@@ -28,19 +29,31 @@ class LoopStats:
     errors: list[str] = field(default_factory=list)
 
 
-def run_loop(driver, controller, intr, Ts: float, max_steps: int,
+def run_loop(driver, controller, perception: Perception | Intrinsics, Ts: float, max_steps: int,
              on_tick: Callable | None = None, should_stop: Callable | None = None,
-             clock: Callable[[], float] = time.monotonic, sleep: Callable[[float], None] = time.sleep) -> LoopStats:
+             clock: Callable[[], float] = time.monotonic, sleep: Callable[[float], None] = time.sleep,
+             stages=None) -> LoopStats:
+    """``perception`` turns each observation into the controller's input (an
+    ``Intrinsics`` alone is enough for backends with geometric sensors). ``stages``
+    (harness.timing.Stages) accumulates the control time and counts ticks."""
     stats = LoopStats()
+    if isinstance(perception, Intrinsics):
+        perception = Perception(perception)
     realtime = not driver.simulated
     t_next = clock() + Ts if realtime else 0.0
+    perf = time.perf_counter
     try:
         for _ in range(max_steps):
             obs = driver.read()
-            inp = perceive(obs, intr)
+            obs, inp = perception(obs)
+            t0 = perf()
             out = controller.step(inp)
+            t1 = perf()
             driver.write(Command(*map(float, out.command)))
             stats.steps += 1
+            if stages is not None:
+                stages.add("control", t1 - t0)
+                stages.ticks += 1
             if on_tick is not None:
                 on_tick(obs, inp, out, driver.ground_truth())
             if should_stop is not None and should_stop(out):

@@ -67,8 +67,9 @@ class TargetDetector:
         params.cornerRefinementMinAccuracy = 0.01
         d = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50 if dictionary is None else dictionary)
         self.detector = cv2.aruco.ArucoDetector(d, params)
+        self.last: np.ndarray | None = None      # last detected corners: where to look first
 
-    def detect(self, image: np.ndarray) -> TargetFeatures | None:
+    def _find(self, image: np.ndarray, u0: int = 0, v0: int = 0) -> np.ndarray | None:
         cv2 = self.cv2
         gray = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY) if image.ndim == 3 else image
         corners, ids, _ = self.detector.detectMarkers(gray)
@@ -77,7 +78,26 @@ class TargetDetector:
         hit = np.flatnonzero(ids.ravel() == self.marker_id)
         if hit.size == 0:
             return None
-        px = corners[int(hit[0])].reshape(4, 2).astype(float)
+        return corners[int(hit[0])].reshape(4, 2).astype(float) + (u0, v0)
+
+    def detect(self, image: np.ndarray) -> TargetFeatures | None:
+        """Look first in a window around the last detection (the marker moves a few
+        pixels a period), then in the whole image."""
+        px = None
+        if self.last is not None:
+            H, W = image.shape[:2]
+            lo, hi = self.last.min(axis=0), self.last.max(axis=0)
+            pad = 0.75 * float(np.max(hi - lo)) + 24
+            u0, v0 = int(max(lo[0] - pad, 0)), int(max(lo[1] - pad, 0))
+            u1, v1 = int(min(hi[0] + pad, W)), int(min(hi[1] + pad, H))
+            if u1 - u0 < W or v1 - v0 < H:
+                px = self._find(image[v0:v1, u0:u1], u0, v0)
+        if px is None:
+            px = self._find(image)
+        self.last = px
+        if px is None:
+            return None
+        cv2 = self.cv2
         ok, rvec, tvec = cv2.solvePnP(self.obj, px, self.K, self.dist, flags=cv2.SOLVEPNP_IPPE_SQUARE)
         if not ok:
             return None
@@ -86,18 +106,32 @@ class TargetDetector:
         return TargetFeatures(px, depths)
 
 
+def target_depth_from_image(depth: np.ndarray, target_px: np.ndarray) -> float:
+    """Median depth over the central half of the target's image box: the board itself,
+    as the RGB-D camera measures it (robust where a far, small marker makes PnP's
+    depth uncertain by decimetres)."""
+    H, W = depth.shape
+    c = target_px.mean(axis=0)
+    half = 0.25 * (target_px.max(axis=0) - target_px.min(axis=0))
+    u0, u1 = int(max(c[0] - half[0], 0)), int(min(c[0] + half[0], W - 1)) + 1
+    v0, v1 = int(max(c[1] - half[1], 0)), int(min(c[1] + half[1], H - 1)) + 1
+    if u1 <= u0 or v1 <= v0:
+        return math.nan
+    return float(np.median(depth[v0:v1, u0:u1]))
+
+
 def occluder_from_depth(depth: np.ndarray, intr: Intrinsics, target_px: np.ndarray, target_depth: float,
-                        camera_height: float, margin: float = 0.10, min_height: float = 0.05,
+                        camera_height: float, margin: float = 0.25, min_height: float = 0.05,
                         split_jump: float = 0.30) -> OccluderPx | None:
     """Borders of the object most likely to occlude the target, from a linear depth
     image (distance along the optical axis, m).
 
     Candidate pixels lie in the image rows the target spans, nearer than the target
-    by ``margin`` and higher than ``min_height`` above the floor (back-projected with
-    the camera's known height; the camera axis is horizontal). Columns holding
-    candidates form objects, split where the depth jumps by ``split_jump``; the
-    object closest in the image to the target points is returned, its borders on
-    pixel edges and its depth at each border column.
+    (``target_depth``) by ``margin`` and higher than ``min_height`` above the floor
+    (back-projected with the camera's known height; the camera axis is horizontal).
+    Columns holding candidates form objects, split where the depth jumps by
+    ``split_jump``; the object closest in the image to the target points is
+    returned, its borders on pixel edges and its depth at each border column.
     """
     if not np.all(np.isfinite(target_px)) or not math.isfinite(target_depth):
         return None
@@ -288,8 +322,11 @@ class Perception:
             changes["features"] = feats
             t0 = self._t("detect_pnp", t0)
             if feats is not None and obs.depth_image is not None and self.camera_height is not None:
-                changes["occluder"] = occluder_from_depth(obs.depth_image, self.intr, feats.points_px,
-                                                          float(np.min(feats.depths)), self.camera_height)
+                z_t = target_depth_from_image(obs.depth_image, feats.points_px)
+                if not math.isfinite(z_t):
+                    z_t = float(np.min(feats.depths))
+                changes["occluder"] = occluder_from_depth(obs.depth_image, self.intr, feats.points_px, z_t,
+                                                          self.camera_height)
             t0 = self._t("occluder", t0)
         if obs.sonar is not None and obs.obstacle is None and self.sonar_layout is not None:
             est = obstacle_from_sonar(obs.sonar, self.sonar_layout)

@@ -1,5 +1,6 @@
 """Run a scenario on a backend and write the run contract: summary.json,
-trace.csv and plots/ (see README, "Run outputs")."""
+trace.csv, plots/ and, for backends with a camera image, camera.mp4 (see README,
+"Run outputs")."""
 
 from __future__ import annotations
 
@@ -17,7 +18,9 @@ import numpy as np
 import drivers
 from harness.control import Controller
 from harness.loop import run_loop
+from harness.perception import Perception
 from harness.scenario import Scenario, spacing_warnings
+from harness.timing import Stages
 
 TRACE_COLUMNS = (
     ["t", "x", "y", "theta", "theta_pl", "l"]
@@ -167,7 +170,8 @@ def _rises_again(mu: np.ndarray, leave: np.ndarray, margin: float = 0.05) -> boo
 
 
 def run_scenario(sc: Scenario, driver_name: str | None = None, out_dir: str | Path | None = None,
-                 progress: bool = False, plots: bool = True, driver_options: dict | None = None) -> dict:
+                 progress: bool = False, plots: bool = True, driver_options: dict | None = None,
+                 video: bool = True) -> dict:
     driver_name = driver_name or sc.driver
     out = Path(out_dir) if out_dir is not None else Path("results") / sc.name
     controller = make_controller(sc)
@@ -176,8 +180,24 @@ def run_scenario(sc: Scenario, driver_name: str | None = None, out_dir: str | Pa
     rec = Recorder(sc, u_star, v_star)
     n_steps = int(math.floor(sc.duration / sc.Ts + 1e-9)) + 1
 
+    out.mkdir(parents=True, exist_ok=True)
+    stages = Stages()
+    vid = None
+    perception = None
+
     def tick(obs, inp, o, gt):
+        nonlocal vid
+        t0 = time.perf_counter()
         rec(obs, inp, o, gt)
+        stages.add("logging", time.perf_counter() - t0)
+        if video and obs.image is not None:
+            t0 = time.perf_counter()
+            if vid is None:
+                from harness.video import VideoRecorder
+                vid = VideoRecorder(out / "camera.mp4", sc, u_star, v_star)
+            est = perception.last_sonar
+            vid.add(obs, o, None if est is None else est.centre)
+            stages.add("video", time.perf_counter() - t0)
         if progress and (len(rec.rows) % 50 == 0):
             print(f"  t={obs.t:7.2f}s  err={rec.last_error_px:8.2f}px  mu_oa={o.mu_oa:.2f} mu_ob={o.mu_ob:.2f}",
                   file=sys.stderr, flush=True)
@@ -188,14 +208,21 @@ def run_scenario(sc: Scenario, driver_name: str | None = None, out_dir: str | Pa
     wall0 = time.perf_counter()
     stats = None
     driver = drivers.create(driver_name, sc, **(driver_options or {}))
+    if hasattr(driver, "stages"):
+        driver.stages = stages
     interrupted = None
     try:
         with driver:
             info = driver.info()
-            stats = run_loop(driver, controller, intr, sc.Ts, n_steps, on_tick=tick, should_stop=converged)
+            perception = Perception.for_run(sc, driver, stages)
+            stats = run_loop(driver, controller, perception, sc.Ts, n_steps, on_tick=tick, should_stop=converged,
+                             stages=stages)
     except KeyboardInterrupt:
         interrupted = "interrupted"
         info = driver.info() if driver.state != "unconfigured" else {}
+    finally:
+        if vid is not None:
+            vid.close()
     wall = time.perf_counter() - wall0
     sim_time = rec.t[-1] if rec.t else 0.0
     final_err = rec.last_error_px
@@ -240,8 +267,9 @@ def run_scenario(sc: Scenario, driver_name: str | None = None, out_dir: str | Pa
         "s_star": [float(v) for pair in zip(Xs, Ys) for v in pair],
         "z_star": [float(v) for v in zs],
         "warnings": spacing_warnings(sc),
+        "timing_ms_per_tick": stages.per_tick_ms(),
+        "video": "camera.mp4" if vid is not None and vid.frames else None,
     }
-    out.mkdir(parents=True, exist_ok=True)
     rec.write_trace(out / "trace.csv")
     atomic_write(out / "summary.json", lambda fh: json.dump(summary, fh, indent=2))
     if plots and rec.rows:

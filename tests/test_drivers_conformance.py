@@ -10,12 +10,13 @@ import pytest
 
 import drivers
 from drivers import Command, DriverStateError
+from harness.perception import Perception
 
 BACKENDS = drivers.available()
 
 
 def test_registry_lists_the_builtin_backends():
-    assert "kinematic" in BACKENDS
+    assert {"kinematic", "pybullet"} <= set(BACKENDS)
 
 
 def test_unknown_backend_is_a_clear_error(nominal):
@@ -43,12 +44,15 @@ def test_io_before_activate_fails(backend, nominal):
 
 
 def test_reads_are_finite_and_time_stamped(backend, nominal):
+    """Through the perception pipeline, every backend yields the 4 target points."""
     with drivers.create(backend, nominal) as d:
+        perceive = Perception.for_run(nominal, d)
         stamps = []
         for _ in range(5):
-            obs = d.read()
+            obs, inp = perceive(d.read())
             assert all(math.isfinite(v) for v in obs.numeric_fields())
             assert obs.features is not None and obs.features.points_px.shape == (4, 2)
+            assert np.all(np.isfinite(inp.X)) and np.all(np.isfinite(inp.Y)) and np.all(inp.z > 0)
             stamps.append(obs.t)
             d.write(Command(0.2, 0.05, -0.02))
             if d.simulated:
@@ -88,8 +92,9 @@ def test_deactivate_then_reactivate(backend, nominal):
 def _run(backend, sc, n=20):
     out = []
     with drivers.create(backend, sc) as d:
+        perceive = Perception.for_run(sc, d)
         for k in range(n):
-            obs = d.read()
+            obs, _ = perceive(d.read())
             out.append(np.concatenate([[obs.t, obs.phi, obs.l], obs.features.points_px.ravel()]))
             d.write(Command(0.2, 0.1 * math.sin(k), 0.05))
             if d.simulated:
@@ -113,3 +118,11 @@ def test_commands_move_the_robot_as_eq1(backend, nominal):
             if d.simulated:
                 d.advance(nominal.Ts)
         assert d.read().l - l0 == pytest.approx(10 * 0.2 * nominal.Ts, rel=0.02)
+
+
+def test_ground_truth_matches_the_start_pose(backend, nominal):
+    with drivers.create(backend, nominal) as d:
+        gt = d.ground_truth()
+        st = nominal.start_state()
+        assert (gt.x, gt.y, gt.theta, gt.theta_pl) == pytest.approx((st.x, st.y, st.theta, st.theta_pl), abs=1e-3)
+        assert not gt.collision and gt.occluded == 0 and gt.out_of_view == 0

@@ -12,15 +12,25 @@
   <material name="dark"><color rgba="0.1 0.1 0.1 1"/></material>
   <material name="blue"><color rgba="0.2 0.3 0.8 1"/></material>
   <link name="base_link">
-    <!-- origin = M, on the wheel axis; COM kept at M so the base pose is M's pose -->
-    <inertial><origin xyz="0 0 0"/><mass value="20.0"/><inertia ixx="0.4" ixy="0" ixz="0" iyy="0.4" iyz="0" izz="0.4"/></inertial>
+    <!-- origin = M, on the wheel axis -->
+    <inertial><origin xyz="0 0 0"/><mass value="16.0"/><inertia ixx="0.4" ixy="0" ixz="0" iyy="0.4" iyz="0" izz="0.4"/></inertial>
     <visual><origin xyz="0 0 0.16"/><geometry><cylinder radius="0.2" length="0.35"/></geometry><material name="grey"/></visual>
     <collision name="body"><origin xyz="0 0 0.16"/><geometry><cylinder radius="0.2" length="0.35"/></geometry></collision>
     <!-- passive casters, frictionless -->
     <collision name="caster_front"><origin xyz="0.15 0 -0.05"/><geometry><sphere radius="0.03"/></geometry></collision>
-    <collision name="caster_rear"><origin xyz="-0.15 0 -0.05"/><geometry><sphere radius="0.03"/></geometry></collision>
+    <collision name="caster_rear"><origin xyz="-0.15 0 -0.047"/><geometry><sphere radius="0.03"/></geometry></collision>
     <contact><lateral_friction value="0.0"/><rolling_friction value="0.0"/><spinning_friction value="0.0"/></contact>
   </link>
+  <!-- battery ahead of the axis: the COM sits 1.7 cm ahead of M, so the base rests on
+       the wheels and the front caster (the rear one clears the floor by 3 mm): three
+       contacts, a determinate load, a level camera -->
+  <link name="battery">
+    <inertial><origin xyz="0 0 0"/><mass value="4.0"/><inertia ixx="0.01" ixy="0" ixz="0" iyy="0.01" iyz="0" izz="0.01"/></inertial>
+  </link>
+  <joint name="battery_joint" type="fixed">
+    <parent link="base_link"/><child link="battery"/>
+    <origin xyz="0.085 0 0"/>
+  </joint>
   <link name="wheel_left">
     <inertial><origin xyz="0 0 0"/><mass value="0.5"/><inertia ixx="0.002" ixy="0" ixz="0" iyy="0.002" iyz="0" izz="0.002"/></inertial>
     <visual><origin rpy="1.5707963267948966 0 0"/><geometry><cylinder radius="0.08" length="0.03"/></geometry><material name="dark"/></visual>

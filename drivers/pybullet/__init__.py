@@ -10,9 +10,7 @@ radius and separation, camera and sonar frames) is read from the URDF.
 
 from __future__ import annotations
 
-import contextlib
 import math
-import os
 import time
 from pathlib import Path
 
@@ -21,6 +19,7 @@ import numpy as np
 from drivers.base import Command, Driver, GroundTruth, Observation
 from drivers.errors import DriverConfigurationError, DriverOperationError
 from drivers.geometric import exact_sensors
+from drivers.pybullet.camera import quiet_stdout
 from harness import world
 from harness.perception import SonarLayout
 from harness.timing import Stages
@@ -30,23 +29,10 @@ BOARD_MESH = ASSETS / "target_board.obj"
 BOARD_TEXTURE = ASSETS / "target_aruco.png"
 BOARD_MARGIN = 512 / 384          # board side / marker side in target_aruco.png
 OPTIONS = {"gui", "physics_hz", "renderer", "sensors", "solver_iterations"}
-
-
-@contextlib.contextmanager
-def _quiet_stdout():
-    """PyBullet's C code prints URDF merge chatter on fd 1; keep the CLI output clean."""
-    try:
-        fd = os.dup(1)
-    except OSError:
-        yield
-        return
-    try:
-        with open(os.devnull, "w") as null:
-            os.dup2(null.fileno(), 1)
-            yield
-    finally:
-        os.dup2(fd, 1)
-        os.close(fd)
+# motor drives' integral action on the encoders, per period: gain, and the largest
+# correction it may add (rad/s)
+MOTOR_KI = 0.5
+MOTOR_I_MAX = 0.05
 
 
 def _yaw(q) -> float:
@@ -124,8 +110,12 @@ class PyBulletDriver(Driver):
         p, cid, sc = self.p, self.cid, self.scenario
         p.resetSimulation(physicsClientId=cid)
         p.setGravity(0, 0, -9.81, physicsClientId=cid)
-        p.setPhysicsEngineParameter(fixedTimeStep=1.0 / self.hz, numSolverIterations=solver_iterations,
-                                    deterministicOverlappingPairs=1, physicsClientId=cid)
+        # Dantzig LCP: Bullet's iterative PGS solver lets slowly rolling wheels creep
+        # (the base moved at a tenth of the encoders' speed below 1 mm/s), which leaves
+        # a steady-state feature error; the exact LCP solve costs about the same here.
+        with quiet_stdout():
+            p.setPhysicsEngineParameter(fixedTimeStep=1.0 / self.hz, numSolverIterations=solver_iterations,
+                                        constraintSolverType=p.CONSTRAINT_SOLVER_LCP_DANTZIG, physicsClientId=cid)
         p.configureDebugVisualizer(p.COV_ENABLE_GUI, 0, physicsClientId=cid)
         floor_c = p.createCollisionShape(p.GEOM_PLANE, physicsClientId=cid)
         floor_v = p.createVisualShape(p.GEOM_BOX, halfExtents=[40, 40, 0.001], rgbaColor=[0.62, 0.62, 0.6, 1],
@@ -155,7 +145,7 @@ class PyBulletDriver(Driver):
             vs = p.createVisualShape(p.GEOM_CYLINDER, radius=0.025, length=post_h, rgbaColor=[0.3, 0.3, 0.3, 1],
                                      physicsClientId=cid)
             self.post = p.createMultiBody(0, cs, vs, [base[0], base[1], post_h / 2], physicsClientId=cid)
-        with _quiet_stdout():
+        with quiet_stdout():
             self.robot = p.loadURDF(self.desc.path, [0, 0, self.desc.base_height],
                                     flags=p.URDF_MERGE_FIXED_LINKS, physicsClientId=cid)
         joints = {p.getJointInfo(self.robot, j, physicsClientId=cid)[1].decode(): j
@@ -170,13 +160,15 @@ class PyBulletDriver(Driver):
             raise DriverConfigurationError(f"pybullet: {self.desc.path}: missing {exc}") from None
         for j in range(-1, p.getNumJoints(self.robot, physicsClientId=cid)):
             p.changeDynamics(self.robot, j, linearDamping=0.0, angularDamping=0.0, physicsClientId=cid)
+
         # base pose is reported at the COM: keep the link-frame (M) offset
         dyn = p.getDynamicsInfo(self.robot, -1, physicsClientId=cid)
         self._com_to_link = p.invertTransform(dyn[3], dyn[4])
         self._joints = [self.j_left, self.j_right, self.j_pan]
         wl, pl = self.desc.wheel_limits, self.desc.pan_limits
-        self._forces = [wl.effort, wl.effort, pl.effort]
+        self._effort = [wl.effort, wl.effort, pl.effort]
         self._vmax = np.array([wl.velocity, wl.velocity, pl.velocity])
+
 
     def _sonar_setup(self) -> None:
         cfg = self.scenario.sensors.sonar
@@ -209,6 +201,7 @@ class PyBulletDriver(Driver):
         for j, v in ((self.j_left, 0.0), (self.j_right, 0.0), (self.j_pan, st.phi)):
             p.resetJointState(self.robot, j, v, 0.0, physicsClientId=cid)
         self.rng = np.random.default_rng(sc.seed)
+        self._integral = np.zeros(3)
         self.t = 0.0
         self._theta = st.theta
         self._state_cache = None
@@ -255,7 +248,7 @@ class PyBulletDriver(Driver):
         start = orig + self._ray_start * dirs
         end = orig + cfg.range_max * dirs
         t0 = time.perf_counter()
-        hits = self.p.rayTestBatch(start.tolist(), end.tolist(), physicsClientId=self.cid)
+        hits = self.p.rayTestBatch(start.tolist(), end.tolist(), numThreads=0, physicsClientId=self.cid)
         self.stages.add("pb_sonar_rays", time.perf_counter() - t0)
         frac = np.array([h[2] if h[0] >= 0 and h[0] != self.robot else 1.0 for h in hits]).reshape(S, n)
         dist = self._ray_start + frac * (cfg.range_max - self._ray_start)
@@ -297,20 +290,33 @@ class PyBulletDriver(Driver):
         target = np.array([(cmd.v - 0.5 * s * cmd.omega) / r, (cmd.v + 0.5 * s * cmd.omega) / r, cmd.varpi])
         if not np.all(np.isfinite(target)):
             raise DriverOperationError(f"pybullet: non-finite command {cmd}")
-        target = np.clip(target, -self._vmax, self._vmax)
-        self.p.setJointMotorControlArray(self.robot, self._joints, self.p.VELOCITY_CONTROL,
-                                         targetVelocities=target.tolist(), forces=self._forces,
-                                         physicsClientId=self.cid)
+        self._target = np.clip(target, -self._vmax, self._vmax).tolist()
 
     def _advance(self, dt: float) -> None:
+        """``dt`` of physics under Bullet's velocity motors (implicit, so stiff at any
+        wheel inertia). Bullet's solver leaves their targets short by up to ~2e-3 rad/s
+        and stalls below that, which would show as pixels of steady-state error; each
+        motor drive therefore adds an integral term on its encoder, updated once per
+        period from the measured mean velocity, as a real drive's PI loop would."""
         n = int(round(dt * self.hz))
         if abs(n - dt * self.hz) > 1e-6:
             raise DriverOperationError(f"pybullet: advance({dt}) is not a whole number of {self.hz} Hz steps")
-        t0 = time.perf_counter()
-        step = self.p.stepSimulation
+        p, cid = self.p, self.cid
+        perf = time.perf_counter
+        t0 = perf()
+        q0 = [s[0] for s in p.getJointStates(self.robot, self._joints, physicsClientId=cid)]
+        target = np.clip(np.asarray(self._target) + self._integral, -self._vmax, self._vmax)
+        p.setJointMotorControlArray(self.robot, self._joints, p.VELOCITY_CONTROL, targetVelocities=target.tolist(),
+                                    forces=self._effort, velocityGains=[1.0, 1.0, 1.0], physicsClientId=cid)
         for _ in range(n):
-            step(physicsClientId=self.cid)
-        self.stages.add("pb_physics", time.perf_counter() - t0)
+            p.stepSimulation(physicsClientId=cid)
+        q1 = [s[0] for s in p.getJointStates(self.robot, self._joints, physicsClientId=cid)]
+        t1 = perf()
+        measured = (np.asarray(q1) - q0) / dt
+        self._integral = np.clip(self._integral + MOTOR_KI * (np.asarray(self._target) - measured),
+                                 -MOTOR_I_MAX, MOTOR_I_MAX)
+        self.stages.add("pb_physics", t1 - t0)
+        self.stages.add("motor_pi", perf() - t1)
         self._state_cache = None
         self.t += dt
 

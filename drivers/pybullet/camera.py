@@ -7,6 +7,8 @@ centres at i + 0.5, hence the half-pixel shift in ``projection_matrix``.
 
 from __future__ import annotations
 
+import contextlib
+import os
 import pkgutil
 
 import numpy as np
@@ -14,8 +16,8 @@ import numpy as np
 NEAR = 0.05
 FAR = 30.0
 # A low light: the EGL renderer's shadow-map pass costs in proportion to the floor
-# area the light sees (33 ms a frame with light from above on llvmpipe, 14 ms grazing).
-LIGHT_DIRECTION = (1.0, 0.4, 0.12)
+# area the light sees (33 ms a frame with light from above on llvmpipe, 20 ms grazing).
+LIGHT_DIRECTION = (1.0, 0.4, 0.03)
 
 
 def projection_matrix(intr, near: float = NEAR, far: float = FAR) -> list[float]:
@@ -46,6 +48,24 @@ def linear_depth(buf: np.ndarray, near: float = NEAR, far: float = FAR) -> np.nd
     return far * near / (far - (far - near) * buf)
 
 
+@contextlib.contextmanager
+def quiet_stdout():
+    """PyBullet's C code (URDF merging, the EGL plugin) prints on fd 1; keep the CLI's
+    output clean."""
+    try:
+        fd = os.dup(1)
+    except OSError:
+        yield
+        return
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 1)
+            yield
+    finally:
+        os.dup2(fd, 1)
+        os.close(fd)
+
+
 class Renderer:
     """EGL (hardware OpenGL: Mesa llvmpipe on a CPU, a GPU elsewhere) when its plugin
     loads, TinyRenderer otherwise."""
@@ -60,13 +80,15 @@ class Renderer:
             if loader is None:
                 self.reason = "the eglRenderer module is not installed with pybullet"
             else:
-                self.plugin = p.loadPlugin(loader.get_filename(), "_eglRendererPlugin", physicsClientId=cid)
+                with quiet_stdout():
+                    self.plugin = p.loadPlugin(loader.get_filename(), "_eglRendererPlugin", physicsClientId=cid)
                 if self.plugin >= 0:
                     self.name = "egl"
                     self.reason = "eglRenderer plugin loaded"
                 else:
                     self.reason = "eglRenderer plugin failed to load (no EGL/Mesa libraries?)"
         self.flag = p.ER_BULLET_HARDWARE_OPENGL if self.plugin >= 0 else p.ER_TINY_RENDERER
+        self._first = True
 
     def render(self, intr, C, R, proj: list[float]) -> tuple[np.ndarray, np.ndarray]:
         """(RGB uint8 H×W×3, depth buffer float H×W in [0, 1])."""
@@ -81,7 +103,8 @@ class Renderer:
     def close(self) -> None:
         if self.plugin >= 0:
             try:
-                self.p.unloadPlugin(self.plugin, physicsClientId=self.cid)
+                with quiet_stdout():
+                    self.p.unloadPlugin(self.plugin, physicsClientId=self.cid)
             except Exception:   # the client may already be gone
                 pass
             self.plugin = -1

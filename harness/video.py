@@ -1,0 +1,94 @@
+"""``camera.mp4``: the rendered view with what the controller saw drawn on it.
+
+Green: detected target points; red crosses: s*; yellow: occluder borders with the
+D−/D0/D+ bands beside them; blue: the security envelopes Ξ− (d−), ξ0 (d0), Ξ+ (d+)
+of the obstacle model, drawn on the floor. Written to a temporary file and renamed
+when complete, so a run never leaves half a video under the final name.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+
+from harness import world
+
+
+class VideoRecorder:
+    def __init__(self, path: Path, sc, u_star: np.ndarray, v_star: np.ndarray):
+        import cv2
+
+        self.cv2 = cv2
+        self.path = Path(path)
+        self.tmp = self.path.with_name(f".{self.path.name}.{os.getpid()}.tmp.mp4")
+        self.sc = sc
+        self.intr = sc.intrinsics
+        self.star = np.column_stack([u_star, v_star])
+        fps = 1.0 / sc.Ts
+        self.writer = cv2.VideoWriter(str(self.tmp), cv2.VideoWriter_fourcc(*"mp4v"), fps,
+                                      (self.intr.width, self.intr.height))
+        if not self.writer.isOpened():
+            raise OSError(f"{self.path}: OpenCV cannot open an mp4v video writer")
+        self.frames = 0
+        c = sc.control
+        self.envelopes = ((c.d_minus, (255, 120, 0)), (c.d_0, (255, 200, 0)), (c.d_plus, (255, 240, 160)))
+        self.bands = (c.D_minus, c.D_0, c.D_plus)
+
+    def _floor_circle(self, obs, centre_r, radius) -> np.ndarray | None:
+        """A circle on the floor (robot frame) → pixel polyline, from the camera the
+        controller knows (geometry + pan encoder)."""
+        r = self.sc.robot
+        C, R = world.camera_pose(world.RobotState(0.0, 0.0, 0.0, obs.phi), r.Dx, r.a, r.b, r.camera_height)
+        a = np.linspace(0, 2 * math.pi, 73)
+        pts = np.column_stack([centre_r[0] + radius * np.cos(a), centre_r[1] + radius * np.sin(a), np.zeros_like(a)])
+        X, Y, z = world.project(pts, C, R)
+        ok = z > 0.1
+        if ok.sum() < 2:
+            return None
+        u, v = self.intr.to_pixels(X[ok], Y[ok])
+        return np.column_stack([u, v])
+
+    def add(self, obs, out, sonar_centre=None) -> None:
+        cv2 = self.cv2
+        if obs.image is None:
+            return
+        img = np.ascontiguousarray(obs.image[:, :, ::-1])      # RGB → BGR
+        H = self.intr.height
+        ob = obs.obstacle
+        if ob is not None and math.isfinite(ob.radius) and ob.sigma > 0:
+            if sonar_centre is not None:
+                centre = sonar_centre
+            else:
+                k = ob.d_av + ob.radius
+                centre = (-k * math.cos(ob.normal_angle), -k * math.sin(ob.normal_angle))
+            for d, col in self.envelopes:
+                poly = self._floor_circle(obs, centre, ob.radius + d)
+                if poly is not None:
+                    cv2.polylines(img, [np.round(poly).astype(np.int32)], False, col, 1, cv2.LINE_AA)
+        if obs.occluder is not None:
+            o = obs.occluder
+            for u in (o.u_left, o.u_right):
+                cv2.line(img, (int(round(u)), 0), (int(round(u)), H - 1), (0, 230, 255), 2)
+            for D, w in zip(self.bands, (1, 1, 1)):
+                for u in (o.u_left - D, o.u_right + D):
+                    cv2.line(img, (int(round(u)), 0), (int(round(u)), 12), (0, 230, 255), w)
+        for u, v in self.star:
+            cv2.drawMarker(img, (int(round(u)), int(round(v))), (0, 0, 255), cv2.MARKER_CROSS, 10, 1)
+        if obs.features is not None:
+            for u, v in obs.features.points_px:
+                if math.isfinite(u) and math.isfinite(v):
+                    cv2.circle(img, (int(round(u)), int(round(v))), 4, (0, 220, 0), 1, cv2.LINE_AA)
+        cv2.putText(img, f"t={obs.t:6.2f}s  mu_oa={out.mu_oa:.2f}  mu_ob={out.mu_ob:.2f}", (8, H - 10),
+                    cv2.FONT_HERSHEY_SIMPLEX, 0.5, (20, 20, 20), 1, cv2.LINE_AA)
+        self.writer.write(img)
+        self.frames += 1
+
+    def close(self, keep: bool = True) -> None:
+        self.writer.release()
+        if keep and self.frames:
+            os.replace(self.tmp, self.path)
+        elif self.tmp.exists():
+            self.tmp.unlink()
