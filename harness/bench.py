@@ -53,7 +53,35 @@ def control_tick_cost(sc, repeats: int) -> dict:
     return res
 
 
-def run_bench(quick: bool = False) -> dict:
+def pybullet_run(sc, sensors: str, repeats: int) -> dict:
+    """Real-time factor and per-tick stage breakdown of one pybullet mission (video
+    off). ``overhead`` is everything but the PyBullet calls (stages named pb_*)."""
+    runs = []
+    for _ in range(repeats):
+        with tempfile.TemporaryDirectory() as tmp:
+            runs.append(run_scenario(sc, "pybullet", tmp, plots=False, video=False,
+                                     driver_options={"sensors": sensors}))
+    s = sorted(runs, key=lambda r: r["tick_ms"])[len(runs) // 2]       # the median run
+    tick = s["tick_ms"]
+    stages = s["timing_ms_per_tick"]
+    pb = sum(v for k, v in stages.items() if k.startswith("pb_"))
+    pre = f"pybullet_{sensors}"
+    out = {f"{pre}_success": s["success"], f"{pre}_steps": s["steps"], f"{pre}_sim_time_s": s["sim_time_s"],
+           f"{pre}_realtime_factor_loop": round(s["Ts"] * 1e3 / tick, 1),
+           f"{pre}_realtime_factor_run": round(s["realtime_factor"], 1),
+           f"{pre}_tick_ms": round(tick, 3),
+           f"{pre}_pybullet_calls_ms": round(pb, 3),
+           f"{pre}_harness_overhead_ms": round(tick - pb, 3),
+           f"{pre}_harness_overhead_pct": round(100 * (tick - pb) / tick, 1)}
+    if "renderer" in s["driver_info"]:
+        out[f"{pre}_renderer"] = s["driver_info"]["renderer"]
+    for k, v in stages.items():
+        out[f"{pre}_stage_{k}_ms"] = round(v, 3)
+    out[f"{pre}_stage_unaccounted_ms"] = round(tick - sum(stages.values()), 3)
+    return out
+
+
+def run_bench(quick: bool = False, pybullet: bool = True) -> dict:
     sc = load_scenario(SCENARIO_DIR / "paper.yaml")
     res = {"machine": f"{platform.machine()} {platform.processor() or ''}".strip(),
            "python": platform.python_version()}
@@ -67,4 +95,7 @@ def run_bench(quick: bool = False) -> dict:
         res["kinematic_paper_steps"] = s["steps"]
     res["kinematic_paper_realtime_factor"] = round(float(np.median(rtf)), 1)
     res["kinematic_paper_tick_us"] = round(1e6 * s["Ts"] / float(np.median(rtf)), 1)
+    if pybullet:
+        res.update(pybullet_run(sc, "geometric", 1 if quick else 3))
+        res.update(pybullet_run(sc, "rendered", 1 if quick else 3))
     return res

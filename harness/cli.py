@@ -55,7 +55,7 @@ def _cmd_run(args) -> int:
 def _cmd_bench(args) -> int:
     from harness.bench import run_bench
 
-    res = run_bench(quick=args.quick)
+    res = run_bench(quick=args.quick, pybullet=not args.no_pybullet)
     if args.json:
         print(json.dumps(res, indent=2))
     else:
@@ -80,9 +80,10 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--renderer", choices=("auto", "egl", "tiny"), default=None, help="pybullet: camera renderer")
     r.add_argument("--physics-hz", type=int, default=None, help="pybullet: physics rate (default 240)")
     r.set_defaults(func=_cmd_run)
-    b = sub.add_parser("bench", help="measure the control core and the kinematic mission")
+    b = sub.add_parser("bench", help="measure the control core, the kinematic and the pybullet missions")
     b.add_argument("--json", action="store_true")
     b.add_argument("--quick", action="store_true", help="fewer repetitions")
+    b.add_argument("--no-pybullet", action="store_true", help="skip the pybullet missions")
     b.set_defaults(func=_cmd_bench)
     args = ap.parse_args(argv)
     try:

@@ -175,14 +175,19 @@ class SonarLayout:
     half_beam: float
     range_min: float
     range_max: float
+    noise_m: float = 0.01
 
 
-def _predicted_ranges(layout: SonarLayout, idx: np.ndarray, c: np.ndarray, rho: float) -> np.ndarray:
-    """First echo of each sensor's (horizontal) beam on a circle (c, rho)."""
+def _predicted_ranges(layout: SonarLayout, idx: np.ndarray, c: np.ndarray, rho) -> np.ndarray:
+    """First echo of each sensor's (horizontal) beam on circles (c, rho); c is (2,) or
+    (m, 2) with rho (m,), giving (n,) or (m, n)."""
+    c = np.asarray(c, float)
+    rho = np.asarray(rho, float)[..., None]
     sx, sy, yaw = layout.x[idx], layout.y[idx], layout.yaw[idx]
-    wx, wy = c[0] - sx, c[1] - sy
+    wx, wy = c[..., 0:1] - sx, c[..., 1:2] - sy
     dist = np.hypot(wx, wy)
-    psi = np.arctan2(np.cos(yaw) * wy - np.sin(yaw) * wx, np.cos(yaw) * wx + np.sin(yaw) * wy)
+    cy_, sy_ = np.cos(yaw), np.sin(yaw)
+    psi = np.arctan2(cy_ * wy - sy_ * wx, cy_ * wx + sy_ * wy)
     inside = np.abs(psi) <= layout.half_beam
     edge = yaw + np.sign(psi) * layout.half_beam
     ex, ey = np.cos(edge), np.sin(edge)
@@ -192,31 +197,50 @@ def _predicted_ranges(layout: SonarLayout, idx: np.ndarray, c: np.ndarray, rho: 
     return np.where(inside, dist - rho, np.where(perp < rho, edge_hit, dist - rho))
 
 
-def _fit_circle(layout: SonarLayout, idx: np.ndarray, r: np.ndarray, pts: np.ndarray):
-    """Algebraic (Kåsa) circle through the echo points, refined by Gauss–Newton on the
-    beam model of each sensor. Returns (centre, radius) or None."""
-    A = np.column_stack([2 * pts, np.ones(len(pts))])
-    b = (pts ** 2).sum(axis=1)
-    sol, *_ = np.linalg.lstsq(A, b, rcond=None)
-    c = sol[:2]
-    rho2 = sol[2] + c @ c
-    if not rho2 > 0:
+_RADIUS_PRIOR = 0.3       # m
+_LOG_RADIUS_SIGMA = 0.7   # a weak prior: three echoes barely determine a radius
+
+
+def _fit_circle(layout: SonarLayout, idx: np.ndarray, r: np.ndarray, noise: float = 0.01):
+    """Circle (centre, radius) whose beam-model echoes match the ranges ``r`` of the
+    sensors ``idx``, or None.
+
+    Levenberg–Marquardt on (cx, cy, log ρ) with the ranges weighted by the sonar
+    noise and a weak prior on log ρ (a few echoes from wide beams leave the radius
+    nearly unobservable: without it near-collinear returns give a needle or a
+    wall). Start: the nearest echo's sensor axis, ρ at the prior."""
+    k = int(np.argmin(r))
+    i = idx[k]
+    u = np.array([math.cos(layout.yaw[i]), math.sin(layout.yaw[i])])
+    x = np.concatenate([[layout.x[i], layout.y[i]] + (r[k] + _RADIUS_PRIOR) * u, [math.log(_RADIUS_PRIOR)]])
+    eps = 1e-6
+    probe = np.vstack([np.zeros(3), eps * np.eye(3)])
+
+    def residuals(X):                       # X: (m, 3) → (m, n + 1)
+        pred = _predicted_ranges(layout, idx, X[:, :2], np.exp(X[:, 2]))
+        prior = (X[:, 2:3] - math.log(_RADIUS_PRIOR)) / _LOG_RADIUS_SIGMA
+        return np.hstack([(pred - r[None, :]) / noise, prior])
+
+    lam = 1e-3
+    res_all = residuals(x[None, :] + probe)
+    for _ in range(30):
+        res = res_all[0]
+        J = (res_all[1:] - res).T / eps
+        A = J.T @ J
+        g = J.T @ res
+        step = np.linalg.solve(A + lam * np.diag(np.diag(A) + 1e-12), -g)
+        trial = residuals((x + step)[None, :] + probe)
+        if trial[0] @ trial[0] < res @ res:
+            x, res_all, lam = x + step, trial, lam * 0.3
+            if np.max(np.abs(step)) < 1e-6:
+                break
+        else:
+            lam *= 10.0
+            if lam > 1e8:
+                break
+    if not np.all(np.isfinite(x)):
         return None
-    x = np.array([c[0], c[1], math.sqrt(rho2)])
-    for _ in range(10):
-        res = _predicted_ranges(layout, idx, x[:2], x[2]) - r
-        J = np.empty((len(idx), 3))
-        for k in range(3):
-            dx = np.zeros(3)
-            dx[k] = 1e-6
-            J[:, k] = (_predicted_ranges(layout, idx, x[:2] + dx[:2], x[2] + dx[2]) - r - res) / 1e-6
-        step, *_ = np.linalg.lstsq(J, -res, rcond=None)
-        x = x + step
-        if not np.all(np.isfinite(x)) or x[2] <= 0:
-            return None
-        if np.max(np.abs(step)) < 1e-6:
-            break
-    return x[:2], float(x[2])
+    return x[:2], float(math.exp(x[2]))
 
 
 @dataclass(frozen=True)
@@ -231,17 +255,19 @@ def obstacle_from_sonar(ranges: np.ndarray, layout: SonarLayout, max_radius: flo
     """Local model of the closest obstacle from the ring's ranges (section III-C).
 
     Echo points (on each sensor's axis) are grouped into objects by adjacency on the
-    ring. Each object with 3 or more echoes gets a circle fit (σ = +1 when the
-    centre lies beyond the points: convex, −1 otherwise); with fewer echoes, or a
-    radius beyond ``max_radius``, it is treated as flat (radius inf). The object
-    whose closest point Q is nearest to M is returned.
+    ring. Each object gets a circle fit on the sensors' beam model with a weak
+    radius prior (σ = +1 when the centre lies beyond the echoes: convex, −1
+    otherwise); when the fit fails or its radius exceeds ``max_radius`` the object
+    is treated as flat (radius inf). The object whose closest point Q is nearest to
+    M is returned.
     """
     r = np.asarray(ranges, float)
     valid = np.isfinite(r) & (r < layout.range_max)
     if not valid.any():
         return SonarEstimate(None, 0)
-    px = layout.x + r * np.cos(layout.yaw)
-    py = layout.y + r * np.sin(layout.yaw)
+    rr = np.where(valid, r, 0.0)
+    px = layout.x + rr * np.cos(layout.yaw)
+    py = layout.y + rr * np.sin(layout.yaw)
     n = len(r)
     ids = np.flatnonzero(valid)
     # group consecutive echoing sensors around the ring
@@ -260,15 +286,14 @@ def obstacle_from_sonar(ranges: np.ndarray, layout: SonarLayout, max_radius: flo
         idx = np.array(g)
         pts = np.column_stack([px[idx], py[idx]])
         model, centre = None, None
-        if len(g) >= 3:
-            fit = _fit_circle(layout, idx, r[idx], pts)
-            if fit is not None and fit[1] <= max_radius:
-                c, rho = fit
-                rc = math.hypot(*c)
-                sigma = 1 if rc > float(np.mean(np.hypot(pts[:, 0], pts[:, 1]))) else -1
-                d_av = rc - rho if sigma > 0 else rho - rc
-                normal = math.atan2(-c[1], -c[0]) if sigma > 0 else math.atan2(c[1], c[0])
-                model, centre = ObstacleModel(d_av, normal, rho, sigma), c
+        fit = _fit_circle(layout, idx, r[idx], max(layout.noise_m, 1e-3))
+        if fit is not None and fit[1] <= max_radius:
+            c, rho = fit
+            rc = math.hypot(*c)
+            sigma = 1 if rc > float(np.mean(np.hypot(pts[:, 0], pts[:, 1]))) else -1
+            d_av = rc - rho if sigma > 0 else rho - rc
+            normal = math.atan2(-c[1], -c[0]) if sigma > 0 else math.atan2(c[1], c[0])
+            model, centre = ObstacleModel(d_av, normal, rho, sigma), c
         if model is None:
             # flat: the plane through the echoes (one echo: normal along its sensor axis)
             if len(g) >= 2:

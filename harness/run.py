@@ -180,7 +180,6 @@ def run_scenario(sc: Scenario, driver_name: str | None = None, out_dir: str | Pa
     rec = Recorder(sc, u_star, v_star)
     n_steps = int(math.floor(sc.duration / sc.Ts + 1e-9)) + 1
 
-    out.mkdir(parents=True, exist_ok=True)
     stages = Stages()
     vid = None
     perception = None
@@ -207,6 +206,7 @@ def run_scenario(sc: Scenario, driver_name: str | None = None, out_dir: str | Pa
 
     wall0 = time.perf_counter()
     stats = None
+    loop_wall = math.nan
     driver = drivers.create(driver_name, sc, **(driver_options or {}))
     if hasattr(driver, "stages"):
         driver.stages = stages
@@ -215,8 +215,10 @@ def run_scenario(sc: Scenario, driver_name: str | None = None, out_dir: str | Pa
         with driver:
             info = driver.info()
             perception = Perception.for_run(sc, driver, stages)
+            loop0 = time.perf_counter()
             stats = run_loop(driver, controller, perception, sc.Ts, n_steps, on_tick=tick, should_stop=converged,
                              stages=stages)
+            loop_wall = time.perf_counter() - loop0
     except KeyboardInterrupt:
         interrupted = "interrupted"
         info = driver.info() if driver.state != "unconfigured" else {}
@@ -267,9 +269,11 @@ def run_scenario(sc: Scenario, driver_name: str | None = None, out_dir: str | Pa
         "s_star": [float(v) for pair in zip(Xs, Ys) for v in pair],
         "z_star": [float(v) for v in zs],
         "warnings": spacing_warnings(sc),
+        "tick_ms": 1e3 * loop_wall / max(stages.ticks, 1) if math.isfinite(loop_wall) else None,
         "timing_ms_per_tick": stages.per_tick_ms(),
         "video": "camera.mp4" if vid is not None and vid.frames else None,
     }
+    out.mkdir(parents=True, exist_ok=True)
     rec.write_trace(out / "trace.csv")
     atomic_write(out / "summary.json", lambda fh: json.dump(summary, fh, indent=2))
     if plots and rec.rows:

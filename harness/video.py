@@ -23,6 +23,7 @@ class VideoRecorder:
 
         self.cv2 = cv2
         self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
         self.tmp = self.path.with_name(f".{self.path.name}.{os.getpid()}.tmp.mp4")
         self.sc = sc
         self.intr = sc.intrinsics

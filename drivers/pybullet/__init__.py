@@ -179,7 +179,7 @@ class PyBulletDriver(Driver):
         self.sonar_layout = SonarLayout(x=F[:, 0, 3].copy(), y=F[:, 1, 3].copy(),
                                         yaw=np.arctan2(F[:, 1, 0], F[:, 0, 0]),
                                         half_beam=math.radians(cfg.beam_deg) / 2,
-                                        range_min=cfg.range_min, range_max=cfg.range_max)
+                                        range_min=cfg.range_min, range_max=cfg.range_max, noise_m=cfg.noise_m)
         h, vv = math.radians(cfg.beam_deg) / 2, math.radians(cfg.beam_vertical_deg) / 2
         k = np.arange(cfg.rays - 1) * 2 * math.pi / max(cfg.rays - 1, 1)
         az = np.concatenate([[0.0], h * np.cos(k)])

@@ -1,0 +1,212 @@
+"""The PyBullet backend against independent evidence: the URDF, exact projection,
+eq. 1 kinematics, exact cylinder geometry, and the kinematic reference backend."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+import drivers
+from drivers import Command, DriverConfigurationError
+from harness import world
+from harness.control.laws import wrap
+from harness.perception import Perception, TargetDetector, obstacle_from_sonar
+from harness.scenario import SCENARIO_DIR, CylinderCfg, StartCfg, load_scenario
+from harness.urdf import load_robot_description
+
+REPO = SCENARIO_DIR.parent.parent
+
+
+@pytest.fixture(scope="module")
+def paper():
+    return load_scenario(SCENARIO_DIR / "paper.yaml")
+
+
+def _at(sc, x, y, theta, pan, obstacles=None):
+    sc = replace(sc, start=StartCfg(x, y, theta, pan))
+    return sc if obstacles is None else replace(sc, obstacles=obstacles)
+
+
+def test_urdf_is_the_geometry(paper):
+    d = load_robot_description(REPO / "urdf" / "scout.urdf")
+    assert (d.Dx, d.a, d.b) == pytest.approx((paper.robot.Dx, paper.robot.a, paper.robot.b))
+    assert d.n_sonar == 16
+    # sonar frames: on the body's rim, looking outwards, evenly spaced
+    pos = d.sonar_frames[:, :2, 3]
+    np.testing.assert_allclose(np.hypot(pos[:, 0], pos[:, 1]), d.body_radius, atol=1e-6)
+    axes = d.sonar_frames[:, :2, 0]
+    np.testing.assert_allclose(np.sum(axes * pos, axis=1) / d.body_radius, 1.0, atol=1e-5)
+    # the optical frame follows the paper: z_C along the pan direction, x_C down
+    np.testing.assert_allclose(d.pan_to_camera[:3, 2], [1, 0, 0], atol=1e-9)
+    np.testing.assert_allclose(d.pan_to_camera[:3, 0], [0, 0, -1], atol=1e-9)
+
+
+def test_camera_pose_agrees_with_the_paper_model(paper):
+    """The optical frame PyBullet places from the URDF chain equals eq. 2's camera."""
+    sc = _at(paper, 0.3, 0.8, 0.4, -0.7, [])
+    with drivers.create("pybullet", sc, sensors="geometric") as d:
+        st, C, R, _, _ = d._state()
+        r = sc.robot
+        C0, R0 = world.camera_pose(st, r.Dx, r.a, r.b, r.camera_height)
+        np.testing.assert_allclose(C, C0, atol=2e-4)
+        np.testing.assert_allclose(R, R0, atol=1e-4)
+
+
+@pytest.mark.parametrize("pose", [(0.0, 1.0, 0.0, -0.16), (3.0, 0.4, 0.0, -0.05), (4.5, -0.3, 0.3, -0.25)])
+def test_rendered_detection_matches_the_exact_projection(paper, pose):
+    """ArUco corners in the rendered image vs. the pinhole projection of the board's
+    corners (the projection matrix is built from the intrinsics), and PnP depths."""
+    sc = _at(paper, *pose, [])
+    with drivers.create("pybullet", sc) as d:
+        obs, gt = d.read(), d.ground_truth()
+        st, C, R, _, _ = d._state()
+    f = TargetDetector(sc.intrinsics, sc.target.size).detect(obs.image)
+    assert f is not None
+    z_true = world.project(sc.points, C, R)[2]
+    size_px = np.ptp(gt.pixels[:, 0])
+    tol = 0.7 if size_px < 40 else 0.35          # sub-pixel corners; a 25 px marker is coarser
+    np.testing.assert_allclose(f.points_px, gt.pixels, atol=tol)
+    np.testing.assert_allclose(f.depths, z_true, rtol=0.03)
+
+
+def test_depth_image_is_metric(paper):
+    """A cylinder straight ahead: the centre pixel's depth is the distance along the
+    optical axis to its surface."""
+    cyl = CylinderCfg(3.0, 0.0, 0.3, 1.5)
+    sc = _at(paper, 0.0, 0.0, 0.0, 0.0, [cyl])
+    with drivers.create("pybullet", sc) as d:
+        obs = d.read()
+        _, C, _, _, _ = d._state()
+    dy = C[1] - cyl.y
+    expected = cyl.x - math.sqrt(cyl.radius ** 2 - dy ** 2) - C[0]
+    assert obs.depth_image[240, 320] == pytest.approx(expected, abs=0.01)
+
+
+def test_occluder_from_depth_matches_the_exact_silhouette(paper):
+    with drivers.create("pybullet", paper, sensors="geometric") as dg:
+        exact = dg.read().occluder
+    with drivers.create("pybullet", paper) as dr:
+        obs, _ = Perception.for_run(paper, dr)(dr.read())
+    occ = obs.occluder
+    assert exact is not None and occ is not None
+    assert occ.u_left == pytest.approx(exact.u_left, abs=1.5)
+    assert occ.u_right == pytest.approx(exact.u_right, abs=1.5)
+    assert occ.z_left == pytest.approx(exact.z_left, rel=0.05)
+    assert occ.z_right == pytest.approx(exact.z_right, rel=0.05)
+
+
+@pytest.mark.parametrize("bearing,d_av", [(0.0, 0.45), (1.2, 0.6), (-2.4, 0.5), (3.0, 0.7)])
+def test_sonar_estimates_the_local_obstacle_model(paper, bearing, d_av):
+    """Ring returns → (d_av, normal, radius) against the exact cylinder geometry."""
+    rad = 0.3
+    rho = d_av + rad
+    cyl = CylinderCfg(rho * math.cos(bearing), rho * math.sin(bearing), rad, 1.5)
+    sc = _at(paper, 0.0, 0.0, 0.0, 0.0, [cyl])
+    with drivers.create("pybullet", sc) as d:
+        ranges = d.read().sonar
+        layout = d.sonar_layout
+    est = obstacle_from_sonar(ranges, layout).model
+    exact = world.nearest_obstacle(sc.start_state(), sc.cylinders)
+    assert est.d_av == pytest.approx(exact[0], abs=0.04)
+    assert abs(wrap(est.normal_angle - exact[1])) < 0.12
+    assert est.sigma == 1
+    assert est.radius == pytest.approx(rad, abs=0.12)
+
+
+def test_sonar_sees_nothing_in_an_empty_world(paper):
+    with drivers.create("pybullet", _at(paper, 0.0, 0.0, math.pi, 0.0, [])) as d:   # target behind
+        assert np.all(np.isinf(d.read().sonar))
+
+
+def test_motion_follows_eq1(paper):
+    """Commanded (v, ω, ϖ) through wheel radius/separation and the motor drives
+    reproduce eq. 1's exact solution."""
+    sc = _at(paper, 0.0, 0.0, 0.0, 0.0, [])
+    cmds = [Command(0.3, 0.4, 0.5)] * 10 + [Command(0.2, -0.6, -0.3)] * 10
+    st = sc.start_state()
+    with drivers.create("pybullet", sc, sensors="geometric") as d:
+        for c in cmds:
+            d.write(c)
+            d.advance(sc.Ts)
+            st = world.integrate(st, c.v, c.omega, c.varpi, sc.Ts)
+        gt, obs = d.ground_truth(), d.read()
+    assert (gt.x, gt.y) == pytest.approx((st.x, st.y), abs=0.02)
+    assert gt.theta == pytest.approx(st.theta, abs=0.02)
+    assert gt.theta_pl == pytest.approx(st.theta_pl, abs=0.02)
+    assert obs.l == pytest.approx(st.l, abs=0.01)             # wheel encoders
+    assert obs.phi == pytest.approx(st.phi, abs=0.01)         # pan encoder
+
+
+def test_physics_rate_must_divide_the_period(paper):
+    with pytest.raises(DriverConfigurationError, match=r"whole number of physics steps.*250 Hz"):
+        drivers.create("pybullet", paper, physics_hz=250).configure()
+    d = drivers.create("pybullet", paper, physics_hz=200, sensors="geometric")   # 30 steps: fine
+    d.configure()
+    d.close()
+
+
+def test_unknown_option_is_rejected(paper):
+    with pytest.raises(DriverConfigurationError, match="unknown option"):
+        drivers.create("pybullet", paper, colour="red")
+
+
+def test_ground_truth_occlusion_and_collision(paper):
+    """A cylinder on the line of sight hides every target point (rays), and the
+    detector then finds nothing; driving into a cylinder is a collision."""
+    wall = CylinderCfg(3.0, 0.5, 0.3, 1.5)
+    sc = _at(paper, 0.0, 1.0, -math.atan2(1.0, 6.0), 0.0, [wall])
+    with drivers.create("pybullet", sc) as d:
+        gt = d.ground_truth()
+        assert gt.occluded == 4 and gt.out_of_view == 0
+        assert TargetDetector(sc.intrinsics, sc.target.size).detect(d.read().image) is None
+    sc = _at(paper, 0.0, 0.0, 0.0, 0.0, [CylinderCfg(0.8, 0.0, 0.25, 1.5)])
+    with drivers.create("pybullet", sc, sensors="geometric") as d:
+        hit = False
+        for _ in range(20):
+            d.write(Command(0.4, 0.0, 0.0))
+            d.advance(sc.Ts)
+            hit |= d.ground_truth().collision
+        assert hit
+
+
+def _episodes(s):
+    return [(e["controller"], e.get("obstacle")) for e in s["episodes"]]
+
+
+@pytest.mark.parametrize("name", ["paper", "occlusion_only"])
+def test_geometric_sensors_agree_with_the_kinematic_backend(tmp_path, name):
+    """Same scenario, exact sensors: the PyBullet plant ends where the kinematic one
+    does (2 cm, 0.02 rad) and switches the same way (episodes within 0.6 s)."""
+    from harness.run import run_scenario
+
+    sc = load_scenario(SCENARIO_DIR / f"{name}.yaml")
+    k = run_scenario(sc, "kinematic", tmp_path / "k", plots=False)
+    p = run_scenario(sc, "pybullet", tmp_path / "p", plots=False, driver_options={"sensors": "geometric"})
+    assert p["success"] and k["success"]
+    import csv
+
+    def last(d):
+        with open(tmp_path / d / "trace.csv") as fh:
+            row = list(csv.DictReader(fh))[-1]
+        return np.array([float(row[c]) for c in ("x", "y", "theta_pl")])
+
+    np.testing.assert_allclose(last("p"), last("k"), atol=0.02)
+    assert _episodes(p) == _episodes(k)
+    for a, b in zip(p["episodes"], k["episodes"]):
+        assert a["t_start"] == pytest.approx(b["t_start"], abs=0.6)
+        assert a["t_end"] == pytest.approx(b["t_end"], abs=0.6)
+        assert a["mu_peak"] == pytest.approx(b["mu_peak"], abs=0.1)
+
+
+def test_same_seed_same_rendered_run(tmp_path, paper):
+    from harness.run import run_scenario
+
+    sc = replace(paper, duration=1.5)
+    for d, seed in (("a", 0), ("b", 0), ("c", 1)):
+        run_scenario(replace(sc, seed=seed), "pybullet", tmp_path / d, plots=False, video=False)
+    a, b, c = ((tmp_path / d / "trace.csv").read_text() for d in "abc")
+    assert a == b
+    assert a != c          # the sonar noise comes from the seed
