@@ -1,4 +1,4 @@
-# `make run`: set up .venv and run the paper mission; `make test`: set up and run every test.
+# `make run`: set up .venv and run the paper mission in PyBullet; `make test`: set up and run every test.
 PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
@@ -15,7 +15,7 @@ $(STAMP): pyproject.toml
 setup: $(STAMP)
 
 run: $(STAMP)
-	$(BIN)/harness run configs/scenarios/paper.yaml
+	$(BIN)/harness run configs/scenarios/paper.yaml --driver pybullet
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q

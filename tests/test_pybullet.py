@@ -210,3 +210,68 @@ def test_same_seed_same_rendered_run(tmp_path, paper):
     a, b, c = ((tmp_path / d / "trace.csv").read_text() for d in "abc")
     assert a == b
     assert a != c          # the sonar noise comes from the seed
+
+
+def test_paper_mission_rendered_through_the_cli(tmp_path):
+    """The main job: the paper mission in PyBullet with the rendered camera, the real
+    detector and the sonar ring, end to end, with its video."""
+    import cv2
+
+    from harness.cli import main
+
+    out = tmp_path / "paper"
+    assert main(["run", "paper", "--driver", "pybullet", "--out", str(out), "--quiet"]) == 0
+    s = __import__("json").loads((out / "summary.json").read_text())
+    assert s["success"] and not s["collision"]
+    assert s["occluded_steps"] == 0 and s["out_of_view_steps"] == 0 and s["lost_steps"] == 0
+    assert s["final_feature_error_px"] <= 1.5 and s["final_feature_error_true_px"] <= 1.5
+    assert s["driver_info"]["sensors"] == "rendered"
+    assert s["driver_info"]["renderer"] in ("egl", "tinyrenderer")
+    ob = [e for e in s["episodes"] if e["controller"] == "ob"]
+    assert ob[0]["obstacle"] == 0 and ob[0]["mu_peak"] == 1.0 and ob[0]["mu_oa_peak"] == 0.0
+    assert any(e["obstacle"] == 1 and e["mu_peak"] >= 0.95 for e in ob[1:])
+    assert {"pb_render", "pb_physics", "detect_pnp", "occluder", "sonar_fit", "control"} <= set(
+        s["timing_ms_per_tick"])
+    cap = cv2.VideoCapture(str(out / "camera.mp4"))
+    assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == s["steps"]
+    ok, frame = cap.read()
+    assert ok and frame.shape == (480, 640, 3)
+    assert not list(out.glob(".*tmp*"))          # no temporary left behind
+
+
+@pytest.mark.parametrize("edit,key", [
+    (("obstacles: []", "obstacles:\n  - {x: 0.1, y: 1.0, radius: 0.2, height: 1.5}"), "obstacles[0]"),
+    (("theta: 0.0", "theta: 3.14"), "start"),
+    (("cx: 320.0", "cx: 700.0"), "camera.cx"),
+])
+def test_bad_scenarios_fail_before_the_run(write_yaml, tmp_path, capsys, edit, key):
+    from harness.cli import main
+
+    nominal = (SCENARIO_DIR / "nominal.yaml").read_text()
+    p = write_yaml(nominal.replace(*edit))
+    out = tmp_path / "o"
+    assert main(["run", str(p), "--driver", "pybullet", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert str(p) in err and key in err
+    assert not out.exists()
+
+
+def test_unknown_urdf_fails_before_the_run(write_yaml, tmp_path, capsys):
+    from harness.cli import main
+
+    robot = tmp_path / "configs" / "robot.yaml"
+    robot.write_text(robot.read_text().replace("scout.urdf", "missing.urdf"))
+    p = write_yaml((SCENARIO_DIR / "nominal.yaml").read_text())
+    out = tmp_path / "o"
+    assert main(["run", str(p), "--driver", "pybullet", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "missing.urdf" in err and "urdf" in err and not out.exists()
+
+
+def test_physics_rate_error_through_the_cli(tmp_path, capsys):
+    from harness.cli import main
+
+    out = tmp_path / "o"
+    assert main(["run", "nominal", "--driver", "pybullet", "--physics-hz", "250", "--out", str(out)]) == 3
+    assert "whole number of physics steps" in capsys.readouterr().err
+    assert not out.exists()
