@@ -63,7 +63,8 @@ class PyBulletDriver(Driver):
 
     # -- lifecycle ---------------------------------------------------------------
     def _on_configure(self) -> None:
-        import pybullet as p
+        with quiet_stdout():
+            import pybullet as p
 
         from harness.urdf import load_robot_description
 

@@ -48,22 +48,36 @@ def linear_depth(buf: np.ndarray, near: float = NEAR, far: float = FAR) -> np.nd
     return far * near / (far - (far - near) * buf)
 
 
-@contextlib.contextmanager
-def quiet_stdout():
-    """PyBullet's C code (URDF merging, the EGL plugin) prints on fd 1; keep the CLI's
-    output clean."""
+def _c_flush() -> None:
     try:
-        fd = os.dup(1)
+        import ctypes
+
+        ctypes.CDLL(None).fflush(None)
+    except (OSError, AttributeError):
+        pass
+
+
+@contextlib.contextmanager
+def quiet_stdout(fds: tuple[int, ...] = (1, 2)):
+    """PyBullet's C code (import banner, URDF merging, the EGL plugin) prints on the
+    process's stdout/stderr; keep the CLI's output clean. C stdio buffers are
+    flushed inside, so buffered chatter does not escape after the fds come back."""
+    _c_flush()
+    try:
+        saved = [os.dup(fd) for fd in fds]
     except OSError:
         yield
         return
     try:
         with open(os.devnull, "w") as null:
-            os.dup2(null.fileno(), 1)
+            for fd in fds:
+                os.dup2(null.fileno(), fd)
             yield
+            _c_flush()
     finally:
-        os.dup2(fd, 1)
-        os.close(fd)
+        for fd, old in zip(fds, saved):
+            os.dup2(old, fd)
+            os.close(old)
 
 
 class Renderer:
@@ -88,14 +102,16 @@ class Renderer:
                 else:
                     self.reason = "eglRenderer plugin failed to load (no EGL/Mesa libraries?)"
         self.flag = p.ER_BULLET_HARDWARE_OPENGL if self.plugin >= 0 else p.ER_TINY_RENDERER
-        self._first = True
+        self._first = 0
 
     def render(self, intr, C, R, proj: list[float]) -> tuple[np.ndarray, np.ndarray]:
         """(RGB uint8 H×W×3, depth buffer float H×W in [0, 1])."""
         p = self.p
-        _, _, rgba, depth, _ = p.getCameraImage(
-            intr.width, intr.height, viewMatrix=view_matrix(C, R), projectionMatrix=proj,
-            renderer=self.flag, shadow=0, lightDirection=LIGHT_DIRECTION, flags=p.ER_NO_SEGMENTATION_MASK, physicsClientId=self.cid)
+        with quiet_stdout() if self._first < 3 else contextlib.nullcontext():     # the plugin's banner
+            _, _, rgba, depth, _ = p.getCameraImage(
+                intr.width, intr.height, viewMatrix=view_matrix(C, R), projectionMatrix=proj, renderer=self.flag,
+                shadow=0, lightDirection=LIGHT_DIRECTION, flags=p.ER_NO_SEGMENTATION_MASK, physicsClientId=self.cid)
+        self._first += 1
         rgba = np.asarray(rgba, np.uint8).reshape(intr.height, intr.width, 4)
         depth = np.asarray(depth, np.float32).reshape(intr.height, intr.width)
         return rgba[:, :, :3], depth
