@@ -161,7 +161,10 @@ def episodes(t, mu, controller: str, xy=None, cylinders=(), other_mu=None, leave
     return out
 
 
-def _rises_again(mu: np.ndarray, leave: np.ndarray, margin: float = 0.05) -> bool:
+def _rises_again(mu: np.ndarray, leave: np.ndarray, margin: float = 0.25) -> bool:
+    """μ_ob rises again after LEAVE by ``margin`` above its lowest value since (a return
+    towards the obstacle; smaller wiggles are the sonar estimate's noise, whose d_av
+    scatters by about 3 cm from one period to the next)."""
     if not leave.any():
         return False
     after = mu[int(np.argmax(leave)):]
