@@ -69,16 +69,25 @@ class TargetDetector:
         self.detector = cv2.aruco.ArucoDetector(d, params)
         self.last: np.ndarray | None = None      # last detected corners: where to look first
 
-    def _find(self, image: np.ndarray, u0: int = 0, v0: int = 0) -> np.ndarray | None:
+    def _find(self, image: np.ndarray, u0: int = 0, v0: int = 0, half: bool = False) -> np.ndarray | None:
+        """Marker corners in ``image`` (offset by u0, v0). ``half``: detect at half
+        resolution (a large marker: a quarter of the work), then refine the corners
+        at full resolution."""
         cv2 = self.cv2
         gray = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY) if image.ndim == 3 else image
-        corners, ids, _ = self.detector.detectMarkers(gray)
+        small = cv2.resize(gray, None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA) if half else gray
+        corners, ids, _ = self.detector.detectMarkers(small)
         if ids is None:
             return None
         hit = np.flatnonzero(ids.ravel() == self.marker_id)
         if hit.size == 0:
             return None
-        return corners[int(hit[0])].reshape(4, 2).astype(float) + (u0, v0)
+        c = corners[int(hit[0])].reshape(4, 2).astype(np.float32)
+        if half:
+            c = (c + 0.5) * 2.0 - 0.5             # pixel centres at integers at both scales
+            crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 50, 0.01)
+            c = cv2.cornerSubPix(gray, c.reshape(-1, 1, 2), (5, 5), (-1, -1), crit).reshape(4, 2)
+        return c.astype(float) + (u0, v0)
 
     def detect(self, image: np.ndarray) -> TargetFeatures | None:
         """Look first in a window around the last detection (the marker moves a few
@@ -87,11 +96,11 @@ class TargetDetector:
         if self.last is not None:
             H, W = image.shape[:2]
             lo, hi = self.last.min(axis=0), self.last.max(axis=0)
-            pad = 0.75 * float(np.max(hi - lo)) + 24
+            pad = 0.3 * float(np.max(hi - lo)) + 16
             u0, v0 = int(max(lo[0] - pad, 0)), int(max(lo[1] - pad, 0))
             u1, v1 = int(min(hi[0] + pad, W)), int(min(hi[1] + pad, H))
             if u1 - u0 < W or v1 - v0 < H:
-                px = self._find(image[v0:v1, u0:u1], u0, v0)
+                px = self._find(image[v0:v1, u0:u1], u0, v0, half=float(np.max(hi - lo)) > 90)
         if px is None:
             px = self._find(image)
         self.last = px
@@ -140,8 +149,9 @@ def occluder_from_depth(depth: np.ndarray, intr: Intrinsics, target_px: np.ndarr
     v1 = min(int(math.ceil(np.max(target_px[:, 1]))) + 1, H)
     if v1 <= v0:
         return None
-    band = depth[v0:v1]
-    rows = (np.arange(v0, v1, dtype=float) - intr.cy) / intr.fy
+    stride = max(1, (v1 - v0) // 24)        # columns matter; two dozen rows of the band suffice
+    band = depth[v0:v1:stride]
+    rows = (np.arange(v0, v1, stride, dtype=float) - intr.cy) / intr.fy
     height = camera_height - rows[:, None] * band       # X = (v − cy)/fy points down
     cand = (band < target_depth - margin) & (height > min_height)
     cols = np.flatnonzero(cand.any(axis=0))
@@ -223,20 +233,23 @@ def _fit_circle(layout: SonarLayout, idx: np.ndarray, r: np.ndarray, noise: floa
 
     lam = 1e-3
     res_all = residuals(x[None, :] + probe)
-    for _ in range(30):
+    cost = float(res_all[0] @ res_all[0])
+    for _ in range(15):
         res = res_all[0]
         J = (res_all[1:] - res).T / eps
         A = J.T @ J
-        g = J.T @ res
-        step = np.linalg.solve(A + lam * np.diag(np.diag(A) + 1e-12), -g)
+        step = np.linalg.solve(A + lam * np.diag(np.diag(A) + 1e-12), -(J.T @ res))
         trial = residuals((x + step)[None, :] + probe)
-        if trial[0] @ trial[0] < res @ res:
+        new = float(trial[0] @ trial[0])
+        if new < cost:
             x, res_all, lam = x + step, trial, lam * 0.3
-            if np.max(np.abs(step)) < 1e-6:
+            done = cost - new < 1e-6 * cost + 1e-9 or np.max(np.abs(step)) < 1e-6
+            cost = new
+            if done:
                 break
         else:
             lam *= 10.0
-            if lam > 1e8:
+            if lam > 1e4:
                 break
     if not np.all(np.isfinite(x)):
         return None
@@ -251,15 +264,17 @@ class SonarEstimate:
 
 
 def obstacle_from_sonar(ranges: np.ndarray, layout: SonarLayout, max_radius: float = 5.0,
-                        join_gap: float = 0.35) -> SonarEstimate:
+                        join_gap: float = 0.35, fit_within: float = 1.2) -> SonarEstimate:
     """Local model of the closest obstacle from the ring's ranges (section III-C).
 
     Echo points (on each sensor's axis) are grouped into objects by adjacency on the
     ring. Each object gets a circle fit on the sensors' beam model with a weak
     radius prior (σ = +1 when the centre lies beyond the echoes: convex, −1
     otherwise); when the fit fails or its radius exceeds ``max_radius`` the object
-    is treated as flat (radius inf). The object whose closest point Q is nearest to
-    M is returned.
+    is treated as flat (radius inf). Objects whose nearest echo is farther than
+    ``fit_within`` from M (beyond ξ+, where the controller only needs d_av) skip the
+    fit and are treated as flat. The object whose closest point Q is nearest to M is
+    returned.
     """
     r = np.asarray(ranges, float)
     valid = np.isfinite(r) & (r < layout.range_max)
@@ -286,7 +301,8 @@ def obstacle_from_sonar(ranges: np.ndarray, layout: SonarLayout, max_radius: flo
         idx = np.array(g)
         pts = np.column_stack([px[idx], py[idx]])
         model, centre = None, None
-        fit = _fit_circle(layout, idx, r[idx], max(layout.noise_m, 1e-3))
+        near = float(np.min(np.hypot(pts[:, 0], pts[:, 1])))
+        fit = _fit_circle(layout, idx, r[idx], max(layout.noise_m, 1e-3)) if near <= fit_within else None
         if fit is not None and fit[1] <= max_radius:
             c, rho = fit
             rc = math.hypot(*c)

@@ -161,7 +161,7 @@ class SonarCfg:
     range_max: float = 3.0
     beam_deg: float = 25.0
     beam_vertical_deg: float = 8.0
-    rays: int = 9
+    rays: int = 5
     noise_m: float = 0.01
 
     def validate(self) -> None:

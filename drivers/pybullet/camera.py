@@ -44,8 +44,10 @@ def view_matrix(C: np.ndarray, R: np.ndarray) -> list[float]:
 
 
 def linear_depth(buf: np.ndarray, near: float = NEAR, far: float = FAR) -> np.ndarray:
-    """Depth-buffer values in [0, 1] → distance along the optical axis (m)."""
-    return far * near / (far - (far - near) * buf)
+    """Depth-buffer values in [0, 1] → distance along the optical axis (m):
+    far·near / (far − (far − near)·b), as A / (B − b) in place (two passes)."""
+    out = np.subtract(np.float32(far / (far - near)), buf, dtype=np.float32)
+    return np.divide(np.float32(far * near / (far - near)), out, out=out)
 
 
 def _c_flush() -> None:
