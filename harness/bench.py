@@ -98,4 +98,8 @@ def run_bench(quick: bool = False, pybullet: bool = True) -> dict:
     if pybullet:
         res.update(pybullet_run(sc, "geometric", 1 if quick else 3))
         res.update(pybullet_run(sc, "rendered", 1 if quick else 3))
+        with tempfile.TemporaryDirectory() as tmp:       # the cost of camera.mp4, measured apart
+            s = run_scenario(sc, "pybullet", tmp, plots=False, video=True)
+        res["pybullet_rendered_video_stage_ms"] = round(s["timing_ms_per_tick"].get("video", 0.0), 3)
+        res["pybullet_rendered_video_on_realtime_factor_loop"] = round(s["Ts"] * 1e3 / s["tick_ms"], 1)
     return res

@@ -1,6 +1,6 @@
 # An occluder near the line of sight, away from the robot's path: μ_oa alone.
-# (In the placement search μ_oa peaked at 0.81 here; no searched placement
-# brought it to 1 with μ_ob = 0, see README "The paper mission".)
+# μ_oa peaks at 0.81 here; no searched placement (about 14,000 runs) brought it to
+# 1 with μ_ob = 0, and README "The paper mission" explains why.
 name: occlusion_only
 seed: 0
 driver: kinematic

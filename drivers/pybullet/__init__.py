@@ -100,7 +100,7 @@ class PyBulletDriver(Driver):
             want = self.options.get("renderer", "auto")
             if want not in ("auto", "egl", "tiny"):
                 raise DriverConfigurationError(f"pybullet: renderer must be auto, egl or tiny, not {want!r}")
-            self.renderer = Renderer(p, self.cid, prefer_egl=want != "tiny")
+            self.renderer = Renderer(p, self.cid, prefer_egl=want != "tiny" and not gui, gui=gui)
             if want == "egl" and self.renderer.name != "egl":
                 raise DriverConfigurationError(f"pybullet: renderer egl requested but {self.renderer.reason}")
             self.proj = projection_matrix(self.intr)

@@ -86,11 +86,16 @@ class Renderer:
     """EGL (hardware OpenGL: Mesa llvmpipe on a CPU, a GPU elsewhere) when its plugin
     loads, TinyRenderer otherwise."""
 
-    def __init__(self, p, cid: int, prefer_egl: bool = True):
+    def __init__(self, p, cid: int, prefer_egl: bool = True, gui: bool = False):
         self.p, self.cid = p, cid
         self.plugin = -1
         self.name = "tinyrenderer"
         self.reason = "EGL not requested"
+        if gui:                       # the GUI has its own OpenGL context
+            self.name, self.reason = "gui-opengl", "GUI mode renders with its window's OpenGL"
+            self.flag = p.ER_BULLET_HARDWARE_OPENGL
+            self._first = 0
+            return
         if prefer_egl:
             loader = pkgutil.get_loader("eglRenderer")
             if loader is None:
