@@ -150,9 +150,12 @@ class Driver(ABC):
         self._require_active("read")
         return self._read()
 
-    def write(self, cmd: Command) -> None:
+    def write(self, cmd: Command) -> Command:
+        """Send (v, ω, ϖ); returns what was actually sent (after the backend's clamping
+        to its motor limits), which is what the trace records."""
         self._require_active("write")
-        self._write(cmd)
+        sent = self._write(cmd)
+        return cmd if sent is None else sent
 
     def advance(self, dt: float) -> None:
         """Advance simulated time by ``dt`` (one control period)."""
@@ -182,7 +185,7 @@ class Driver(ABC):
     def _read(self) -> Observation: ...
 
     @abstractmethod
-    def _write(self, cmd: Command) -> None: ...
+    def _write(self, cmd: Command) -> Command | None: ...
 
     def _advance(self, dt: float) -> None:
         raise NotImplementedError

@@ -11,6 +11,7 @@ from drivers.errors import DriverConfigurationError
 _BUILTIN = {
     "kinematic": "drivers.kinematic:KinematicDriver",
     "pybullet": "drivers.pybullet:PyBulletDriver",
+    "hil": "drivers.can.hil:HilDriver",
 }
 _extra: dict[str, str] = {}
 

@@ -26,6 +26,17 @@ def _cmd_run(args) -> int:
         opts["renderer"] = args.renderer
     if args.physics_hz:
         opts["physics_hz"] = args.physics_hz
+    if driver in ("hil", "robot"):
+        for k in ("channel", "interface", "bitrate"):
+            if getattr(args, k) is not None:
+                opts[k] = getattr(args, k)
+        if driver == "hil":
+            opts["world"] = args.world
+            if args.motor_node_thread:
+                opts["motor_node"] = "thread"
+    elif any(getattr(args, k) is not None for k in ("channel", "interface", "bitrate")):
+        print("harness: error: --channel/--interface/--bitrate need --driver hil or robot", file=sys.stderr)
+        return 2
     if opts and driver == "kinematic":
         if opts.get("sensors") == "rendered" or set(opts) - {"sensors"}:
             print(f"harness: error: {', '.join('--' + k.replace('_', '-') for k in opts)} need a simulator "
@@ -64,6 +75,30 @@ def _cmd_bench(args) -> int:
     return 0
 
 
+def _cmd_motor_node(args) -> int:
+    from drivers.can.motor_node import MotorNodeCfg, main as node_main
+
+    cfg = MotorNodeCfg(watchdog_s=args.watchdog_ms / 1e3, feedback_period_s=args.feedback_ms / 1e3)
+    return node_main(args.channel, args.interface, cfg, verbose=args.verbose, report=args.report)
+
+
+def _cmd_replay(args) -> int:
+    from harness.canlog import replay
+
+    ids = {int(x, 16) for x in args.ids.split(",")} if args.ids else None
+    n = replay(args.log, args.channel, args.interface, ids)
+    print(f"harness: replayed {n} frames from {args.log} on {args.channel}", file=sys.stderr)
+    return 0
+
+
+def _cmd_check_frames(args) -> int:
+    from harness.canlog import check_frames, format_report
+
+    rep = check_frames(args.log, args.trace, Ts=args.period_ms / 1e3)
+    print(json.dumps(rep, indent=2) if args.json else format_report(rep))
+    return 0 if rep["ok"] else 1
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="harness", description="Occlusion/obstacle-avoiding visual servoing harness")
     sub = ap.add_subparsers(dest="command", required=True)
@@ -79,16 +114,47 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--gui", action="store_true", help="pybullet: open the GUI instead of DIRECT")
     r.add_argument("--renderer", choices=("auto", "egl", "tiny"), default=None, help="pybullet: camera renderer")
     r.add_argument("--physics-hz", type=int, default=None, help="pybullet: physics rate (default 240)")
+    r.add_argument("--channel", default=None, help="hil/robot: CAN channel (vcan0, can0; default: python-can config)")
+    r.add_argument("--interface", default=None, help="hil/robot: python-can interface (default: python-can config, "
+                   "e.g. socketcan)")
+    r.add_argument("--bitrate", type=int, default=None, help="hil/robot: bitrate where the interface sets it")
+    r.add_argument("--world", choices=("kinematic", "pybullet"), default="pybullet",
+                   help="hil: the simulated world the motor node's feedback drives (default pybullet)")
+    r.add_argument("--motor-node-thread", action="store_true",
+                   help="hil: run the motor node in this process (for the virtual interface)")
     r.set_defaults(func=_cmd_run)
     b = sub.add_parser("bench", help="measure the control core, the kinematic and the pybullet missions")
     b.add_argument("--json", action="store_true")
     b.add_argument("--quick", action="store_true", help="fewer repetitions")
     b.add_argument("--no-pybullet", action="store_true", help="skip the pybullet missions")
     b.set_defaults(func=_cmd_bench)
+    m = sub.add_parser("motor-node", help="play the robot's motor controllers on a CAN bus")
+    m.add_argument("--channel", required=True)
+    m.add_argument("--interface", default="socketcan")
+    m.add_argument("--watchdog-ms", type=float, default=450.0)
+    m.add_argument("--feedback-ms", type=float, default=10.0)
+    m.add_argument("--report", default=None, help="write the final counts (JSON) to this file")
+    m.add_argument("--verbose", action="store_true", help="print every rejected frame")
+    m.set_defaults(func=_cmd_motor_node)
+    rp = sub.add_parser("replay", help="replay a candump -L log with its recorded timing")
+    rp.add_argument("log")
+    rp.add_argument("--channel", required=True)
+    rp.add_argument("--interface", default="socketcan")
+    rp.add_argument("--ids", default=None, help="only these identifiers (hex, comma-separated)")
+    rp.set_defaults(func=_cmd_replay)
+    cf = sub.add_parser("check-frames", help="validate the command frames of a candump -L log")
+    cf.add_argument("log")
+    cf.add_argument("--trace", default=None, help="trace.csv of the run: compare the decoded velocities")
+    cf.add_argument("--period-ms", type=float, default=150.0)
+    cf.add_argument("--json", action="store_true")
+    cf.set_defaults(func=_cmd_check_frames)
     args = ap.parse_args(argv)
     try:
         return args.func(args)
     except ConfigError as exc:
+        print(f"harness: error: {exc}", file=sys.stderr)
+        return 2
+    except FileNotFoundError as exc:
         print(f"harness: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

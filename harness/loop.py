@@ -10,8 +10,10 @@ commanded to zero.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Callable
+
+import numpy as np
 
 from drivers.base import Command
 from drivers.errors import DriverError
@@ -49,7 +51,9 @@ def run_loop(driver, controller, perception: Perception | Intrinsics, Ts: float,
             t0 = perf()
             out = controller.step(inp)
             t1 = perf()
-            driver.write(Command(*map(float, out.command)))
+            sent = driver.write(Command(*map(float, out.command)))
+            if sent is not None and not np.array_equal(sent.as_array(), out.command):
+                out = replace(out, command=sent.as_array())     # the trace records what the frames carry
             stats.steps += 1
             if stages is not None:
                 stages.add("control", t1 - t0)

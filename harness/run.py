@@ -210,7 +210,10 @@ def run_scenario(sc: Scenario, driver_name: str | None = None, out_dir: str | Pa
     wall0 = time.perf_counter()
     stats = None
     loop_wall = math.nan
-    driver = drivers.create(driver_name, sc, **(driver_options or {}))
+    driver_options = dict(driver_options or {})
+    if driver_name in ("hil", "robot") and "log" not in driver_options:
+        driver_options["log"] = str(out / "can.log")
+    driver = drivers.create(driver_name, sc, **driver_options)
     if hasattr(driver, "stages"):
         driver.stages = stages
     interrupted = None
@@ -276,6 +279,11 @@ def run_scenario(sc: Scenario, driver_name: str | None = None, out_dir: str | Pa
         "timing_ms_per_tick": stages.per_tick_ms(),
         "video": "camera.mp4" if vid is not None and vid.frames else None,
     }
+    if hasattr(driver, "can_report"):
+        summary["can"] = driver.can_report()
+        summary["can_log"] = "can.log" if driver_options.get("log") else None
+    if stats is not None and stats.errors:
+        summary["loop_errors"] = stats.errors
     out.mkdir(parents=True, exist_ok=True)
     rec.write_trace(out / "trace.csv")
     atomic_write(out / "summary.json", lambda fh: json.dump(summary, fh, indent=2))

@@ -1,0 +1,134 @@
+"""The robot's CAN frames, encoded and decoded through cantools with
+``configs/robot.dbc``, with the E2E protection the motor nodes check: a 4-bit alive
+counter per identifier and CRC-8/SAE-J1850 (crccheck) over the identifier (low
+byte, high byte) and bytes 0–6."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+DBC = Path(__file__).resolve().parents[2] / "configs" / "robot.dbc"
+
+WHEEL_COMMAND = 0x110
+PAN_COMMAND = 0x111
+WHEEL_SPEED = 0x210
+PAN_FEEDBACK = 0x211
+WHEEL_POSITION = 0x212
+SONAR = (0x220, 0x221, 0x222, 0x223)
+COMMAND_IDS = (WHEEL_COMMAND, PAN_COMMAND)
+VELOCITY_LSB = 0.001          # rad/s per bit of the command and speed signals
+SONAR_NO_ECHO = 4.095         # m
+
+MODE_STOP, MODE_RUN = 0, 1
+STATUS_WATCHDOG, STATUS_STOPPED = 0x01, 0x02
+
+
+class FrameError(ValueError):
+    """A frame that must not be applied; ``kind`` is one of id, dlc, crc, counter,
+    mode, range."""
+
+    def __init__(self, kind: str, detail: str):
+        super().__init__(f"{kind}: {detail}")
+        self.kind = kind
+
+
+def counter_step(prev: int | None, new: int) -> int:
+    """How far an alive counter advanced (mod 16); None before the first frame."""
+    return 1 if prev is None else (new - prev) % 16
+
+
+@dataclass(frozen=True)
+class MotorLimits:
+    wheel: float      # rad/s, each wheel
+    pan: float        # rad/s
+
+
+class Codec:
+    def __init__(self, dbc: str | Path = DBC):
+        import cantools
+        from crccheck.crc import Crc8SaeJ1850
+
+        self.path = Path(dbc)
+        self.db = cantools.database.load_file(str(self.path))
+        self._crc = Crc8SaeJ1850
+        self._by_id = {m.frame_id: m for m in self.db.messages}
+
+    def message(self, frame_id: int):
+        return self._by_id[frame_id]
+
+    def crc(self, frame_id: int, data7: bytes) -> int:
+        return self._crc.calc(bytes([frame_id & 0xFF, (frame_id >> 8) & 0xFF]) + bytes(data7[:7]))
+
+    def encode(self, frame_id: int, signals: dict, counter: int) -> bytes:
+        """Physical signal values → 8 bytes with the counter and a valid CRC (cantools
+        checks every value against the DBC's range)."""
+        m = self._by_id[frame_id]
+        full = {s.name: 0 for s in m.signals}
+        full.update(signals)
+        full["AliveCounter"] = counter % 16
+        full["CRC"] = 0
+        data = bytearray(m.encode(full, scaling=True, strict=True))
+        data[7] = self.crc(frame_id, data)
+        return bytes(data)
+
+    def decode(self, frame_id: int, data: bytes, dlc: int | None = None) -> dict:
+        """Validated decode (physical values); raises FrameError on a foreign
+        identifier, a DLC other than 8 or a bad CRC."""
+        m = self._by_id.get(frame_id)
+        if m is None:
+            raise FrameError("id", f"0x{frame_id:03X} is not in {self.path.name}")
+        n = len(data) if dlc is None else dlc
+        if n != 8 or len(data) != 8:
+            raise FrameError("dlc", f"0x{frame_id:03X} has DLC {n}, expected 8")
+        want = self.crc(frame_id, data)
+        if data[7] != want:
+            raise FrameError("crc", f"0x{frame_id:03X} CRC 0x{data[7]:02X}, expected 0x{want:02X}")
+        return m.decode(bytes(data), decode_choices=False, scaling=True)
+
+
+def wheel_speeds(v: float, omega: float, r: float, s: float) -> tuple[float, float]:
+    """(v, ω) → (left, right) wheel angular velocities (positive drives forward)."""
+    return (v - 0.5 * s * omega) / r, (v + 0.5 * s * omega) / r
+
+
+def body_velocity(left: float, right: float, r: float, s: float) -> tuple[float, float]:
+    return 0.5 * r * (left + right), r * (right - left) / s
+
+
+class CommandEncoder:
+    """(v, ω, ϖ) → WheelCommand + PanCommand, clamped to the motor limits (never
+    wrapped), each identifier with its own alive counter advanced once per new
+    command period."""
+
+    def __init__(self, codec: Codec, wheel_radius: float, wheel_separation: float, limits: MotorLimits):
+        self.codec = codec
+        self.r, self.s = wheel_radius, wheel_separation
+        lsb_max = 32.767
+        self.limits = MotorLimits(min(limits.wheel, lsb_max), min(limits.pan, lsb_max))
+        self.counter = {WHEEL_COMMAND: -1, PAN_COMMAND: -1}
+
+    def clamp(self, v: float, omega: float, varpi: float) -> tuple[float, float, float]:
+        """The wheel and pan velocities that will be sent, clamped per motor."""
+        if not all(math.isfinite(x) for x in (v, omega, varpi)):
+            raise FrameError("range", f"non-finite command ({v}, {omega}, {varpi})")
+        left, right = wheel_speeds(v, omega, self.r, self.s)
+        w = self.limits.wheel
+        return float(np.clip(left, -w, w)), float(np.clip(right, -w, w)), float(np.clip(varpi, -self.limits.pan,
+                                                                                        self.limits.pan))
+
+    def encode(self, v: float, omega: float, varpi: float, mode: int = MODE_RUN, counters: dict | None = None):
+        """Next period's two payloads and the command they carry (before quantization):
+        (wheel_data, pan_data, (v, ω, ϖ) sent). ``counters``: the counter to use per
+        identifier (the caller's view of what went out); default: the previous + 1."""
+        left, right, pan = self.clamp(v, omega, varpi) if mode == MODE_RUN else (0.0, 0.0, 0.0)
+        for k in self.counter:
+            self.counter[k] = (self.counter[k] + 1) % 16 if counters is None else counters[k] % 16
+        wheel = self.codec.encode(WHEEL_COMMAND, {"LeftWheelVelocity": left, "RightWheelVelocity": right,
+                                                  "Mode": mode}, self.counter[WHEEL_COMMAND])
+        pan_d = self.codec.encode(PAN_COMMAND, {"PanVelocity": pan, "Mode": mode}, self.counter[PAN_COMMAND])
+        v_s, w_s = body_velocity(left, right, self.r, self.s)
+        return wheel, pan_d, (v_s, w_s, pan)

@@ -1,0 +1,263 @@
+"""The robot's motor controllers, played on a CAN bus (``harness motor-node``).
+
+The node accepts only WheelCommand/PanCommand with DLC 8, a valid CRC and an alive
+counter that advanced by 1 or 2 since the last accepted frame of that identifier
+(the E2E rule: repeats, jumps, bad CRCs, wrong lengths, foreign identifiers and
+out-of-range values are refused and counted, never applied). Each motor follows its
+reference through a first-order response with an acceleration limit. A watchdog
+brings every motor to zero (at the emergency deceleration) when a command
+identifier has been silent for ``watchdog_s`` (3 periods, 450 ms), reports it in the
+feedback status and on stderr, and re-synchronises the counters on the next valid
+frame. Feedback (wheel speeds, wheel positions, pan angle and speed) goes out every
+``feedback_period_s``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+
+from drivers.can.codec import (COMMAND_IDS, MODE_RUN, MODE_STOP, PAN_COMMAND, PAN_FEEDBACK, STATUS_STOPPED,
+                               STATUS_WATCHDOG, WHEEL_COMMAND, WHEEL_POSITION, WHEEL_SPEED, Codec, FrameError,
+                               counter_step)
+
+
+@dataclass(frozen=True)
+class MotorNodeCfg:
+    time_constant_s: float = 0.02
+    wheel_accel_max: float = 25.0        # rad/s²
+    pan_accel_max: float = 12.0          # rad/s²
+    emergency_decel: float = 80.0        # rad/s², watchdog stop
+    wheel_speed_max: float = 12.0        # rad/s: a command beyond is refused (range)
+    pan_speed_max: float = 3.0
+    feedback_period_s: float = 0.01
+    watchdog_s: float = 0.45
+
+    def validate(self) -> None:
+        from harness.config import ConfigError
+        for k, v in vars(self).items():
+            if not v > 0:
+                raise ConfigError(None, k, "must be > 0")
+
+
+@dataclass
+class NodeStats:
+    accepted: int = 0
+    rejected: dict = field(default_factory=lambda: {k: 0 for k in ("id", "dlc", "crc", "counter", "mode", "range")})
+    watchdog_trips: int = 0
+    watchdog_times: list = field(default_factory=list)       # monotonic time of each trip
+    feedback_frames: int = 0
+
+    @property
+    def rejected_total(self) -> int:
+        return sum(self.rejected.values())
+
+
+class MotorNode:
+    """Three motors (left wheel, right wheel, pan) behind the E2E check."""
+
+    def __init__(self, bus, codec: Codec | None = None, cfg: MotorNodeCfg = MotorNodeCfg(), verbose: bool = False,
+                 clock=time.monotonic):
+        self.bus = bus
+        self.codec = codec or Codec()
+        self.cfg = cfg
+        self.verbose = verbose
+        self.clock = clock
+        self.ref = [0.0, 0.0, 0.0]
+        self.vel = [0.0, 0.0, 0.0]
+        self.pos = [0.0, 0.0, 0.0]
+        self.last_counter: dict[int, int | None] = {k: None for k in COMMAND_IDS}
+        self.last_valid: dict[int, float | None] = {k: None for k in COMMAND_IDS}
+        self.watchdog = False
+        self.stopped = True
+        self.stats = NodeStats()
+        self.counters = {WHEEL_SPEED: 0, PAN_FEEDBACK: 0, WHEEL_POSITION: 0}
+        self._lock = threading.Lock()
+        self._others = {m.frame_id for m in self.codec.db.messages} - set(COMMAND_IDS)
+
+    # -- commands -------------------------------------------------------------------
+    def _reject(self, kind: str, detail: str) -> None:
+        self.stats.rejected[kind] += 1
+        if self.verbose:
+            print(f"motor-node: rejected ({kind}) {detail}", file=sys.stderr, flush=True)
+
+    def handle(self, msg) -> bool:
+        """Check one received frame; apply it if valid. Returns whether it was applied."""
+        fid = msg.arbitration_id
+        if msg.is_extended_id or fid not in COMMAND_IDS:
+            if not msg.is_extended_id and fid in self._others:
+                return False                      # other nodes' traffic of the DBC (feedback, sonar)
+            self._reject("id", f"0x{fid:X}")
+            return False
+        try:
+            sig = self.codec.decode(fid, bytes(msg.data), msg.dlc)
+        except FrameError as e:
+            self._reject(e.kind, str(e))
+            return False
+        step = counter_step(self.last_counter[fid], int(sig["AliveCounter"]))
+        if not (1 <= step <= 2):
+            self._reject("counter", f"0x{fid:X} counter {sig['AliveCounter']} after {self.last_counter[fid]}")
+            return False
+        mode = int(sig["Mode"])
+        if mode not in (MODE_STOP, MODE_RUN):
+            self._reject("mode", f"0x{fid:X} mode {mode}")
+            return False
+        if fid == WHEEL_COMMAND:
+            vals = (sig["LeftWheelVelocity"], sig["RightWheelVelocity"])
+            lim = self.cfg.wheel_speed_max
+        else:
+            vals = (sig["PanVelocity"],)
+            lim = self.cfg.pan_speed_max
+        if any(abs(v) > lim + 1e-9 for v in vals):
+            self._reject("range", f"0x{fid:X} {vals} beyond ±{lim}")
+            return False
+        with self._lock:
+            self.last_counter[fid] = int(sig["AliveCounter"])
+            self.last_valid[fid] = self.clock()
+            self.stats.accepted += 1
+            run = mode == MODE_RUN
+            if fid == WHEEL_COMMAND:
+                self.ref[0], self.ref[1] = (vals if run else (0.0, 0.0))
+            else:
+                self.ref[2] = vals[0] if run else 0.0
+            self.stopped = not run
+            if self.watchdog and all(t is not None and self.clock() - t < self.cfg.watchdog_s
+                                     for t in self.last_valid.values()):
+                self.watchdog = False
+                if self.verbose:
+                    print("motor-node: commands back, watchdog cleared", file=sys.stderr, flush=True)
+        return True
+
+    # -- dynamics and feedback --------------------------------------------------------------
+    def _check_watchdog(self, now: float) -> None:
+        if self.watchdog:
+            return
+        started = [t for t in self.last_valid.values() if t is not None]
+        if not started:
+            return                                 # nothing commanded yet: motors at rest
+        if any(t is None or now - t >= self.cfg.watchdog_s for t in self.last_valid.values()):
+            self.watchdog = True
+            self.stats.watchdog_trips += 1
+            self.stats.watchdog_times.append(now)
+            self.ref = [0.0, 0.0, 0.0]
+            self.last_counter = {k: None for k in COMMAND_IDS}     # re-synchronise on the next valid frame
+            print(f"motor-node: watchdog: no valid command for {self.cfg.watchdog_s * 1e3:.0f} ms, "
+                  "motors stopped", file=sys.stderr, flush=True)
+
+    def step(self, dt: float, now: float | None = None) -> None:
+        now = self.clock() if now is None else now
+        with self._lock:
+            self._check_watchdog(now)
+            c = self.cfg
+            for i, amax in enumerate((c.wheel_accel_max, c.wheel_accel_max, c.pan_accel_max)):
+                target = 0.0 if self.watchdog else self.ref[i]
+                if self.watchdog:                   # brake at the emergency rate, down to standstill
+                    a = -math.copysign(c.emergency_decel, self.vel[i]) if self.vel[i] else 0.0
+                else:
+                    a = max(-amax, min(amax, (target - self.vel[i]) / max(c.time_constant_s, dt)))
+                new = self.vel[i] + a * dt
+                if (target - self.vel[i]) * (target - new) < 0:
+                    new = target                    # no overshoot within a step
+                self.pos[i] += 0.5 * (self.vel[i] + new) * dt
+                self.vel[i] = new
+
+    def feedback(self) -> list:
+        import can
+
+        with self._lock:
+            status = (STATUS_WATCHDOG if self.watchdog else 0) | (STATUS_STOPPED if self.stopped else 0)
+            rej = self.stats.rejected_total % 256
+            mode = MODE_STOP if (self.watchdog or self.stopped) else MODE_RUN
+            vel, pos = list(self.vel), list(self.pos)
+        out = []
+        for fid, sig in ((WHEEL_SPEED, {"LeftWheelSpeed": vel[0], "RightWheelSpeed": vel[1], "Status": status,
+                                        "RejectedFrames": rej, "Mode": mode}),
+                         (PAN_FEEDBACK, {"PanAngle": _wrap_pan(pos[2]), "PanSpeed": vel[2], "Status": status,
+                                         "RejectedFrames": rej, "Mode": mode}),
+                         (WHEEL_POSITION, {"LeftWheelPosition": _clip24(pos[0]), "RightWheelPosition": _clip24(pos[1])})):
+            data = self.codec.encode(fid, {k: _q(v) for k, v in sig.items()}, self.counters[fid])
+            self.counters[fid] = (self.counters[fid] + 1) % 16
+            out.append(can.Message(arbitration_id=fid, data=data, is_extended_id=False))
+        return out
+
+    def run(self, stop: threading.Event, on_tick=None) -> None:
+        """Receive and apply commands; every feedback period, integrate and report."""
+        period = self.cfg.feedback_period_s
+        t_last = self.clock()
+        t_next = t_last + period
+        while not stop.is_set():
+            timeout = max(0.0, t_next - self.clock())
+            msg = self.bus.recv(timeout=timeout)
+            if msg is not None:
+                self.handle(msg)
+            now = self.clock()
+            if now >= t_next:
+                self.step(now - t_last, now)
+                t_last = now
+                for m in self.feedback():
+                    try:
+                        self.bus.send(m)
+                        self.stats.feedback_frames += 1
+                    except Exception as exc:      # interface down: keep the motors' own safety logic running
+                        if self.verbose:
+                            print(f"motor-node: feedback not sent: {exc}", file=sys.stderr, flush=True)
+                if on_tick is not None:
+                    on_tick(self)
+                t_next += period
+                if t_next < now:
+                    t_next = now + period
+
+    def report(self) -> dict:
+        s = self.stats
+        return {"accepted": s.accepted, "rejected": dict(s.rejected), "rejected_total": s.rejected_total,
+                "watchdog_trips": s.watchdog_trips, "feedback_frames": s.feedback_frames,
+                "wheel_speed": self.vel[:2], "pan_speed": self.vel[2]}
+
+
+def _q(v):
+    return round(v, 6) if isinstance(v, float) else v
+
+
+def _wrap_pan(a: float) -> float:
+    return max(-32.768, min(32.767, a))
+
+
+def _clip24(a: float) -> float:
+    return max(-8388.608, min(8388.607, a))
+
+
+def main(channel: str, interface: str, cfg: MotorNodeCfg, verbose: bool = False, report: str | None = None) -> int:
+    """``harness motor-node``: run until SIGINT/SIGTERM; print the counts as JSON."""
+    import signal
+
+    import can
+
+    try:
+        bus = can.Bus(channel=channel, interface=interface, receive_own_messages=False)
+    except (can.CanError, OSError, ValueError) as exc:
+        print(f"harness motor-node: cannot open {interface} channel {channel!r}: {exc}", file=sys.stderr)
+        return 3
+    node = MotorNode(bus, cfg=cfg, verbose=verbose)
+    stop = threading.Event()
+
+    def _stop(*_):
+        stop.set()
+
+    signal.signal(signal.SIGTERM, _stop)
+    signal.signal(signal.SIGINT, _stop)
+    print(f"motor-node: on {interface} {channel}, feedback every {cfg.feedback_period_s * 1e3:.0f} ms, "
+          f"watchdog {cfg.watchdog_s * 1e3:.0f} ms", file=sys.stderr, flush=True)
+    try:
+        node.run(stop)
+    finally:
+        bus.shutdown()
+    text = json.dumps(node.report())
+    print(text, flush=True)
+    if report:
+        from pathlib import Path
+        Path(report).write_text(text)
+    return 0

@@ -1,0 +1,172 @@
+"""Recorded CAN traffic: ``harness check-frames`` (validate a candump ``-L`` log) and
+``harness replay`` (put it back on a bus with its recorded timing). Reading and
+timing use python-can's ``LogReader`` and ``MessageSync``; decoding uses the DBC."""
+
+from __future__ import annotations
+
+import csv
+import math
+from pathlib import Path
+
+import numpy as np
+
+from drivers.can.codec import (COMMAND_IDS, MODE_RUN, MODE_STOP, PAN_COMMAND, VELOCITY_LSB, WHEEL_COMMAND, Codec,
+                               FrameError, counter_step, wheel_speeds)
+
+
+def _read(path: Path):
+    import can
+
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such log file")
+    return list(can.LogReader(str(path)))
+
+
+def _stats_ms(x: np.ndarray) -> dict:
+    if x.size == 0:
+        return {"p50": None, "p99": None, "max": None}
+    a = np.abs(x) * 1e3
+    return {"p50": round(float(np.percentile(a, 50)), 3), "p99": round(float(np.percentile(a, 99)), 3),
+            "max": round(float(a.max()), 3)}
+
+
+def check_frames(log: str | Path, trace: str | Path | None = None, Ts: float = 0.15,
+                 wheel_radius: float | None = None, wheel_separation: float | None = None,
+                 wheel_max: float = 12.0, pan_max: float = 3.0, period_tolerance: float | None = None) -> dict:
+    """Validate the command frames of a log (and, with ``trace``, their values against
+    the commands of trace.csv). ``violations`` lists what makes the check fail."""
+    log = Path(log)
+    codec = Codec()
+    frames = _read(log)
+    tol = 0.5 * Ts if period_tolerance is None else period_tolerance
+    per_id: dict[str, int] = {}
+    report = {"log": str(log), "frames": len(frames), "per_id": per_id, "commands": {}, "violations": []}
+    viol = report["violations"]
+    decoded: dict[int, list] = {k: [] for k in COMMAND_IDS}
+    for m in frames:
+        key = f"0x{m.arbitration_id:03X}"
+        per_id[key] = per_id.get(key, 0) + 1
+        if m.arbitration_id not in COMMAND_IDS:
+            continue
+        try:
+            sig = codec.decode(m.arbitration_id, bytes(m.data), m.dlc)
+        except FrameError as e:
+            decoded[m.arbitration_id].append((m.timestamp, None, e.kind))
+            continue
+        decoded[m.arbitration_id].append((m.timestamp, sig, None))
+    for fid, rows in decoded.items():
+        name = "WheelCommand" if fid == WHEEL_COMMAND else "PanCommand"
+        errs = {"crc": 0, "dlc": 0, "range": 0, "repeats": 0, "jumps": 0}
+        ts, prev = [], None
+        for t, sig, err in rows:
+            if err is not None:
+                errs[err if err in errs else "range"] += 1
+                continue
+            stop = int(sig["Mode"]) == MODE_STOP
+            if not stop:
+                ts.append(t)
+            c = int(sig["AliveCounter"])
+            if prev is not None:
+                step = counter_step(prev, c)
+                # stop frames leave at once, outside the schedule: the E2E window (1-2) applies
+                if step == 0:
+                    errs["repeats"] += 1
+                elif step != 1 and not (stop and step == 2):
+                    errs["jumps"] += 1
+            prev = c
+            vals = ([sig["LeftWheelVelocity"], sig["RightWheelVelocity"]] if fid == WHEEL_COMMAND
+                    else [sig["PanVelocity"]])
+            lim = wheel_max if fid == WHEEL_COMMAND else pan_max
+            if int(sig["Mode"]) not in (MODE_STOP, MODE_RUN) or any(abs(v) > lim + 1e-9 for v in vals) \
+                    or int(sig["Reserved"]) != 0:
+                errs["range"] += 1
+        dev = np.diff(np.array(ts)) - Ts if len(ts) > 1 else np.array([])
+        stops = sum(1 for _, sig, _e in rows if sig is not None and int(sig["Mode"]) == MODE_STOP)
+        report["commands"][name] = {"frames": len(rows), "run_frames": len(ts), "period_deviation_ms": _stats_ms(dev),
+                                    "stop_frames": stops, **errs}
+        for k, n in errs.items():
+            if n:
+                viol.append(f"{name}: {n} {k}")
+        if dev.size and np.max(np.abs(dev)) > tol:
+            viol.append(f"{name}: a period deviates by {np.max(np.abs(dev)) * 1e3:.1f} ms from "
+                        f"{Ts * 1e3:.0f} ms (tolerance {tol * 1e3:.0f} ms)")
+        if not rows:
+            viol.append(f"{name}: no frames")
+    if trace is not None:
+        report["trace"] = _against_trace(Path(trace), decoded, wheel_radius, wheel_separation)
+        if report["trace"]["max_abs_diff_rad_s"] is not None and \
+                report["trace"]["max_abs_diff_rad_s"] > 0.5 * VELOCITY_LSB + 1e-9:
+            viol.append(f"trace: decoded velocities differ from trace.csv by "
+                        f"{report['trace']['max_abs_diff_rad_s']:.6f} rad/s (more than half a bit)")
+        if report["trace"]["compared"] == 0:
+            viol.append("trace: no command to compare")
+    report["ok"] = not viol
+    return report
+
+
+def _against_trace(trace: Path, decoded, r, s) -> dict:
+    if not trace.is_file():
+        raise FileNotFoundError(f"{trace}: no such trace file")
+    if r is None or s is None:
+        import json
+        summ = trace.parent / "summary.json"
+        if summ.is_file():
+            rob = json.loads(summ.read_text())["robot"]
+            r, s = rob["wheel_radius"], rob["wheel_separation"]
+        else:
+            from harness.scenario import SCENARIO_DIR, load_scenario
+            rob = load_scenario(SCENARIO_DIR / "nominal.yaml").robot
+            r, s = rob.wheel_radius, rob.wheel_separation
+    with open(trace) as fh:
+        rows = list(csv.DictReader(fh))
+    cmds = [(float(x["v"]), float(x["omega"]), float(x["varpi"])) for x in rows]
+    # the run frames carrying a new counter, in order: one per trace row
+    run = {fid: [sig for _, sig, err in decoded[fid] if err is None and int(sig["Mode"]) == MODE_RUN]
+           for fid in COMMAND_IDS}
+    # the last row's command may be replaced (by the final zero) before its frame goes out
+    n = min(max(len(cmds) - 1, 0), len(run[WHEEL_COMMAND]), len(run[PAN_COMMAND]))
+    worst = 0.0
+    for k in range(n):
+        v, w, p = cmds[k]
+        left, right = wheel_speeds(v, w, r, s)
+        ws, ps = run[WHEEL_COMMAND][k], run[PAN_COMMAND][k]
+        worst = max(worst, abs(ws["LeftWheelVelocity"] - left), abs(ws["RightWheelVelocity"] - right),
+                    abs(ps["PanVelocity"] - p))
+    return {"trace": str(trace), "rows": len(cmds), "run_frames": len(run[WHEEL_COMMAND]), "compared": n,
+            "max_abs_diff_rad_s": round(worst, 9) if n else None, "half_bit_rad_s": 0.5 * VELOCITY_LSB}
+
+
+def format_report(rep: dict) -> str:
+    out = [f"{rep['log']}: {rep['frames']} frames"]
+    for k, n in sorted(rep["per_id"].items()):
+        out.append(f"  {k}: {n}")
+    for name, c in rep["commands"].items():
+        d = c["period_deviation_ms"]
+        out.append(f"  {name}: {c['frames']} frames, period deviation p50 {d['p50']} ms, p99 {d['p99']} ms, "
+                   f"max {d['max']} ms; repeats {c['repeats']}, jumps {c['jumps']}, CRC {c['crc']}, "
+                   f"DLC {c['dlc']}, range {c['range']}, stop frames {c['stop_frames']}")
+    if "trace" in rep:
+        t = rep["trace"]
+        out.append(f"  trace: {t['compared']} commands compared, largest difference {t['max_abs_diff_rad_s']} rad/s "
+                   f"(half a bit: {t['half_bit_rad_s']})")
+    out.append("OK" if rep["ok"] else "VIOLATIONS:\n" + "\n".join(f"  - {v}" for v in rep["violations"]))
+    return "\n".join(out)
+
+
+def replay(log: str | Path, channel: str | None, interface: str | None, ids: set[int] | None = None) -> int:
+    """Send the log's frames with their recorded spacing (python-can ``MessageSync``)."""
+    import can
+
+    from drivers.can.hil import open_bus
+
+    frames = [m for m in _read(Path(log)) if ids is None or m.arbitration_id in ids]
+    bus = open_bus(channel, interface)
+    sent = 0
+    try:
+        for m in can.MessageSync(frames, timestamps=True, skip=math.inf):
+            bus.send(can.Message(arbitration_id=m.arbitration_id, data=m.data, is_extended_id=m.is_extended_id,
+                                 dlc=m.dlc, is_remote_frame=m.is_remote_frame))
+            sent += 1
+    finally:
+        bus.shutdown()
+    return sent

@@ -1,0 +1,251 @@
+"""The CAN codec and the motor node's logic, on python-can's in-process ``virtual``
+bus; the loop closed through the bus (HIL) with the motor node in a thread."""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import replace
+
+import can
+import numpy as np
+import pytest
+
+from drivers.can.codec import (MODE_RUN, MODE_STOP, PAN_COMMAND, PAN_FEEDBACK, STATUS_WATCHDOG, WHEEL_COMMAND,
+                               WHEEL_SPEED, Codec, CommandEncoder, FrameError, MotorLimits)
+from drivers.can.motor_node import MotorNode, MotorNodeCfg
+from harness.scenario import SCENARIO_DIR, load_scenario
+
+
+def crc8_sae_j1850(data: bytes) -> int:
+    """Bitwise reference: poly 0x1D, init 0xFF, xorout 0xFF, no reflection."""
+    crc = 0xFF
+    for b in data:
+        crc ^= b
+        for _ in range(8):
+            crc = ((crc << 1) ^ 0x1D) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
+    return crc ^ 0xFF
+
+
+@pytest.fixture(scope="module")
+def codec():
+    return Codec()
+
+
+def test_crc_is_crc8_sae_j1850(codec):
+    assert crc8_sae_j1850(b"123456789") == 0x4B
+    data = codec.encode(WHEEL_COMMAND, {"LeftWheelVelocity": 1.234, "RightWheelVelocity": -2.5, "Mode": 1}, 7)
+    assert data[7] == crc8_sae_j1850(bytes([0x10, 0x01]) + data[:7])     # id low byte first, then bytes 0-6
+
+
+def test_wheel_command_layout(codec):
+    data = codec.encode(WHEEL_COMMAND, {"LeftWheelVelocity": 1.234, "RightWheelVelocity": -2.5, "Mode": 1}, 7)
+    assert int.from_bytes(data[0:2], "little", signed=True) == 1234
+    assert int.from_bytes(data[2:4], "little", signed=True) == -2500
+    assert data[4:6] == b"\x00\x00"
+    assert data[6] == 7 | (1 << 4)                                         # counter in bits 0-3, mode in 4-7
+    pan = codec.encode(PAN_COMMAND, {"PanVelocity": -0.75, "Mode": 0}, 15)
+    assert int.from_bytes(pan[0:2], "little", signed=True) == -750 and pan[2:6] == bytes(4) and pan[6] == 15
+
+
+def test_encoder_clamps_never_wraps_and_counts(codec):
+    enc = CommandEncoder(codec, 0.08, 0.36, MotorLimits(wheel=12.0, pan=3.0))
+    counters = []
+    for k in range(20):
+        w, p, sent = enc.encode(5.0, 0.0, -9.0)          # 62.5 rad/s asked, beyond the motors and int16 scaling
+        dec = codec.decode(WHEEL_COMMAND, w)
+        counters.append(int(dec["AliveCounter"]))
+    assert dec["LeftWheelVelocity"] == dec["RightWheelVelocity"] == 12.0
+    assert codec.decode(PAN_COMMAND, p)["PanVelocity"] == -3.0
+    assert sent == pytest.approx((12.0 * 0.08, 0.0, -3.0))              # what the trace records
+    assert counters == [k % 16 for k in range(20)]
+    with pytest.raises(FrameError):
+        enc.encode(math.nan, 0.0, 0.0)
+
+
+def test_decode_rejects_bad_frames(codec):
+    good = codec.encode(WHEEL_COMMAND, {"LeftWheelVelocity": 0.5, "RightWheelVelocity": 0.5, "Mode": 1}, 1)
+    bad = bytearray(good)
+    bad[0] ^= 0x01
+    with pytest.raises(FrameError, match="crc"):
+        codec.decode(WHEEL_COMMAND, bytes(bad))
+    with pytest.raises(FrameError, match="dlc"):
+        codec.decode(WHEEL_COMMAND, good[:7])
+    with pytest.raises(FrameError, match="id"):
+        codec.decode(0x123, good)
+
+
+class Clock:
+    def __init__(self):
+        self.t = 100.0
+
+    def __call__(self):
+        return self.t
+
+
+def _node(clock=None):
+    bus = can.Bus(interface="virtual", channel="node-unit")
+    return MotorNode(bus, clock=clock or Clock()), bus
+
+
+def _frame(codec, fid, counter, value=0.5, mode=MODE_RUN, dlc=8, data=None):
+    if data is None:
+        sig = ({"LeftWheelVelocity": value, "RightWheelVelocity": value} if fid == WHEEL_COMMAND
+               else {"PanVelocity": value})
+        data = codec.encode(fid, dict(sig, Mode=mode), counter)
+    return can.Message(arbitration_id=fid, data=data[:dlc], dlc=dlc, is_extended_id=False)
+
+
+def test_motor_node_e2e_rule(codec):
+    node, bus = _node()
+    try:
+        assert node.handle(_frame(codec, WHEEL_COMMAND, 3, 1.0))            # first frame: any counter
+        assert node.ref[:2] == [1.0, 1.0]
+        assert not node.handle(_frame(codec, WHEEL_COMMAND, 3, 2.0))        # repeat
+        assert not node.handle(_frame(codec, WHEEL_COMMAND, 6, 2.0))        # jump of 3
+        assert not node.handle(_frame(codec, WHEEL_COMMAND, 2, 2.0))        # out of order
+        assert node.handle(_frame(codec, WHEEL_COMMAND, 5, 2.0))            # +2 is allowed
+        assert node.ref[:2] == [2.0, 2.0]
+        assert node.stats.rejected["counter"] == 3 and node.stats.accepted == 2
+        assert not node.handle(_frame(codec, WHEEL_COMMAND, 6, 20.0))       # beyond the motor: range
+        assert node.stats.rejected["range"] == 1 and node.ref[:2] == [2.0, 2.0]
+        assert node.handle(_frame(codec, WHEEL_COMMAND, 6, 1.0, mode=MODE_STOP))
+        assert node.ref[:2] == [0.0, 0.0]                                   # mode 0: stop
+    finally:
+        bus.shutdown()
+
+
+def test_fuzzed_frames_are_never_applied_and_all_counted(codec):
+    """Corrupted, repeated, out-of-order, wrong-length and foreign frames, drawn from
+    a seeded generator: the references never move and every one is counted."""
+    rng = np.random.default_rng(11)
+    node, bus = _node()
+    try:
+        assert node.handle(_frame(codec, WHEEL_COMMAND, 0, 0.3))
+        assert node.handle(_frame(codec, PAN_COMMAND, 0, 0.1))
+        ref0 = list(node.ref)
+        n = 0
+        for _ in range(2000):
+            fid = int(rng.choice([WHEEL_COMMAND, PAN_COMMAND]))
+            kind = rng.integers(5)
+            good = _frame(codec, fid, 1, float(rng.uniform(-2, 2)))
+            data = bytearray(good.data)
+            if kind == 0:                           # corrupted payload (CRC no longer matches)
+                i = int(rng.integers(7))
+                data[i] ^= int(rng.integers(1, 256))
+                if codec.crc(fid, data) == data[7]:
+                    continue
+                msg = _frame(codec, fid, 0, data=bytes(data))
+            elif kind == 1:                         # repeated counter
+                msg = _frame(codec, fid, 0, float(rng.uniform(-2, 2)))
+            elif kind == 2:                         # out of order / jump
+                msg = _frame(codec, fid, int(rng.integers(3, 16)), float(rng.uniform(-2, 2)))
+            elif kind == 3:                         # wrong length
+                msg = _frame(codec, fid, 1, dlc=int(rng.integers(0, 8)))
+            else:                                   # foreign identifier
+                msg = can.Message(arbitration_id=int(rng.integers(0x300, 0x7FF)), data=bytes(data))
+            n += 1
+            assert not node.handle(msg)
+        assert node.ref == ref0
+        assert node.stats.rejected_total == n and node.stats.accepted == 2
+    finally:
+        bus.shutdown()
+
+
+def test_watchdog_stops_every_motor_after_450_ms(codec):
+    clock = Clock()
+    node, bus = _node(clock)
+    try:
+        node.handle(_frame(codec, WHEEL_COMMAND, 0, 3.0))
+        node.handle(_frame(codec, PAN_COMMAND, 0, 1.0))
+        for _ in range(30):                         # 0.3 s of commands every 10 ms... then silence
+            clock.t += 0.01
+            node.step(0.01)
+        assert node.vel[0] == pytest.approx(3.0, abs=0.05) and not node.watchdog
+        t_last = 100.0
+        while not node.watchdog:
+            clock.t += 0.01
+            node.step(0.01)
+        assert clock.t - t_last == pytest.approx(0.45, abs=0.011)
+        fb = {m.arbitration_id: codec.decode(m.arbitration_id, bytes(m.data)) for m in node.feedback()}
+        assert int(fb[WHEEL_SPEED]["Status"]) & STATUS_WATCHDOG
+        for _ in range(10):                         # emergency deceleration: stopped within 0.1 s
+            clock.t += 0.01
+            node.step(0.01)
+        assert node.vel == [0.0, 0.0, 0.0]
+        # commands again (any counter: re-synchronised) clear the watchdog
+        assert node.handle(_frame(codec, WHEEL_COMMAND, 9, 1.0)) and node.handle(_frame(codec, PAN_COMMAND, 4, 0.0))
+        assert not node.watchdog
+    finally:
+        bus.shutdown()
+
+
+def test_motor_response_is_first_order_with_acceleration_limit():
+    cfg = MotorNodeCfg()
+    node, bus = _node()
+    try:
+        node.ref = [0.3, 0.3, 0.0]                  # small step: the time constant governs
+        node.last_valid = {WHEEL_COMMAND: 0.0, PAN_COMMAND: 0.0}
+        node.clock = lambda: 0.0
+        dt = 0.001
+        for _ in range(int(cfg.time_constant_s / dt)):
+            node.step(dt, 0.0)
+        assert node.vel[0] == pytest.approx(0.3 * (1 - math.exp(-1)), rel=0.02)
+        node.ref = [10.0, 10.0, 0.0]                # large step: the acceleration limit governs
+        v0 = node.vel[0]
+        for _ in range(100):
+            node.step(dt, 0.0)
+        assert node.vel[0] - v0 == pytest.approx(cfg.wheel_accel_max * 0.1, rel=0.01)
+    finally:
+        bus.shutdown()
+
+
+def _short(sc, duration):
+    return replace(sc, duration=duration)
+
+
+def test_hil_closes_the_loop_through_the_bus(tmp_path):
+    """Kinematic world driven only by the motor node's feedback; the run's can.log
+    passes check-frames against its trace."""
+    from harness.canlog import check_frames
+    from harness.run import run_scenario
+
+    sc = _short(load_scenario(SCENARIO_DIR / "nominal.yaml"), 6.0)
+    s = run_scenario(sc, "hil", tmp_path, plots=False,
+                     driver_options={"interface": "virtual", "channel": "hil-unit", "world": "kinematic",
+                                     "motor_node": "thread"})
+    assert s["lost_steps"] == 0 and s["deadline_misses"] <= 1 and not s["collision"]
+    assert s["driver_info"]["schedule"] == "absolute deadlines"
+    assert s["can"]["feedback_bad"] == 0 and s["can"]["tx_errors"] == 0
+    rep = check_frames(tmp_path / "can.log", tmp_path / "trace.csv")
+    assert rep["ok"], rep["violations"]
+    assert rep["trace"]["compared"] >= s["steps"] - 1
+    assert rep["trace"]["max_abs_diff_rad_s"] <= 0.0005 + 1e-9
+    assert rep["commands"]["WheelCommand"]["stop_frames"] >= 1
+    # the robot moved as the encoders say: l from the wheel positions
+    import csv
+    rows = list(csv.DictReader(open(tmp_path / "trace.csv")))
+    assert float(rows[-1]["l"]) > 0.3
+
+
+def test_check_frames_reports_violations(tmp_path, codec, capsys):
+    from harness.cli import main
+
+    log = tmp_path / "bad.log"
+    w = codec.encode(WHEEL_COMMAND, {"LeftWheelVelocity": 0.1, "RightWheelVelocity": 0.1, "Mode": 1}, 0)
+    lines = []
+    for k, c in enumerate([0, 1, 1, 4]):             # a repeat and a jump
+        d = codec.encode(WHEEL_COMMAND, {"LeftWheelVelocity": 0.1, "RightWheelVelocity": 0.1, "Mode": 1}, c)
+        lines.append(f"({1000 + 0.15 * k:.6f}) vcan0 110#{d.hex().upper()}")
+        p = codec.encode(PAN_COMMAND, {"PanVelocity": 0.0, "Mode": 1}, k)
+        lines.append(f"({1000 + 0.15 * k + 0.0001:.6f}) vcan0 111#{p.hex().upper()}")
+    bad = bytearray(w)
+    bad[7] ^= 0xFF
+    lines.append(f"(1000.700000) vcan0 110#{bytes(bad).hex().upper()}")
+    log.write_text("\n".join(lines) + "\n")
+    assert main(["check-frames", str(log), "--json"]) == 1
+    rep = json.loads(capsys.readouterr().out)
+    wc = rep["commands"]["WheelCommand"]
+    assert (wc["repeats"], wc["jumps"], wc["crc"]) == (1, 1, 1)
+    assert rep["commands"]["PanCommand"]["repeats"] == 0 and not rep["ok"]
+    assert main(["check-frames", str(tmp_path / "missing.log")]) == 2
