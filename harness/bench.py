@@ -81,6 +81,42 @@ def pybullet_run(sc, sensors: str, repeats: int) -> dict:
     return out
 
 
+def codec_cost(n: int = 5000) -> dict:
+    """cantools + crccheck per frame: WheelCommand encode (with counter and CRC) and
+    validated decode."""
+    from drivers.can.codec import WHEEL_COMMAND, Codec
+
+    c = Codec()
+    sig = {"LeftWheelVelocity": 1.234, "RightWheelVelocity": -0.5, "Mode": 1}
+    t0 = time.perf_counter()
+    for i in range(n):
+        data = c.encode(WHEEL_COMMAND, sig, i)
+    t1 = time.perf_counter()
+    for _ in range(n):
+        c.decode(WHEEL_COMMAND, data)
+    t2 = time.perf_counter()
+    return {"can_encode_us_per_frame": round(1e6 * (t1 - t0) / n, 2),
+            "can_decode_us_per_frame": round(1e6 * (t2 - t1) / n, 2)}
+
+
+def hil_virtual(sc) -> dict:
+    """The HIL loop over python-can's in-process bus with the motor node in a thread
+    (kinematic world): real-time factor and TX period deviation from check-frames."""
+    from dataclasses import replace as _replace
+
+    from harness.canlog import check_frames
+
+    with tempfile.TemporaryDirectory() as tmp:
+        s = run_scenario(_replace(sc, duration=15.0), "hil", tmp, plots=False,
+                         driver_options={"interface": "virtual", "channel": "bench", "world": "kinematic",
+                                         "motor_node": "thread"})
+        rep = check_frames(f"{tmp}/can.log", f"{tmp}/trace.csv")
+    d = rep["commands"]["WheelCommand"]["period_deviation_ms"]
+    return {"hil_virtual_realtime_factor": round(s["realtime_factor"], 2), "hil_virtual_deadline_misses":
+            s["deadline_misses"], "hil_virtual_tx_deviation_p50_ms": d["p50"], "hil_virtual_tx_deviation_p99_ms":
+            d["p99"], "hil_virtual_tx_deviation_max_ms": d["max"], "hil_virtual_frames_ok": rep["ok"]}
+
+
 def run_bench(quick: bool = False, pybullet: bool = True) -> dict:
     sc = load_scenario(SCENARIO_DIR / "paper.yaml")
     res = {"machine": f"{platform.machine()} {platform.processor() or ''}".strip(),
@@ -95,6 +131,8 @@ def run_bench(quick: bool = False, pybullet: bool = True) -> dict:
         res["kinematic_paper_steps"] = s["steps"]
     res["kinematic_paper_realtime_factor"] = round(float(np.median(rtf)), 1)
     res["kinematic_paper_tick_us"] = round(1e6 * s["Ts"] / float(np.median(rtf)), 1)
+    res.update(codec_cost())
+    res.update(hil_virtual(sc))
     if pybullet:
         res.update(pybullet_run(sc, "geometric", 1 if quick else 3))
         res.update(pybullet_run(sc, "rendered", 1 if quick else 3))

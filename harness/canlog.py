@@ -100,6 +100,9 @@ def check_frames(log: str | Path, trace: str | Path | None = None, Ts: float = 0
                         f"{report['trace']['max_abs_diff_rad_s']:.6f} rad/s (more than half a bit)")
         if report["trace"]["compared"] == 0:
             viol.append("trace: no command to compare")
+        if report["trace"]["skipped"]:
+            viol.append(f"trace: {report['trace']['skipped']} commands never went out (replaced before their "
+                        "transmission: the loop ran late)")
     report["ok"] = not viol
     return report
 
@@ -120,20 +123,51 @@ def _against_trace(trace: Path, decoded, r, s) -> dict:
     with open(trace) as fh:
         rows = list(csv.DictReader(fh))
     cmds = [(float(x["v"]), float(x["omega"]), float(x["varpi"])) for x in rows]
-    # the run frames carrying a new counter, in order: one per trace row
-    run = {fid: [sig for _, sig, err in decoded[fid] if err is None and int(sig["Mode"]) == MODE_RUN]
-           for fid in COMMAND_IDS}
-    # the last row's command may be replaced (by the final zero) before its frame goes out
-    n = min(max(len(cmds) - 1, 0), len(run[WHEEL_COMMAND]), len(run[PAN_COMMAND]))
-    worst = 0.0
-    for k in range(n):
+    run = {}
+    for fid in COMMAND_IDS:
+        seq = []
+        for _, sig, err in decoded[fid]:
+            if err is None and int(sig["Mode"]) == MODE_RUN:
+                if seq and int(seq[-1]["AliveCounter"]) == int(sig["AliveCounter"]):
+                    continue                      # a repeat carries the previous command again
+                seq.append(sig)
+        run[fid] = seq
+    half = 0.5 * VELOCITY_LSB + 1e-9
+
+    def diff(k, j):
         v, w, p = cmds[k]
         left, right = wheel_speeds(v, w, r, s)
-        ws, ps = run[WHEEL_COMMAND][k], run[PAN_COMMAND][k]
-        worst = max(worst, abs(ws["LeftWheelVelocity"] - left), abs(ws["RightWheelVelocity"] - right),
-                    abs(ps["PanVelocity"] - p))
-    return {"trace": str(trace), "rows": len(cmds), "run_frames": len(run[WHEEL_COMMAND]), "compared": n,
-            "max_abs_diff_rad_s": round(worst, 9) if n else None, "half_bit_rad_s": 0.5 * VELOCITY_LSB}
+        ws, ps = run[WHEEL_COMMAND][j], run[PAN_COMMAND][j]
+        return max(abs(ws["LeftWheelVelocity"] - left), abs(ws["RightWheelVelocity"] - right),
+                   abs(ps["PanVelocity"] - p))
+
+    # frames in order against trace rows in order; a row whose command was replaced
+    # before its transmission (the loop ran late) is skipped and counted
+    n_frames = min(len(run[WHEEL_COMMAND]), len(run[PAN_COMMAND]))
+    k = j = compared = skipped = 0
+    worst = 0.0
+    while k < len(cmds) and j < n_frames:
+        d = diff(k, j)
+        if d <= half:
+            worst = max(worst, d)
+            compared += 1
+            k += 1
+            j += 1
+            continue
+        ahead = next((q for q in range(k + 1, min(k + 4, len(cmds))) if diff(q, j) <= half), None)
+        if ahead is None:                         # no row carries this frame: a real difference
+            worst = max(worst, d)
+            compared += 1
+            k += 1
+            j += 1
+        else:
+            skipped += ahead - k
+            k = ahead
+    # the last row's command may be replaced by the final zero before its frame goes out
+    tail = len(cmds) - k
+    return {"trace": str(trace), "rows": len(cmds), "run_frames": n_frames, "compared": compared,
+            "skipped": skipped, "unsent_at_end": tail,
+            "max_abs_diff_rad_s": round(worst, 9) if compared else None, "half_bit_rad_s": 0.5 * VELOCITY_LSB}
 
 
 def format_report(rep: dict) -> str:
@@ -147,8 +181,8 @@ def format_report(rep: dict) -> str:
                    f"DLC {c['dlc']}, range {c['range']}, stop frames {c['stop_frames']}")
     if "trace" in rep:
         t = rep["trace"]
-        out.append(f"  trace: {t['compared']} commands compared, largest difference {t['max_abs_diff_rad_s']} rad/s "
-                   f"(half a bit: {t['half_bit_rad_s']})")
+        out.append(f"  trace: {t['compared']} commands compared, {t['skipped']} never sent, largest difference "
+                   f"{t['max_abs_diff_rad_s']} rad/s (half a bit: {t['half_bit_rad_s']})")
     out.append("OK" if rep["ok"] else "VIOLATIONS:\n" + "\n".join(f"  - {v}" for v in rep["violations"]))
     return "\n".join(out)
 

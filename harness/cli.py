@@ -9,10 +9,21 @@ import sys
 from harness.config import ConfigError
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, handled like Ctrl-C: the robot is commanded to zero, outputs written."""
+
+
+def _on_sigterm(*_):
+    raise Terminated()
+
+
 def _cmd_run(args) -> int:
+    import signal
+
     from harness.run import run_scenario
     from harness.scenario import load_scenario, resolve_scenario
 
+    signal.signal(signal.SIGTERM, _on_sigterm)
     sc = load_scenario(resolve_scenario(args.scenario))
     driver = args.driver or sc.driver
     out = args.out or f"results/{sc.name}"
@@ -30,6 +41,8 @@ def _cmd_run(args) -> int:
         for k in ("channel", "interface", "bitrate"):
             if getattr(args, k) is not None:
                 opts[k] = getattr(args, k)
+        if args.can_lead_ms is not None:
+            opts["lead_ms"] = args.can_lead_ms
         if driver == "hil":
             opts["world"] = args.world
             if args.motor_node_thread:
@@ -118,6 +131,8 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--interface", default=None, help="hil/robot: python-can interface (default: python-can config, "
                    "e.g. socketcan)")
     r.add_argument("--bitrate", type=int, default=None, help="hil/robot: bitrate where the interface sets it")
+    r.add_argument("--can-lead-ms", type=float, default=None,
+                   help="hil/robot: how long before each transmission the loop's update must land (default 30)")
     r.add_argument("--world", choices=("kinematic", "pybullet"), default="pybullet",
                    help="hil: the simulated world the motor node's feedback drives (default pybullet)")
     r.add_argument("--motor-node-thread", action="store_true",
@@ -157,9 +172,10 @@ def main(argv: list[str] | None = None) -> int:
     except FileNotFoundError as exc:
         print(f"harness: error: {exc}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print("harness: interrupted; robot commanded to zero, outputs written", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:
+        what = "terminated" if isinstance(exc, Terminated) else "interrupted"
+        print(f"harness: {what}; robot commanded to zero, outputs written", file=sys.stderr)
+        return 143 if isinstance(exc, Terminated) else 130
     except Exception as exc:
         from drivers.errors import DriverError
         if isinstance(exc, DriverError):

@@ -225,9 +225,16 @@ def run_scenario(sc: Scenario, driver_name: str | None = None, out_dir: str | Pa
             stats = run_loop(driver, controller, perception, sc.Ts, n_steps, on_tick=tick, should_stop=converged,
                              stages=stages)
             loop_wall = time.perf_counter() - loop0
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:
         interrupted = "interrupted"
+        interrupt_exc = exc
         info = driver.info() if driver.state != "unconfigured" else {}
+    except drivers.DriverError as exc:
+        if driver.state == "unconfigured" or not rec.rows:
+            raise                                  # nothing ran: no outputs to write
+        interrupted = "driver error"
+        interrupt_exc = exc
+        info = {}
     finally:
         if vid is not None:
             vid.close()
@@ -284,6 +291,8 @@ def run_scenario(sc: Scenario, driver_name: str | None = None, out_dir: str | Pa
         summary["can_log"] = "can.log" if driver_options.get("log") else None
     if stats is not None and stats.errors:
         summary["loop_errors"] = stats.errors
+    if interrupted == "driver error":
+        summary["error"] = str(interrupt_exc)
     out.mkdir(parents=True, exist_ok=True)
     rec.write_trace(out / "trace.csv")
     atomic_write(out / "summary.json", lambda fh: json.dump(summary, fh, indent=2))
@@ -291,5 +300,5 @@ def run_scenario(sc: Scenario, driver_name: str | None = None, out_dir: str | Pa
         from harness.plots import write_plots
         write_plots(out / "plots", sc, rec)
     if interrupted:
-        raise KeyboardInterrupt
+        raise interrupt_exc
     return summary

@@ -36,3 +36,23 @@ def write_yaml(tmp_path: Path):
         return p
 
     return write
+
+
+def pytest_configure(config):
+    config.addinivalue_line("markers", "socketcan: needs vcan0 (run on the host when it has it, else in the VM "
+                                       "that tests/test_socketcan.py::test_socketcan_suite boots)")
+
+
+def pytest_collection_modifyitems(config, items):
+    """Without vcan0 here, the socketcan group runs inside the VM (one boot for all of
+    them, by test_socketcan_suite), so it is deselected from this session, not skipped."""
+    from tests.socketcan_vm import INSIDE, host_has_vcan0
+
+    if INSIDE or host_has_vcan0():
+        return
+    keep, moved = [], []
+    for it in items:
+        (moved if it.get_closest_marker("socketcan") else keep).append(it)
+    if moved:
+        config.hook.pytest_deselected(items=moved)
+        items[:] = keep

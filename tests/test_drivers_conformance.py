@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import replace
 
 import numpy as np
@@ -13,6 +14,24 @@ from drivers import Command, DriverStateError
 from harness.perception import Perception
 
 BACKENDS = drivers.available()
+
+
+def _options(backend: str) -> dict:
+    """What a backend needs beyond the scenario to run here: the CAN backends get a
+    fresh in-process bus with the motor node (and for `robot` its fakes)."""
+    import uuid
+
+    if backend == "hil":
+        return {"interface": "virtual", "channel": f"conf-{uuid.uuid4().hex[:8]}", "world": "kinematic",
+                "motor_node": "thread"}
+    if backend == "robot":
+        from tests.fakes import robot_options
+        return robot_options()
+    return {}
+
+
+def make(backend, sc):
+    return drivers.create(backend, sc, **_options(backend))
 
 
 def test_registry_lists_the_builtin_backends():
@@ -30,7 +49,7 @@ def backend(request):
 
 
 def test_io_before_activate_fails(backend, nominal):
-    d = drivers.create(backend, nominal)
+    d = make(backend, nominal)
     with pytest.raises(DriverStateError):
         d.write(Command.zero())
     with pytest.raises(DriverStateError):
@@ -45,7 +64,7 @@ def test_io_before_activate_fails(backend, nominal):
 
 def test_reads_are_finite_and_time_stamped(backend, nominal):
     """Through the perception pipeline, every backend yields the 4 target points."""
-    with drivers.create(backend, nominal) as d:
+    with make(backend, nominal) as d:
         perceive = Perception.for_run(nominal, d)
         stamps = []
         for _ in range(5):
@@ -63,10 +82,10 @@ def test_reads_are_finite_and_time_stamped(backend, nominal):
 
 
 def test_close_is_idempotent_and_final(backend, nominal):
-    d = drivers.create(backend, nominal)
+    d = make(backend, nominal)
     d.close()                     # never configured
     d.close()
-    d2 = drivers.create(backend, nominal)
+    d2 = make(backend, nominal)
     with d2:
         d2.read()
     assert d2.state == "finalized"
@@ -76,7 +95,7 @@ def test_close_is_idempotent_and_final(backend, nominal):
 
 
 def test_deactivate_then_reactivate(backend, nominal):
-    d = drivers.create(backend, nominal)
+    d = make(backend, nominal)
     d.configure()
     d.activate()
     d.write(Command(0.3, 0.0, 0.0))
@@ -91,7 +110,7 @@ def test_deactivate_then_reactivate(backend, nominal):
 
 def _run(backend, sc, n=20):
     out = []
-    with drivers.create(backend, sc) as d:
+    with make(backend, sc) as d:
         perceive = Perception.for_run(sc, d)
         for k in range(n):
             obs, _ = perceive(d.read())
@@ -104,24 +123,36 @@ def _run(backend, sc, n=20):
 
 def test_same_seed_same_run(backend, noisy):
     a, b = _run(backend, noisy), _run(backend, noisy)
-    np.testing.assert_array_equal(a, b)
     c = _run(backend, replace(noisy, seed=noisy.seed + 1))
-    assert not np.array_equal(a, c)      # the noise really comes from the seed
+    if drivers.get_driver_class(backend).simulated:
+        np.testing.assert_array_equal(a, b)
+        assert not np.array_equal(a, c)      # the noise really comes from the seed
+    else:
+        # wall-clock backends: timing moves the robot by micrometres between runs; the
+        # seeded pixel noise (0.5 px) must be the same draw, a different seed another one
+        px = slice(3, None)
+        assert np.max(np.abs(a[:, px] - b[:, px])) < 0.05
+        assert np.max(np.abs(a[:, px] - c[:, px])) > 0.3
 
 
 def test_commands_move_the_robot_as_eq1(backend, nominal):
     """Driving straight at v for n periods advances l by n·v·Ts (odometry)."""
-    with drivers.create(backend, nominal) as d:
+    with make(backend, nominal) as d:
         l0 = d.read().l
         for _ in range(10):
             d.write(Command(0.2, 0.0, 0.0))
             if d.simulated:
                 d.advance(nominal.Ts)
-        assert d.read().l - l0 == pytest.approx(10 * 0.2 * nominal.Ts, rel=0.02)
+            else:
+                time.sleep(nominal.Ts)             # real time: the motors need the period
+        if d.simulated:
+            assert d.read().l - l0 == pytest.approx(10 * 0.2 * nominal.Ts, rel=0.02)
+        else:                                      # motor lag and the schedule's lead: a few percent
+            assert d.read().l - l0 == pytest.approx(10 * 0.2 * nominal.Ts, rel=0.15)
 
 
 def test_ground_truth_matches_the_start_pose(backend, nominal):
-    with drivers.create(backend, nominal) as d:
+    with make(backend, nominal) as d:
         gt = d.ground_truth()
         st = nominal.start_state()
         assert (gt.x, gt.y, gt.theta, gt.theta_pl) == pytest.approx((st.x, st.y, st.theta, st.theta_pl), abs=1e-3)

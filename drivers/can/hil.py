@@ -27,7 +27,7 @@ from drivers.can.sender import FlushingLogger, PeriodicSender
 from drivers.errors import DriverConfigurationError, DriverOperationError, DriverTimeoutError
 
 OPTIONS = {"channel", "interface", "world", "sensors", "log", "motor_node", "bitrate", "feedback_timeout_s",
-           "renderer", "physics_hz", "gui"}
+           "renderer", "physics_hz", "gui", "lead_ms"}
 
 
 class FeedbackListener(can.Listener):
@@ -44,6 +44,14 @@ class FeedbackListener(can.Listener):
         self._counters: dict[int, int] = {}
         self.watchdog_seen = False
         self.tx_counter: dict[int, int] = {}
+        self.error: Exception | None = None
+
+    def on_error(self, exc: Exception) -> bool:
+        """A receive error (interface down): kept for the driver to report; the
+        Notifier's thread carries on instead of dying with a traceback."""
+        self.error = exc
+        time.sleep(0.01)
+        return True
 
     def next_counters(self) -> dict[int, int]:
         """One past the counter last seen on the bus per command identifier: an update
@@ -112,6 +120,7 @@ class HilDriver(Driver):
         self.sender = None
         self.node_thread = None
         self.stages = None
+        self.stop_frames_error = None
 
     # -- lifecycle ---------------------------------------------------------------
     def _on_configure(self) -> None:
@@ -180,7 +189,8 @@ class HilDriver(Driver):
         self.pos0 = (fb["LeftWheelPosition"], fb["RightWheelPosition"], fb["PanAngle"])
         self.prev = self.pos0
         self.pan0 = self.scenario.start.pan
-        self.sender = PeriodicSender(self.bus, self.scenario.Ts, COMMAND_IDS)
+        self.sender = PeriodicSender(self.bus, self.scenario.Ts, COMMAND_IDS,
+                                     lead_s=float(self.options.get("lead_ms", 30.0)) / 1e3)
         self.reads = 0
         self.first = True
 
@@ -188,15 +198,18 @@ class HilDriver(Driver):
         # explicit stop frames (mode 0), outside the schedule, then end the schedule
         if self.sender is not None:
             self.sender.stop()
-            time.sleep(0.005)                     # let the last scheduled frame's echo arrive
             try:
                 for _ in range(2):
-                    wheel, pan, _ = self.encoder.encode(0.0, 0.0, 0.0, mode=MODE_STOP,
-                                                        counters=self.feedback.next_counters())
+                    # one past the last encoded: never a repeat (at most +2, inside the E2E window)
+                    wheel, pan, _ = self.encoder.encode(0.0, 0.0, 0.0, mode=MODE_STOP)
                     self.sender.send_now({COMMAND_IDS[0]: wheel, COMMAND_IDS[1]: pan})
                     time.sleep(0.005)
             except (can.CanError, OSError) as exc:
-                raise DriverOperationError(f"hil: stop frames not sent on {self.channel_name}: {exc}") from None
+                # keep the run's own error as the reported one; the node's watchdog stops the motors
+                self.stop_frames_error = str(exc)
+                import sys
+                print(f"hil: warning: stop frames not sent on {self.channel_name} ({exc}); the motor node's "
+                      "watchdog stops the motors 450 ms after the last valid command", file=sys.stderr)
         self.inner.deactivate()
 
     def _on_close(self) -> None:
@@ -218,6 +231,9 @@ class HilDriver(Driver):
     # -- I/O ----------------------------------------------------------------------
     def _read(self) -> Observation:
         now = time.monotonic()
+        if self.feedback.error is not None:
+            err, self.feedback.error = self.feedback.error, None
+            raise DriverOperationError(f"hil: CAN receive failed on {self.channel_name}: {err}")
         fb, t_fb = self.feedback.snapshot()
         if t_fb is None or now - t_fb > self.fb_timeout:
             raise DriverTimeoutError(f"hil: no feedback from the motor node on {self.channel_name} for "
@@ -272,5 +288,6 @@ class HilDriver(Driver):
         return {"tx_periods": s.sent_periods if s else 0, "tx_updates": s.updates if s else 0,
                 "tx_errors": s.errors if s else 0, "feedback_frames": self.feedback.frames,
                 "feedback_bad": self.feedback.bad, "feedback_counter_gaps": self.feedback.counter_gaps,
-                "watchdog_seen": self.feedback.watchdog_seen,
+                "watchdog_seen": self.feedback.watchdog_seen, "stop_frames_error": self.stop_frames_error,
+                "tx_lead_ms": 1e3 * s.lead if s else None,
                 "logged_frames": self.logger.frames if self.logger else 0}

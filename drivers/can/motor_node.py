@@ -28,7 +28,7 @@ from drivers.can.codec import (COMMAND_IDS, MODE_RUN, MODE_STOP, PAN_COMMAND, PA
 
 @dataclass(frozen=True)
 class MotorNodeCfg:
-    time_constant_s: float = 0.02
+    time_constant_s: float = 0.01
     wheel_accel_max: float = 25.0        # rad/s²
     pan_accel_max: float = 12.0          # rad/s²
     emergency_decel: float = 80.0        # rad/s², watchdog stop
@@ -191,7 +191,13 @@ class MotorNode:
         t_next = t_last + period
         while not stop.is_set():
             timeout = max(0.0, t_next - self.clock())
-            msg = self.bus.recv(timeout=timeout)
+            try:
+                msg = self.bus.recv(timeout=timeout)
+            except Exception as exc:              # interface down: the watchdog still runs
+                if self.verbose:
+                    print(f"motor-node: receive failed: {exc}", file=sys.stderr, flush=True)
+                time.sleep(min(timeout, period))
+                msg = None
             if msg is not None:
                 self.handle(msg)
             now = self.clock()

@@ -3,10 +3,16 @@
 ``PeriodicSender`` sends every identifier's current payload once per period, back
 to back. On SocketCAN it uses the kernel's broadcast manager (``send_periodic``, one
 task per identifier) and changes the data with ``modify_data``; elsewhere a thread
-sends on absolute deadlines. The schedule starts ``lead_s`` after the first update
-and the loop's later updates arrive with the same phase, so each update lands
-``lead_s`` before the next transmission. A period without an update re-sends the
-same payload: the receiver sees a repeated counter, which is what the E2E rule is for.
+sends on absolute deadlines.
+
+Phase lock: the first ``WARMUP`` updates go out as they come (the loop's first
+ticks are slow); then the schedule is placed ``lead_s`` after the loop's updates, so each
+update lands ``lead_s`` before the transmission that carries it. The loop runs on
+absolute deadlines too, so the two stay in step; when an update lands less than
+lead_s/4 before the next transmission, or in the half period after the one it was
+meant for (the loop ran late), the schedule is moved to ``lead_s`` after that
+update instead of repeating counters or adding a period of delay. A period without any update re-sends the same payload: the receiver sees
+a repeated counter, which is what the E2E rule is for.
 """
 
 from __future__ import annotations
@@ -18,14 +24,13 @@ import can
 
 
 class PeriodicSender:
-    def __init__(self, bus, period: float, ids: tuple[int, ...], use_bcm: bool | None = None, lead_s: float = 0.01,
+    def __init__(self, bus, period: float, ids: tuple[int, ...], use_bcm: bool | None = None, lead_s: float = 0.03,
                  clock=time.monotonic):
         self.bus = bus
         self.period = period
         self.ids = ids
         self.lead = min(lead_s, period / 3)
-        self.use_bcm = (getattr(bus, "channel_info", "").startswith("socketcan") or
-                        type(bus).__name__ == "SocketcanBus") if use_bcm is None else use_bcm
+        self.use_bcm = (type(bus).__name__ == "SocketcanBus") if use_bcm is None else use_bcm
         self.clock = clock
         self.payload: dict[int, bytes] = {}
         self.tasks: dict[int, object] = {}
@@ -33,55 +38,111 @@ class PeriodicSender:
         self.errors = 0
         self.sent_periods = 0
         self.updates = 0
+        self.rephased = 0
         self.deviations: list[float] = []        # thread mode: send time − ideal time (s)
         self._lock = threading.Lock()
         self._stop = threading.Event()
+        self._wake = threading.Event()
         self._thread: threading.Thread | None = None
-        self.t0: float | None = None
+        self.t0: float | None = None             # time of transmission 0 of the current phase
+        self._bcm_gen = 0
 
     def _msg(self, fid: int, data: bytes) -> can.Message:
         return can.Message(arbitration_id=fid, data=data, is_extended_id=False)
 
+    def _next_fire(self, now: float) -> float:
+        k = max(0, -int(-(now - self.t0) // self.period))          # ceil
+        return self.t0 + k * self.period
+
+    WARMUP = 2    # the loop's first ticks are slow (first frames, first detections): sent as they come
+
     def update(self, payload: dict[int, bytes]) -> None:
+        now = self.clock()
+        if self.t0 is None and self.updates < self.WARMUP:
+            with self._lock:
+                self.payload = dict(payload)
+                self.updates += 1
+            try:
+                self.send_now(payload, timeout=0.02)
+                self.sent_periods += 1
+            except (can.CanError, OSError) as exc:
+                self._fail(exc)
+            return
         with self._lock:
             self.payload = dict(payload)
             self.updates += 1
-        if self.t0 is None:
-            self.t0 = self.clock() + self.lead
-            if self.use_bcm:
-                threading.Thread(target=self._start_bcm, daemon=True, name="can-bcm-start").start()
+            first = self.t0 is None
+            ahead = None if first else self._next_fire(now) - now
+            # too close to its transmission (it could miss it), or just after the one it
+            # was meant for (missed: that frame was a repeat)
+            late = not first and (ahead < 0.25 * self.lead or ahead > 0.5 * self.period + self.lead)
+            if first or late:
+                self.t0 = now + self.lead
+                self.rephased += late
+        if self.use_bcm:
+            if first or late:
+                self._restart_bcm()
             else:
-                self._thread = threading.Thread(target=self._run, daemon=True, name="can-tx")
-                self._thread.start()
-        elif self.use_bcm and self.tasks:
-            for fid, data in payload.items():
-                try:
-                    self.tasks[fid].modify_data(self._msg(fid, data))
-                except (can.CanError, OSError) as exc:
-                    self._fail(exc)
+                for fid, data in payload.items():
+                    try:
+                        self.tasks[fid].modify_data(self._msg(fid, data))
+                    except (can.CanError, OSError, KeyError) as exc:
+                        self._fail(exc)
+        elif first:
+            self._thread = threading.Thread(target=self._run, daemon=True, name="can-tx")
+            self._thread.start()
+        elif late:
+            self._wake.set()
 
     def _fail(self, exc: Exception) -> None:
         self.error = exc
         self.errors += 1
 
-    def _start_bcm(self) -> None:
+    # -- kernel broadcast manager --------------------------------------------------------
+    def _restart_bcm(self) -> None:
+        for t in self.tasks.values():
+            try:
+                t.stop()
+            except (can.CanError, OSError):
+                pass
+        self.tasks = {}
+        self._bcm_gen += 1
+        threading.Thread(target=self._start_bcm, args=(self._bcm_gen,), daemon=True, name="can-bcm-start").start()
+
+    def _start_bcm(self, gen: int) -> None:
         delay = self.t0 - self.clock()
         if delay > 0:
             time.sleep(delay)
+        if gen != self._bcm_gen or self._stop.is_set():
+            return
         with self._lock:
             payload = dict(self.payload)
         try:
-            for fid in self.ids:
-                self.tasks[fid] = self.bus.send_periodic(self._msg(fid, payload[fid]), self.period)
+            tasks = {fid: self.bus.send_periodic(self._msg(fid, payload[fid]), self.period) for fid in self.ids}
         except (can.CanError, OSError) as exc:
             self._fail(exc)
+            return
+        self.tasks = tasks
+        with self._lock:                          # an update that came while starting
+            latest = dict(self.payload)
+        if latest != payload:
+            for fid, data in latest.items():
+                tasks[fid].modify_data(self._msg(fid, data))
 
+    # -- absolute deadlines ----------------------------------------------------------------------
     def _run(self) -> None:
         k = 0
+        t0 = self.t0
         while not self._stop.is_set():
-            ideal = self.t0 + k * self.period
+            if self.t0 != t0:                     # re-phased by a late update
+                t0, k = self.t0, 0
+            ideal = t0 + k * self.period
             delay = ideal - self.clock()
-            if delay > 0 and self._stop.wait(delay):
+            if delay > 0:
+                self._wake.clear()
+                if self._wake.wait(delay):
+                    continue                      # new phase: recompute
+            if self._stop.is_set():
                 break
             with self._lock:
                 payload = dict(self.payload)
@@ -95,7 +156,7 @@ class PeriodicSender:
             self.deviations.append(sent_at - ideal)
             self.sent_periods += 1
             k += 1
-            behind = int((self.clock() - self.t0) / self.period) + 1
+            behind = int((self.clock() - t0) / self.period) + 1
             if behind > k + 1:              # fell more than a period behind: skip, never burst
                 k = behind
 
@@ -106,6 +167,8 @@ class PeriodicSender:
 
     def stop(self) -> None:
         self._stop.set()
+        self._wake.set()
+        self._bcm_gen += 1
         for t in self.tasks.values():
             try:
                 t.stop()

@@ -207,6 +207,9 @@ class PyBulletDriver(Driver):
         self._theta = st.theta
         self._state_cache = None
         self._write(Command.zero())
+        if self.renderer is not None:           # the first frame sets up the renderer: not in the loop's time
+            st, C, R, _, _ = self._state()
+            self.renderer.render(self.intr, C, R, self.proj)
 
     def _on_close(self) -> None:
         if self.cid is not None:

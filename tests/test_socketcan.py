@@ -1,0 +1,320 @@
+"""End to end on a real SocketCAN bus (vcan0): the controller and the motor node as
+separate processes, the kernel's broadcast manager, can-utils interoperability,
+and the faults. Marked ``socketcan``: they run where vcan0 exists (this host, or the
+VM that ``test_socketcan_suite`` boots for the whole group); CI treats a skip of
+the group as a failure."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import pytest
+
+from tests.socketcan_vm import ENABLE, INSIDE, REPO, host_has_vcan0, run_in_vm, vm_tools
+
+PY = sys.executable
+HARNESS = [PY, "-m", "harness"]
+CH = ["--channel", "vcan0", "--interface", "socketcan"]
+# inside the emulated VM a tick's Python work varies by tens of ms: a wider lead
+LEAD = ["--can-lead-ms", "70"] if os.environ.get("HARNESS_SOCKETCAN") == "vm" else []
+
+# a mission that converges in about 12 s from near the goal (kinematic world, exact sensors)
+SHORT = """\
+name: vcan_short
+seed: 0
+driver: hil
+Ts: 0.15
+duration: {duration}
+robot: {cfg}/robot.yaml
+control: {cfg}/controller.yaml
+camera: {{fx: 500.0, fy: 500.0, cx: 320.0, cy: 240.0, width: 640, height: 480}}
+target: {{position: [6.0, 0.0, 0.70], yaw: 3.141592653589793, size: 0.30}}
+desired: {{distance: 1.0, lateral: 0.0}}
+start: {{x: 4.4, y: 0.15, theta: -0.05, pan: 0.06}}
+obstacles: []
+"""
+
+
+def _scenario(tmp: Path, duration: float) -> Path:
+    p = tmp / f"vcan_{int(duration)}.yaml"
+    p.write_text(SHORT.format(duration=duration, cfg=REPO / "configs"))
+    return p
+
+
+# -- the group's runner ----------------------------------------------------------------
+
+def test_socketcan_suite(tmp_path):
+    """Runs the socketcan group inside one VM when this kernel has no vcan."""
+    if INSIDE or host_has_vcan0():
+        pytest.skip("vcan0 is available here: the socketcan tests run directly in this session")
+    prefix, why = vm_tools()
+    if prefix is None:
+        msg = f"SocketCAN tests cannot run: no vcan0 on this host and {why}; {ENABLE}"
+        if os.environ.get("HARNESS_CI"):
+            pytest.fail(msg)
+        pytest.skip(msg)
+    results = tmp_path / "junit.xml"
+    proc = run_in_vm(["-m", "socketcan", "tests/test_socketcan.py", "-o", "addopts=-ra"], timeout=900,
+                     results=results, rwdir=tmp_path)
+    out = (tmp_path / "junit.xml.out").read_text() if (tmp_path / "junit.xml.out").exists() else ""
+    assert results.exists(), f"the VM ran no tests (rc {proc.returncode}):\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}"
+    suite = ET.parse(results).getroot()
+    suite = suite.find("testsuite") if suite.tag == "testsuites" else suite
+    n, fails, errs, skips = (int(suite.get(k, 0)) for k in ("tests", "failures", "errors", "skipped"))
+    print(out[-4000:])
+    figures = tmp_path / "figures.json"
+    if figures.exists():
+        print("figures measured in the VM (emulated, no KVM):", figures.read_text())
+    assert n >= 6 and fails == 0 and errs == 0 and skips == 0, out[-6000:]
+
+
+# -- the group ---------------------------------------------------------------------------
+
+socketcan = pytest.mark.socketcan
+
+
+def _figures(update: dict) -> None:
+    """Figures for the closing note, next to the junit report when in the VM."""
+    path = Path(os.environ.get("HARNESS_FIGURES", "/tmp/harness_socketcan_figures.json"))
+    data = json.loads(path.read_text()) if path.exists() else {}
+    data.update(update)
+    path.write_text(json.dumps(data, indent=2))
+
+
+class Candump:
+    """``candump -L vcan0`` into a file for the duration of a block."""
+
+    def __init__(self, path: Path):
+        self.path = path
+
+    def __enter__(self):
+        self.fh = open(self.path, "w")
+        self.proc = subprocess.Popen(["candump", "-L", "vcan0"], stdout=self.fh, stderr=subprocess.DEVNULL)
+        time.sleep(0.3)
+        return self
+
+    def __exit__(self, *exc):
+        time.sleep(0.3)
+        self.proc.send_signal(signal.SIGINT)
+        self.proc.wait(timeout=10)
+        self.fh.close()
+
+
+def _frames(path: Path, ids=(0x110, 0x111)):
+    import can
+    return [(m.arbitration_id, bytes(m.data)) for m in can.LogReader(str(path)) if m.arbitration_id in ids]
+
+
+@pytest.fixture(scope="module")
+def motor_node(tmp_path_factory):
+    report = tmp_path_factory.mktemp("node") / "report.json"
+    proc = subprocess.Popen(HARNESS + ["motor-node", *CH, "--report", str(report)], stderr=subprocess.PIPE,
+                            text=True)
+    line = proc.stderr.readline()          # its banner: it is on the bus
+    assert "motor-node: on" in line, line
+    yield proc
+    proc.send_signal(signal.SIGTERM)
+    proc.wait(timeout=60)
+
+
+def _start_run(tmp: Path, duration: float, out: Path, extra=()):
+    return subprocess.Popen(HARNESS + ["run", str(_scenario(tmp, duration)), "--driver", "hil", *CH, "--world",
+                                       "kinematic", "--out", str(out), "--quiet", "--no-plots", *LEAD, *extra],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def _wait_for_commands(path: Path, timeout: float = 120.0) -> None:
+    t0 = time.time()
+    while time.time() - t0 < timeout:
+        if path.exists() and " 110#" in path.read_text():
+            return
+        time.sleep(0.2)
+    raise AssertionError("no command frame on vcan0")
+
+
+@socketcan
+def test_hil_mission_on_vcan0(tmp_path, motor_node):
+    """The loop closes through vcan0 and a separate motor-node process; the harness's
+    log and candump's agree; check-frames passes against the trace."""
+    out = tmp_path / "run"
+    with Candump(tmp_path / "candump.log"):
+        proc = _start_run(tmp_path, 20.0, out)
+        stdout, stderr = proc.communicate(timeout=400)
+    assert proc.returncode == 0, stdout + stderr
+    s = json.loads((out / "summary.json").read_text())
+    assert s["success"] and s["lost_steps"] == 0
+    assert s["driver_info"]["schedule"] == "kernel broadcast manager"
+    rc = subprocess.run(HARNESS + ["check-frames", str(out / "can.log"), "--trace", str(out / "trace.csv"), "--json"],
+                        capture_output=True, text=True)
+    rep = json.loads(rc.stdout)
+    wc, pc = rep["commands"]["WheelCommand"], rep["commands"]["PanCommand"]
+    for c in (wc, pc):
+        assert c["crc"] == c["dlc"] == c["range"] == c["jumps"] == 0
+    assert rep["trace"]["max_abs_diff_rad_s"] <= 0.0005 + 1e-9      # every command that went out, exactly
+    if INSIDE:
+        # emulated VM (no KVM): a tick's Python work varies by tens of ms, so an update
+        # sometimes misses its transmission; measured and reported, bounded here
+        assert wc["repeats"] <= 0.05 * wc["frames"] and rep["trace"]["skipped"] <= 0.05 * rep["trace"]["rows"]
+    else:
+        assert rc.returncode == 0, rep["violations"]
+    # candump -L saw exactly the command frames the harness logged
+    assert _frames(tmp_path / "candump.log") == _frames(out / "can.log")
+    dev = rep["commands"]["WheelCommand"]["period_deviation_ms"]
+    _figures({"bcm_period_deviation_ms_wheel": dev, "hil_deadline_misses": s["deadline_misses"],
+              "bcm_repeats_wheel": wc["repeats"], "bcm_frames_wheel": wc["frames"],
+              "commands_never_sent": rep["trace"]["skipped"],
+              "hil_realtime_factor": s["realtime_factor"], "hil_steps": s["steps"]})
+    (tmp_path.parent / "hil_can.log").write_text((out / "can.log").read_text())
+
+
+@socketcan
+def test_canplayer_and_replay_reproduce_a_harness_log(tmp_path, motor_node):
+    src = tmp_path.parent / "hil_can.log"
+    if not src.exists():
+        pytest.fail("needs the log of test_hil_mission_on_vcan0")
+    want = _frames(src)
+    with Candump(tmp_path / "played.log"):
+        subprocess.run(["canplayer", "-I", str(src)], check=True, timeout=120)
+    assert _frames(tmp_path / "played.log") == want
+    with Candump(tmp_path / "replayed.log"):
+        subprocess.run(HARNESS + ["replay", str(src), *CH, "--ids", "110,111"], check=True, timeout=300)
+    assert _frames(tmp_path / "replayed.log") == want
+
+
+def _feedback(path: Path):
+    import can
+
+    from drivers.can.codec import WHEEL_SPEED, Codec
+    c = Codec()
+    return [(m.timestamp, c.decode(WHEEL_SPEED, bytes(m.data))) for m in can.LogReader(str(path))
+            if m.arbitration_id == WHEEL_SPEED]
+
+
+@socketcan
+def test_controller_killed_motor_node_stops_within_450_ms(tmp_path, motor_node):
+    log = tmp_path / "candump.log"
+    with Candump(log):
+        proc = _start_run(tmp_path, 120.0, tmp_path / "run")
+        _wait_for_commands(log)
+        time.sleep(3.0)
+        t_kill = time.time()
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=30)
+        time.sleep(1.5)
+    import can
+    cmds = [m.timestamp for m in can.LogReader(str(log)) if m.arbitration_id == 0x110]
+    t_last = max(t for t in cmds if t <= t_kill + 0.05)
+    fb = [(t, s) for t, s in _feedback(log) if t > t_kill]
+    t_wd = next(t for t, s in fb if int(s["Status"]) & 0x01)
+    t_still = next(t for t, s in fb if int(s["Status"]) & 0x01 and s["LeftWheelSpeed"] == 0
+                   and s["RightWheelSpeed"] == 0)
+    _figures({"sigkill_watchdog_after_last_command_ms": round((t_wd - t_last) * 1e3, 1),
+              "sigkill_standstill_after_kill_ms": round((t_still - t_kill) * 1e3, 1),
+              "sigkill_watchdog_after_kill_ms": round((t_wd - t_kill) * 1e3, 1)})
+    assert t_wd - t_kill <= 0.45 + 0.05           # watchdog: 3 periods after the last valid command
+    assert t_still - t_kill <= 0.60               # and the wheels at rest
+
+
+@socketcan
+@pytest.mark.parametrize("sig,code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_sigint_sigterm_send_stop_frames(tmp_path, motor_node, sig, code):
+    log = tmp_path / "candump.log"
+    from drivers.can.codec import Codec
+    c = Codec()
+    with Candump(log):
+        proc = _start_run(tmp_path, 120.0, tmp_path / "run")
+        _wait_for_commands(log)
+        time.sleep(2.0)
+        proc.send_signal(sig)
+        _, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == code, stderr
+    assert "Traceback" not in stderr
+    last = {fid: c.decode(fid, data) for fid, data in _frames(log)}
+    assert last[0x110]["Mode"] == 0 and last[0x110]["LeftWheelVelocity"] == 0 and last[0x110]["RightWheelVelocity"] == 0
+    assert last[0x111]["Mode"] == 0 and last[0x111]["PanVelocity"] == 0
+    assert (tmp_path / "run" / "summary.json").exists()           # outputs written on the way out
+
+
+@socketcan
+def test_fuzzed_frames_on_vcan0_are_counted_never_applied(tmp_path):
+    import can
+    import numpy as np
+
+    from drivers.can.codec import PAN_COMMAND, WHEEL_COMMAND, Codec
+    report = tmp_path / "report.json"
+    node = subprocess.Popen(HARNESS + ["motor-node", *CH, "--report", str(report)], stderr=subprocess.PIPE, text=True)
+    assert "motor-node: on" in node.stderr.readline()
+    c = Codec()
+    bus = can.Bus(channel="vcan0", interface="socketcan")
+    rng = np.random.default_rng(5)
+    sent_bad = 0
+    try:
+        counter = {WHEEL_COMMAND: -1, PAN_COMMAND: -1}
+        valid = 0
+
+        def send_valid():
+            nonlocal valid
+            for fid in (WHEEL_COMMAND, PAN_COMMAND):
+                counter[fid] = (counter[fid] + 1) % 16
+                sig = ({"LeftWheelVelocity": 0.2, "RightWheelVelocity": 0.2} if fid == WHEEL_COMMAND
+                       else {"PanVelocity": 0.1})
+                bus.send(can.Message(arbitration_id=fid, data=c.encode(fid, dict(sig, Mode=1), counter[fid]),
+                                     is_extended_id=False))
+                valid += 1
+
+        send_valid()
+        last_valid = time.monotonic()
+        for k in range(300):
+            if k % 5 == 0:                               # the genuine stream, so the watchdog never trips
+                send_valid()
+            fid = int(rng.choice([WHEEL_COMMAND, PAN_COMMAND]))
+            good = bytearray(c.encode(fid, {"Mode": 1}, counter[fid] + 1))
+            kind = k % 4
+            if kind == 0:
+                good[int(rng.integers(6))] ^= 0x5A
+                msg = can.Message(arbitration_id=fid, data=bytes(good), is_extended_id=False)
+            elif kind == 1:                              # a repeat of the last valid counter
+                msg = can.Message(arbitration_id=fid, data=c.encode(fid, {"Mode": 1}, counter[fid]),
+                                  is_extended_id=False)
+            elif kind == 2:
+                msg = can.Message(arbitration_id=fid, data=bytes(good[:5]), is_extended_id=False)
+            else:
+                msg = can.Message(arbitration_id=0x5A0 + k % 16, data=bytes(good), is_extended_id=False)
+            bus.send(msg)
+            sent_bad += 1
+            time.sleep(0.005)
+        time.sleep(0.5)
+    finally:
+        bus.shutdown()
+        node.send_signal(signal.SIGTERM)
+        node.wait(timeout=60)
+    rep = json.loads(report.read_text())
+    assert rep["accepted"] == valid
+    assert rep["rejected_total"] == sent_bad
+    assert rep["watchdog_trips"] == 1                 # only when the genuine stream ended
+
+
+@socketcan
+def test_interface_down_mid_run_is_reported_and_the_log_is_complete(tmp_path, motor_node):
+    import can
+
+    proc = _start_run(tmp_path, 120.0, tmp_path / "run")
+    log = tmp_path / "run" / "can.log"
+    _wait_for_commands(log)
+    time.sleep(2.0)
+    subprocess.run(["ip", "link", "set", "vcan0", "down"], check=True)
+    try:
+        _, stderr = proc.communicate(timeout=120)
+    finally:
+        subprocess.run(["ip", "link", "set", "vcan0", "up"], check=True)
+    assert proc.returncode == 3, stderr
+    assert "driver error" in stderr and "vcan0" in stderr and "Traceback" not in stderr
+    frames = list(can.LogReader(str(log)))          # every line parses
+    assert len(frames) > 20
