@@ -144,7 +144,7 @@ def _against_trace(trace: Path, decoded, r, s) -> dict:
     # frames in order against trace rows in order; a row whose command was replaced
     # before its transmission (the loop ran late) is skipped and counted
     n_frames = min(len(run[WHEEL_COMMAND]), len(run[PAN_COMMAND]))
-    k = j = compared = skipped = 0
+    k = j = compared = skipped = mismatched = 0
     worst = 0.0
     while k < len(cmds) and j < n_frames:
         d = diff(k, j)
@@ -158,6 +158,7 @@ def _against_trace(trace: Path, decoded, r, s) -> dict:
         if ahead is None:                         # no row carries this frame: a real difference
             worst = max(worst, d)
             compared += 1
+            mismatched += 1
             k += 1
             j += 1
         else:
@@ -166,7 +167,7 @@ def _against_trace(trace: Path, decoded, r, s) -> dict:
     # the last row's command may be replaced by the final zero before its frame goes out
     tail = len(cmds) - k
     return {"trace": str(trace), "rows": len(cmds), "run_frames": n_frames, "compared": compared,
-            "skipped": skipped, "unsent_at_end": tail,
+            "skipped": skipped, "mismatched": mismatched, "unsent_at_end": tail,
             "max_abs_diff_rad_s": round(worst, 9) if compared else None, "half_bit_rad_s": 0.5 * VELOCITY_LSB}
 
 

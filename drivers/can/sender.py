@@ -29,7 +29,7 @@ class PeriodicSender:
         self.bus = bus
         self.period = period
         self.ids = ids
-        self.lead = min(lead_s, period / 3)
+        self.lead = min(lead_s, period / 2)
         self.use_bcm = (type(bus).__name__ == "SocketcanBus") if use_bcm is None else use_bcm
         self.clock = clock
         self.payload: dict[int, bytes] = {}
