@@ -177,6 +177,8 @@ def test_fuzzed_frames_on_vcan0_are_counted_never_applied(tmp_path):
             kinds[kind] += 1
             if kind == 0:
                 good[int(rng.integers(6))] ^= 0x5A
+                if c.crc(fid, good) == good[7]:          # the corruption happens to keep the CRC valid
+                    good[7] ^= 0x01
                 msg = can.Message(arbitration_id=fid, data=bytes(good), is_extended_id=False)
             elif kind == 1:                              # a repeat of the last valid counter
                 msg = can.Message(arbitration_id=fid, data=c.encode(fid, {"Mode": 1}, counter[fid]),
