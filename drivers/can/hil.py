@@ -220,6 +220,7 @@ class HilDriver(Driver):
             self.node_thread.join(timeout=1.0)
             self.node_bus.shutdown()
         if self.notifier is not None:
+            time.sleep(0.1)                       # the stop frames' echoes: into can.log before it closes
             self.notifier.stop()
         if self.logger is not None:
             self.logger.stop()
