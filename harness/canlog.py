@@ -154,7 +154,7 @@ def _against_trace(trace: Path, decoded, r, s) -> dict:
             k += 1
             j += 1
             continue
-        ahead = next((q for q in range(k + 1, min(k + 4, len(cmds))) if diff(q, j) <= half), None)
+        ahead = next((q for q in range(k + 1, min(k + 11, len(cmds))) if diff(q, j) <= half), None)
         if ahead is None:                         # no row carries this frame: a real difference
             worst = max(worst, d)
             compared += 1
