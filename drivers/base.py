@@ -96,8 +96,15 @@ class Driver(ABC):
 
     name: str = "abstract"
     simulated: bool = True
+    known_options: frozenset | None = None      # None: the backend takes no option check
 
     def __init__(self, scenario, **options):
+        if self.known_options is not None:
+            unknown = set(options) - self.known_options
+            if unknown:
+                from drivers.errors import DriverConfigurationError
+                raise DriverConfigurationError(f"{self.name}: unknown option(s) {sorted(unknown)} "
+                                               f"(known: {sorted(self.known_options)})")
         self.scenario = scenario
         self.options = options
         self.state = "unconfigured"

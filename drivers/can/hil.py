@@ -106,12 +106,10 @@ def open_bus(channel: str | None, interface: str | None, bitrate: int | None = N
 
 class HilDriver(Driver):
     name = "hil"
+    known_options = frozenset(OPTIONS)
     simulated = False
 
     def __init__(self, scenario, **options):
-        unknown = set(options) - OPTIONS
-        if unknown:
-            raise DriverConfigurationError(f"hil: unknown option(s) {sorted(unknown)} (known: {sorted(OPTIONS)})")
         super().__init__(scenario, **options)
         self.bus = None
         self.inner = None

@@ -99,13 +99,16 @@ class PeriodicSender:
         self.errors += 1
 
     # -- kernel broadcast manager --------------------------------------------------------
-    def _restart_bcm(self) -> None:
+    def _stop_tasks(self) -> None:
         for t in self.tasks.values():
             try:
                 t.stop()
             except (can.CanError, OSError):
                 pass
         self.tasks = {}
+
+    def _restart_bcm(self) -> None:
+        self._stop_tasks()
         self._bcm_gen += 1
         threading.Thread(target=self._start_bcm, args=(self._bcm_gen,), daemon=True, name="can-bcm-start").start()
 
@@ -169,12 +172,7 @@ class PeriodicSender:
         self._stop.set()
         self._wake.set()
         self._bcm_gen += 1
-        for t in self.tasks.values():
-            try:
-                t.stop()
-            except (can.CanError, OSError):
-                pass
-        self.tasks = {}
+        self._stop_tasks()
         if self._thread is not None:
             self._thread.join(timeout=1.0)
 

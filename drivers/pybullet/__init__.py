@@ -51,12 +51,10 @@ def _matrix(q) -> np.ndarray:
 
 class PyBulletDriver(Driver):
     name = "pybullet"
+    known_options = frozenset(OPTIONS)
     simulated = True
 
     def __init__(self, scenario, **options):
-        unknown = set(options) - OPTIONS
-        if unknown:
-            raise DriverConfigurationError(f"pybullet: unknown option(s) {sorted(unknown)} (known: {sorted(OPTIONS)})")
         super().__init__(scenario, **options)
         self.stages = Stages()
         self.cid = None
