@@ -17,16 +17,13 @@ BACKENDS = drivers.available()
 
 
 def _options(backend: str) -> dict:
-    """What a backend needs beyond the scenario to run here: the CAN backends get a
-    fresh in-process bus with the motor node (and for `robot` its fakes)."""
+    """What a backend needs beyond the scenario to run here: the CAN backend gets a
+    fresh in-process bus with the motor node."""
     import uuid
 
     if backend == "hil":
         return {"interface": "virtual", "channel": f"conf-{uuid.uuid4().hex[:8]}", "world": "kinematic",
                 "motor_node": "thread"}
-    if backend == "robot":
-        from tests.fakes import robot_options
-        return robot_options()
     return {}
 
 
