@@ -109,11 +109,21 @@ class Driver(ABC):
         self.options = options
         self.state = "unconfigured"
 
+    @classmethod
+    def scenario_for(cls, sc, **options):
+        """The scenario this backend runs: as given, unless the hardware is the source
+        of truth for part of it (the robot's camera calibration)."""
+        return sc
+
     # -- lifecycle -------------------------------------------------------------
     def configure(self) -> None:
         if self.state != "unconfigured":
             raise DriverStateError(f"{self.name}: configure() in state {self.state!r}")
-        self._on_configure()
+        try:
+            self._on_configure()
+        except BaseException:
+            self._on_close()      # release what was opened before the failure (hooks check for None)
+            raise
         self.state = "inactive"
 
     def activate(self) -> None:
@@ -143,10 +153,14 @@ class Driver(ABC):
             self.state = "finalized"
 
     def __enter__(self) -> "Driver":
-        if self.state == "unconfigured":
-            self.configure()
-        if self.state == "inactive":
-            self.activate()
+        try:
+            if self.state == "unconfigured":
+                self.configure()
+            if self.state == "inactive":
+                self.activate()
+        except BaseException:
+            self.close()          # ``with`` does not call __exit__ when __enter__ fails
+            raise
         return self
 
     def __exit__(self, *exc) -> None:

@@ -12,6 +12,7 @@ _BUILTIN = {
     "kinematic": "drivers.kinematic:KinematicDriver",
     "pybullet": "drivers.pybullet:PyBulletDriver",
     "hil": "drivers.can.hil:HilDriver",
+    "robot": "drivers.robot:RobotDriver",
 }
 _extra: dict[str, str] = {}
 

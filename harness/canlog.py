@@ -192,7 +192,7 @@ def replay(log: str | Path, channel: str | None, interface: str | None, ids: set
     """Send the log's frames with their recorded spacing (python-can ``MessageSync``)."""
     import can
 
-    from drivers.can.hil import open_bus
+    from drivers.can.link import open_bus
 
     frames = [m for m in _read(Path(log)) if ids is None or m.arbitration_id in ids]
     bus = open_bus(channel, interface)

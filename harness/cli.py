@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from pathlib import Path
 
 from harness.config import ConfigError
 
@@ -49,6 +50,16 @@ def _cmd_run(args) -> int:
                 opts["motor_node"] = "thread"
     elif any(getattr(args, k) is not None for k in ("channel", "interface", "bitrate")):
         print("harness: error: --channel/--interface/--bitrate need --driver hil or robot", file=sys.stderr)
+        return 2
+    if driver == "robot":
+        if args.camera is not None:
+            opts["camera"] = args.camera
+        if args.calibration is not None:
+            opts["calibration"] = args.calibration
+        if args.no_sonar:
+            opts["sonar"] = False
+    elif args.camera is not None or args.calibration is not None or args.no_sonar:
+        print("harness: error: --camera/--calibration/--no-sonar need --driver robot", file=sys.stderr)
         return 2
     if opts and driver == "kinematic":
         if opts.get("sensors") == "rendered" or set(opts) - {"sensors"}:
@@ -95,6 +106,20 @@ def _cmd_motor_node(args) -> int:
     return node_main(args.channel, args.interface, cfg, verbose=args.verbose, report=args.report)
 
 
+def _cmd_sonar_node(args) -> int:
+    from drivers.can.sonar_node import main as node_main, parse_circle
+
+    try:
+        circles = [parse_circle(t) for t in args.obstacle]
+    except ValueError as exc:
+        print(f"harness sonar-node: error: {exc}", file=sys.stderr)
+        return 2
+    if not args.period_ms > 0:
+        print("harness sonar-node: error: --period-ms must be > 0", file=sys.stderr)
+        return 2
+    return node_main(args.channel, args.interface, args.urdf, circles, args.period_ms / 1e3)
+
+
 def _cmd_replay(args) -> int:
     from harness.canlog import replay
 
@@ -137,6 +162,11 @@ def main(argv: list[str] | None = None) -> int:
                    help="hil: the simulated world the motor node's feedback drives (default pybullet)")
     r.add_argument("--motor-node-thread", action="store_true",
                    help="hil: run the motor node in this process (for the virtual interface)")
+    r.add_argument("--camera", default=None,
+                   help="robot: OpenCV VideoCapture source: device index, /dev/videoN, URL or video file (default 0)")
+    r.add_argument("--calibration", default=None,
+                   help="robot: OpenCV camera calibration file (default configs/camera.yaml)")
+    r.add_argument("--no-sonar", action="store_true", help="robot: run without the ultrasonic ring's frames")
     r.set_defaults(func=_cmd_run)
     b = sub.add_parser("bench", help="measure the control core, the kinematic and the pybullet missions")
     b.add_argument("--json", action="store_true")
@@ -151,6 +181,15 @@ def main(argv: list[str] | None = None) -> int:
     m.add_argument("--report", default=None, help="write the final counts (JSON) to this file")
     m.add_argument("--verbose", action="store_true", help="print every rejected frame")
     m.set_defaults(func=_cmd_motor_node)
+    sn = sub.add_parser("sonar-node", help="play the robot's ultrasonic board on a CAN bus (fixed obstacles)")
+    sn.add_argument("--channel", required=True)
+    sn.add_argument("--interface", default="socketcan")
+    sn.add_argument("--urdf", default=str(Path(__file__).resolve().parents[1] / "urdf" / "scout.urdf"),
+                    help="robot description with the sonar frames (default urdf/scout.urdf)")
+    sn.add_argument("--obstacle", action="append", default=[], metavar="X,Y,R",
+                    help="a cylinder in the robot frame (m; x forward, y left); repeatable; none: no echoes")
+    sn.add_argument("--period-ms", type=float, default=100.0)
+    sn.set_defaults(func=_cmd_sonar_node)
     rp = sub.add_parser("replay", help="replay a candump -L log with its recorded timing")
     rp.add_argument("log")
     rp.add_argument("--channel", required=True)
@@ -178,6 +217,10 @@ def main(argv: list[str] | None = None) -> int:
         return 143 if isinstance(exc, Terminated) else 130
     except Exception as exc:
         from drivers.errors import DriverError
+        from drivers.errors import DriverConfigurationError
+        if isinstance(exc, DriverConfigurationError):
+            print(f"harness: error: {exc}", file=sys.stderr)
+            return 2
         if isinstance(exc, DriverError):
             print(f"harness: driver error: {exc}", file=sys.stderr)
             return 3

@@ -50,12 +50,17 @@ class TargetDetector:
     top-right, bottom-right, bottom-left as the viewer sees them, the order of
     ``harness.world.target_points``)."""
 
-    def __init__(self, intr: Intrinsics, size: float, dictionary: int | None = None, marker_id: int = 0):
+    def __init__(self, intr: Intrinsics, size: float, dictionary: int | None = None, marker_id: int = 0,
+                 distortion=None):
         import cv2
 
         self.cv2 = cv2
         self.intr = intr
         self.K = camera_matrix(intr)
+        # a real lens: corners are found in the raw image, then undistorted to the
+        # pinhole pixels the controller's (X, Y) assume
+        d = np.zeros(5) if distortion is None else np.asarray(distortion, float).reshape(-1)
+        self.distortion = d if np.any(d != 0) else None
         self.dist = np.zeros(5)
         self.marker_id = marker_id
         h = 0.5 * size
@@ -107,6 +112,8 @@ class TargetDetector:
         if px is None:
             return None
         cv2 = self.cv2
+        if self.distortion is not None:
+            px = cv2.undistortImagePoints(px.reshape(-1, 1, 2), self.K, self.distortion).reshape(4, 2).astype(float)
         ok, rvec, tvec = cv2.solvePnP(self.obj, px, self.K, self.dist, flags=cv2.SOLVEPNP_IPPE_SQUARE)
         if not ok:
             return None
@@ -187,6 +194,15 @@ class SonarLayout:
     range_max: float
     noise_m: float = 0.01
 
+    @classmethod
+    def from_frames(cls, frames: np.ndarray, cfg) -> "SonarLayout":
+        """From the URDF's sonar frames (base frame, (S, 4, 4)) and the scenario's
+        ``sensors.sonar`` (beam, range limits, noise)."""
+        F = np.asarray(frames, float)
+        return cls(x=F[:, 0, 3].copy(), y=F[:, 1, 3].copy(), yaw=np.arctan2(F[:, 1, 0], F[:, 0, 0]),
+                   half_beam=math.radians(cfg.beam_deg) / 2, range_min=cfg.range_min, range_max=cfg.range_max,
+                   noise_m=cfg.noise_m)
+
 
 def _predicted_ranges(layout: SonarLayout, idx: np.ndarray, c: np.ndarray, rho) -> np.ndarray:
     """First echo of each sensor's (horizontal) beam on circles (c, rho); c is (2,) or
@@ -205,6 +221,16 @@ def _predicted_ranges(layout: SonarLayout, idx: np.ndarray, c: np.ndarray, rho) 
     perp = np.abs(ex * wy - ey * wx)
     edge_hit = along - np.sqrt(np.maximum(rho * rho - perp * perp, 0.0))
     return np.where(inside, dist - rho, np.where(perp < rho, edge_hit, dist - rho))
+
+
+def beam_ranges(layout: SonarLayout, circles) -> np.ndarray:
+    """Every sensor's first echo (m; inf: none within range) from circles
+    ``(x, y, radius)`` in the robot frame, on the beam model the sonar fit uses."""
+    idx = np.arange(len(layout.x))
+    r = np.full(len(idx), np.inf)
+    for cx, cy, rho in circles:
+        r = np.minimum(r, _predicted_ranges(layout, idx, np.array([cx, cy], float), float(rho)))
+    return np.where((r >= layout.range_min) & (r < layout.range_max), r, np.inf)
 
 
 _RADIUS_PRIOR = 0.3       # m
@@ -336,9 +362,9 @@ class Perception:
     pass-through where it gave exact (geometric) data. Stage times go to ``stages``."""
 
     def __init__(self, intr: Intrinsics, target_size: float | None = None, camera_height: float | None = None,
-                 sonar_layout: SonarLayout | None = None, stages=None):
+                 sonar_layout: SonarLayout | None = None, stages=None, distortion=None):
         self.intr = intr
-        self.detector = TargetDetector(intr, target_size) if target_size is not None else None
+        self.detector = TargetDetector(intr, target_size, distortion=distortion) if target_size is not None else None
         self.camera_height = camera_height
         self.sonar_layout = sonar_layout
         self.stages = stages
@@ -347,7 +373,7 @@ class Perception:
     @classmethod
     def for_run(cls, sc, driver, stages=None) -> "Perception":
         return cls(sc.intrinsics, sc.target.size, sc.robot.camera_height,
-                   getattr(driver, "sonar_layout", None), stages)
+                   getattr(driver, "sonar_layout", None), stages, getattr(driver, "distortion", None))
 
     def _t(self, name: str, t0: float) -> float:
         t1 = time.perf_counter()

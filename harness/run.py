@@ -177,6 +177,8 @@ def run_scenario(sc: Scenario, driver_name: str | None = None, out_dir: str | Pa
                  video: bool = True) -> dict:
     driver_name = driver_name or sc.driver
     out = Path(out_dir) if out_dir is not None else Path("results") / sc.name
+    driver_options = dict(driver_options or {})
+    sc = drivers.get_driver_class(driver_name).scenario_for(sc, **driver_options)
     controller = make_controller(sc)
     intr = sc.intrinsics
     u_star, v_star = intr.to_pixels(controller.X_star, controller.Y_star)
@@ -210,7 +212,6 @@ def run_scenario(sc: Scenario, driver_name: str | None = None, out_dir: str | Pa
     wall0 = time.perf_counter()
     stats = None
     loop_wall = math.nan
-    driver_options = dict(driver_options or {})
     if driver_name in ("hil", "robot") and "log" not in driver_options:
         driver_options["log"] = str(out / "can.log")
     driver = drivers.create(driver_name, sc, **driver_options)

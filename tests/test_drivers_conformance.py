@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
+import uuid
 from dataclasses import replace
 
 import numpy as np
@@ -16,19 +18,41 @@ from harness.perception import Perception
 BACKENDS = drivers.available()
 
 
-def _options(backend: str) -> dict:
-    """What a backend needs beyond the scenario to run here: the CAN backend gets a
-    fresh in-process bus with the motor node."""
-    import uuid
-
-    if backend == "hil":
-        return {"interface": "virtual", "channel": f"conf-{uuid.uuid4().hex[:8]}", "world": "kinematic",
-                "motor_node": "thread"}
-    return {}
+@pytest.fixture(scope="session")
+def robot_camera(nominal, tmp_path_factory):
+    """The robot backend's camera fake: a recorded video of the target (and its
+    calibration file)."""
+    from drivers.robot.fakes import record_camera_video
+    return record_camera_video(nominal, tmp_path_factory.mktemp("robot") / "camera.avi")
 
 
-def make(backend, sc):
-    return drivers.create(backend, sc, **_options(backend))
+class Backend:
+    """A backend under test, with what it needs beyond the scenario to run here: the
+    CAN backends get a fresh in-process bus with the motor node; the robot also gets
+    a sonar node and a recorded video as its camera."""
+
+    def __init__(self, name: str, stack: contextlib.ExitStack, request):
+        self.name, self.cls = name, drivers.get_driver_class(name)
+        channel = f"conf-{uuid.uuid4().hex[:8]}"
+        self.options: dict = {}
+        if name == "hil":
+            self.options = {"interface": "virtual", "channel": channel, "world": "kinematic", "motor_node": "thread"}
+        elif name == "robot":
+            from drivers.robot.fakes import FakeNodes, calibration_path
+            video = request.getfixturevalue("robot_camera")
+            nominal = request.getfixturevalue("nominal")
+            stack.enter_context(FakeNodes(channel, "virtual", nominal.robot.urdf, [(1.0, 0.4, 0.3)]))
+            self.options = {"interface": "virtual", "channel": channel, "camera": str(video),
+                            "calibration": str(calibration_path(video))}
+
+    def make(self, sc):
+        return drivers.create(self.name, sc, **self.options)
+
+
+@pytest.fixture(params=BACKENDS)
+def backend(request):
+    with contextlib.ExitStack() as stack:
+        yield Backend(request.param, stack, request)
 
 
 def test_registry_lists_the_builtin_backends():
@@ -40,13 +64,8 @@ def test_unknown_backend_is_a_clear_error(nominal):
         drivers.create("nope", nominal)
 
 
-@pytest.fixture(params=BACKENDS)
-def backend(request):
-    return request.param
-
-
 def test_io_before_activate_fails(backend, nominal):
-    d = make(backend, nominal)
+    d = backend.make(nominal)
     with pytest.raises(DriverStateError):
         d.write(Command.zero())
     with pytest.raises(DriverStateError):
@@ -61,7 +80,7 @@ def test_io_before_activate_fails(backend, nominal):
 
 def test_reads_are_finite_and_time_stamped(backend, nominal):
     """Through the perception pipeline, every backend yields the 4 target points."""
-    with make(backend, nominal) as d:
+    with backend.make(nominal) as d:
         perceive = Perception.for_run(nominal, d)
         stamps = []
         for _ in range(5):
@@ -79,10 +98,10 @@ def test_reads_are_finite_and_time_stamped(backend, nominal):
 
 
 def test_close_is_idempotent_and_final(backend, nominal):
-    d = make(backend, nominal)
+    d = backend.make(nominal)
     d.close()                     # never configured
     d.close()
-    d2 = make(backend, nominal)
+    d2 = backend.make(nominal)
     with d2:
         d2.read()
     assert d2.state == "finalized"
@@ -92,7 +111,7 @@ def test_close_is_idempotent_and_final(backend, nominal):
 
 
 def test_deactivate_then_reactivate(backend, nominal):
-    d = make(backend, nominal)
+    d = backend.make(nominal)
     d.configure()
     d.activate()
     d.write(Command(0.3, 0.0, 0.0))
@@ -107,7 +126,7 @@ def test_deactivate_then_reactivate(backend, nominal):
 
 def _run(backend, sc, n=20):
     out = []
-    with make(backend, sc) as d:
+    with backend.make(sc) as d:
         perceive = Perception.for_run(sc, d)
         for k in range(n):
             obs, _ = perceive(d.read())
@@ -121,20 +140,25 @@ def _run(backend, sc, n=20):
 def test_same_seed_same_run(backend, noisy):
     a, b = _run(backend, noisy), _run(backend, noisy)
     c = _run(backend, replace(noisy, seed=noisy.seed + 1))
-    if drivers.get_driver_class(backend).simulated:
+    px = slice(3, None)
+    if backend.cls.simulated:
         np.testing.assert_array_equal(a, b)
         assert not np.array_equal(a, c)      # the noise really comes from the seed
+    elif not getattr(backend.cls, "seeded", True):
+        # physical sensors: the same input (the recorded video) gives the same
+        # detections, and no seed changes them
+        assert np.max(np.abs(a[:, px] - b[:, px])) < 0.05
+        assert np.max(np.abs(a[:, px] - c[:, px])) < 0.05
     else:
         # wall-clock backends: timing moves the robot by micrometres between runs; the
         # seeded pixel noise (0.5 px) must be the same draw, a different seed another one
-        px = slice(3, None)
         assert np.max(np.abs(a[:, px] - b[:, px])) < 0.05
         assert np.max(np.abs(a[:, px] - c[:, px])) > 0.3
 
 
 def test_commands_move_the_robot_as_eq1(backend, nominal):
     """Driving straight at v for n periods advances l by n·v·Ts (odometry)."""
-    with make(backend, nominal) as d:
+    with backend.make(nominal) as d:
         l0 = d.read().l
         for _ in range(10):
             d.write(Command(0.2, 0.0, 0.0))
@@ -149,8 +173,11 @@ def test_commands_move_the_robot_as_eq1(backend, nominal):
 
 
 def test_ground_truth_matches_the_start_pose(backend, nominal):
-    with make(backend, nominal) as d:
+    with backend.make(nominal) as d:
         gt = d.ground_truth()
+        if backend.name == "robot":
+            assert gt is None                  # the physical robot has no simulator truth
+            return
         st = nominal.start_state()
         assert (gt.x, gt.y, gt.theta, gt.theta_pl) == pytest.approx((st.x, st.y, st.theta, st.theta_pl), abs=1e-3)
         assert not gt.collision and gt.occluded == 0 and gt.out_of_view == 0

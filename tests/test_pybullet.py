@@ -272,6 +272,6 @@ def test_physics_rate_error_through_the_cli(tmp_path, capsys):
     from harness.cli import main
 
     out = tmp_path / "o"
-    assert main(["run", "nominal", "--driver", "pybullet", "--physics-hz", "250", "--out", str(out)]) == 3
+    assert main(["run", "nominal", "--driver", "pybullet", "--physics-hz", "250", "--out", str(out)]) == 2
     assert "whole number of physics steps" in capsys.readouterr().err
     assert not out.exists()

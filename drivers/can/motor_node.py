@@ -139,7 +139,10 @@ class MotorNode:
         started = [t for t in self.last_valid.values() if t is not None]
         if not started:
             return                                 # nothing commanded yet: motors at rest
-        if any(t is None or now - t >= self.cfg.watchdog_s for t in self.last_valid.values()):
+        # an identifier not heard from yet counts from the first valid command of any (the
+        # two frames of a period arrive microseconds apart: no trip between them)
+        first = min(started)
+        if any(now - (first if t is None else t) >= self.cfg.watchdog_s for t in self.last_valid.values()):
             self.watchdog = True
             self.stats.watchdog_trips += 1
             self.stats.watchdog_times.append(now)

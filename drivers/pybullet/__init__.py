@@ -58,6 +58,7 @@ class PyBulletDriver(Driver):
         super().__init__(scenario, **options)
         self.stages = Stages()
         self.cid = None
+        self.renderer = None
 
     # -- lifecycle ---------------------------------------------------------------
     def _on_configure(self) -> None:
@@ -175,10 +176,7 @@ class PyBulletDriver(Driver):
         self.sonar_layout = None
         if len(F) == 0:
             return
-        self.sonar_layout = SonarLayout(x=F[:, 0, 3].copy(), y=F[:, 1, 3].copy(),
-                                        yaw=np.arctan2(F[:, 1, 0], F[:, 0, 0]),
-                                        half_beam=math.radians(cfg.beam_deg) / 2,
-                                        range_min=cfg.range_min, range_max=cfg.range_max, noise_m=cfg.noise_m)
+        self.sonar_layout = SonarLayout.from_frames(F, cfg)
         h, vv = math.radians(cfg.beam_deg) / 2, math.radians(cfg.beam_vertical_deg) / 2
         k = np.arange(cfg.rays - 1) * 2 * math.pi / max(cfg.rays - 1, 1)
         az = np.concatenate([[0.0], h * np.cos(k)])
