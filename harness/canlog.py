@@ -13,6 +13,10 @@ import numpy as np
 from drivers.can.codec import (COMMAND_IDS, MODE_RUN, MODE_STOP, PAN_COMMAND, VELOCITY_LSB, WHEEL_COMMAND, Codec,
                                FrameError, counter_step, wheel_speeds)
 
+# trace.csv keeps 9 decimals of v, ω: through 1/r (≈ 12.5) that is up to ~1e-8 rad/s
+# on a wheel, on top of the half bit
+TRACE_ROUNDING = 1e-7
+
 
 def _read(path: Path):
     import can
@@ -95,7 +99,7 @@ def check_frames(log: str | Path, trace: str | Path | None = None, Ts: float = 0
     if trace is not None:
         report["trace"] = _against_trace(Path(trace), decoded, wheel_radius, wheel_separation)
         if report["trace"]["max_abs_diff_rad_s"] is not None and \
-                report["trace"]["max_abs_diff_rad_s"] > 0.5 * VELOCITY_LSB + 1e-9:
+                report["trace"]["max_abs_diff_rad_s"] > 0.5 * VELOCITY_LSB + TRACE_ROUNDING:
             viol.append(f"trace: decoded velocities differ from trace.csv by "
                         f"{report['trace']['max_abs_diff_rad_s']:.6f} rad/s (more than half a bit)")
         if report["trace"]["compared"] == 0:
@@ -132,7 +136,7 @@ def _against_trace(trace: Path, decoded, r, s) -> dict:
                     continue                      # a repeat carries the previous command again
                 seq.append(sig)
         run[fid] = seq
-    half = 0.5 * VELOCITY_LSB + 1e-9
+    half = 0.5 * VELOCITY_LSB + TRACE_ROUNDING
 
     def diff(k, j):
         v, w, p = cmds[k]

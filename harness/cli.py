@@ -137,7 +137,7 @@ def _cmd_check_frames(args) -> int:
     return 0 if rep["ok"] else 1
 
 
-def main(argv: list[str] | None = None) -> int:
+def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="harness", description="Occlusion/obstacle-avoiding visual servoing harness")
     sub = ap.add_subparsers(dest="command", required=True)
     r = sub.add_parser("run", help="run a scenario and write results/<scenario>/")
@@ -202,7 +202,11 @@ def main(argv: list[str] | None = None) -> int:
     cf.add_argument("--period-ms", type=float, default=150.0)
     cf.add_argument("--json", action="store_true")
     cf.set_defaults(func=_cmd_check_frames)
-    args = ap.parse_args(argv)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
     try:
         return args.func(args)
     except ConfigError as exc:

@@ -3,6 +3,7 @@ bus; the loop closed through the bus (HIL) with the motor node in a thread."""
 
 from __future__ import annotations
 
+import csv
 import json
 import math
 from dataclasses import replace
@@ -180,6 +181,28 @@ def test_watchdog_stops_every_motor_after_450_ms(codec):
         bus.shutdown()
 
 
+def test_watchdog_counts_a_silent_identifier_from_the_first_command(codec):
+    """The first period's wheel frame alone does not trip it (its pan frame follows
+    microseconds later); a pan identifier that never speaks does, 450 ms on."""
+    clock = Clock()
+    node, bus = _node(clock)
+    try:
+        assert node.handle(_frame(codec, WHEEL_COMMAND, 0, 1.0))
+        clock.t += 0.01
+        node.step(0.01)
+        assert not node.watchdog
+        for k in range(1, 60):                      # wheel frames every 150 ms, pan never
+            if k % 15 == 0:
+                node.handle(_frame(codec, WHEEL_COMMAND, k // 15, 1.0))
+            clock.t += 0.01
+            node.step(0.01)
+            if node.watchdog:
+                break
+        assert node.watchdog and clock.t - 100.0 == pytest.approx(0.45, abs=0.011)
+    finally:
+        bus.shutdown()
+
+
 def test_motor_response_is_first_order_with_acceleration_limit():
     cfg = MotorNodeCfg()
     node, bus = _node()
@@ -220,7 +243,7 @@ def test_hil_closes_the_loop_through_the_bus(tmp_path):
     rep = check_frames(tmp_path / "can.log", tmp_path / "trace.csv")
     assert rep["ok"], rep["violations"]
     assert rep["trace"]["compared"] >= s["steps"] - 1
-    assert rep["trace"]["max_abs_diff_rad_s"] <= 0.0005 + 1e-9
+    assert rep["trace"]["max_abs_diff_rad_s"] <= 0.0005 + 1e-7
     assert rep["commands"]["WheelCommand"]["stop_frames"] >= 1
     # the robot moved as the encoders say: l from the wheel positions
     import csv
@@ -249,3 +272,33 @@ def test_check_frames_reports_violations(tmp_path, codec, capsys):
     assert (wc["repeats"], wc["jumps"], wc["crc"]) == (1, 1, 1)
     assert rep["commands"]["PanCommand"]["repeats"] == 0 and not rep["ok"]
     assert main(["check-frames", str(tmp_path / "missing.log")]) == 2
+
+
+def _final_camera_pose(out, sc):
+    from harness import world
+    r = list(csv.DictReader(open(out / "trace.csv")))[-1]
+    theta, theta_pl = float(r["theta"]), float(r["theta_pl"])
+    st = world.RobotState(float(r["x"]), float(r["y"]), theta, theta_pl - theta, 0.0)
+    C, _ = world.camera_pose(st, sc.robot.Dx, sc.robot.a, sc.robot.b, sc.robot.camera_height)
+    return C[:2], st.theta_pl
+
+
+def test_rendered_hil_paper_mission_matches_direct_pybullet(tmp_path):
+    """The full rendered mission with the commands going through the bus and the motor
+    node (in-process bus): it succeeds, and the camera ends within 2 cm and 0.01 rad
+    of the direct PyBullet run's. The base heading is left free: with the pan
+    platform the camera pose does not fix it (the two runs differ there by ~0.5 rad)."""
+    from harness.canlog import check_frames
+    from harness.run import run_scenario
+
+    sc = load_scenario(SCENARIO_DIR / "paper.yaml")
+    direct = run_scenario(sc, "pybullet", tmp_path / "direct", plots=False, video=False)
+    hil = run_scenario(sc, "hil", tmp_path / "hil", plots=False, video=False,
+                       driver_options={"interface": "virtual", "channel": "hil-rendered", "world": "pybullet",
+                                       "motor_node": "thread"})
+    assert direct["success"] and hil["success"], (hil["final_feature_error_px"], hil["out_of_view_steps"])
+    assert hil["driver_info"]["sensors"] == "rendered" and not hil["can"]["watchdog_seen"]
+    (c_d, pl_d), (c_h, pl_h) = _final_camera_pose(tmp_path / "direct", sc), _final_camera_pose(tmp_path / "hil", sc)
+    assert np.hypot(*(c_d - c_h)) < 0.02 and abs(pl_d - pl_h) < 0.01
+    rep = check_frames(tmp_path / "hil" / "can.log", tmp_path / "hil" / "trace.csv")
+    assert rep["trace"]["max_abs_diff_rad_s"] <= 0.0005 + 1e-7

@@ -278,3 +278,25 @@ def test_eq14_dynamics_hold_for_a_concave_wall(sense):
     fd = fd_jacobian(lambda s: np.array([_e_av_concave(s, sense)[1].delta, _e_av_concave(s, sense)[1].alpha]), st)
     np.testing.assert_allclose(fd[0], [math.sin(a.alpha), 0, 0], atol=1e-8)
     np.testing.assert_allclose(fd[1], [a.chi * math.cos(a.alpha), sense, 0], atol=1e-7)
+
+
+def test_barrier_pnorm_gradient_matches_finite_differences():
+    """∂/∂q of (Σ (1/d_i)^p)^(1/p) against central differences, for affine d_i(q)."""
+    from harness.control.laws import barrier_pnorm_gradient
+
+    A = np.array([[0.3, -0.2, 0.5], [-0.1, 0.4, 0.2]])
+    d0 = np.array([0.25, 0.12])
+    q0 = np.array([0.01, -0.02, 0.03])
+
+    def d(q):
+        return d0 + A @ q
+
+    def h(q, p):
+        return float(np.sum((1.0 / d(q)) ** p) ** (1.0 / p))
+
+    for p in (1.0, 2.0, 8.0):
+        g_i = [-A[i] / d(q0)[i] ** 2 for i in range(2)]          # ∂(1/d_i)/∂q
+        got = barrier_pnorm_gradient(list(d(q0)), g_i, 1e-6, p)
+        eps = 1e-7
+        fd = np.array([(h(q0 + eps * e, p) - h(q0 - eps * e, p)) / (2 * eps) for e in np.eye(3)])
+        np.testing.assert_allclose(got, fd, rtol=1e-6, atol=1e-8)

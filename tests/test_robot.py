@@ -120,7 +120,7 @@ def test_robot_run_over_the_bus_with_its_fakes(nominal, video, tmp_path):
     assert max(abs(float(r["v"])) for r in rows) > 0.05          # the controller drove
     rep = check_frames(tmp_path / "can.log", tmp_path / "trace.csv")
     assert rep["ok"], rep["violations"]
-    assert rep["trace"]["compared"] >= 10 and rep["trace"]["max_abs_diff_rad_s"] <= 0.0005 + 1e-9
+    assert rep["trace"]["compared"] >= 10 and rep["trace"]["max_abs_diff_rad_s"] <= 0.0005 + 1e-7
 
 
 def test_target_lost_commands_zero_and_is_counted(nominal, tmp_path):

@@ -15,6 +15,7 @@ import time
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from tests.socketcan_vm import ENABLE, INSIDE, REPO, host_has_vcan0, run_in_vm, vm_tools
@@ -241,7 +242,7 @@ def test_hil_mission_on_vcan0(tmp_path, motor_node):
         assert t["compared"] > 0
     else:
         assert rc.returncode == 0, rep["violations"]
-        assert t["max_abs_diff_rad_s"] <= 0.0005 + 1e-9             # every command that went out, exactly
+        assert t["max_abs_diff_rad_s"] <= 0.0005 + 1e-7             # every command that went out, exactly
     dev = rep["commands"]["WheelCommand"]["period_deviation_ms"]
     _figures({"bcm_period_deviation_ms_wheel": dev, "hil_deadline_misses": s["deadline_misses"],
               "bcm_repeats_wheel": wc["repeats"], "bcm_frames_wheel": wc["frames"],
@@ -339,3 +340,75 @@ def test_interface_down_mid_run_is_reported_and_the_log_is_complete(tmp_path, mo
     assert "driver error" in stderr and "vcan0" in stderr and "Traceback" not in stderr
     frames = list(can.LogReader(str(log)))          # every line parses
     assert len(frames) > 20
+
+
+ROBOT = SHORT.replace("name: vcan_short", "name: vcan_robot").replace("driver: hil", "driver: robot")
+
+
+def _robot_video(tmp: Path, sc_file: Path) -> Path:
+    """The camera fake at 320x240 (the emulated VM decodes and detects ~50x slower):
+    2 s of target, 1 s of nothing (the target lost), then the target again."""
+    from dataclasses import replace
+
+    import cv2
+
+    from drivers.robot.fakes import calibration_path, record_camera_video
+    from harness.scenario import CameraCfg, load_scenario
+
+    sc = load_scenario(sc_file)
+    sc = replace(sc, camera=CameraCfg(250.0, 250.0, 160.0, 120.0, 320, 240))
+    still = record_camera_video(sc, tmp / "still.avi", frames=1, fps=10.0)
+    frame = cv2.VideoCapture(str(still)).read()[1]
+    path = tmp / "camera.avi"
+    vw = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 10.0, (320, 240))
+    for k in range(120):
+        vw.write(np.full_like(frame, 128) if 20 <= k < 30 else frame)
+    vw.release()
+    calibration_path(still).rename(calibration_path(path))
+    return path
+
+
+@socketcan
+def test_robot_driver_on_vcan0_with_its_fakes(tmp_path, motor_node):
+    """--driver robot on vcan0: a recorded video as the camera, the motor-node and a
+    sonar-node process as the boards. The frames are valid and candump sees the same;
+    the sonar frames give the fake obstacle's d_av; while the target is lost the loop
+    commands zero, counts those periods, and drives again once it is found."""
+    from drivers.robot.fakes import calibration_path
+
+    sc_file = tmp_path / "robot.yaml"
+    sc_file.write_text(ROBOT.format(duration=7.0, cfg=REPO / "configs"))
+    video = _robot_video(tmp_path, sc_file)
+    sonar = subprocess.Popen(HARNESS + ["sonar-node", *CH, "--obstacle", "0.8,0.45,0.3"], stderr=subprocess.PIPE,
+                             text=True)
+    try:
+        assert "sonar-node:" in sonar.stderr.readline()
+        out = tmp_path / "run"
+        with Candump(tmp_path / "candump.log"):
+            proc = subprocess.run(HARNESS + ["run", str(sc_file), "--driver", "robot", *CH, "--camera", str(video),
+                                             "--calibration", str(calibration_path(video)), "--out", str(out),
+                                             "--quiet", "--no-plots", *LEAD],
+                                  capture_output=True, text=True, timeout=300)
+    finally:
+        sonar.send_signal(signal.SIGTERM)
+        sonar.wait(timeout=60)
+    assert proc.returncode in (0, 1) and "Traceback" not in proc.stderr, proc.stderr
+    s = json.loads((out / "summary.json").read_text())
+    assert s["driver"] == "robot" and s["driver_info"]["schedule"] == "kernel broadcast manager"
+    assert s["camera"]["width"] == 320 and s["can"]["sonar_frames"] > 0 and s["can"]["camera_frames"] > 0
+    import csv
+    rows = list(csv.DictReader(open(out / "trace.csv")))
+    seen = [r for r in rows if int(r["visible"]) == 4]
+    lost = [r for r in rows if int(r["visible"]) < 4]
+    assert lost and s["lost_steps"] == len(lost)
+    assert all(float(r[k]) == 0.0 for r in lost for k in ("v", "omega", "varpi"))
+    assert any(float(r["t"]) > float(lost[-1]["t"]) for r in seen)          # found again
+    assert all(abs(float(r["d_av_m"]) - (np.hypot(0.8, 0.45) - 0.3)) < 0.01 for r in seen)
+    rc = subprocess.run(HARNESS + ["check-frames", str(out / "can.log"), "--json"], capture_output=True, text=True)
+    rep = json.loads(rc.stdout)
+    for c in rep["commands"].values():
+        assert c["crc"] == c["dlc"] == c["range"] == c["jumps"] == 0
+    assert _frames(tmp_path / "candump.log") == _frames(out / "can.log")
+    _figures({"robot_steps": s["steps"], "robot_lost_steps": s["lost_steps"],
+              "robot_deadline_misses": s["deadline_misses"],
+              "robot_period_deviation_ms_wheel": rep["commands"]["WheelCommand"]["period_deviation_ms"]})

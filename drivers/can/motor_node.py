@@ -72,6 +72,7 @@ class MotorNode:
         self.pos = [0.0, 0.0, 0.0]
         self.last_counter: dict[int, int | None] = {k: None for k in COMMAND_IDS}
         self.last_valid: dict[int, float | None] = {k: None for k in COMMAND_IDS}
+        self.first_valid: float | None = None
         self.watchdog = False
         self.stopped = True
         self.stats = NodeStats()
@@ -118,6 +119,8 @@ class MotorNode:
         with self._lock:
             self.last_counter[fid] = int(sig["AliveCounter"])
             self.last_valid[fid] = self.clock()
+            if self.first_valid is None:
+                self.first_valid = self.last_valid[fid]
             self.stats.accepted += 1
             run = mode == MODE_RUN
             if fid == WHEEL_COMMAND:
@@ -136,12 +139,11 @@ class MotorNode:
     def _check_watchdog(self, now: float) -> None:
         if self.watchdog:
             return
-        started = [t for t in self.last_valid.values() if t is not None]
-        if not started:
+        if self.first_valid is None:
             return                                 # nothing commanded yet: motors at rest
         # an identifier not heard from yet counts from the first valid command of any (the
         # two frames of a period arrive microseconds apart: no trip between them)
-        first = min(started)
+        first = self.first_valid
         if any(now - (first if t is None else t) >= self.cfg.watchdog_s for t in self.last_valid.values()):
             self.watchdog = True
             self.stats.watchdog_trips += 1

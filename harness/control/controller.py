@@ -198,15 +198,18 @@ class Controller:
             ag = laws.avoidance_geometry(d_av, obs.normal_angle, radius, self._sense, p.d_0, obs.sigma)
             alpha = ag.alpha
             l_ref = self._l_ref0 + p.v_r * (inp.t - self._t0)
-            # h_occ = 1/d_occ keeps off both the occluder and the image sides (target
-            # loss): d_occ is the nearer of the two, the paper's d_occ when only one exists
-            og_h = og
+            # h_occ keeps the target off both the occluder and the image side (target
+            # loss): the paper's 1/d_occ when only one exists; with both, a p-norm of the
+            # two barriers. Their max (p = ∞) switches the gradient's sign where they
+            # cross and the pan then bangs the target between them (it came within 23 px
+            # of the side, and was lost with the HIL's latency); p = 8 stays smooth and
+            # keeps nearly the max's value
+            g = laws.g_occ(og, J, self.d_min)
             if og.occluder:
                 og_b = laws.occlusion_geometry(Y, z, None, self.intr.Y_min, self.intr.Y_max)
-                if og_b.d_occ < og.d_occ:
-                    og_h = og_b
-            q_ob = laws.qdot_ob(laws.W_av(ag, p.k), laws.e_av(inp.l, l_ref, ag, p.k),
-                                laws.g_occ(og_h, J, self.d_min), p.beta_ob, p.lambda_ob)
+                g = laws.barrier_pnorm_gradient([og.d_occ, og_b.d_occ],
+                                                [g, laws.g_occ(og_b, J, self.d_min)], self.d_min)
+            q_ob = laws.qdot_ob(laws.W_av(ag, p.k), laws.e_av(inp.l, l_ref, ag, p.k), g, p.beta_ob, p.lambda_ob)
 
         # D. supervisor and eq. 18
         leave = self._leave_condition(phi)

@@ -227,6 +227,18 @@ def g_occ(g: OcclusionGeometry, J: np.ndarray, d_min: float) -> np.ndarray:
     return -dd_occ_dq(g, J) / (d * d)
 
 
+BARRIER_P = 8.0
+
+
+def barrier_pnorm_gradient(d: list[float], g: list[np.ndarray], d_min: float, p: float = BARRIER_P) -> np.ndarray:
+    """Gradient of h = (Σ h_i^p)^(1/p) with h_i = 1/d_i, from the gradients g_i of the
+    h_i: ∂h/∂q = Σ (h_i/h)^(p−1) g_i (p = 1: the sum; p → ∞: the largest)."""
+    h_i = np.array([1.0 / max(x, d_min) for x in d])
+    w = (h_i / np.max(h_i)) ** p
+    w = (w / np.sum(w)) ** ((p - 1) / p)      # (h_i/h)^(p−1), overflow-free
+    return sum(wi * gi for wi, gi in zip(w, g))
+
+
 def qdot_ob(W: np.ndarray, e: np.ndarray, g: np.ndarray, beta_ob: float, lambda_ob: float) -> np.ndarray:
     """q̇_ob = −λ_ob e_ob with e_ob = W_av⁺ e_av + β_ob (I − W_av⁺W_av) g_occ, eq. 16-17."""
     return -lambda_ob * redundant_task(W, e, beta_ob, g)

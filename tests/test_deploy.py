@@ -1,0 +1,66 @@
+"""The robot's systemd units: their command lines are ones the harness accepts, with
+the shipped defaults."""
+
+from __future__ import annotations
+
+import re
+import shlex
+from pathlib import Path
+
+import pytest
+
+SYSTEMD = Path(__file__).resolve().parents[1] / "configs" / "systemd"
+
+
+def _unit(name: str) -> dict[str, list[str]]:
+    text = (SYSTEMD / name).read_text().replace("\\\n", " ")
+    out: dict[str, list[str]] = {}
+    for line in text.splitlines():
+        m = re.match(r"^(\w+)=(.*)$", line.strip())
+        if m:
+            out.setdefault(m.group(1), []).append(m.group(2))
+    return out
+
+
+def _defaults() -> dict[str, str]:
+    env = {}
+    for line in (SYSTEMD / "harness-robot.default").read_text().splitlines():
+        if line and not line.startswith("#"):
+            k, _, v = line.partition("=")
+            env[k] = v
+    return env
+
+
+def _expand(cmd: str, env: dict) -> list[str]:
+    words = shlex.split(re.sub(r"\$\{(\w+)\}", lambda m: env[m.group(1)], cmd))
+    return words[1:] if words[0].startswith("-") else words
+
+
+def test_robot_unit_runs_the_robot_driver_on_can0():
+    from harness.cli import build_parser
+
+    unit, env = _unit("harness-robot.service"), _defaults()
+    argv = _expand(unit["ExecStart"][0], env)
+    assert argv[0].endswith("/harness")
+    args = build_parser().parse_args(argv[1:])
+    assert args.command == "run" and args.driver == "robot" and args.channel == "can0"
+    assert args.interface == "socketcan" and args.camera == env["HARNESS_CAMERA"]
+    assert args.calibration == env["HARNESS_CALIBRATION"]
+    assert Path(SYSTEMD.parents[1] / env["HARNESS_SCENARIO"]).is_file()
+    # SIGTERM is the clean stop (stop frames, exit 143); 1 is a mission that failed
+    assert unit["KillSignal"] == ["SIGTERM"] and set(unit["SuccessExitStatus"][0].split()) == {"1", "143"}
+    assert "harness-can0.service" in unit["After"][0]
+
+
+def test_can0_unit_sets_the_bitrate():
+    unit, env = _unit("harness-can0.service"), _defaults()
+    starts = [_expand(c, env) for c in unit["ExecStart"]]
+    up = next(w for w in starts if "bitrate" in w)
+    assert up[:5] == ["/sbin/ip", "link", "set", "can0", "up"]
+    assert int(up[up.index("bitrate") + 1]) == 500000
+
+
+@pytest.mark.parametrize("name", ["harness-robot.service", "harness-can0.service"])
+def test_units_have_the_sections_systemd_needs(name):
+    text = (SYSTEMD / name).read_text()
+    assert "[Unit]" in text and "[Service]" in text and "[Install]" in text
