@@ -137,42 +137,52 @@ def _against_trace(trace: Path, decoded, r, s) -> dict:
                 seq.append(sig)
         run[fid] = seq
     half = 0.5 * VELOCITY_LSB + TRACE_ROUNDING
+    wheels = [wheel_speeds(v, w, r, s) for v, w, _ in cmds]
 
-    def diff(k, j):
-        v, w, p = cmds[k]
-        left, right = wheel_speeds(v, w, r, s)
-        ws, ps = run[WHEEL_COMMAND][j], run[PAN_COMMAND][j]
-        return max(abs(ws["LeftWheelVelocity"] - left), abs(ws["RightWheelVelocity"] - right),
-                   abs(ps["PanVelocity"] - p))
+    def diff(fid, k, sig):
+        if fid == WHEEL_COMMAND:
+            left, right = wheels[k]
+            return max(abs(sig["LeftWheelVelocity"] - left), abs(sig["RightWheelVelocity"] - right))
+        return abs(sig["PanVelocity"] - cmds[k][2])
 
-    # frames in order against trace rows in order; a row whose command was replaced
-    # before its transmission (the loop ran late) is skipped and counted
-    n_frames = min(len(run[WHEEL_COMMAND]), len(run[PAN_COMMAND]))
-    k = j = compared = skipped = mismatched = 0
-    worst = 0.0
-    while k < len(cmds) and j < n_frames:
-        d = diff(k, j)
-        if d <= half:
-            worst = max(worst, d)
-            compared += 1
-            k += 1
-            j += 1
-            continue
-        ahead = next((q for q in range(k + 1, min(k + 11, len(cmds))) if diff(q, j) <= half), None)
-        if ahead is None:                         # no row carries this frame: a real difference
-            worst = max(worst, d)
-            compared += 1
-            mismatched += 1
-            k += 1
-            j += 1
-        else:
-            skipped += ahead - k
-            k = ahead
-    # the last row's command may be replaced by the final zero before its frame goes out
-    tail = len(cmds) - k
-    return {"trace": str(trace), "rows": len(cmds), "run_frames": n_frames, "compared": compared,
-            "skipped": skipped, "mismatched": mismatched, "unsent_at_end": tail,
-            "max_abs_diff_rad_s": round(worst, 9) if compared else None, "half_bit_rad_s": 0.5 * VELOCITY_LSB}
+    # each identifier's frames in order against trace rows in order (the two are
+    # separate E2E streams: an update can land between their two transmissions); a row
+    # whose command was replaced before its transmission (the loop ran late) is skipped
+    # and counted
+    per_id = {}
+    for fid in COMMAND_IDS:
+        seq = run[fid]
+        k = j = compared = skipped = mismatched = 0
+        worst = 0.0
+        while k < len(cmds) and j < len(seq):
+            d = diff(fid, k, seq[j])
+            if d <= half:
+                worst = max(worst, d)
+                compared += 1
+                k += 1
+                j += 1
+                continue
+            ahead = next((q for q in range(k + 1, min(k + 11, len(cmds))) if diff(fid, q, seq[j]) <= half), None)
+            if ahead is None:                     # no row carries this frame: a real difference
+                worst = max(worst, d)
+                compared += 1
+                mismatched += 1
+                k += 1
+                j += 1
+            else:
+                skipped += ahead - k
+                k = ahead
+        # the last row's command may be replaced by the final zero before its frame goes out
+        per_id[f"0x{fid:03X}"] = {"frames": len(seq), "compared": compared, "skipped": skipped,
+                                  "mismatched": mismatched, "unsent_at_end": len(cmds) - k,
+                                  "max_abs_diff_rad_s": round(worst, 9) if compared else None}
+    ids = list(per_id.values())
+    diffs = [x["max_abs_diff_rad_s"] for x in ids if x["max_abs_diff_rad_s"] is not None]
+    return {"trace": str(trace), "rows": len(cmds), "run_frames": min(x["frames"] for x in ids),
+            "compared": min(x["compared"] for x in ids), "skipped": max(x["skipped"] for x in ids),
+            "mismatched": sum(x["mismatched"] for x in ids), "unsent_at_end": max(x["unsent_at_end"] for x in ids),
+            "max_abs_diff_rad_s": max(diffs) if diffs else None, "half_bit_rad_s": 0.5 * VELOCITY_LSB,
+            "per_id": per_id}
 
 
 def format_report(rep: dict) -> str:

@@ -58,8 +58,11 @@ def _cmd_run(args) -> int:
             opts["calibration"] = args.calibration
         if args.no_sonar:
             opts["sonar"] = False
-    elif args.camera is not None or args.calibration is not None or args.no_sonar:
-        print("harness: error: --camera/--calibration/--no-sonar need --driver robot", file=sys.stderr)
+        if args.sensor_timeout_ms is not None:
+            opts["camera_timeout_s"] = opts["sonar_timeout_s"] = args.sensor_timeout_ms / 1e3
+    elif args.camera is not None or args.calibration is not None or args.no_sonar or args.sensor_timeout_ms:
+        print("harness: error: --camera/--calibration/--no-sonar/--sensor-timeout-ms need --driver robot",
+              file=sys.stderr)
         return 2
     if opts and driver == "kinematic":
         if opts.get("sensors") == "rendered" or set(opts) - {"sensors"}:
@@ -167,6 +170,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--calibration", default=None,
                    help="robot: OpenCV camera calibration file (default configs/camera.yaml)")
     r.add_argument("--no-sonar", action="store_true", help="robot: run without the ultrasonic ring's frames")
+    r.add_argument("--sensor-timeout-ms", type=float, default=None,
+                   help="robot: the oldest camera frame or sonar reading a period accepts (default 500)")
     r.set_defaults(func=_cmd_run)
     b = sub.add_parser("bench", help="measure the control core, the kinematic and the pybullet missions")
     b.add_argument("--json", action="store_true")

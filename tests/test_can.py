@@ -274,6 +274,38 @@ def test_check_frames_reports_violations(tmp_path, codec, capsys):
     assert main(["check-frames", str(tmp_path / "missing.log")]) == 2
 
 
+def test_check_frames_aligns_each_identifier_on_its_own(tmp_path, codec):
+    """An update that lands between a period's two transmissions: the wheel frame
+    carries the new command, the pan frame repeats the old one, and the next period
+    carries the newest on both. Each identifier is matched against the trace on its
+    own: every frame carries a trace command exactly, and the pan stream skipped one."""
+    from harness.canlog import check_frames
+
+    r, sep = 0.08, 0.36
+    cmds = [(0.10, 0.0, 0.20), (0.20, 0.1, 0.40), (0.30, 0.2, 0.60)]
+    (tmp_path / "trace.csv").write_text("v,omega,varpi\n" + "".join(f"{v},{w},{p}\n" for v, w, p in cmds))
+    (tmp_path / "summary.json").write_text(json.dumps({"robot": {"wheel_radius": r, "wheel_separation": sep}}))
+
+    def wheel(k, c):
+        left, right = (cmds[k][0] - 0.5 * sep * cmds[k][1]) / r, (cmds[k][0] + 0.5 * sep * cmds[k][1]) / r
+        return codec.encode(WHEEL_COMMAND, {"LeftWheelVelocity": round(left, 3), "RightWheelVelocity":
+                                            round(right, 3), "Mode": 1}, c)
+
+    def pan(k, c):
+        return codec.encode(PAN_COMMAND, {"PanVelocity": cmds[k][2], "Mode": 1}, c)
+
+    frames = [(wheel(0, 0), pan(0, 0)), (wheel(1, 1), pan(0, 0)), (wheel(2, 2), pan(2, 1))]
+    lines = []
+    for k, (w, p) in enumerate(frames):
+        lines.append(f"({1000 + 0.15 * k:.6f}) vcan0 110#{w.hex().upper()}")
+        lines.append(f"({1000 + 0.15 * k + 0.0001:.6f}) vcan0 111#{p.hex().upper()}")
+    (tmp_path / "can.log").write_text("\n".join(lines) + "\n")
+    t = check_frames(tmp_path / "can.log", tmp_path / "trace.csv")["trace"]
+    assert t["mismatched"] == 0 and t["max_abs_diff_rad_s"] <= 0.0005 + 1e-7
+    assert t["per_id"]["0x110"]["compared"] == 3 and t["per_id"]["0x110"]["skipped"] == 0
+    assert t["per_id"]["0x111"]["compared"] == 2 and t["per_id"]["0x111"]["skipped"] == 1
+
+
 def _final_camera_pose(out, sc):
     from harness import world
     r = list(csv.DictReader(open(out / "trace.csv")))[-1]

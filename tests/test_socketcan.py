@@ -113,6 +113,15 @@ def _frames(path: Path, ids=(0x110, 0x111)):
     return [(m.arbitration_id, bytes(m.data)) for m in can.LogReader(str(path)) if m.arbitration_id in ids]
 
 
+def _no_run_frame_after_stop(path: Path) -> None:
+    """Once the stop frames (mode 0) are out, nothing commands the motors again (a
+    broadcast-manager task left running would)."""
+    frames = _frames(path)
+    first_stop = next(i for i, (_, d) in enumerate(frames) if d[6] >> 4 == 0)
+    late = [(hex(f), d.hex()) for f, d in frames[first_stop:] if d[6] >> 4 == 1]
+    assert not late, f"run frames after the stop frames: {late[:4]} ({len(late)})"
+
+
 @pytest.fixture(scope="module")
 def motor_node(tmp_path_factory):
     report = tmp_path_factory.mktemp("node") / "report.json"
@@ -250,6 +259,7 @@ def test_hil_mission_on_vcan0(tmp_path, motor_node):
               "hil_realtime_factor": s["realtime_factor"], "hil_steps": s["steps"]})
     # candump -L saw exactly the command frames the harness logged
     assert _frames(tmp_path / "candump.log") == _frames(out / "can.log")
+    _no_run_frame_after_stop(tmp_path / "candump.log")
 
 
 @socketcan
@@ -342,12 +352,14 @@ def test_interface_down_mid_run_is_reported_and_the_log_is_complete(tmp_path, mo
     assert len(frames) > 20
 
 
+# the emulated VM delivers frames hundreds of ms late at times; on a host the default 500 ms
+SENSOR_TIMEOUT = ["--sensor-timeout-ms", "2000"] if os.environ.get("HARNESS_SOCKETCAN") == "vm" else []
 ROBOT = SHORT.replace("name: vcan_short", "name: vcan_robot").replace("driver: hil", "driver: robot")
 
 
 def _robot_video(tmp: Path, sc_file: Path) -> Path:
     """The camera fake at 320x240 (the emulated VM decodes and detects ~50x slower):
-    2 s of target, 1 s of nothing (the target lost), then the target again."""
+    2 s of target, 1.25 s of nothing (the target lost), then the target again."""
     from dataclasses import replace
 
     import cv2
@@ -357,12 +369,13 @@ def _robot_video(tmp: Path, sc_file: Path) -> Path:
 
     sc = load_scenario(sc_file)
     sc = replace(sc, camera=CameraCfg(250.0, 250.0, 160.0, 120.0, 320, 240))
-    still = record_camera_video(sc, tmp / "still.avi", frames=1, fps=10.0)
+    still = record_camera_video(sc, tmp / "still.avi", frames=1, fps=4.0)
     frame = cv2.VideoCapture(str(still)).read()[1]
     path = tmp / "camera.avi"
-    vw = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 10.0, (320, 240))
-    for k in range(120):
-        vw.write(np.full_like(frame, 128) if 20 <= k < 30 else frame)
+    # 4 frames a second: decoding is about 50x slower in the VM too
+    vw = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 4.0, (320, 240))
+    for k in range(240):                  # a minute: the VM's loop runs slower than its deadlines
+        vw.write(np.full_like(frame, 128) if 8 <= k < 13 else frame)
     vw.release()
     calibration_path(still).rename(calibration_path(path))
     return path
@@ -377,7 +390,7 @@ def test_robot_driver_on_vcan0_with_its_fakes(tmp_path, motor_node):
     from drivers.robot.fakes import calibration_path
 
     sc_file = tmp_path / "robot.yaml"
-    sc_file.write_text(ROBOT.format(duration=7.0, cfg=REPO / "configs"))
+    sc_file.write_text(ROBOT.format(duration=6.0, cfg=REPO / "configs"))
     video = _robot_video(tmp_path, sc_file)
     sonar = subprocess.Popen(HARNESS + ["sonar-node", *CH, "--obstacle", "0.8,0.45,0.3"], stderr=subprocess.PIPE,
                              text=True)
@@ -387,7 +400,7 @@ def test_robot_driver_on_vcan0_with_its_fakes(tmp_path, motor_node):
         with Candump(tmp_path / "candump.log"):
             proc = subprocess.run(HARNESS + ["run", str(sc_file), "--driver", "robot", *CH, "--camera", str(video),
                                              "--calibration", str(calibration_path(video)), "--out", str(out),
-                                             "--quiet", "--no-plots", *LEAD],
+                                             "--quiet", "--no-plots", *LEAD, *SENSOR_TIMEOUT],
                                   capture_output=True, text=True, timeout=300)
     finally:
         sonar.send_signal(signal.SIGTERM)
@@ -408,6 +421,7 @@ def test_robot_driver_on_vcan0_with_its_fakes(tmp_path, motor_node):
     rep = json.loads(rc.stdout)
     for c in rep["commands"].values():
         assert c["crc"] == c["dlc"] == c["range"] == c["jumps"] == 0
+    _no_run_frame_after_stop(tmp_path / "candump.log")
     assert _frames(tmp_path / "candump.log") == _frames(out / "can.log")
     _figures({"robot_steps": s["steps"], "robot_lost_steps": s["lost_steps"],
               "robot_deadline_misses": s["deadline_misses"],

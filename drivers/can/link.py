@@ -46,6 +46,7 @@ class FeedbackListener(can.Listener):
         self._counters: dict[int, int] = {}
         self.watchdog_seen = False
         self.tx_counter: dict[int, int] = {}
+        self.tx_last: dict[int, bytes] = {}
         self.error: Exception | None = None
 
     def on_error(self, exc: Exception) -> bool:
@@ -67,6 +68,7 @@ class FeedbackListener(can.Listener):
         if fid in COMMAND_IDS and len(msg.data) == 8:
             with self.lock:                       # our own frames as they went out
                 self.tx_counter[fid] = msg.data[6] & 0x0F
+                self.tx_last[fid] = bytes(msg.data)
             return
         if fid not in FEEDBACK_IDS and fid not in SONAR:
             return
@@ -152,9 +154,13 @@ class CanLink:
         self.sender = None
         self.stop_frames_error = None
         self.t0 = None
+        self._last_stop: dict[int, bytes] = {}
+
+    RCVBUF = 4 << 20          # bytes: several seconds of the bus, if the receiving thread is starved
 
     def open(self) -> None:
         self.bus = open_bus(self.channel, self.interface, self.bitrate, receive_own_messages=True)
+        self._enlarge_receive_buffer()
         # python-can's channel attribute is not a name on every interface (virtual: queues)
         self.channel_name = str(self.channel or getattr(self.bus, "channel_info", None) or "can0")
         self.feedback = FeedbackListener(self.codec)
@@ -164,6 +170,22 @@ class CanLink:
             self.logger = FlushingLogger(self.log, self.channel_name)
             listeners.append(self.logger)
         self.notifier = can.Notifier(self.bus, listeners, timeout=0.05)
+
+    def _enlarge_receive_buffer(self) -> None:
+        """A SocketCAN socket's default buffer (~200 KB) holds about a second of the
+        robot's traffic; a starved notifier thread would then drop frames from the
+        log. SO_RCVBUFFORCE needs CAP_NET_ADMIN; SO_RCVBUF is capped by rmem_max."""
+        import socket
+
+        sock = getattr(self.bus, "socket", None)
+        if not isinstance(sock, socket.socket):
+            return
+        for opt in (getattr(socket, "SO_RCVBUFFORCE", 33), socket.SO_RCVBUF):
+            try:
+                sock.setsockopt(socket.SOL_SOCKET, opt, self.RCVBUF)
+                return
+            except OSError:
+                continue
 
     def start(self, wait_s: float = 2.0) -> tuple[float, float, float]:
         """Wait for the motor node's first feedback; start the schedule. Returns the
@@ -225,6 +247,7 @@ class CanLink:
                 # one past the last encoded: never a repeat (at most +2, inside the E2E window)
                 wheel, pan, _ = self.encoder.encode(0.0, 0.0, 0.0, mode=MODE_STOP)
                 self.sender.send_now({COMMAND_IDS[0]: wheel, COMMAND_IDS[1]: pan})
+                self._last_stop = {COMMAND_IDS[0]: wheel, COMMAND_IDS[1]: pan}
                 time.sleep(0.005)
         except (can.CanError, OSError) as exc:
             self.stop_frames_error = str(exc)
@@ -235,12 +258,30 @@ class CanLink:
         if self.sender is not None:
             self.sender.stop()
         if self.notifier is not None:
-            time.sleep(0.1)                       # the stop frames' echoes: into can.log before it closes
+            self._drain()
             self.notifier.stop()
         if self.logger is not None:
             self.logger.stop()
         if self.bus is not None:
             self.bus.shutdown()
+
+    DRAIN_S = 5.0
+
+    def _drain(self) -> None:
+        """Let the receiving thread reach the stop frames' echoes before the log closes:
+        when it lags (a loaded machine) the frames still queued in the socket would
+        otherwise be missing from the end of can.log."""
+        want = getattr(self, "_last_stop", None)
+        if not want:
+            time.sleep(0.1)
+            return
+        deadline = time.monotonic() + self.DRAIN_S
+        while time.monotonic() < deadline:
+            with self.feedback.lock:
+                if all(self.feedback.tx_last.get(fid) == data for fid, data in want.items()):
+                    break
+            time.sleep(0.01)
+        time.sleep(0.02)                          # what the bus echoes with them (the node's last feedback)
 
     def info(self) -> dict:
         out = {"channel": self.channel_name, "interface": type(self.bus).__name__,

@@ -41,6 +41,7 @@ class PeriodicSender:
         self.rephased = 0
         self.deviations: list[float] = []        # thread mode: send time − ideal time (s)
         self._lock = threading.Lock()
+        self._bcm_lock = threading.RLock()      # BCM task creation against stop
         self._stop = threading.Event()
         self._wake = threading.Event()
         self._thread: threading.Thread | None = None
@@ -83,11 +84,15 @@ class PeriodicSender:
             if first or late:
                 self._restart_bcm()
             else:
-                for fid, data in payload.items():
-                    try:
-                        self.tasks[fid].modify_data(self._msg(fid, data))
-                    except (can.CanError, OSError, KeyError) as exc:
-                        self._fail(exc)
+                # python-can's modify_data sets the kernel task up again: never after stop()
+                with self._bcm_lock:
+                    if self._stop.is_set():
+                        return
+                    for fid, data in payload.items():
+                        try:
+                            self.tasks[fid].modify_data(self._msg(fid, data))
+                        except (can.CanError, OSError, KeyError) as exc:
+                            self._fail(exc)
         elif first:
             self._thread = threading.Thread(target=self._run, daemon=True, name="can-tx")
             self._thread.start()
@@ -100,37 +105,43 @@ class PeriodicSender:
 
     # -- kernel broadcast manager --------------------------------------------------------
     def _stop_tasks(self) -> None:
-        for t in self.tasks.values():
-            try:
-                t.stop()
-            except (can.CanError, OSError):
-                pass
-        self.tasks = {}
+        with self._bcm_lock:
+            for t in self.tasks.values():
+                try:
+                    t.stop()
+                except (can.CanError, OSError):
+                    pass
+            self.tasks = {}
 
     def _restart_bcm(self) -> None:
-        self._stop_tasks()
-        self._bcm_gen += 1
+        with self._bcm_lock:
+            self._stop_tasks()
+            self._bcm_gen += 1
         threading.Thread(target=self._start_bcm, args=(self._bcm_gen,), daemon=True, name="can-bcm-start").start()
 
     def _start_bcm(self, gen: int) -> None:
         delay = self.t0 - self.clock()
         if delay > 0:
             time.sleep(delay)
-        if gen != self._bcm_gen or self._stop.is_set():
-            return
-        with self._lock:
-            payload = dict(self.payload)
-        try:
-            tasks = {fid: self.bus.send_periodic(self._msg(fid, payload[fid]), self.period) for fid in self.ids}
-        except (can.CanError, OSError) as exc:
-            self._fail(exc)
-            return
-        self.tasks = tasks
-        with self._lock:                          # an update that came while starting
-            latest = dict(self.payload)
-        if latest != payload:
-            for fid, data in latest.items():
-                tasks[fid].modify_data(self._msg(fid, data))
+        # created under the lock that stop() takes: a stop that comes while the tasks are
+        # being created finds them and ends them, one that came before is seen here;
+        # without it the kernel went on sending run frames after the stop frames
+        with self._bcm_lock:
+            if gen != self._bcm_gen or self._stop.is_set():
+                return
+            with self._lock:
+                payload = dict(self.payload)
+            try:
+                tasks = {fid: self.bus.send_periodic(self._msg(fid, payload[fid]), self.period) for fid in self.ids}
+            except (can.CanError, OSError) as exc:
+                self._fail(exc)
+                return
+            self.tasks = tasks
+            with self._lock:                      # an update that came while starting
+                latest = dict(self.payload)
+            if latest != payload:
+                for fid, data in latest.items():
+                    tasks[fid].modify_data(self._msg(fid, data))
 
     # -- absolute deadlines ----------------------------------------------------------------------
     def _run(self) -> None:
@@ -171,8 +182,9 @@ class PeriodicSender:
     def stop(self) -> None:
         self._stop.set()
         self._wake.set()
-        self._bcm_gen += 1
-        self._stop_tasks()
+        with self._bcm_lock:
+            self._bcm_gen += 1
+            self._stop_tasks()
         if self._thread is not None:
             self._thread.join(timeout=1.0)
 

@@ -89,6 +89,7 @@ class RobotDriver(Driver):
         self.link.open()
 
     def _on_activate(self) -> None:
+        self.camera.start()
         self.camera.latest(max(self.camera_timeout, 2.0))   # the first frame, or a clear error
         self.pos0 = self.link.start()
         if self.use_sonar:

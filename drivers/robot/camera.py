@@ -114,7 +114,7 @@ def _source(spec) -> int | str:
 class CameraStream:
     """Frames grabbed on a thread, so a read gets the newest frame without waiting
     for the next exposure. A file plays at its own frame rate (a live camera's
-    timing); its end is the camera going silent."""
+    timing) from ``start``; its end is the camera going silent."""
 
     def __init__(self, spec, width: int, height: int):
         self.spec = spec
@@ -129,6 +129,7 @@ class CameraStream:
         self._lock = threading.Lock()
         self._new = threading.Condition(self._lock)
         self._stop = threading.Event()
+        self._play = threading.Event()
         self._thread: threading.Thread | None = None
 
     def open(self) -> None:
@@ -155,6 +156,10 @@ class CameraStream:
         import cv2
 
         period = 1.0 / self.fps
+        if self.is_file:                          # a recording starts playing when the run starts
+            while not self._play.wait(0.05):
+                if self._stop.is_set():
+                    return
         t_next = time.monotonic()
         while not self._stop.is_set():
             ok, bgr = self.cap.read()
@@ -182,6 +187,10 @@ class CameraStream:
                 self.frame, self.stamp = rgb, time.monotonic()
                 self.frames += 1
                 self._new.notify_all()
+
+    def start(self) -> None:
+        """Start a recording's playback (a live camera streams from ``open``)."""
+        self._play.set()
 
     def latest(self, timeout_s: float) -> tuple[np.ndarray, float]:
         """The newest frame and its time; waits for the first one. A frame older
