@@ -334,3 +334,36 @@ def test_rendered_hil_paper_mission_matches_direct_pybullet(tmp_path):
     assert np.hypot(*(c_d - c_h)) < 0.02 and abs(pl_d - pl_h) < 0.01
     rep = check_frames(tmp_path / "hil" / "can.log", tmp_path / "hil" / "trace.csv")
     assert rep["trace"]["max_abs_diff_rad_s"] <= 0.0005 + 1e-7
+
+
+def test_send_buffer_full_mid_run_is_reported(tmp_path, capsys, monkeypatch):
+    """The bus refusing command frames mid-run (ENOBUFS: the transmit queue full): a
+    clear driver error, zero commanded again, exit 3, a complete log and the outputs.
+    vcan delivers synchronously and never fills its queue, so this runs on the
+    in-process bus with its send failing as SocketCAN's does."""
+    from can.interfaces.virtual import VirtualBus
+
+    from harness.cli import main
+
+    real_send, sent = VirtualBus.send, {"n": 0}
+
+    def send(self, msg, timeout=None):
+        if msg.arbitration_id in (WHEEL_COMMAND, PAN_COMMAND):
+            sent["n"] += 1
+            if sent["n"] > 40:
+                raise can.CanOperationError("Failed to transmit: [Errno 105] No buffer space available")
+        return real_send(self, msg, timeout)
+
+    monkeypatch.setattr(VirtualBus, "send", send)
+    out = tmp_path / "run"
+    rc = main(["run", "nominal", "--driver", "hil", "--world", "kinematic", "--interface", "virtual",
+               "--channel", "full-buffer", "--motor-node-thread", "--out", str(out), "--quiet", "--no-plots"])
+    err = capsys.readouterr().err
+    assert rc == 3 and "CAN send failed" in err and "No buffer space" in err and "Traceback" not in err
+    s = json.loads((out / "summary.json").read_text())
+    assert s["stopped_by"] == "driver error" and s["can"]["tx_errors"] > 0 and s["steps"] >= 15
+    from drivers.can.link import CanLink
+    # after the failure it kept trying to send the stop frames, then said the watchdog takes over
+    assert sent["n"] >= 40 + 1 + CanLink.STOP_TRIES and "stop frames not sent" in err
+    frames = list(can.LogReader(str(out / "can.log")))        # every line parses
+    assert sum(m.arbitration_id == WHEEL_COMMAND for m in frames) >= 19

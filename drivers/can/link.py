@@ -242,17 +242,25 @@ class CanLink:
         if self.sender is None:
             return
         self.sender.stop()
-        try:
-            for _ in range(2):
-                # one past the last encoded: never a repeat (at most +2, inside the E2E window)
-                wheel, pan, _ = self.encoder.encode(0.0, 0.0, 0.0, mode=MODE_STOP)
+        sent, error = 0, None
+        for _ in range(self.STOP_TRIES):
+            # one past the last encoded: never a repeat (at most +2, inside the E2E window)
+            wheel, pan, _ = self.encoder.encode(0.0, 0.0, 0.0, mode=MODE_STOP)
+            try:
                 self.sender.send_now({COMMAND_IDS[0]: wheel, COMMAND_IDS[1]: pan})
-                self._last_stop = {COMMAND_IDS[0]: wheel, COMMAND_IDS[1]: pan}
-                time.sleep(0.005)
-        except (can.CanError, OSError) as exc:
-            self.stop_frames_error = str(exc)
-            print(f"{self.name}: warning: stop frames not sent on {self.channel_name} ({exc}); the motor node's "
-                  "watchdog stops the motors 450 ms after the last valid command", file=sys.stderr)
+            except (can.CanError, OSError) as exc:
+                error = exc                       # a full transmit queue drains: try again
+                self.encoder.counter = {k: (c - 1) % 16 for k, c in self.encoder.counter.items()}
+                time.sleep(0.02)
+                continue
+            self._last_stop = {COMMAND_IDS[0]: wheel, COMMAND_IDS[1]: pan}
+            sent += 1
+            if sent == 2:
+                return
+            time.sleep(0.005)
+        self.stop_frames_error = str(error)
+        print(f"{self.name}: warning: stop frames not sent on {self.channel_name} ({error}); the motor node's "
+              "watchdog stops the motors 450 ms after the last valid command", file=sys.stderr)
 
     def close(self) -> None:
         if self.sender is not None:
@@ -266,6 +274,7 @@ class CanLink:
             self.bus.shutdown()
 
     DRAIN_S = 5.0
+    STOP_TRIES = 10                               # stop-frame attempts, 20 ms apart on failure
 
     def _drain(self) -> None:
         """Let the receiving thread reach the stop frames' echoes before the log closes:
