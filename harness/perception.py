@@ -229,7 +229,16 @@ def beam_ranges(layout: SonarLayout, circles) -> np.ndarray:
     idx = np.arange(len(layout.x))
     r = np.full(len(idx), np.inf)
     for cx, cy, rho in circles:
-        r = np.minimum(r, _predicted_ranges(layout, idx, np.array([cx, cy], float), float(rho)))
+        wx, wy = cx - layout.x, cy - layout.y
+        c, s = np.cos(layout.yaw), np.sin(layout.yaw)
+        psi = np.arctan2(c * wy - s * wx, c * wx + s * wy)
+        edge = layout.yaw + np.sign(psi) * layout.half_beam
+        along = np.cos(edge) * wx + np.sin(edge) * wy
+        perp = np.abs(np.cos(edge) * wy - np.sin(edge) * wx)
+        # the circle is in the cone, or the cone's edge ray meets it ahead: an echo
+        seen = (np.abs(psi) <= layout.half_beam) | ((perp < rho) & (along > 0))
+        pred = _predicted_ranges(layout, idx, np.array([cx, cy], float), float(rho))
+        r = np.minimum(r, np.where(seen, pred, np.inf))
     return np.where((r >= layout.range_min) & (r < layout.range_max), r, np.inf)
 
 

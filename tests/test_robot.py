@@ -211,3 +211,25 @@ def test_summary_records_the_calibrated_camera(nominal, video, tmp_path):
     # X = (v − cy)/fy, Y = (cx − u)/fx with the calibration's values
     assert float(r["X0"]) == pytest.approx((float(r["v0"]) - 239.0) / 498.0, abs=1e-7)
     assert float(r["Y0"]) == pytest.approx((321.0 - float(r["u0"])) / 505.0, abs=1e-7)
+
+
+@pytest.mark.parametrize("circle", [(0.8, 0.45, 0.3), (1.0, 0.4, 0.3), (0.0, -0.7, 0.2), (-0.9, 0.1, 0.35)])
+def test_sonar_node_ranges_give_back_the_obstacle(nominal, circle):
+    """The fake sonar board's ranges (1 mm quantization, as in the frames): only the
+    sensors whose cone meets the cylinder echo, and the fit recovers its d_av, normal
+    and radius."""
+    from drivers.can.sonar_node import SonarNode
+    from harness.perception import SonarLayout, obstacle_from_sonar
+    from harness.urdf import load_robot_description
+
+    layout = SonarLayout.from_frames(load_robot_description(nominal.robot.urdf).sonar_frames, nominal.sensors.sonar)
+    node = SonarNode(None, layout, [circle])
+    r = np.where(node.ranges >= 4.095, np.inf, np.round(node.ranges, 3))
+    x, y, rho = circle
+    facing = np.cos(layout.yaw - np.arctan2(y - layout.y, x - layout.x))
+    assert np.all(np.isinf(r[facing < 0]))                 # sensors looking away: no echo
+    assert 1 <= np.count_nonzero(np.isfinite(r)) <= 4
+    m = obstacle_from_sonar(r, layout).model
+    assert m.d_av == pytest.approx(math.hypot(x, y) - rho, abs=0.005)
+    assert abs(math.remainder(m.normal_angle - math.atan2(-y, -x), math.tau)) < 0.01
+    assert m.radius == pytest.approx(rho, abs=0.02) and m.sigma == 1
