@@ -204,9 +204,10 @@ class SonarLayout:
                    noise_m=cfg.noise_m)
 
 
-def _predicted_ranges(layout: SonarLayout, idx: np.ndarray, c: np.ndarray, rho) -> np.ndarray:
+def _predicted_ranges(layout: SonarLayout, idx: np.ndarray, c: np.ndarray, rho, no_echo=None) -> np.ndarray:
     """First echo of each sensor's (horizontal) beam on circles (c, rho); c is (2,) or
-    (m, 2) with rho (m,), giving (n,) or (m, n)."""
+    (m, 2) with rho (m,), giving (n,) or (m, n). A sensor whose cone misses the circle
+    gets its centre distance less rho (a smooth term for the fit), or ``no_echo``."""
     c = np.asarray(c, float)
     rho = np.asarray(rho, float)[..., None]
     sx, sy, yaw = layout.x[idx], layout.y[idx], layout.yaw[idx]
@@ -220,7 +221,10 @@ def _predicted_ranges(layout: SonarLayout, idx: np.ndarray, c: np.ndarray, rho) 
     along = ex * wx + ey * wy
     perp = np.abs(ex * wy - ey * wx)
     edge_hit = along - np.sqrt(np.maximum(rho * rho - perp * perp, 0.0))
-    return np.where(inside, dist - rho, np.where(perp < rho, edge_hit, dist - rho))
+    if no_echo is None:
+        return np.where(inside, dist - rho, np.where(perp < rho, edge_hit, dist - rho))
+    # the cone's edge ray meets the circle ahead of the sensor: an echo
+    return np.where(inside, dist - rho, np.where((perp < rho) & (along > 0), edge_hit, no_echo))
 
 
 def beam_ranges(layout: SonarLayout, circles) -> np.ndarray:
@@ -229,16 +233,7 @@ def beam_ranges(layout: SonarLayout, circles) -> np.ndarray:
     idx = np.arange(len(layout.x))
     r = np.full(len(idx), np.inf)
     for cx, cy, rho in circles:
-        wx, wy = cx - layout.x, cy - layout.y
-        c, s = np.cos(layout.yaw), np.sin(layout.yaw)
-        psi = np.arctan2(c * wy - s * wx, c * wx + s * wy)
-        edge = layout.yaw + np.sign(psi) * layout.half_beam
-        along = np.cos(edge) * wx + np.sin(edge) * wy
-        perp = np.abs(np.cos(edge) * wy - np.sin(edge) * wx)
-        # the circle is in the cone, or the cone's edge ray meets it ahead: an echo
-        seen = (np.abs(psi) <= layout.half_beam) | ((perp < rho) & (along > 0))
-        pred = _predicted_ranges(layout, idx, np.array([cx, cy], float), float(rho))
-        r = np.minimum(r, np.where(seen, pred, np.inf))
+        r = np.minimum(r, _predicted_ranges(layout, idx, np.array([cx, cy], float), float(rho), no_echo=np.inf))
     return np.where((r >= layout.range_min) & (r < layout.range_max), r, np.inf)
 
 

@@ -137,6 +137,10 @@ def motor_limits(sc) -> MotorLimits:
 class CanLink:
     """Bus, recording, feedback and the command schedule of one run."""
 
+    RCVBUF = 4 << 20          # bytes: several seconds of the bus, if the receiving thread is starved
+    STOP_TRIES = 10           # stop-frame attempts, 20 ms apart on failure
+    DRAIN_S = 5.0             # at most this long for can.log to reach the stop frames
+
     def __init__(self, name: str, sc, channel=None, interface=None, bitrate=None, log=None,
                  lead_ms: float = 30.0, feedback_timeout_s: float = 0.6):
         self.name = name
@@ -155,8 +159,6 @@ class CanLink:
         self.stop_frames_error = None
         self.t0 = None
         self._last_stop: dict[int, bytes] = {}
-
-    RCVBUF = 4 << 20          # bytes: several seconds of the bus, if the receiving thread is starved
 
     def open(self) -> None:
         self.bus = open_bus(self.channel, self.interface, self.bitrate, receive_own_messages=True)
@@ -242,18 +244,19 @@ class CanLink:
         if self.sender is None:
             return
         self.sender.stop()
-        sent, error = 0, None
+        sent, error, frames = 0, None, None
         for _ in range(self.STOP_TRIES):
-            # one past the last encoded: never a repeat (at most +2, inside the E2E window)
-            wheel, pan, _ = self.encoder.encode(0.0, 0.0, 0.0, mode=MODE_STOP)
+            if frames is None:
+                # one past the last encoded: never a repeat (at most +2, inside the E2E window)
+                wheel, pan, _ = self.encoder.encode(0.0, 0.0, 0.0, mode=MODE_STOP)
+                frames = {COMMAND_IDS[0]: wheel, COMMAND_IDS[1]: pan}
             try:
-                self.sender.send_now({COMMAND_IDS[0]: wheel, COMMAND_IDS[1]: pan})
+                self.sender.send_now(frames)
             except (can.CanError, OSError) as exc:
-                error = exc                       # a full transmit queue drains: try again
-                self.encoder.counter = {k: (c - 1) % 16 for k, c in self.encoder.counter.items()}
+                error = exc                       # a full transmit queue drains: the same frames again
                 time.sleep(0.02)
                 continue
-            self._last_stop = {COMMAND_IDS[0]: wheel, COMMAND_IDS[1]: pan}
+            self._last_stop, frames = frames, None
             sent += 1
             if sent == 2:
                 return
@@ -273,21 +276,17 @@ class CanLink:
         if self.bus is not None:
             self.bus.shutdown()
 
-    DRAIN_S = 5.0
-    STOP_TRIES = 10                               # stop-frame attempts, 20 ms apart on failure
-
     def _drain(self) -> None:
         """Let the receiving thread reach the stop frames' echoes before the log closes:
         when it lags (a loaded machine) the frames still queued in the socket would
         otherwise be missing from the end of can.log."""
-        want = getattr(self, "_last_stop", None)
-        if not want:
+        if not self._last_stop:
             time.sleep(0.1)
             return
         deadline = time.monotonic() + self.DRAIN_S
         while time.monotonic() < deadline:
             with self.feedback.lock:
-                if all(self.feedback.tx_last.get(fid) == data for fid, data in want.items()):
+                if all(self.feedback.tx_last.get(fid) == data for fid, data in self._last_stop.items()):
                     break
             time.sleep(0.01)
         time.sleep(0.02)                          # what the bus echoes with them (the node's last feedback)

@@ -241,31 +241,39 @@ def _clip24(a: float) -> float:
     return max(-8388.608, min(8388.607, a))
 
 
-def main(channel: str, interface: str, cfg: MotorNodeCfg, verbose: bool = False, report: str | None = None) -> int:
-    """``harness motor-node``: run until SIGINT/SIGTERM; print the counts as JSON."""
-    import signal
-
+def open_node_bus(prog: str, channel: str, interface: str):
+    """A board's own handle on the bus, or None after saying why on stderr."""
     import can
 
     try:
-        bus = can.Bus(channel=channel, interface=interface, receive_own_messages=False)
+        return can.Bus(channel=channel, interface=interface, receive_own_messages=False)
     except (can.CanError, OSError, ValueError) as exc:
-        print(f"harness motor-node: cannot open {interface} channel {channel!r}: {exc}", file=sys.stderr)
-        return 3
-    node = MotorNode(bus, cfg=cfg, verbose=verbose)
+        print(f"harness {prog}: cannot open {interface} channel {channel!r}: {exc}", file=sys.stderr)
+        return None
+
+
+def run_until_signalled(node, bus, banner: str) -> None:
+    """Run a board (``node.run(stop)``) until SIGINT/SIGTERM, then release the bus."""
+    import signal
+
     stop = threading.Event()
-
-    def _stop(*_):
-        stop.set()
-
-    signal.signal(signal.SIGTERM, _stop)
-    signal.signal(signal.SIGINT, _stop)
-    print(f"motor-node: on {interface} {channel}, feedback every {cfg.feedback_period_s * 1e3:.0f} ms, "
-          f"watchdog {cfg.watchdog_s * 1e3:.0f} ms", file=sys.stderr, flush=True)
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    print(banner, file=sys.stderr, flush=True)
     try:
         node.run(stop)
     finally:
         bus.shutdown()
+
+
+def main(channel: str, interface: str, cfg: MotorNodeCfg, verbose: bool = False, report: str | None = None) -> int:
+    """``harness motor-node``: run until SIGINT/SIGTERM; print the counts as JSON."""
+    bus = open_node_bus("motor-node", channel, interface)
+    if bus is None:
+        return 3
+    node = MotorNode(bus, cfg=cfg, verbose=verbose)
+    run_until_signalled(node, bus, f"motor-node: on {interface} {channel}, feedback every "
+                        f"{cfg.feedback_period_s * 1e3:.0f} ms, watchdog {cfg.watchdog_s * 1e3:.0f} ms")
     text = json.dumps(node.report())
     print(text, flush=True)
     if report:

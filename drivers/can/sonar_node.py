@@ -68,10 +68,7 @@ def parse_circle(text: str) -> tuple[float, float, float]:
 
 def main(channel: str, interface: str, urdf: str, circles, period_s: float) -> int:
     """Run until SIGINT/SIGTERM."""
-    import signal
-
-    import can
-
+    from drivers.can.motor_node import open_node_bus, run_until_signalled
     from harness.config import ConfigError
     from harness.perception import SonarLayout
     from harness.scenario import SonarCfg
@@ -83,20 +80,11 @@ def main(channel: str, interface: str, urdf: str, circles, period_s: float) -> i
         print(f"harness sonar-node: {exc}", file=sys.stderr)
         return 2
     layout = SonarLayout.from_frames(desc.sonar_frames, SonarCfg())
-    try:
-        bus = can.Bus(channel=channel, interface=interface)
-    except (can.CanError, OSError, ValueError) as exc:
-        print(f"harness sonar-node: cannot open {interface} channel {channel!r}: {exc}", file=sys.stderr)
+    bus = open_node_bus("sonar-node", channel, interface)
+    if bus is None:
         return 3
     node = SonarNode(bus, layout, circles, period_s)
-    stop = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    signal.signal(signal.SIGINT, lambda *_: stop.set())
-    print(f"sonar-node: {len(layout.x)} sensors on {interface} {channel}, every {period_s * 1e3:.0f} ms, "
-          f"ranges {np.round(node.ranges, 3).tolist()}", file=sys.stderr, flush=True)
-    try:
-        node.run(stop)
-    finally:
-        bus.shutdown()
+    run_until_signalled(node, bus, f"sonar-node: {len(layout.x)} sensors on {interface} {channel}, every "
+                        f"{period_s * 1e3:.0f} ms, ranges {np.round(node.ranges, 3).tolist()}")
     print(f"sonar-node: {node.frames} frames sent, {node.errors} send errors", file=sys.stderr)
     return 0

@@ -28,10 +28,6 @@ class Calibration:
     dist: np.ndarray
     path: str
 
-    @property
-    def K(self) -> np.ndarray:
-        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
-
 
 def load_calibration(path: str | Path) -> Calibration:
     """Read an OpenCV FileStorage file (YAML/XML/JSON) with ``camera_matrix`` (3×3),
