@@ -117,6 +117,46 @@ def hil_virtual(sc) -> dict:
             d["p99"], "hil_virtual_tx_deviation_max_ms": d["max"], "hil_virtual_frames_ok": rep["ok"]}
 
 
+def _final_camera_pose(out: str, sc) -> tuple[np.ndarray, float]:
+    """(x, y) of the optical centre and θ_pl at the end of a run, from its trace."""
+    import csv
+
+    from harness import world
+
+    with open(f"{out}/trace.csv") as fh:
+        r = list(csv.DictReader(fh))[-1]
+    theta, theta_pl = float(r["theta"]), float(r["theta_pl"])
+    st = world.RobotState(float(r["x"]), float(r["y"]), theta, theta_pl - theta, 0.0)
+    C, _ = world.camera_pose(st, sc.robot.Dx, sc.robot.a, sc.robot.b, sc.robot.camera_height)
+    return C[:2], theta_pl
+
+
+def hil_rendered(sc, runs: int) -> dict:
+    """The rendered paper mission through the in-process bus and the motor node, against
+    one direct ``--driver pybullet`` run: how many succeed, and how far the successful
+    ones' final camera pose is from the direct run's (the base heading is free with the
+    pan platform, so it is not compared)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        direct = run_scenario(sc, "pybullet", f"{tmp}/direct", plots=False, video=False)
+        c_d, pl_d = _final_camera_pose(f"{tmp}/direct", sc)
+        ok, dpos, dpl, rtf = 0, [], [], []
+        for k in range(runs):
+            out = f"{tmp}/hil{k}"
+            s = run_scenario(sc, "hil", out, plots=False, video=False,
+                             driver_options={"interface": "virtual", "channel": f"bench-r{k}", "world": "pybullet",
+                                             "motor_node": "thread"})
+            rtf.append(s["realtime_factor"])
+            if s["success"]:
+                ok += 1
+                c_h, pl_h = _final_camera_pose(out, sc)
+                dpos.append(float(np.hypot(*(c_h - c_d))))
+                dpl.append(abs(pl_h - pl_d))
+    return {"hil_rendered_direct_success": direct["success"], "hil_rendered_successes": f"{ok}/{runs}",
+            "hil_rendered_camera_offset_max_mm": round(1e3 * max(dpos), 2) if dpos else None,
+            "hil_rendered_pan_heading_offset_max_mrad": round(1e3 * max(dpl), 2) if dpl else None,
+            "hil_rendered_realtime_factor": round(float(np.median(rtf)), 2)}
+
+
 def run_bench(quick: bool = False, pybullet: bool = True) -> dict:
     sc = load_scenario(SCENARIO_DIR / "paper.yaml")
     res = {"machine": f"{platform.machine()} {platform.processor() or ''}".strip(),
@@ -140,4 +180,5 @@ def run_bench(quick: bool = False, pybullet: bool = True) -> dict:
             s = run_scenario(sc, "pybullet", tmp, plots=False, video=True)
         res["pybullet_rendered_video_stage_ms"] = round(s["timing_ms_per_tick"].get("video", 0.0), 3)
         res["pybullet_rendered_video_on_realtime_factor_loop"] = round(s["Ts"] * 1e3 / s["tick_ms"], 1)
+        res.update(hil_rendered(sc, 1 if quick else 3))
     return res
