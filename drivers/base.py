@@ -67,6 +67,7 @@ class Observation:
     image: np.ndarray | None = None
     depth_image: np.ndarray | None = None
     sonar: np.ndarray | None = None
+    heading: float | None = None    # odometry: base heading turned since activation, r(φ_R − φ_L)/s (rad)
 
     def numeric_fields(self) -> list[float]:
         vals = [self.t, self.phi, self.l]

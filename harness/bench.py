@@ -117,7 +117,7 @@ def hil_virtual(sc) -> dict:
             d["p99"], "hil_virtual_tx_deviation_max_ms": d["max"], "hil_virtual_frames_ok": rep["ok"]}
 
 
-def _final_camera_pose(out: str, sc) -> tuple[np.ndarray, float]:
+def final_camera_pose(out: str, sc) -> tuple[np.ndarray, float]:
     """(x, y) of the optical centre and θ_pl at the end of a run, from its trace."""
     import csv
 
@@ -138,7 +138,7 @@ def hil_rendered(sc, runs: int) -> dict:
     pan platform, so it is not compared)."""
     with tempfile.TemporaryDirectory() as tmp:
         direct = run_scenario(sc, "pybullet", f"{tmp}/direct", plots=False, video=False)
-        c_d, pl_d = _final_camera_pose(f"{tmp}/direct", sc)
+        c_d, pl_d = final_camera_pose(f"{tmp}/direct", sc)
         ok, dpos, dpl, rtf = 0, [], [], []
         for k in range(runs):
             out = f"{tmp}/hil{k}"
@@ -148,7 +148,7 @@ def hil_rendered(sc, runs: int) -> dict:
             rtf.append(s["realtime_factor"])
             if s["success"]:
                 ok += 1
-                c_h, pl_h = _final_camera_pose(out, sc)
+                c_h, pl_h = final_camera_pose(out, sc)
                 dpos.append(float(np.hypot(*(c_h - c_d))))
                 dpl.append(abs(pl_h - pl_d))
     return {"hil_rendered_direct_success": direct["success"], "hil_rendered_successes": f"{ok}/{runs}",

@@ -241,49 +241,78 @@ _RADIUS_PRIOR = 0.3       # m
 _LOG_RADIUS_SIGMA = 0.7   # a weak prior: three echoes barely determine a radius
 
 
-def _fit_circle(layout: SonarLayout, idx: np.ndarray, r: np.ndarray, noise: float = 0.01):
+@dataclass(frozen=True)
+class CirclePrior:
+    """Gaussian prior on the fit's unknowns x = (cx, cy, log ρ): residual S (x − mean),
+    S a square root of the information matrix."""
+
+    mean: np.ndarray
+    S: np.ndarray
+
+    @staticmethod
+    def radius_only() -> "CirclePrior":
+        return CirclePrior(np.array([0.0, 0.0, math.log(_RADIUS_PRIOR)]), np.diag([0.0, 0.0, 1.0 / _LOG_RADIUS_SIGMA]))
+
+
+def _fit_circle(layout: SonarLayout, idx: np.ndarray, r: np.ndarray, noise: float = 0.01,
+                prior: CirclePrior | None = None):
     """Circle (centre, radius) whose beam-model echoes match the ranges ``r`` of the
-    sensors ``idx``, or None.
+    sensors ``idx``, with the information matrix of (cx, cy, log ρ) at the solution,
+    or None.
 
     Levenberg–Marquardt on (cx, cy, log ρ) with the ranges weighted by the sonar
-    noise and a weak prior on log ρ (a few echoes from wide beams leave the radius
-    nearly unobservable: without it near-collinear returns give a needle or a
-    wall). Start: the nearest echo's sensor axis, ρ at the prior."""
-    k = int(np.argmin(r))
-    i = idx[k]
-    u = np.array([math.cos(layout.yaw[i]), math.sin(layout.yaw[i])])
-    x = np.concatenate([[layout.x[i], layout.y[i]] + (r[k] + _RADIUS_PRIOR) * u, [math.log(_RADIUS_PRIOR)]])
+    noise and a Gaussian prior: by default a weak one on log ρ alone (a few echoes from
+    wide beams leave the radius nearly unobservable: without it near-collinear returns
+    give a needle or a wall); with a track's prediction (``ObstacleTracker``), that
+    prediction. The beam model is piecewise (on a sensor's axis, grazing a cone's
+    edge, missing it), so the cost has local minima: LM starts from each echoing
+    sensor's axis at the prior radius, and from the prior's mean, and the lowest
+    cost wins."""
+    if prior is None:
+        prior = CirclePrior.radius_only()
+        starts = []
+    else:
+        starts = [np.array(prior.mean, float)]
+    for k in range(len(idx)):
+        u = np.array([math.cos(layout.yaw[idx[k]]), math.sin(layout.yaw[idx[k]])])
+        starts.append(np.concatenate([[layout.x[idx[k]], layout.y[idx[k]]] + (r[k] + _RADIUS_PRIOR) * u,
+                                      [math.log(_RADIUS_PRIOR)]]))
     eps = 1e-6
     probe = np.vstack([np.zeros(3), eps * np.eye(3)])
 
-    def residuals(X):                       # X: (m, 3) → (m, n + 1)
+    def residuals(X):                       # X: (m, 3) → (m, n + 3)
         pred = _predicted_ranges(layout, idx, X[:, :2], np.exp(X[:, 2]))
-        prior = (X[:, 2:3] - math.log(_RADIUS_PRIOR)) / _LOG_RADIUS_SIGMA
-        return np.hstack([(pred - r[None, :]) / noise, prior])
+        return np.hstack([(pred - r[None, :]) / noise, (X - prior.mean) @ prior.S.T])
 
-    lam = 1e-3
-    res_all = residuals(x[None, :] + probe)
-    cost = float(res_all[0] @ res_all[0])
-    for _ in range(15):
-        res = res_all[0]
-        J = (res_all[1:] - res).T / eps
-        A = J.T @ J
-        step = np.linalg.solve(A + lam * np.diag(np.diag(A) + 1e-12), -(J.T @ res))
-        trial = residuals((x + step)[None, :] + probe)
-        new = float(trial[0] @ trial[0])
-        if new < cost:
-            x, res_all, lam = x + step, trial, lam * 0.3
-            done = cost - new < 1e-6 * cost + 1e-9 or np.max(np.abs(step)) < 1e-6
-            cost = new
-            if done:
-                break
-        else:
-            lam *= 10.0
-            if lam > 1e4:
-                break
-    if not np.all(np.isfinite(x)):
+    best = None
+    for x in starts:
+        lam = 1e-3
+        res_all = residuals(x[None, :] + probe)
+        cost = float(res_all[0] @ res_all[0])
+        for _ in range(15):
+            res = res_all[0]
+            J = (res_all[1:] - res).T / eps
+            A = J.T @ J
+            step = np.linalg.solve(A + lam * np.diag(np.diag(A) + 1e-12), -(J.T @ res))
+            trial = residuals((x + step)[None, :] + probe)
+            new = float(trial[0] @ trial[0])
+            if new < cost:
+                x, res_all, lam = x + step, trial, lam * 0.3
+                done = cost - new < 1e-6 * cost + 1e-9 or np.max(np.abs(step)) < 1e-6
+                cost = new
+                if done:
+                    break
+            else:
+                lam *= 10.0
+                if lam > 1e4:
+                    break
+        if np.all(np.isfinite(x)) and (best is None or cost < best[0]):
+            J = (res_all[1:] - res_all[0]).T / eps
+            best = (cost, x, J.T @ J)
+    if best is None:
         return None
-    return x[:2], float(math.exp(x[2]))
+    _, x, info = best
+    return x[:2], float(math.exp(x[2])), info
 
 
 @dataclass(frozen=True)
@@ -291,10 +320,13 @@ class SonarEstimate:
     model: ObstacleModel | None
     clusters: int                      # separate objects echoing within range
     centre: np.ndarray | None = None   # fitted circle centre, robot frame (for drawing)
+    fit: tuple | None = None           # (x = (cx, cy, log ρ), information) of the returned object's circle
+    tracked: bool = False              # the fit used the track's prediction as its prior
 
 
 def obstacle_from_sonar(ranges: np.ndarray, layout: SonarLayout, max_radius: float = 5.0,
-                        join_gap: float = 0.35, fit_within: float = 1.2) -> SonarEstimate:
+                        join_gap: float = 0.35, fit_within: float = 1.2,
+                        prior: CirclePrior | None = None, gate_m: float = 0.1) -> SonarEstimate:
     """Local model of the closest obstacle from the ring's ranges (section III-C).
 
     Echo points (on each sensor's axis) are grouped into objects by adjacency on the
@@ -305,6 +337,11 @@ def obstacle_from_sonar(ranges: np.ndarray, layout: SonarLayout, max_radius: flo
     ``fit_within`` from M (beyond ξ+, where the controller only needs d_av) skip the
     fit and are treated as flat. The object whose closest point Q is nearest to M is
     returned.
+
+    ``prior``: a tracked obstacle's predicted circle (``ObstacleTracker``). The one
+    object whose echoes agree with it is fitted with it as the prior; the result
+    stands if every echo is within ``gate_m`` of its circle and the circle is where
+    the track allowed, else that object is fitted afresh.
     """
     r = np.asarray(ranges, float)
     valid = np.isfinite(r) & (r < layout.range_max)
@@ -325,21 +362,32 @@ def obstacle_from_sonar(ranges: np.ndarray, layout: SonarLayout, max_radius: flo
     if len(groups) > 1 and groups[0][0] == 0 and groups[-1][-1] == n - 1 \
             and math.hypot(px[0] - px[n - 1], py[0] - py[n - 1]) < join_gap:
         groups[0] = groups.pop() + groups[0]
+    noise = max(layout.noise_m, 1e-3)
+    # the track belongs to one object at most: the one its circle predicts best
+    tracked_group = _associate(layout, groups, r, prior, noise) if prior is not None else None
     best: SonarEstimate | None = None
     best_d = math.inf
     for g in groups:
         idx = np.array(g)
         pts = np.column_stack([px[idx], py[idx]])
-        model, centre = None, None
+        model, centre, fit, tracked = None, None, None, False
         near = float(np.min(np.hypot(pts[:, 0], pts[:, 1])))
-        fit = _fit_circle(layout, idx, r[idx], max(layout.noise_m, 1e-3)) if near <= fit_within else None
+        if near <= fit_within:
+            if g is tracked_group:
+                fit = _fit_circle(layout, idx, r[idx], noise, prior)
+                tracked = fit is not None and _consistent(layout, idx, r[idx], fit, prior, gate_m)
+            if not tracked:
+                fit = _fit_circle(layout, idx, r[idx], noise)
         if fit is not None and fit[1] <= max_radius:
-            c, rho = fit
+            c, rho, info = fit
             rc = math.hypot(*c)
             sigma = 1 if rc > float(np.mean(np.hypot(pts[:, 0], pts[:, 1]))) else -1
             d_av = rc - rho if sigma > 0 else rho - rc
             normal = math.atan2(-c[1], -c[0]) if sigma > 0 else math.atan2(c[1], c[0])
             model, centre = ObstacleModel(d_av, normal, rho, sigma), c
+            fit = (np.r_[c, math.log(rho)], info) if sigma > 0 else None
+        else:
+            fit, tracked = None, False
         if model is None:
             # flat: the plane through the echoes (one echo: normal along its sensor axis)
             if len(g) >= 2:
@@ -355,8 +403,106 @@ def obstacle_from_sonar(ranges: np.ndarray, layout: SonarLayout, max_radius: flo
             model = ObstacleModel(d_av, math.atan2(nrm[1], nrm[0]), math.inf, 1)
         if model.d_av < best_d:
             best_d = model.d_av
-            best = SonarEstimate(model, len(groups), centre)
+            best = SonarEstimate(model, len(groups), centre, fit, tracked)
     return best
+
+
+def _associate(layout: SonarLayout, groups: list[list[int]], r: np.ndarray, prior: CirclePrior, noise: float,
+               gate_m: float = 0.2, n_sigma: float = 3.0):
+    """The group whose echoes all lie within max(``gate_m``, ``n_sigma``·spread) of the
+    ranges the prior's circle predicts (spread: the innovation's, H P Hᵀ + σ²), the
+    closest one if several do; None if none does. Obstacles stand at least 2 d+ apart
+    (section III-C), so 0.2 m never confuses two of them, and it admits an echo
+    grazing a cone's edge, whose range moves with the circle far more than a
+    linearised spread says."""
+    eps = 1e-6
+    X = prior.mean[None, :] + np.vstack([np.zeros(3), eps * np.eye(3)])
+    P = np.linalg.inv(prior.S.T @ prior.S)
+    best, best_score = None, math.inf
+    for g in groups:
+        idx = np.array(g)
+        pred = _predicted_ranges(layout, idx, X[:, :2], np.exp(X[:, 2]))
+        H = (pred[1:] - pred[0]).T / eps
+        spread = np.sqrt(np.einsum("ij,jk,ik->i", H, P, H) + noise * noise)
+        innov = np.abs(pred[0] - r[idx])
+        if np.all(innov <= np.maximum(gate_m, n_sigma * spread)):
+            score = float(np.mean((innov / spread) ** 2))
+            if score < best_score:
+                best, best_score = g, score
+    return best
+
+
+def _consistent(layout: SonarLayout, idx: np.ndarray, r: np.ndarray, fit, prior: CirclePrior, gate_m: float,
+                max_mahalanobis: float = 4.0) -> bool:
+    """The tracked fit explains every echo (within ``gate_m``) and lies where the track
+    said it could (Mahalanobis distance from the prediction; 4 ≈ χ²₃ at 99.9 %). The
+    test is on the fit, not on the innovations: an echo grazing a cone's edge moves
+    with the circle too non-linearly for a linearised gate."""
+    c, rho, _ = fit
+    x = np.r_[c, math.log(rho)]
+    pred = _predicted_ranges(layout, idx, c, rho)
+    return bool(np.all(np.abs(pred - r) <= gate_m)) and float(np.linalg.norm(prior.S @ (x - prior.mean))) <= max_mahalanobis
+
+
+class ObstacleTracker:
+    """Carries the closest obstacle's circle from one period to the next (obstacles
+    are static), so each fit starts from everything the earlier echoes said.
+
+    A single period's fit rests on 2–4 echoes from 30° beams: its centre, and so the
+    normal at Q, can be off by 0.8 rad from one period to the next (measured on the
+    paper mission), and the avoidance law turns the base with it. The track's
+    circle is moved through the odometry's motion since its last fit (an arc of
+    length Δl turning by Δθ), its covariance grown by the odometry's error,
+    and used as the prior of the next fit of the object that agrees with it: a MAP
+    update, the iterated-EKF step for a static landmark. A disagreeing object, a
+    flat one or none within range drops the track, and the next fit starts afresh.
+    Without odometry heading (a backend that gives none) nothing is carried.
+    """
+
+    #: odometry error per period: a fixed part (wheel slip) and parts proportional to
+    #: the distance driven and the angle turned (m, m/m, rad/rad)
+    SIGMA_FIXED = 0.005
+    SIGMA_PER_M = 0.05
+    SIGMA_PER_RAD = 0.05
+    SIGMA_LOG_RADIUS = 0.02
+
+    def __init__(self, layout: SonarLayout):
+        self.layout = layout
+        self.reset()
+
+    def reset(self) -> None:
+        self.x: np.ndarray | None = None       # (cx, cy, log ρ), robot frame at the last fit
+        self.info: np.ndarray | None = None
+        self.odo: tuple[float, float] | None = None
+
+    def predicted(self, l: float, heading: float) -> CirclePrior | None:
+        """The track's circle in the current robot frame, as a prior."""
+        if self.x is None or self.odo is None:
+            return None
+        dl, dth = l - self.odo[0], heading - self.odo[1]
+        # an arc of length Δl turning by Δθ: its chord lies along the mean heading
+        chord = dl * (math.sin(0.5 * dth) / (0.5 * dth) if abs(dth) > 1e-9 else 1.0)
+        d = chord * np.array([math.cos(0.5 * dth), math.sin(0.5 * dth)])
+        c, s = math.cos(dth), math.sin(dth)
+        Rt = np.array([[c, s], [-s, c]])            # previous robot frame → current one
+        mean = np.r_[Rt @ (self.x[:2] - d), self.x[2]]
+        A = np.eye(3)
+        A[:2, :2] = Rt
+        P = A @ np.linalg.inv(self.info + 1e-9 * np.eye(3)) @ A.T
+        rc = float(np.hypot(*mean[:2]))
+        sp = self.SIGMA_FIXED + self.SIGMA_PER_M * abs(dl) + self.SIGMA_PER_RAD * abs(dth) * rc
+        P = P + np.diag([sp * sp, sp * sp, self.SIGMA_LOG_RADIUS ** 2])
+        return CirclePrior(mean, np.linalg.cholesky(np.linalg.inv(P)).T)
+
+    def __call__(self, ranges: np.ndarray, l: float, heading: float | None) -> SonarEstimate:
+        prior = self.predicted(l, heading) if heading is not None else None
+        est = obstacle_from_sonar(ranges, self.layout, prior=prior)
+        if heading is not None and est.fit is not None:
+            self.x, self.info = est.fit
+            self.odo = (float(l), float(heading))
+        else:
+            self.reset()
+        return est
 
 
 # -- the pipeline -------------------------------------------------------------------
@@ -371,6 +517,7 @@ class Perception:
         self.detector = TargetDetector(intr, target_size, distortion=distortion) if target_size is not None else None
         self.camera_height = camera_height
         self.sonar_layout = sonar_layout
+        self.tracker = ObstacleTracker(sonar_layout) if sonar_layout is not None else None
         self.stages = stages
         self.last_sonar: SonarEstimate | None = None
 
@@ -400,7 +547,7 @@ class Perception:
                                                           self.camera_height)
             t0 = self._t("occluder", t0)
         if obs.sonar is not None and obs.obstacle is None and self.sonar_layout is not None:
-            est = obstacle_from_sonar(obs.sonar, self.sonar_layout)
+            est = self.tracker(obs.sonar, obs.l, obs.heading)
             self.last_sonar = est
             changes["obstacle"] = est.model
             t0 = self._t("sonar_fit", t0)

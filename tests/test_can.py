@@ -306,6 +306,30 @@ def test_check_frames_aligns_each_identifier_on_its_own(tmp_path, codec):
     assert t["per_id"]["0x111"]["compared"] == 2 and t["per_id"]["0x111"]["skipped"] == 1
 
 
+def test_rendered_hil_paper_mission_matches_direct_pybullet(tmp_path):
+    """The full rendered mission with the commands going through the bus and the motor
+    node (in-process bus): it succeeds, and the camera ends within 2 cm and 0.01 rad
+    of the direct PyBullet run's. The base heading is left free: with the pan
+    platform the camera pose does not fix it (the two runs differ there by ~0.5 rad).
+    Before the sonar track (README, "obstacle tracking") this lost the target in 1 of
+    16 runs; with it, 16 of 16 succeeded (BENCHMARKS.md)."""
+    from harness.bench import final_camera_pose
+    from harness.canlog import check_frames
+    from harness.run import run_scenario
+
+    sc = load_scenario(SCENARIO_DIR / "paper.yaml")
+    direct = run_scenario(sc, "pybullet", tmp_path / "direct", plots=False, video=False)
+    hil = run_scenario(sc, "hil", tmp_path / "hil", plots=False, video=False,
+                       driver_options={"interface": "virtual", "channel": "hil-rendered", "world": "pybullet",
+                                       "motor_node": "thread"})
+    assert direct["success"] and hil["success"], (hil["final_feature_error_px"], hil["out_of_view_steps"])
+    assert hil["driver_info"]["sensors"] == "rendered" and not hil["can"]["watchdog_seen"]
+    (c_d, pl_d), (c_h, pl_h) = final_camera_pose(tmp_path / "direct", sc), final_camera_pose(tmp_path / "hil", sc)
+    assert np.hypot(*(c_d - c_h)) < 0.02 and abs(pl_d - pl_h) < 0.01
+    rep = check_frames(tmp_path / "hil" / "can.log", tmp_path / "hil" / "trace.csv")
+    assert rep["trace"]["max_abs_diff_rad_s"] <= 0.0005 + 1e-7
+
+
 def test_send_buffer_full_mid_run_is_reported(tmp_path, capsys, monkeypatch):
     """The bus refusing command frames mid-run (ENOBUFS: the transmit queue full): a
     clear driver error, zero commanded again, exit 3, a complete log and the outputs.

@@ -181,3 +181,19 @@ def test_ground_truth_matches_the_start_pose(backend, nominal):
         st = nominal.start_state()
         assert (gt.x, gt.y, gt.theta, gt.theta_pl) == pytest.approx((st.x, st.y, st.theta, st.theta_pl), abs=1e-3)
         assert not gt.collision and gt.occluded == 0 and gt.out_of_view == 0
+
+
+def test_odometry_heading_follows_omega(backend, nominal):
+    """Turning on the spot at ω for n periods turns the odometry heading by n·ω·Ts
+    (r(φ_R − φ_L)/s from the wheels); the sonar track moves with it."""
+    with backend.make(nominal) as d:
+        h0 = d.read().heading
+        assert h0 is not None and abs(h0) < 1e-3
+        for _ in range(10):
+            d.write(Command(0.0, 0.4, 0.0))
+            if d.simulated:
+                d.advance(nominal.Ts)
+            else:
+                time.sleep(nominal.Ts)
+        turned = d.read().heading - h0
+        assert turned == pytest.approx(10 * 0.4 * nominal.Ts, rel=0.02 if d.simulated else 0.15)

@@ -106,8 +106,9 @@ class HilDriver(Driver):
         self.first = False
         self.prev = pos
         obs = self.inner.read()
-        l_enc = 0.5 * self.r * ((pos[0] - self.pos0[0]) + (pos[1] - self.pos0[1]))
-        return replace(obs, t=now - self.link.t0, phi=self.pan0 + pos[2] - self.pos0[2], l=l_enc)
+        dl, dr = pos[0] - self.pos0[0], pos[1] - self.pos0[1]
+        return replace(obs, t=now - self.link.t0, phi=self.pan0 + pos[2] - self.pos0[2], l=0.5 * self.r * (dl + dr),
+                       heading=self.r * (dr - dl) / self.s)
 
     def _write(self, cmd: Command) -> Command:
         return self.link.command(cmd)

@@ -63,7 +63,8 @@ class KinematicDriver(Driver):
         C, R, view = self._view()
         feats, occ, obstacle = exact_sensors(self.scenario, self.st, C, R, view, self.rng, self.noise,
                                              self.min_height)
-        return Observation(self.t, self.st.phi, self.st.l, feats, occ, obstacle)
+        return Observation(self.t, self.st.phi, self.st.l, feats, occ, obstacle,
+                           heading=self.st.theta - self.scenario.start.theta)
 
     def _write(self, cmd: Command) -> None:
         self.cmd = cmd

@@ -233,6 +233,7 @@ class PyBulletDriver(Driver):
         self._theta += (yaw - self._theta + math.pi) % (2 * math.pi) - math.pi     # unwrapped heading
         r = self.desc.wheel_radius
         st = world.RobotState(pos[0], pos[1], self._theta, js[2][0], r * 0.5 * (js[0][0] + js[1][0]))
+        self._odo_heading = r * (js[1][0] - js[0][0]) / self.desc.wheel_separation
         Rp = _matrix(pan[5])
         T = self.desc.pan_to_camera
         C = np.asarray(pan[4]) + Rp @ T[:3, 3]
@@ -268,7 +269,7 @@ class PyBulletDriver(Driver):
             feats, occ, obstacle = exact_sensors(self.scenario, st, C, R, view, self.rng,
                                                  float(self.scenario.sensors.pixel_noise_px), self.min_height)
             self.stages.add("geometric_sensors", time.perf_counter() - t0)
-            return Observation(self.t, st.phi, st.l, feats, occ, obstacle)
+            return Observation(self.t, st.phi, st.l, feats, occ, obstacle, heading=self._odo_heading)
         from drivers.pybullet.camera import linear_depth
         t0 = time.perf_counter()
         rgb, dbuf = self.renderer.render(self.intr, C, R, self.proj)
@@ -283,7 +284,8 @@ class PyBulletDriver(Driver):
             sonar = self._sonar(bpos, bR)
             self.stages.add("sonar_model", time.perf_counter() - t2
                             - (self.stages.total["pb_sonar_rays"] - rays_before))
-        return Observation(self.t, st.phi, st.l, image=rgb, depth_image=depth, sonar=sonar)
+        return Observation(self.t, st.phi, st.l, image=rgb, depth_image=depth, sonar=sonar,
+                           heading=self._odo_heading)
 
     def _write(self, cmd: Command) -> None:
         r, s = self.desc.wheel_radius, self.desc.wheel_separation

@@ -120,9 +120,10 @@ class RobotDriver(Driver):
             if t_s is None or now - t_s > self.sonar_timeout:
                 raise DriverTimeoutError(f"robot: no SonarRanges frames on {self.link.channel_name} for "
                                          f"{now - (t_s or self.link.t0):.2f} s")
-        l_enc = 0.5 * self.r * ((pos[0] - self.pos0[0]) + (pos[1] - self.pos0[1]))
+        dl, dr = pos[0] - self.pos0[0], pos[1] - self.pos0[1]
         # the pan controller's encoder is absolute: zero with the camera straight ahead
-        return Observation(now - self.link.t0, float(pos[2]), l_enc, image=image, sonar=sonar)
+        return Observation(now - self.link.t0, float(pos[2]), 0.5 * self.r * (dl + dr), image=image, sonar=sonar,
+                           heading=self.r * (dr - dl) / self.s)
 
     def _write(self, cmd: Command) -> Command:
         return self.link.command(cmd)
