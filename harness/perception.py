@@ -204,10 +204,19 @@ class SonarLayout:
                    noise_m=cfg.noise_m)
 
 
+_MISS_SLOPE = 10.0        # fit surrogate for a cone the circle misses (see _predicted_ranges)
+
+
 def _predicted_ranges(layout: SonarLayout, idx: np.ndarray, c: np.ndarray, rho, no_echo=None) -> np.ndarray:
     """First echo of each sensor's (horizontal) beam on circles (c, rho); c is (2,) or
     (m, 2) with rho (m,), giving (n,) or (m, n). A sensor whose cone misses the circle
-    gets its centre distance less rho (a smooth term for the fit), or ``no_echo``."""
+    gets ``no_echo``, or for the fit a surrogate continuous with the grazing echo:
+    the distance along the cone's edge ray to its closest approach plus
+    ``_MISS_SLOPE`` times the miss distance, so an echo the circle does not explain
+    pulls it into that cone. (The circle's centre distance less ρ, used before,
+    pushed it away: on the paper mission the fit then missed by up to 0.8 rad; with
+    slope 1 a circle beside the cone could still explain the echo, a false minimum
+    that 40 of 144 noise-free test circles fell into.)"""
     c = np.asarray(c, float)
     rho = np.asarray(rho, float)[..., None]
     sx, sy, yaw = layout.x[idx], layout.y[idx], layout.yaw[idx]
@@ -222,7 +231,7 @@ def _predicted_ranges(layout: SonarLayout, idx: np.ndarray, c: np.ndarray, rho, 
     perp = np.abs(ex * wy - ey * wx)
     edge_hit = along - np.sqrt(np.maximum(rho * rho - perp * perp, 0.0))
     if no_echo is None:
-        return np.where(inside, dist - rho, np.where(perp < rho, edge_hit, dist - rho))
+        return np.where(inside, dist - rho, np.where(perp < rho, edge_hit, along + _MISS_SLOPE * (perp - rho)))
     # the cone's edge ray meets the circle ahead of the sensor: an echo
     return np.where(inside, dist - rho, np.where((perp < rho) & (along > 0), edge_hit, no_echo))
 
