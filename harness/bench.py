@@ -157,6 +157,48 @@ def hil_rendered(sc, runs: int) -> dict:
             "hil_rendered_realtime_factor": round(float(np.median(rtf)), 2)}
 
 
+def sonar_tracking(sc, seeds: int) -> dict:
+    """The sonar's obstacle model along the paper mission's path (a geometric-sensor
+    PyBullet run), ray-cast on the PyBullet ring with ``seeds`` noise draws: the error
+    of the normal at Q and of d_av against the exact cylinders, in every period inside
+    ξ+, one scan alone and through the track."""
+    import csv
+    import math
+    from dataclasses import replace as _replace
+
+    from harness import world
+    from harness.perception import ObstacleTracker, obstacle_from_sonar
+
+    with tempfile.TemporaryDirectory() as tmp:
+        run_scenario(sc, "pybullet", tmp, plots=False, video=False, driver_options={"sensors": "geometric"})
+        with open(f"{tmp}/trace.csv") as fh:
+            path = [world.RobotState(float(r["x"]), float(r["y"]), float(r["theta"]), 0.0, float(r["l"]))
+                    for r in csv.DictReader(fh)]
+    err = {"one": ([], []), "tracked": ([], [])}
+    for seed in range(seeds):
+        with drivers.create("pybullet", _replace(sc, seed=seed), sensors="rendered") as d:
+            trk = ObstacleTracker(d.sonar_layout)
+            for st in path:
+                r = d.sonar_at(st)
+                ests = {"tracked": trk(r, st.l, st.theta - sc.start.theta).model,
+                        "one": obstacle_from_sonar(r, d.sonar_layout).model}
+                d_av, normal, _, _ = world.nearest_obstacle(st, sc.cylinders)
+                if d_av > sc.params.d_plus:
+                    continue
+                for k, m in ests.items():
+                    err[k][0].append(abs(math.remainder(m.normal_angle - normal, math.tau)) if m else math.pi)
+                    err[k][1].append(abs(m.d_av - d_av) if m else math.inf)
+    out = {"sonar_path_periods_in_xi_plus": len(err["one"][0]), "sonar_path_seeds": seeds}
+    for k, (en, ed) in err.items():
+        en, ed = np.array(en), np.array(ed)
+        out[f"sonar_{k}_normal_err_p95_rad"] = round(float(np.percentile(en, 95)), 3)
+        out[f"sonar_{k}_normal_err_max_rad"] = round(float(en.max()), 3)
+        out[f"sonar_{k}_normal_err_over_0.15_rad"] = int(np.count_nonzero(en > 0.15))
+        out[f"sonar_{k}_d_av_err_p95_m"] = round(float(np.percentile(ed, 95)), 4)
+        out[f"sonar_{k}_d_av_err_max_m"] = round(float(ed.max()), 4)
+    return out
+
+
 def run_bench(quick: bool = False, pybullet: bool = True) -> dict:
     sc = load_scenario(SCENARIO_DIR / "paper.yaml")
     res = {"machine": f"{platform.machine()} {platform.processor() or ''}".strip(),
@@ -180,5 +222,6 @@ def run_bench(quick: bool = False, pybullet: bool = True) -> dict:
             s = run_scenario(sc, "pybullet", tmp, plots=False, video=True)
         res["pybullet_rendered_video_stage_ms"] = round(s["timing_ms_per_tick"].get("video", 0.0), 3)
         res["pybullet_rendered_video_on_realtime_factor_loop"] = round(s["Ts"] * 1e3 / s["tick_ms"], 1)
+        res.update(sonar_tracking(sc, 2 if quick else 10))
         res.update(hil_rendered(sc, 1 if quick else 3))
     return res

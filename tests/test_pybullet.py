@@ -275,3 +275,17 @@ def test_physics_rate_error_through_the_cli(tmp_path, capsys):
     assert main(["run", "nominal", "--driver", "pybullet", "--physics-hz", "250", "--out", str(out)]) == 2
     assert "whole number of physics steps" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_sonar_at_a_pose_is_the_ring_of_a_robot_started_there(paper):
+    """``sonar_at`` (the bench's sweep over recorded poses) puts the robot where a fresh
+    driver would start it: the same ranges, noise off."""
+    quiet = replace(paper, sensors=replace(paper.sensors, sonar=replace(paper.sensors.sonar, noise_m=0.0)))
+    st = world.RobotState(0.6, 0.9, -0.3, 0.0, 0.0)
+    with drivers.create("pybullet", _at(quiet, st.x, st.y, st.theta, 0.0)) as d:
+        fresh = d.read().sonar
+    with drivers.create("pybullet", quiet) as d:
+        moved = d.sonar_at(st)
+        assert d.read().sonar == pytest.approx(moved)       # the state stays where it was put
+    assert np.count_nonzero(np.isfinite(fresh)) >= 2        # the first cylinder echoes
+    np.testing.assert_array_equal(moved, fresh)

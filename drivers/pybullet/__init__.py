@@ -188,8 +188,19 @@ class PyBulletDriver(Driver):
         self._ray_start = 0.002
 
     def _on_activate(self) -> None:
-        p, cid, sc = self.p, self.cid, self.scenario
+        sc = self.scenario
         st = sc.start_state()
+        self._place(st)
+        self.rng = np.random.default_rng(sc.seed)
+        self._integral = np.zeros(3)
+        self.t = 0.0
+        self._write(Command.zero())
+        if self.renderer is not None:           # the first frame sets up the renderer: not in the loop's time
+            st, C, R, _, _ = self._state()
+            self.renderer.render(self.intr, C, R, self.proj)
+
+    def _place(self, st: world.RobotState) -> None:
+        p, cid = self.p, self.cid
         q = p.getQuaternionFromEuler([0, 0, st.theta])
         com_pos, com_orn = p.multiplyTransforms([st.x, st.y, self.desc.base_height], q,
                                                 *p.invertTransform(*self._com_to_link))
@@ -197,15 +208,16 @@ class PyBulletDriver(Driver):
         p.resetBaseVelocity(self.robot, [0, 0, 0], [0, 0, 0], physicsClientId=cid)
         for j, v in ((self.j_left, 0.0), (self.j_right, 0.0), (self.j_pan, st.phi)):
             p.resetJointState(self.robot, j, v, 0.0, physicsClientId=cid)
-        self.rng = np.random.default_rng(sc.seed)
-        self._integral = np.zeros(3)
-        self.t = 0.0
         self._theta = st.theta
         self._state_cache = None
-        self._write(Command.zero())
-        if self.renderer is not None:           # the first frame sets up the renderer: not in the loop's time
-            st, C, R, _, _ = self._state()
-            self.renderer.render(self.intr, C, R, self.proj)
+
+    def sonar_at(self, st: world.RobotState) -> np.ndarray:
+        """The ring's ranges with the robot put at ``st`` (a sweep over recorded poses,
+        as ``harness bench`` does; the wheel encoders restart at zero). Active only."""
+        self._require_active("sonar_at")
+        self._place(st)
+        _, _, _, bpos, bR = self._state()
+        return self._sonar(bpos, bR)
 
     def _on_close(self) -> None:
         if self.cid is not None:
