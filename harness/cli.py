@@ -120,7 +120,7 @@ def _cmd_sonar_node(args) -> int:
     if not args.period_ms > 0:
         print("harness sonar-node: error: --period-ms must be > 0", file=sys.stderr)
         return 2
-    return node_main(args.channel, args.interface, args.urdf, circles, args.period_ms / 1e3)
+    return node_main(args.channel, args.interface, args.urdf, circles, args.period_ms / 1e3, args.report)
 
 
 def _cmd_replay(args) -> int:
@@ -192,8 +192,10 @@ def build_parser() -> argparse.ArgumentParser:
     sn.add_argument("--urdf", default=str(Path(__file__).resolve().parents[1] / "urdf" / "scout.urdf"),
                     help="robot description with the sonar frames (default urdf/scout.urdf)")
     sn.add_argument("--obstacle", action="append", default=[], metavar="X,Y,R",
-                    help="a cylinder in the robot frame (m; x forward, y left); repeatable; none: no echoes")
+                    help="a cylinder in the robot's frame at the start (m; x forward, y left), then fixed in the "
+                    "world by the wheel-position frames; repeatable; none: no echoes")
     sn.add_argument("--period-ms", type=float, default=100.0)
+    sn.add_argument("--report", default=None, help="write the exact d_av of every period (JSON) to this file")
     sn.set_defaults(func=_cmd_sonar_node)
     rp = sub.add_parser("replay", help="replay a candump -L log with its recorded timing")
     rp.add_argument("log")

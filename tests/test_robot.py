@@ -109,16 +109,22 @@ def test_robot_run_over_the_bus_with_its_fakes(nominal, video, tmp_path):
 
     ch = f"rob-{uuid.uuid4().hex[:6]}"
     circle = (0.8, 0.45, 0.3)           # d_av 0.62 m: inside d+ (0.70), so the trace reports it
-    with FakeNodes(ch, "virtual", nominal.robot.urdf, [circle]):
+    with FakeNodes(ch, "virtual", nominal.robot.urdf, [circle]) as fakes:
         s = run_scenario(_short(nominal), "robot", tmp_path, plots=False, driver_options=_options(ch, video))
     assert s["driver"] == "robot" and s["driver_info"]["calibration"].endswith(".calib.yaml")
     assert s["steps"] >= 15 and s["lost_steps"] == 0 and s["numerical_faults"] == 0
     assert s["can"]["sonar_frames"] > 50 and s["can"]["feedback_bad"] == 0 and s["can"]["camera_frames"] > 30
     rows = list(csv.DictReader(open(tmp_path / "trace.csv")))
-    d_av = np.array([float(r["d_av_m"]) for r in rows])
-    # the fake's obstacle is fixed in the robot frame, so it moves with the robot; the
-    # sonar track, made for static obstacles, lagged it by 1.4 cm at most (measured)
-    assert d_av == pytest.approx(math.hypot(circle[0], circle[1]) - circle[2], abs=0.02)
+    # the fake's obstacle stays fixed in the world as the robot drives (wheel odometry
+    # from the motor node's frames): each period's d_av matches the exact one of a sonar
+    # frame sent in the 250 ms before it was read (frames every 100 ms, then the bus)
+    truth = np.array(fakes.sonar_node.truth)
+    assert truth[:, 1].max() - truth[:, 1].min() > 0.03          # the robot moved relative to it
+    t0 = s["driver_info"]["t0_monotonic"]
+    for r in rows:
+        t = t0 + float(r["t"])
+        near = truth[(truth[:, 0] <= t + 0.005) & (truth[:, 0] >= t - 0.25), 1]
+        assert near.size and np.min(np.abs(near - float(r["d_av_m"]))) < 0.01, (r["t"], r["d_av_m"], near)
     assert max(abs(float(r["v"])) for r in rows) > 0.05          # the controller drove
     rep = check_frames(tmp_path / "can.log", tmp_path / "trace.csv")
     assert rep["ok"], rep["violations"]

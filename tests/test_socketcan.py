@@ -392,8 +392,8 @@ def test_robot_driver_on_vcan0_with_its_fakes(tmp_path, motor_node):
     sc_file = tmp_path / "robot.yaml"
     sc_file.write_text(ROBOT.format(duration=6.0, cfg=REPO / "configs"))
     video = _robot_video(tmp_path, sc_file)
-    sonar = subprocess.Popen(HARNESS + ["sonar-node", *CH, "--obstacle", "0.8,0.45,0.3"], stderr=subprocess.PIPE,
-                             text=True)
+    sonar = subprocess.Popen(HARNESS + ["sonar-node", *CH, "--obstacle", "0.8,0.45,0.3", "--report",
+                                        str(tmp_path / "sonar.json")], stderr=subprocess.PIPE, text=True)
     try:
         assert "sonar-node:" in sonar.stderr.readline()
         out = tmp_path / "run"
@@ -416,8 +416,13 @@ def test_robot_driver_on_vcan0_with_its_fakes(tmp_path, motor_node):
     assert lost and s["lost_steps"] == len(lost)
     assert all(float(r[k]) == 0.0 for r in lost for k in ("v", "omega", "varpi"))
     assert any(float(r["t"]) > float(lost[-1]["t"]) for r in seen)          # found again
-    # the fake obstacle moves with the robot; the static-obstacle track lags it (< 2 cm)
-    assert all(abs(float(r["d_av_m"]) - (np.hypot(0.8, 0.45) - 0.3)) < 0.02 for r in seen)
+    # the fake obstacle stays fixed in the world (wheel odometry from the motor node's
+    # frames); the emulated guest's lags leave only its range of exact d_av to compare
+    # (beyond d+ = 0.70 m the trace has no d_av)
+    truth = np.array(json.loads((tmp_path / "sonar.json").read_text())["truth"])[:, 1]
+    d_av = [float(r["d_av_m"]) for r in seen if r["d_av_m"]]
+    assert d_av and all(truth.min() - 0.02 < d < truth.max() + 0.02 for d in d_av), (truth.min(), truth.max(), d_av)
+    assert len(d_av) == len(seen) or truth.max() > 0.68
     rc = subprocess.run(HARNESS + ["check-frames", str(out / "can.log"), "--json"], capture_output=True, text=True)
     rep = json.loads(rc.stdout)
     for c in rep["commands"].values():

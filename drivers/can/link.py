@@ -293,7 +293,8 @@ class CanLink:
 
     def info(self) -> dict:
         out = {"channel": self.channel_name, "interface": type(self.bus).__name__,
-               "schedule": "kernel broadcast manager" if self.sender and self.sender.use_bcm else "absolute deadlines"}
+               "schedule": "kernel broadcast manager" if self.sender and self.sender.use_bcm else "absolute deadlines",
+               "t0_monotonic": self.t0}    # trace.csv's t = 0 on the host's monotonic clock
         if self.logger is not None:
             out["can_log"] = str(self.log)
         return out

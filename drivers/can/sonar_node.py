@@ -1,7 +1,13 @@
 """A stand-in for the robot's ultrasonic board (``harness sonar-node``): the 16
-ranges of fixed obstacles (circles in the robot frame) on the URDF's sonar ring, as
-the four SonarRanges frames of ``configs/robot.dbc``, with counters and CRCs, at a
-fixed rate. It is the sonar half of the ``robot`` backend's test fakes."""
+ranges of fixed obstacles on the URDF's sonar ring, as the four SonarRanges frames
+of ``configs/robot.dbc``, with counters and CRCs, at a fixed rate. It is the sonar
+half of the ``robot`` backend's test fakes.
+
+The obstacles are circles given in the robot frame at the start. Given the wheel
+geometry, the node follows the motor node's WheelPositionFeedback frames on the same
+bus (wheel odometry), so the circles stay fixed in the world as the robot drives, as
+real obstacles do; without it they stay fixed in the robot frame. ``truth`` records
+the exact d_av of every period it sent (monotonic time, m)."""
 
 from __future__ import annotations
 
@@ -12,21 +18,61 @@ import time
 
 import numpy as np
 
-from drivers.can.codec import SONAR, SONAR_NO_ECHO, Codec
+from drivers.can.codec import SONAR, SONAR_NO_ECHO, WHEEL_POSITION, Codec, FrameError
 
 
 class SonarNode:
-    def __init__(self, bus, layout, circles=(), period_s: float = 0.1, codec: Codec | None = None):
-        from harness.perception import beam_ranges
-
+    def __init__(self, bus, layout, circles=(), period_s: float = 0.1, codec: Codec | None = None,
+                 wheels: tuple[float, float] | None = None):
+        """``wheels``: (radius, separation) to keep the circles fixed in the world by
+        wheel odometry; None keeps them fixed in the robot frame."""
         self.bus = bus
         self.codec = codec or Codec()
         self.period = period_s
-        r = beam_ranges(layout, circles)
-        self.ranges = np.where(np.isfinite(r), np.minimum(r, SONAR_NO_ECHO - 0.001), SONAR_NO_ECHO)
+        self.layout = layout
+        self.circles = [tuple(map(float, c)) for c in circles]
+        self.wheels = wheels
+        self.pose = np.zeros(3)                 # (x, y, θ) of the robot in its start frame
+        self._wheel_pos: tuple[float, float] | None = None
+        self.truth: list[tuple[float, float]] = []
         self.counters = {fid: 0 for fid in SONAR}
         self.frames = 0
         self.errors = 0
+        self.ranges = self._ranges()
+
+    def local_circles(self) -> list[tuple[float, float, float]]:
+        """The circles in the current robot frame."""
+        x, y, th = self.pose
+        c, s = math.cos(th), math.sin(th)
+        return [(c * (cx - x) + s * (cy - y), -s * (cx - x) + c * (cy - y), rho) for cx, cy, rho in self.circles]
+
+    def _ranges(self) -> np.ndarray:
+        from harness.perception import beam_ranges
+
+        r = beam_ranges(self.layout, self.local_circles())
+        return np.where(np.isfinite(r), np.minimum(r, SONAR_NO_ECHO - 0.001), SONAR_NO_ECHO)
+
+    def on_wheel_positions(self, left: float, right: float) -> None:
+        """Odometry from the wheel encoders (an arc per frame)."""
+        if self._wheel_pos is not None and self.wheels is not None:
+            rw, sw = self.wheels
+            dl, dr = left - self._wheel_pos[0], right - self._wheel_pos[1]
+            ds, dth = 0.5 * rw * (dl + dr), rw * (dr - dl) / sw
+            mid = self.pose[2] + 0.5 * dth
+            self.pose += (ds * math.cos(mid), ds * math.sin(mid), dth)
+        self._wheel_pos = (left, right)
+
+    def _poll(self) -> None:
+        while True:
+            m = self.bus.recv(timeout=0.0)
+            if m is None:
+                return
+            if m.arbitration_id == WHEEL_POSITION and not m.is_extended_id:
+                try:
+                    sig = self.codec.decode(WHEEL_POSITION, bytes(m.data), m.dlc)
+                except FrameError:
+                    continue
+                self.on_wheel_positions(sig["LeftWheelPosition"], sig["RightWheelPosition"])
 
     def messages(self) -> list:
         import can
@@ -42,6 +88,15 @@ class SonarNode:
     def run(self, stop: threading.Event) -> None:
         t_next = time.monotonic()
         while not stop.is_set():
+            if self.wheels is not None:
+                try:
+                    self._poll()
+                except Exception:                 # interface down: keep the last pose
+                    self.errors += 1
+                self.ranges = self._ranges()
+            local = self.local_circles()
+            if local:
+                self.truth.append((time.monotonic(), min(math.hypot(x, y) - rho for x, y, rho in local)))
             for m in self.messages():
                 try:
                     self.bus.send(m, timeout=0.02)
@@ -66,8 +121,8 @@ def parse_circle(text: str) -> tuple[float, float, float]:
     return x, y, rho
 
 
-def main(channel: str, interface: str, urdf: str, circles, period_s: float) -> int:
-    """Run until SIGINT/SIGTERM."""
+def main(channel: str, interface: str, urdf: str, circles, period_s: float, report: str | None = None) -> int:
+    """Run until SIGINT/SIGTERM; ``report``: write ``truth`` there (JSON) at the end."""
     from drivers.can.motor_node import open_node_bus, run_until_signalled
     from harness.config import ConfigError
     from harness.perception import SonarLayout
@@ -83,8 +138,15 @@ def main(channel: str, interface: str, urdf: str, circles, period_s: float) -> i
     bus = open_node_bus("sonar-node", channel, interface)
     if bus is None:
         return 3
-    node = SonarNode(bus, layout, circles, period_s)
+    node = SonarNode(bus, layout, circles, period_s, wheels=(desc.wheel_radius, desc.wheel_separation))
     run_until_signalled(node, bus, f"sonar-node: {len(layout.x)} sensors on {interface} {channel}, every "
-                        f"{period_s * 1e3:.0f} ms, ranges {np.round(node.ranges, 3).tolist()}")
+                        f"{period_s * 1e3:.0f} ms, obstacles fixed in the world by wheel odometry, ranges at the "
+                        f"start {np.round(node.ranges, 3).tolist()}")
     print(f"sonar-node: {node.frames} frames sent, {node.errors} send errors", file=sys.stderr)
+    if report:
+        import json
+        from pathlib import Path
+
+        from harness.run import atomic_write
+        atomic_write(Path(report), lambda fh: json.dump({"truth": node.truth, "pose": node.pose.tolist()}, fh))
     return 0

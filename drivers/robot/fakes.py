@@ -74,8 +74,10 @@ class FakeNodes:
         self.motor = MotorNode(bus())
         runners = [self.motor.run]
         if self.sonar:
-            layout = SonarLayout.from_frames(load_robot_description(self.urdf).sonar_frames, SonarCfg())
-            self.sonar_node = SonarNode(bus(), layout, self.circles)
+            desc = load_robot_description(self.urdf)
+            layout = SonarLayout.from_frames(desc.sonar_frames, SonarCfg())
+            self.sonar_node = SonarNode(bus(), layout, self.circles,
+                                        wheels=(desc.wheel_radius, desc.wheel_separation))
             runners.append(self.sonar_node.run)
         for run in runners:
             t = threading.Thread(target=run, args=(self.stop,), daemon=True, name="fake-node")
