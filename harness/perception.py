@@ -264,7 +264,7 @@ class CirclePrior:
 
 
 def _fit_circle(layout: SonarLayout, idx: np.ndarray, r: np.ndarray, noise: float = 0.01,
-                prior: CirclePrior | None = None):
+                prior: CirclePrior | None = None, prior_start_only: bool = False):
     """Circle (centre, radius) whose beam-model echoes match the ranges ``r`` of the
     sensors ``idx``, with the information matrix of (cx, cy, log ρ) at the solution,
     or None.
@@ -276,13 +276,13 @@ def _fit_circle(layout: SonarLayout, idx: np.ndarray, r: np.ndarray, noise: floa
     prediction. The beam model is piecewise (on a sensor's axis, grazing a cone's
     edge, missing it), so the cost has local minima: LM starts from each echoing
     sensor's axis at the prior radius, and from the prior's mean, and the lowest
-    cost wins."""
+    cost wins; ``prior_start_only``: from the prior's mean alone (a track's first try)."""
     if prior is None:
         prior = CirclePrior.radius_only()
         starts = []
     else:
         starts = [np.array(prior.mean, float)]
-    for k in range(len(idx)):
+    for k in range(0 if prior_start_only else len(idx)):
         u = np.array([math.cos(layout.yaw[idx[k]]), math.sin(layout.yaw[idx[k]])])
         starts.append(np.concatenate([[layout.x[idx[k]], layout.y[idx[k]]] + (r[k] + _RADIUS_PRIOR) * u,
                                       [math.log(_RADIUS_PRIOR)]]))
@@ -383,8 +383,12 @@ def obstacle_from_sonar(ranges: np.ndarray, layout: SonarLayout, max_radius: flo
         near = float(np.min(np.hypot(pts[:, 0], pts[:, 1])))
         if near <= fit_within:
             if g is tracked_group:
-                fit = _fit_circle(layout, idx, r[idx], noise, prior)
-                tracked = fit is not None and _consistent(layout, idx, r[idx], fit, prior, gate_m)
+                # from the prediction alone first: it is nearly always in the right basin
+                for only in (True, False):
+                    fit = _fit_circle(layout, idx, r[idx], noise, prior, prior_start_only=only)
+                    tracked = fit is not None and _consistent(layout, idx, r[idx], fit, prior, gate_m)
+                    if tracked:
+                        break
             if not tracked:
                 fit = _fit_circle(layout, idx, r[idx], noise)
         if fit is not None and fit[1] <= max_radius:
