@@ -398,9 +398,10 @@ def obstacle_from_sonar(ranges: np.ndarray, layout: SonarLayout, max_radius: flo
             d_av = rc - rho if sigma > 0 else rho - rc
             normal = math.atan2(-c[1], -c[0]) if sigma > 0 else math.atan2(c[1], c[0])
             model, centre = ObstacleModel(d_av, normal, rho, sigma), c
-            fit = (np.r_[c, math.log(rho)], info) if sigma > 0 else None
+            fit = (np.r_[c, math.log(rho)], info) if sigma > 0 else None     # a concave object: no track
         else:
-            fit, tracked = None, False
+            fit = None
+        tracked = tracked and fit is not None
         if model is None:
             # flat: the plane through the echoes (one echo: normal along its sensor axis)
             if len(g) >= 2:
@@ -423,8 +424,8 @@ def obstacle_from_sonar(ranges: np.ndarray, layout: SonarLayout, max_radius: flo
 def _associate(layout: SonarLayout, groups: list[list[int]], r: np.ndarray, prior: CirclePrior, noise: float,
                gate_m: float = 0.2, n_sigma: float = 3.0):
     """The group whose echoes all lie within max(``gate_m``, ``n_sigma``·spread) of the
-    ranges the prior's circle predicts (spread: the innovation's, H P Hᵀ + σ²), the
-    closest one if several do; None if none does. Obstacles stand at least 2 d+ apart
+    ranges the prior's circle predicts (spread: the innovation's, H P Hᵀ + σ²), the one
+    that agrees best (mean squared normalised innovation) if several do; None if none does. Obstacles stand at least 2 d+ apart
     (section III-C), so 0.2 m never confuses two of them, and it admits an echo
     grazing a cone's edge, whose range moves with the circle far more than a
     linearised spread says."""

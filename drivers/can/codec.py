@@ -96,6 +96,8 @@ def wheel_speeds(v: float, omega: float, r: float, s: float) -> tuple[float, flo
 
 
 def body_velocity(left: float, right: float, r: float, s: float) -> tuple[float, float]:
+    """(left, right) wheel angular velocities → (v, ω); on wheel angles turned, the
+    distance driven and the heading turned (odometry)."""
     return 0.5 * r * (left + right), r * (right - left) / s
 
 

@@ -17,6 +17,7 @@ from dataclasses import replace
 
 import drivers
 from drivers.base import Command, Driver, GroundTruth, Observation
+from drivers.can.codec import body_velocity
 from drivers.can.link import CanLink, open_bus
 from drivers.errors import DriverConfigurationError
 
@@ -101,14 +102,14 @@ class HilDriver(Driver):
         if not self.first:
             dl, dr, dp = (pos[i] - self.prev[i] for i in range(3))
             # what the motors did during the period drives the world for one period
-            self.inner.write(Command(0.5 * self.r * (dl + dr) / Ts, self.r * (dr - dl) / self.s / Ts, dp / Ts))
+            ds, dth = body_velocity(dl, dr, self.r, self.s)
+            self.inner.write(Command(ds / Ts, dth / Ts, dp / Ts))
             self.inner.advance(Ts)
         self.first = False
         self.prev = pos
         obs = self.inner.read()
-        dl, dr = pos[0] - self.pos0[0], pos[1] - self.pos0[1]
-        return replace(obs, t=now - self.link.t0, phi=self.pan0 + pos[2] - self.pos0[2], l=0.5 * self.r * (dl + dr),
-                       heading=self.r * (dr - dl) / self.s)
+        l, heading = body_velocity(pos[0] - self.pos0[0], pos[1] - self.pos0[1], self.r, self.s)
+        return replace(obs, t=now - self.link.t0, phi=self.pan0 + pos[2] - self.pos0[2], l=l, heading=heading)
 
     def _write(self, cmd: Command) -> Command:
         return self.link.command(cmd)

@@ -18,7 +18,7 @@ import time
 
 import numpy as np
 
-from drivers.can.codec import SONAR, SONAR_NO_ECHO, WHEEL_POSITION, Codec, FrameError
+from drivers.can.codec import SONAR, SONAR_NO_ECHO, WHEEL_POSITION, Codec, FrameError, body_velocity
 
 
 class SonarNode:
@@ -38,7 +38,7 @@ class SonarNode:
         self.counters = {fid: 0 for fid in SONAR}
         self.frames = 0
         self.errors = 0
-        self.ranges = self._ranges()
+        self.ranges = self._ranges(self.local_circles())
 
     def local_circles(self) -> list[tuple[float, float, float]]:
         """The circles in the current robot frame."""
@@ -46,18 +46,16 @@ class SonarNode:
         c, s = math.cos(th), math.sin(th)
         return [(c * (cx - x) + s * (cy - y), -s * (cx - x) + c * (cy - y), rho) for cx, cy, rho in self.circles]
 
-    def _ranges(self) -> np.ndarray:
+    def _ranges(self, local) -> np.ndarray:
         from harness.perception import beam_ranges
 
-        r = beam_ranges(self.layout, self.local_circles())
+        r = beam_ranges(self.layout, local)
         return np.where(np.isfinite(r), np.minimum(r, SONAR_NO_ECHO - 0.001), SONAR_NO_ECHO)
 
     def on_wheel_positions(self, left: float, right: float) -> None:
         """Odometry from the wheel encoders (an arc per frame)."""
         if self._wheel_pos is not None and self.wheels is not None:
-            rw, sw = self.wheels
-            dl, dr = left - self._wheel_pos[0], right - self._wheel_pos[1]
-            ds, dth = 0.5 * rw * (dl + dr), rw * (dr - dl) / sw
+            ds, dth = body_velocity(left - self._wheel_pos[0], right - self._wheel_pos[1], *self.wheels)
             mid = self.pose[2] + 0.5 * dth
             self.pose += (ds * math.cos(mid), ds * math.sin(mid), dth)
         self._wheel_pos = (left, right)
@@ -93,8 +91,9 @@ class SonarNode:
                     self._poll()
                 except Exception:                 # interface down: keep the last pose
                     self.errors += 1
-                self.ranges = self._ranges()
             local = self.local_circles()
+            if self.wheels is not None:
+                self.ranges = self._ranges(local)
             if local:
                 self.truth.append((time.monotonic(), min(math.hypot(x, y) - rho for x, y, rho in local)))
             for m in self.messages():

@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from drivers.base import Command, Driver, GroundTruth, Observation
+from drivers.can.codec import body_velocity
 from drivers.can.link import CanLink
 from drivers.errors import DriverConfigurationError, DriverTimeoutError
 from drivers.robot.camera import CameraStream, load_calibration
@@ -120,10 +121,9 @@ class RobotDriver(Driver):
             if t_s is None or now - t_s > self.sonar_timeout:
                 raise DriverTimeoutError(f"robot: no SonarRanges frames on {self.link.channel_name} for "
                                          f"{now - (t_s or self.link.t0):.2f} s")
-        dl, dr = pos[0] - self.pos0[0], pos[1] - self.pos0[1]
+        l, heading = body_velocity(pos[0] - self.pos0[0], pos[1] - self.pos0[1], self.r, self.s)
         # the pan controller's encoder is absolute: zero with the camera straight ahead
-        return Observation(now - self.link.t0, float(pos[2]), 0.5 * self.r * (dl + dr), image=image, sonar=sonar,
-                           heading=self.r * (dr - dl) / self.s)
+        return Observation(now - self.link.t0, float(pos[2]), l, image=image, sonar=sonar, heading=heading)
 
     def _write(self, cmd: Command) -> Command:
         return self.link.command(cmd)
