@@ -199,7 +199,20 @@ def sonar_tracking(sc, seeds: int) -> dict:
     return out
 
 
-def run_bench(quick: bool = False, pybullet: bool = True) -> dict:
+def rendered_seeds(sc, n: int) -> dict:
+    """The direct rendered paper mission with seeds 0..n−1 (the seed draws the sonar
+    noise): how many succeed, and which fail."""
+    from dataclasses import replace as _replace
+
+    failed = []
+    for seed in range(n):
+        with tempfile.TemporaryDirectory() as tmp:
+            if not run_scenario(_replace(sc, seed=seed), "pybullet", tmp, plots=False, video=False)["success"]:
+                failed.append(seed)
+    return {"pybullet_rendered_seed_successes": f"{n - len(failed)}/{n}", "pybullet_rendered_seeds_failed": failed}
+
+
+def run_bench(quick: bool = False, pybullet: bool = True, hil_runs: int | None = None, seeds: int = 0) -> dict:
     sc = load_scenario(SCENARIO_DIR / "paper.yaml")
     res = {"machine": f"{platform.machine()} {platform.processor() or ''}".strip(),
            "python": platform.python_version()}
@@ -223,5 +236,7 @@ def run_bench(quick: bool = False, pybullet: bool = True) -> dict:
         res["pybullet_rendered_video_stage_ms"] = round(s["timing_ms_per_tick"].get("video", 0.0), 3)
         res["pybullet_rendered_video_on_realtime_factor_loop"] = round(s["Ts"] * 1e3 / s["tick_ms"], 1)
         res.update(sonar_tracking(sc, 2 if quick else 10))
-        res.update(hil_rendered(sc, 1 if quick else 3))
+        res.update(hil_rendered(sc, hil_runs if hil_runs is not None else (1 if quick else 3)))
+        if seeds > 0:
+            res.update(rendered_seeds(sc, seeds))
     return res

@@ -93,7 +93,7 @@ def _cmd_run(args) -> int:
 def _cmd_bench(args) -> int:
     from harness.bench import run_bench
 
-    res = run_bench(quick=args.quick, pybullet=not args.no_pybullet)
+    res = run_bench(quick=args.quick, pybullet=not args.no_pybullet, hil_runs=args.hil_runs, seeds=args.seeds)
     if args.json:
         print(json.dumps(res, indent=2))
     else:
@@ -177,6 +177,10 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--json", action="store_true")
     b.add_argument("--quick", action="store_true", help="fewer repetitions")
     b.add_argument("--no-pybullet", action="store_true", help="skip the pybullet missions")
+    b.add_argument("--hil-runs", type=int, default=None, metavar="N",
+                   help="rendered HIL paper missions to run (default 3, --quick 1)")
+    b.add_argument("--seeds", type=int, default=0, metavar="N",
+                   help="also run the direct rendered paper mission with seeds 0..N-1 and count successes")
     b.set_defaults(func=_cmd_bench)
     m = sub.add_parser("motor-node", help="play the robot's motor controllers on a CAN bus")
     m.add_argument("--channel", required=True)
