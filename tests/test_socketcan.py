@@ -113,6 +113,18 @@ def _frames(path: Path, ids=(0x110, 0x111)):
     return [(m.arbitration_id, bytes(m.data)) for m in can.LogReader(str(path)) if m.arbitration_id in ids]
 
 
+def _streams(path: Path, ids=(0x110, 0x111)) -> dict[int, list[bytes]]:
+    """Each identifier's frames in order. Two logs of one bus agree per identifier,
+    not across identifiers: the two broadcast-manager timers can fire together on two
+    CPUs, and the kernel then hands the pair to each socket in its own order (seen in
+    the 2-CPU VM: candump and python-can swapped 4 of 1,900 simultaneous pairs at
+    10 ms, nothing lost)."""
+    out = {fid: [] for fid in ids}
+    for fid, data in _frames(path, ids):
+        out[fid].append(data)
+    return out
+
+
 def _no_run_frame_after_stop(path: Path) -> None:
     """Once the stop frames (mode 0) are out, nothing commands the motors again (a
     broadcast-manager task left running would)."""
@@ -258,7 +270,7 @@ def test_hil_mission_on_vcan0(tmp_path, motor_node):
               "commands_never_sent": rep["trace"]["skipped"], "frames_mismatched": rep["trace"]["mismatched"],
               "hil_realtime_factor": s["realtime_factor"], "hil_steps": s["steps"]})
     # candump -L saw exactly the command frames the harness logged
-    assert _frames(tmp_path / "candump.log") == _frames(out / "can.log")
+    assert _streams(tmp_path / "candump.log") == _streams(out / "can.log")
     _no_run_frame_after_stop(tmp_path / "candump.log")
 
 
@@ -428,7 +440,7 @@ def test_robot_driver_on_vcan0_with_its_fakes(tmp_path, motor_node):
     for c in rep["commands"].values():
         assert c["crc"] == c["dlc"] == c["range"] == c["jumps"] == 0
     _no_run_frame_after_stop(tmp_path / "candump.log")
-    assert _frames(tmp_path / "candump.log") == _frames(out / "can.log")
+    assert _streams(tmp_path / "candump.log") == _streams(out / "can.log")
     _figures({"robot_steps": s["steps"], "robot_lost_steps": s["lost_steps"],
               "robot_deadline_misses": s["deadline_misses"],
               "robot_period_deviation_ms_wheel": rep["commands"]["WheelCommand"]["period_deviation_ms"]})
