@@ -82,8 +82,8 @@ def pybullet_run(sc, sensors: str, repeats: int) -> dict:
 
 
 def codec_cost(n: int = 5000) -> dict:
-    """cantools + crccheck per frame: WheelCommand encode (with counter and CRC) and
-    validated decode."""
+    """cantools and the CRC table (built from crccheck) per frame: WheelCommand encode
+    (with counter and CRC) and validated decode."""
     from drivers.can.codec import WHEEL_COMMAND, Codec
 
     c = Codec()

@@ -6,6 +6,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import time
 from dataclasses import replace
 
 import can
@@ -37,6 +38,18 @@ def test_crc_is_crc8_sae_j1850(codec):
     assert crc8_sae_j1850(b"123456789") == 0x4B
     data = codec.encode(WHEEL_COMMAND, {"LeftWheelVelocity": 1.234, "RightWheelVelocity": -2.5, "Mode": 1}, 7)
     assert data[7] == crc8_sae_j1850(bytes([0x10, 0x01]) + data[:7])     # id low byte first, then bytes 0-6
+
+
+def test_table_crc_equals_crccheck_and_the_bitwise_reference(codec):
+    """The codec's table-driven CRC against crccheck's own calc and the bitwise loop,
+    for every identifier of the DBC and random payloads."""
+    from crccheck.crc import Crc8SaeJ1850
+
+    rng = np.random.default_rng(4)
+    for fid in [m.frame_id for m in codec.db.messages] + [0x000, 0x7FF]:
+        for data in rng.integers(0, 256, size=(300, 8), dtype=np.uint8):
+            msg = bytes([fid & 0xFF, fid >> 8]) + bytes(data[:7])
+            assert codec.crc(fid, bytes(data)) == Crc8SaeJ1850.calc(msg) == crc8_sae_j1850(msg)
 
 
 def test_wheel_command_layout(codec):
@@ -239,7 +252,7 @@ def test_hil_closes_the_loop_through_the_bus(tmp_path):
                                      "motor_node": "thread"})
     assert s["lost_steps"] == 0 and s["deadline_misses"] <= 1 and not s["collision"]
     assert s["driver_info"]["schedule"] == "absolute deadlines"
-    assert s["can"]["feedback_bad"] == 0 and s["can"]["tx_errors"] == 0
+    assert s["can"]["feedback_bad"] == 0 and s["can"]["tx_errors"] == 0 and s["can"]["log_complete"] is True
     rep = check_frames(tmp_path / "can.log", tmp_path / "trace.csv")
     assert rep["ok"], rep["violations"]
     assert rep["trace"]["compared"] >= s["steps"] - 1
@@ -361,3 +374,67 @@ def test_send_buffer_full_mid_run_is_reported(tmp_path, capsys, monkeypatch):
     assert sent["n"] >= 40 + 1 + CanLink.STOP_TRIES and "stop frames not sent" in err
     frames = list(can.LogReader(str(out / "can.log")))        # every line parses
     assert sum(m.arbitration_id == WHEEL_COMMAND for m in frames) >= 19
+
+
+def _stop_frames(codec):
+    return {WHEEL_COMMAND: codec.encode(WHEEL_COMMAND, {"LeftWheelVelocity": 0, "RightWheelVelocity": 0,
+                                                       "Mode": MODE_STOP}, 5),
+            PAN_COMMAND: codec.encode(PAN_COMMAND, {"PanVelocity": 0, "Mode": MODE_STOP}, 5)}
+
+
+def _backlogged_link(tmp_path, codec, monkeypatch, name, handle):
+    """A CanLink on the in-process bus whose recording handles each frame through
+    ``handle`` (a slow or stuck thread), 800 frames of a board queued behind it, then
+    the link's stop frames."""
+    from drivers.can.link import CanLink
+    from drivers.can.sender import FlushingLogger
+
+    real = FlushingLogger.on_message_received
+    monkeypatch.setattr(FlushingLogger, "on_message_received", lambda self, msg: (handle(), real(self, msg)))
+    link = CanLink("hil", load_scenario(SCENARIO_DIR / "nominal.yaml"), channel=name, interface="virtual",
+                   log=tmp_path / "can.log")
+    link.open()
+    board = can.Bus(interface="virtual", channel=name)
+    for k in range(800):
+        board.send(can.Message(arbitration_id=0x300, data=k.to_bytes(8, "little"), is_extended_id=False))
+    stop = _stop_frames(codec)
+    for fid, data in stop.items():
+        link.bus.send(can.Message(arbitration_id=fid, data=data, is_extended_id=False))
+    link._last_stop = stop
+    link.sender = None
+    return link, board
+
+
+def test_can_log_waits_for_a_backlogged_receiving_thread(tmp_path, codec, monkeypatch):
+    """The receiving thread 6 s behind the bus when the run ends (an overloaded
+    machine): close() waits while it makes progress, so can.log still ends with the
+    stop frames, every frame before them in it."""
+    link, board = _backlogged_link(tmp_path, codec, monkeypatch, "backlog", lambda: time.sleep(0.0075))
+    link.close()
+    board.shutdown()
+    frames = list(can.LogReader(str(tmp_path / "can.log")))
+    assert link.log_complete is True and link.report()["log_complete"] is True
+    assert [m.arbitration_id for m in frames] == [0x300] * 800 + [WHEEL_COMMAND, PAN_COMMAND]
+    assert link.report()["rx_lag_max_ms"] > 3000
+
+
+def test_can_log_short_of_the_stop_frames_is_reported(tmp_path, codec, monkeypatch, capsys):
+    """A receiving thread that stops handling frames: close() gives up after
+    DRAIN_IDLE_S, says the log stops short and reports log_complete false."""
+    import threading
+
+    from drivers.can.link import CanLink
+
+    release = threading.Event()
+    monkeypatch.setattr(CanLink, "DRAIN_IDLE_S", 0.3)
+    link, board = _backlogged_link(tmp_path, codec, monkeypatch, "stuck", lambda: release.wait(30))
+    try:
+        t = time.monotonic()
+        link._drain()
+        assert time.monotonic() - t < 3.0
+        assert link.log_complete is False and link.report()["log_complete"] is False
+    finally:
+        release.set()
+        link.close()
+        board.shutdown()
+    assert "stops short of the stop frames" in capsys.readouterr().err

@@ -114,6 +114,7 @@ def test_robot_run_over_the_bus_with_its_fakes(nominal, video, tmp_path):
     assert s["driver"] == "robot" and s["driver_info"]["calibration"].endswith(".calib.yaml")
     assert s["steps"] >= 15 and s["lost_steps"] == 0 and s["numerical_faults"] == 0
     assert s["can"]["sonar_frames"] > 50 and s["can"]["feedback_bad"] == 0 and s["can"]["camera_frames"] > 30
+    assert s["can"]["log_complete"] is True
     rows = list(csv.DictReader(open(tmp_path / "trace.csv")))
     # the fake's obstacle stays fixed in the world as the robot drives (wheel odometry
     # from the motor node's frames): each period's d_av matches the exact one of a sonar

@@ -421,6 +421,7 @@ def test_robot_driver_on_vcan0_with_its_fakes(tmp_path, motor_node):
     s = json.loads((out / "summary.json").read_text())
     assert s["driver"] == "robot" and s["driver_info"]["schedule"] == "kernel broadcast manager"
     assert s["camera"]["width"] == 320 and s["can"]["sonar_frames"] > 0 and s["can"]["camera_frames"] > 0
+    assert s["can"]["log_complete"] is True, s["can"]
     import csv
     rows = list(csv.DictReader(open(out / "trace.csv")))
     seen = [r for r in rows if int(r["visible"]) == 4]
@@ -442,5 +443,5 @@ def test_robot_driver_on_vcan0_with_its_fakes(tmp_path, motor_node):
     _no_run_frame_after_stop(tmp_path / "candump.log")
     assert _streams(tmp_path / "candump.log") == _streams(out / "can.log")
     _figures({"robot_steps": s["steps"], "robot_lost_steps": s["lost_steps"],
-              "robot_deadline_misses": s["deadline_misses"],
+              "robot_deadline_misses": s["deadline_misses"], "robot_rx_lag_max_ms": s["can"]["rx_lag_max_ms"],
               "robot_period_deviation_ms_wheel": rep["commands"]["WheelCommand"]["period_deviation_ms"]})

@@ -47,6 +47,17 @@ class MotorLimits:
     pan: float        # rad/s
 
 
+def _crc8_table(spec) -> bytes:
+    """The byte-at-a-time table of a non-reflected CRC-8: entry i is crccheck's CRC of
+    the byte i with the same polynomial, zero initial value and no final XOR."""
+    from crccheck.crc import Crc
+
+    if spec._width != 8 or spec._reflect_input or spec._reflect_output:
+        raise ValueError(f"{spec.__name__}: only non-reflected 8-bit CRCs have this table")
+    engine = Crc(8, spec._poly)
+    return bytes(engine.calc(bytes([i])) for i in range(256))
+
+
 class Codec:
     def __init__(self, dbc: str | Path = DBC):
         import cantools
@@ -56,12 +67,24 @@ class Codec:
         self.db = cantools.database.load_file(str(self.path))
         self._crc = Crc8SaeJ1850
         self._by_id = {m.frame_id: m for m in self.db.messages}
+        self._table, self._crc_start = _crc8_table(Crc8SaeJ1850), {}
 
     def message(self, frame_id: int):
         return self._by_id[frame_id]
 
     def crc(self, frame_id: int, data7: bytes) -> int:
-        return self._crc.calc(bytes([frame_id & 0xFF, (frame_id >> 8) & 0xFF]) + bytes(data7[:7]))
+        """CRC-8/SAE-J1850 over the identifier (low byte first) and bytes 0-6, through
+        a table built from crccheck's definition. crccheck's bitwise loop (6.5 µs a
+        frame) made the receive path 15 µs a feedback frame; with the table it is 4 µs,
+        which matters at the bus's ~330 frames/s on a slow embedded PC."""
+        t = self._table
+        crc = self._crc_start.get(frame_id)
+        if crc is None:
+            crc = t[t[self._crc._initvalue ^ (frame_id & 0xFF)] ^ ((frame_id >> 8) & 0xFF)]
+            self._crc_start[frame_id] = crc
+        for b in data7[:7]:
+            crc = t[crc ^ b]
+        return crc ^ self._crc._xor_output
 
     def encode(self, frame_id: int, signals: dict, counter: int) -> bytes:
         """Physical signal values → 8 bytes with the counter and a valid CRC (cantools

@@ -48,6 +48,9 @@ class FeedbackListener(can.Listener):
         self.tx_counter: dict[int, int] = {}
         self.tx_last: dict[int, bytes] = {}
         self.error: Exception | None = None
+        self.received = 0
+        self.last_stamp: float | None = None       # bus timestamp of the latest frame handled
+        self.lag_max = 0.0                        # s: bus timestamp to handling, worst frame
 
     def on_error(self, exc: Exception) -> bool:
         """A receive error (interface down): kept for the driver to report; the
@@ -62,6 +65,12 @@ class FeedbackListener(can.Listener):
             return {fid: (self.tx_counter[fid] + 1) % 16 if fid in self.tx_counter else 0 for fid in COMMAND_IDS}
 
     def on_message_received(self, msg: can.Message) -> None:
+        self.received += 1
+        self.last_stamp = msg.timestamp
+        # how far this thread runs behind the bus (both clocks: the host's wall clock)
+        lag = time.time() - msg.timestamp
+        if self.lag_max < lag < 3600.0:           # beyond: a device clock, not comparable
+            self.lag_max = lag
         fid = msg.arbitration_id
         if msg.is_extended_id:
             return
@@ -139,7 +148,8 @@ class CanLink:
 
     RCVBUF = 4 << 20          # bytes: several seconds of the bus, if the receiving thread is starved
     STOP_TRIES = 10           # stop-frame attempts, 20 ms apart on failure
-    DRAIN_S = 5.0             # at most this long for can.log to reach the stop frames
+    DRAIN_IDLE_S = 2.0        # the receiving thread handled no frame for this long: it will not reach them
+    DRAIN_S = 60.0            # at most this long for can.log to reach the stop frames
 
     def __init__(self, name: str, sc, channel=None, interface=None, bitrate=None, log=None,
                  lead_ms: float = 30.0, feedback_timeout_s: float = 0.6):
@@ -159,6 +169,7 @@ class CanLink:
         self.stop_frames_error = None
         self.t0 = None
         self._last_stop: dict[int, bytes] = {}
+        self.log_complete: bool | None = None
 
     def open(self) -> None:
         self.bus = open_bus(self.channel, self.interface, self.bitrate, receive_own_messages=True)
@@ -279,15 +290,30 @@ class CanLink:
     def _drain(self) -> None:
         """Let the receiving thread reach the stop frames' echoes before the log closes:
         when it lags (a loaded machine) the frames still queued in the socket would
-        otherwise be missing from the end of can.log."""
+        otherwise be missing from the end of can.log. It waits as long as that thread
+        makes progress (a backlog of seconds in an emulated guest), and says so when
+        the log stops short."""
         if not self._last_stop:
             time.sleep(0.1)
             return
-        deadline = time.monotonic() + self.DRAIN_S
-        while time.monotonic() < deadline:
-            with self.feedback.lock:
-                if all(self.feedback.tx_last.get(fid) == data for fid, data in self._last_stop.items()):
+        f = self.feedback
+        now = time.monotonic()
+        deadline, seen, progress = now + self.DRAIN_S, f.received, now
+        while True:
+            with f.lock:
+                if all(f.tx_last.get(fid) == data for fid, data in self._last_stop.items()):
+                    self.log_complete = True
                     break
+            now = time.monotonic()
+            if f.received != seen:
+                seen, progress = f.received, now
+            if now > deadline or now - progress > self.DRAIN_IDLE_S:
+                self.log_complete = False
+                if self.logger is not None:
+                    behind = time.time() - f.last_stamp if f.last_stamp else math.inf
+                    print(f"{self.name}: warning: {self.log} stops short of the stop frames: the receiving thread "
+                          f"is {behind:.1f} s behind the bus", file=sys.stderr)
+                break
             time.sleep(0.01)
         time.sleep(0.02)                          # what the bus echoes with them (the node's last feedback)
 
@@ -307,4 +333,5 @@ class CanLink:
                 "sonar_frames": f.sonar_frames,
                 "watchdog_seen": f.watchdog_seen, "stop_frames_error": self.stop_frames_error,
                 "tx_lead_ms": 1e3 * s.lead if s else None,
-                "logged_frames": self.logger.frames if self.logger else 0}
+                "logged_frames": self.logger.frames if self.logger else 0,
+                "log_complete": self.log_complete, "rx_lag_max_ms": round(1e3 * f.lag_max, 1)}

@@ -39,6 +39,11 @@ class SonarNode:
         self.frames = 0
         self.errors = 0
         self.ranges = self._ranges(self.local_circles())
+        if wheels is not None and type(bus).__name__ == "SocketcanBus":
+            # in the kernel: the socket then queues only these frames, not the whole bus
+            # (~330 frames/s). Not on other interfaces: python-can filters there inside
+            # recv, and recv(timeout=0) returns None at the first frame that does not match.
+            bus.set_filters([{"can_id": WHEEL_POSITION, "can_mask": 0x7FF, "extended": False}])
 
     def local_circles(self) -> list[tuple[float, float, float]]:
         """The circles in the current robot frame."""
