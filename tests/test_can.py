@@ -438,3 +438,44 @@ def test_can_log_short_of_the_stop_frames_is_reported(tmp_path, codec, monkeypat
         link.close()
         board.shutdown()
     assert "stops short of the stop frames" in capsys.readouterr().err
+
+
+def test_counters_advance_when_the_receiving_thread_is_behind(tmp_path, codec, monkeypatch):
+    """The receiving thread handles no frame (far behind the bus): the counters then
+    come from the schedule, so each period's new command carries the next counter, no
+    repeat and no jump, as a monitor on the bus sees them. From the stale echo alone
+    every command after the first would reuse counter 0, and the motor node would
+    refuse them all."""
+    from drivers.base import Command
+    from drivers.can.link import CanLink, FeedbackListener
+    from drivers.can.sender import PeriodicSender
+
+    monkeypatch.setattr(FeedbackListener, "on_message_received", lambda self, msg: None)
+    monkeypatch.setattr(CanLink, "DRAIN_IDLE_S", 0.1)
+    sc = load_scenario(SCENARIO_DIR / "nominal.yaml")
+    link = CanLink("hil", sc, channel="behind", interface="virtual")
+    link.open()
+    monitor = can.Bus(interface="virtual", channel="behind")
+    link.sender = PeriodicSender(link.bus, sc.Ts, (WHEEL_COMMAND, PAN_COMMAND), lead_s=0.03)
+    try:
+        t = time.monotonic()
+        for k in range(14):
+            link.command(Command(0.01 * (k + 1), 0.0, 0.02 * (k + 1)))
+            t += sc.Ts
+            time.sleep(max(0.0, t - time.monotonic()))
+        time.sleep(0.1)
+    finally:
+        link.sender.stop()
+        link.close()
+    frames = []
+    while (m := monitor.recv(timeout=0.0)) is not None:
+        frames.append(m)
+    monitor.shutdown()
+    assert link.stale_echo_updates >= 12
+    for fid in (WHEEL_COMMAND, PAN_COMMAND):
+        seq = [(bytes(m.data)[6] & 0x0F, bytes(m.data)) for m in frames if m.arbitration_id == fid]
+        distinct = [c for i, (c, d) in enumerate(seq) if i == 0 or d != seq[i - 1][1]]
+        assert len(distinct) == 14
+        assert distinct == [k % 16 for k in range(14)], distinct              # +1 per new command
+        # a counter is never reused for other data
+        assert len({c for c, _ in seq}) == len({d for _, d in seq})

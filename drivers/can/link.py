@@ -64,6 +64,15 @@ class FeedbackListener(can.Listener):
         with self.lock:
             return {fid: (self.tx_counter[fid] + 1) % 16 if fid in self.tx_counter else 0 for fid in COMMAND_IDS}
 
+    def behind(self) -> float:
+        """Seconds between now and the bus time of the latest frame handled: on a bus
+        this busy (a frame every few ms) how far this thread runs behind it. NaN where
+        the interface's timestamps are not the wall clock."""
+        if self.last_stamp is None:
+            return math.inf
+        d = time.time() - self.last_stamp
+        return d if -1.0 < d < 3600.0 else math.nan
+
     def on_message_received(self, msg: can.Message) -> None:
         self.received += 1
         self.last_stamp = msg.timestamp
@@ -146,6 +155,7 @@ def motor_limits(sc) -> MotorLimits:
 class CanLink:
     """Bus, recording, feedback and the command schedule of one run."""
 
+    ECHO_CURRENT_S = 0.05     # receiving thread at most this far behind: the echo says what went out
     RCVBUF = 4 << 20          # bytes: several seconds of the bus, if the receiving thread is starved
     STOP_TRIES = 10           # stop-frame attempts, 20 ms apart on failure
     DRAIN_IDLE_S = 2.0        # the receiving thread handled no frame for this long: it will not reach them
@@ -170,6 +180,8 @@ class CanLink:
         self.t0 = None
         self._last_stop: dict[int, bytes] = {}
         self.log_complete: bool | None = None
+        self._t_update = 0.0
+        self.stale_echo_updates = 0               # counters the schedule decided (the echo ran late)
 
     def open(self) -> None:
         self.bus = open_bus(self.channel, self.interface, self.bitrate, receive_own_messages=True)
@@ -233,11 +245,35 @@ class CanLink:
                                      f"{now - (t_fb or self.t0):.2f} s")
         return fb["LeftWheelPosition"], fb["RightWheelPosition"], fb["PanAngle"]
 
+    def _counters(self) -> dict[int, int]:
+        """Each identifier's counter for the next payload: one past the last that went
+        out, so a payload replaced before its transmission hands its counter on.
+
+        What went out comes from the echo while the receiving thread keeps up. When it
+        runs behind (a loaded machine: seconds in the emulated VM), a stale echo would
+        hand out one counter for many periods, and the motor node would refuse all
+        but the first as repeats. Then the schedule decides: the last payload counts as
+        sent once a transmission of the schedule lies between its update and now, half
+        a lead clear of both (unsure: its counter again, a repeat rather than a jump)."""
+        echo = self.feedback.next_counters()
+        behind = self.feedback.behind()
+        if self.sender is None or not behind > self.ECHO_CURRENT_S:     # NaN: not comparable, keep the echo
+            return echo
+        out = {}
+        for fid in COMMAND_IDS:
+            last = self.encoder.counter[fid]
+            if last < 0 or echo[fid] == (last + 1) % 16:                 # none yet, or the echo shows it out
+                out[fid] = echo[fid] if last < 0 else (last + 1) % 16
+            else:
+                out[fid] = (last + 1) % 16 if self.sender.transmitted_since(self._t_update) else last
+        self.stale_echo_updates += 1
+        return out
+
     def command(self, cmd: Command) -> Command:
         """Encode (clamped to the motor limits) and hand to the schedule; returns what
         the frames carry, before quantization."""
         try:
-            wheel, pan, sent = self.encoder.encode(cmd.v, cmd.omega, cmd.varpi, counters=self.feedback.next_counters())
+            wheel, pan, sent = self.encoder.encode(cmd.v, cmd.omega, cmd.varpi, counters=self._counters())
         except FrameError as exc:
             raise DriverOperationError(f"{self.name}: {exc}") from None
         if self.sender is None:
@@ -245,6 +281,7 @@ class CanLink:
         if self.sender.error is not None and self.sender.errors > 0:
             err, self.sender.error = self.sender.error, None
             raise DriverOperationError(f"{self.name}: CAN send failed on {self.channel_name}: {err}")
+        self._t_update = time.monotonic()
         self.sender.update({COMMAND_IDS[0]: wheel, COMMAND_IDS[1]: pan})
         return Command(*sent)
 
@@ -334,4 +371,5 @@ class CanLink:
                 "watchdog_seen": f.watchdog_seen, "stop_frames_error": self.stop_frames_error,
                 "tx_lead_ms": 1e3 * s.lead if s else None,
                 "logged_frames": self.logger.frames if self.logger else 0,
-                "log_complete": self.log_complete, "rx_lag_max_ms": round(1e3 * f.lag_max, 1)}
+                "log_complete": self.log_complete, "rx_lag_max_ms": round(1e3 * f.lag_max, 1),
+                "stale_echo_updates": self.stale_echo_updates}

@@ -55,6 +55,14 @@ class PeriodicSender:
         k = max(0, -int(-(now - self.t0) // self.period))          # ceil
         return self.t0 + k * self.period
 
+    def transmitted_since(self, t: float) -> bool:
+        """Whether a transmission of the schedule lies between ``t`` (an update) and
+        now, half a lead clear of both ends. Warm-up updates went out at once."""
+        if self.t0 is None:
+            return True
+        margin = 0.5 * self.lead
+        return self._next_fire(t + margin) < self.clock() - margin
+
     WARMUP = 2    # the loop's first ticks are slow (first frames, first detections): sent as they come
 
     def update(self, payload: dict[int, bytes]) -> None:
