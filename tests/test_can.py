@@ -440,12 +440,14 @@ def test_can_log_short_of_the_stop_frames_is_reported(tmp_path, codec, monkeypat
     assert "stops short of the stop frames" in capsys.readouterr().err
 
 
-def test_counters_advance_when_the_receiving_thread_is_behind(tmp_path, codec, monkeypatch):
+@pytest.mark.parametrize("use_bcm", [False, True], ids=["thread", "cyclic-task"])
+def test_counters_advance_when_the_receiving_thread_is_behind(tmp_path, codec, monkeypatch, use_bcm):
     """The receiving thread handles no frame (far behind the bus): the counters then
-    come from the schedule, so each period's new command carries the next counter, no
+    come from the sender, so each period's new command carries the next counter, no
     repeat and no jump, as a monitor on the bus sees them. From the stale echo alone
     every command after the first would reuse counter 0, and the motor node would
-    refuse them all."""
+    refuse them all. ``cyclic-task``: the broadcast-manager path (its schedule
+    predicts the transmissions), on python-can's software cyclic task."""
     from drivers.base import Command
     from drivers.can.link import CanLink, FeedbackListener
     from drivers.can.sender import PeriodicSender
@@ -456,7 +458,7 @@ def test_counters_advance_when_the_receiving_thread_is_behind(tmp_path, codec, m
     link = CanLink("hil", sc, channel="behind", interface="virtual")
     link.open()
     monitor = can.Bus(interface="virtual", channel="behind")
-    link.sender = PeriodicSender(link.bus, sc.Ts, (WHEEL_COMMAND, PAN_COMMAND), lead_s=0.03)
+    link.sender = PeriodicSender(link.bus, sc.Ts, (WHEEL_COMMAND, PAN_COMMAND), use_bcm=use_bcm, lead_s=0.03)
     try:
         t = time.monotonic()
         for k in range(14):

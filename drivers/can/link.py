@@ -180,7 +180,6 @@ class CanLink:
         self.t0 = None
         self._last_stop: dict[int, bytes] = {}
         self.log_complete: bool | None = None
-        self._t_update = 0.0
         self.stale_echo_updates = 0               # counters the schedule decided (the echo ran late)
 
     def open(self) -> None:
@@ -252,20 +251,19 @@ class CanLink:
         What went out comes from the echo while the receiving thread keeps up. When it
         runs behind (a loaded machine: seconds in the emulated VM), a stale echo would
         hand out one counter for many periods, and the motor node would refuse all
-        but the first as repeats. Then the schedule decides: the last payload counts as
-        sent once a transmission of the schedule lies between its update and now, half
-        a lead clear of both (unsure: its counter again, a repeat rather than a jump)."""
+        but the first as repeats. Then the sender decides (``latest_sent``); when
+        unsure, the counter again: a repeat rather than a jump."""
         echo = self.feedback.next_counters()
         behind = self.feedback.behind()
         if self.sender is None or not behind > self.ECHO_CURRENT_S:     # NaN: not comparable, keep the echo
             return echo
-        out = {}
+        out, sent = {}, self.sender.latest_sent()
         for fid in COMMAND_IDS:
             last = self.encoder.counter[fid]
             if last < 0 or echo[fid] == (last + 1) % 16:                 # none yet, or the echo shows it out
                 out[fid] = echo[fid] if last < 0 else (last + 1) % 16
             else:
-                out[fid] = (last + 1) % 16 if self.sender.transmitted_since(self._t_update) else last
+                out[fid] = (last + 1) % 16 if sent else last
         self.stale_echo_updates += 1
         return out
 
@@ -281,7 +279,6 @@ class CanLink:
         if self.sender.error is not None and self.sender.errors > 0:
             err, self.sender.error = self.sender.error, None
             raise DriverOperationError(f"{self.name}: CAN send failed on {self.channel_name}: {err}")
-        self._t_update = time.monotonic()
         self.sender.update({COMMAND_IDS[0]: wheel, COMMAND_IDS[1]: pan})
         return Command(*sent)
 

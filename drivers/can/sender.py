@@ -46,6 +46,8 @@ class PeriodicSender:
         self._wake = threading.Event()
         self._thread: threading.Thread | None = None
         self.t0: float | None = None             # time of transmission 0 of the current phase
+        self._t_update: float | None = None      # time of the latest update
+        self._read_at: float | None = None       # thread mode: when it last read the payload to send
         self._bcm_gen = 0
 
     def _msg(self, fid: int, data: bytes) -> can.Message:
@@ -55,11 +57,16 @@ class PeriodicSender:
         k = max(0, -int(-(now - self.t0) // self.period))          # ceil
         return self.t0 + k * self.period
 
-    def transmitted_since(self, t: float) -> bool:
-        """Whether a transmission of the schedule lies between ``t`` (an update) and
-        now, half a lead clear of both ends. Warm-up updates went out at once."""
-        if self.t0 is None:
+    def latest_sent(self) -> bool:
+        """Whether the latest update's payload has gone out, without the bus echo.
+        Warm-up updates went out at once; the thread knows when it read the payload;
+        the broadcast manager's transmissions are not seen, so one of its schedule must
+        lie between the update and now, half a lead clear of both (unsure: False)."""
+        t = self._t_update
+        if t is None or self.t0 is None:
             return True
+        if not self.use_bcm:
+            return self._read_at is not None and self._read_at > t
         margin = 0.5 * self.lead
         return self._next_fire(t + margin) < self.clock() - margin
 
@@ -67,6 +74,7 @@ class PeriodicSender:
 
     def update(self, payload: dict[int, bytes]) -> None:
         now = self.clock()
+        self._t_update = now
         if self.t0 is None and self.updates < self.WARMUP:
             with self._lock:
                 self.payload = dict(payload)
@@ -168,6 +176,7 @@ class PeriodicSender:
                 break
             with self._lock:
                 payload = dict(self.payload)
+                self._read_at = self.clock()
             sent_at = self.clock()
             try:
                 for fid in self.ids:
