@@ -376,13 +376,7 @@ def test_send_buffer_full_mid_run_is_reported(tmp_path, capsys, monkeypatch):
     assert sum(m.arbitration_id == WHEEL_COMMAND for m in frames) >= 19
 
 
-def _stop_frames(codec):
-    return {WHEEL_COMMAND: codec.encode(WHEEL_COMMAND, {"LeftWheelVelocity": 0, "RightWheelVelocity": 0,
-                                                       "Mode": MODE_STOP}, 5),
-            PAN_COMMAND: codec.encode(PAN_COMMAND, {"PanVelocity": 0, "Mode": MODE_STOP}, 5)}
-
-
-def _backlogged_link(tmp_path, codec, monkeypatch, name, handle):
+def _backlogged_link(tmp_path, monkeypatch, name, handle):
     """A CanLink on the in-process bus whose recording handles each frame through
     ``handle`` (a slow or stuck thread), 800 frames of a board queued behind it, then
     the link's stop frames."""
@@ -397,19 +391,18 @@ def _backlogged_link(tmp_path, codec, monkeypatch, name, handle):
     board = can.Bus(interface="virtual", channel=name)
     for k in range(800):
         board.send(can.Message(arbitration_id=0x300, data=k.to_bytes(8, "little"), is_extended_id=False))
-    stop = _stop_frames(codec)
-    for fid, data in stop.items():
+    wheel, pan, _ = link.encoder.encode(0.0, 0.0, 0.0, mode=MODE_STOP)
+    link._last_stop = {WHEEL_COMMAND: wheel, PAN_COMMAND: pan}
+    for fid, data in link._last_stop.items():
         link.bus.send(can.Message(arbitration_id=fid, data=data, is_extended_id=False))
-    link._last_stop = stop
-    link.sender = None
     return link, board
 
 
-def test_can_log_waits_for_a_backlogged_receiving_thread(tmp_path, codec, monkeypatch):
+def test_can_log_waits_for_a_backlogged_receiving_thread(tmp_path, monkeypatch):
     """The receiving thread 6 s behind the bus when the run ends (an overloaded
     machine): close() waits while it makes progress, so can.log still ends with the
     stop frames, every frame before them in it."""
-    link, board = _backlogged_link(tmp_path, codec, monkeypatch, "backlog", lambda: time.sleep(0.0075))
+    link, board = _backlogged_link(tmp_path, monkeypatch, "backlog", lambda: time.sleep(0.0075))
     link.close()
     board.shutdown()
     frames = list(can.LogReader(str(tmp_path / "can.log")))
@@ -418,7 +411,7 @@ def test_can_log_waits_for_a_backlogged_receiving_thread(tmp_path, codec, monkey
     assert link.report()["rx_lag_max_ms"] > 3000
 
 
-def test_can_log_short_of_the_stop_frames_is_reported(tmp_path, codec, monkeypatch, capsys):
+def test_can_log_short_of_the_stop_frames_is_reported(tmp_path, monkeypatch, capsys):
     """A receiving thread that stops handling frames: close() gives up after
     DRAIN_IDLE_S, says the log stops short and reports log_complete false."""
     import threading
@@ -427,7 +420,7 @@ def test_can_log_short_of_the_stop_frames_is_reported(tmp_path, codec, monkeypat
 
     release = threading.Event()
     monkeypatch.setattr(CanLink, "DRAIN_IDLE_S", 0.3)
-    link, board = _backlogged_link(tmp_path, codec, monkeypatch, "stuck", lambda: release.wait(30))
+    link, board = _backlogged_link(tmp_path, monkeypatch, "stuck", lambda: release.wait(30))
     try:
         t = time.monotonic()
         link._drain()
@@ -441,7 +434,7 @@ def test_can_log_short_of_the_stop_frames_is_reported(tmp_path, codec, monkeypat
 
 
 @pytest.mark.parametrize("use_bcm", [False, True], ids=["thread", "cyclic-task"])
-def test_counters_advance_when_the_receiving_thread_is_behind(tmp_path, codec, monkeypatch, use_bcm):
+def test_counters_advance_when_the_receiving_thread_is_behind(tmp_path, monkeypatch, use_bcm):
     """The receiving thread handles no frame (far behind the bus): the counters then
     come from the sender, so each period's new command carries the next counter, no
     repeat and no jump, as a monitor on the bus sees them. From the stale echo alone

@@ -28,6 +28,13 @@ from drivers.errors import DriverConfigurationError, DriverOperationError, Drive
 FEEDBACK_IDS = (WHEEL_SPEED, PAN_FEEDBACK, WHEEL_POSITION)
 
 
+def _wall_delay(stamp: float) -> float:
+    """Seconds from a frame's bus timestamp to now; NaN where the interface's
+    timestamps are not the host's wall clock (a device clock)."""
+    d = time.time() - stamp
+    return d if -1.0 < d < 3600.0 else math.nan
+
+
 class FeedbackListener(can.Listener):
     """The latest feedback and sonar ranges, CRC-checked, with counter continuity
     counted per identifier, and our own command counters as they went out."""
@@ -68,17 +75,13 @@ class FeedbackListener(can.Listener):
         """Seconds between now and the bus time of the latest frame handled: on a bus
         this busy (a frame every few ms) how far this thread runs behind it. NaN where
         the interface's timestamps are not the wall clock."""
-        if self.last_stamp is None:
-            return math.inf
-        d = time.time() - self.last_stamp
-        return d if -1.0 < d < 3600.0 else math.nan
+        return math.inf if self.last_stamp is None else _wall_delay(self.last_stamp)
 
     def on_message_received(self, msg: can.Message) -> None:
         self.received += 1
         self.last_stamp = msg.timestamp
-        # how far this thread runs behind the bus (both clocks: the host's wall clock)
-        lag = time.time() - msg.timestamp
-        if self.lag_max < lag < 3600.0:           # beyond: a device clock, not comparable
+        lag = _wall_delay(msg.timestamp)
+        if lag > self.lag_max:                    # NaN (not comparable) never is
             self.lag_max = lag
         fid = msg.arbitration_id
         if msg.is_extended_id:
@@ -261,7 +264,7 @@ class CanLink:
         for fid in COMMAND_IDS:
             last = self.encoder.counter[fid]
             if last < 0 or echo[fid] == (last + 1) % 16:                 # none yet, or the echo shows it out
-                out[fid] = echo[fid] if last < 0 else (last + 1) % 16
+                out[fid] = echo[fid]
             else:
                 out[fid] = (last + 1) % 16 if sent else last
         self.stale_echo_updates += 1
@@ -344,9 +347,8 @@ class CanLink:
             if now > deadline or now - progress > self.DRAIN_IDLE_S:
                 self.log_complete = False
                 if self.logger is not None:
-                    behind = time.time() - f.last_stamp if f.last_stamp else math.inf
                     print(f"{self.name}: warning: {self.log} stops short of the stop frames: the receiving thread "
-                          f"is {behind:.1f} s behind the bus", file=sys.stderr)
+                          f"is {f.behind():.1f} s behind the bus", file=sys.stderr)
                 break
             time.sleep(0.01)
         time.sleep(0.02)                          # what the bus echoes with them (the node's last feedback)

@@ -23,6 +23,11 @@ import time
 import can
 
 
+def is_socketcan(bus) -> bool:
+    """A python-can SocketCAN bus: the kernel's broadcast manager and filters."""
+    return type(bus).__name__ == "SocketcanBus"
+
+
 class PeriodicSender:
     def __init__(self, bus, period: float, ids: tuple[int, ...], use_bcm: bool | None = None, lead_s: float = 0.03,
                  clock=time.monotonic):
@@ -30,7 +35,7 @@ class PeriodicSender:
         self.period = period
         self.ids = ids
         self.lead = min(lead_s, period / 2)
-        self.use_bcm = (type(bus).__name__ == "SocketcanBus") if use_bcm is None else use_bcm
+        self.use_bcm = is_socketcan(bus) if use_bcm is None else use_bcm
         self.clock = clock
         self.payload: dict[int, bytes] = {}
         self.tasks: dict[int, object] = {}

@@ -19,6 +19,7 @@ import time
 import numpy as np
 
 from drivers.can.codec import SONAR, SONAR_NO_ECHO, WHEEL_POSITION, Codec, FrameError, body_velocity
+from drivers.can.sender import is_socketcan
 
 
 class SonarNode:
@@ -39,7 +40,7 @@ class SonarNode:
         self.frames = 0
         self.errors = 0
         self.ranges = self._ranges(self.local_circles())
-        if wheels is not None and type(bus).__name__ == "SocketcanBus":
+        if wheels is not None and is_socketcan(bus):
             # in the kernel: the socket then queues only these frames, not the whole bus
             # (~330 frames/s). Not on other interfaces: python-can filters there inside
             # recv, and recv(timeout=0) returns None at the first frame that does not match.
