@@ -83,8 +83,12 @@ def pybullet_run(sc, sensors: str, repeats: int) -> dict:
 
 def codec_cost(n: int = 5000) -> dict:
     """cantools and the CRC table (built from crccheck) per frame: WheelCommand encode
-    (with counter and CRC) and validated decode."""
-    from drivers.can.codec import WHEEL_COMMAND, Codec
+    (with counter and CRC) and validated decode; and the controller's receive path, the
+    feedback listener handling the motor node's WheelSpeedFeedback frames."""
+    import can
+
+    from drivers.can.codec import WHEEL_COMMAND, WHEEL_SPEED, Codec
+    from drivers.can.link import FeedbackListener
 
     c = Codec()
     sig = {"LeftWheelVelocity": 1.234, "RightWheelVelocity": -0.5, "Mode": 1}
@@ -95,8 +99,17 @@ def codec_cost(n: int = 5000) -> dict:
     for _ in range(n):
         c.decode(WHEEL_COMMAND, data)
     t2 = time.perf_counter()
+    fb = {"LeftWheelSpeed": 1.0, "RightWheelSpeed": -1.0, "Status": 0, "RejectedFrames": 0, "Mode": 1}
+    msgs = [can.Message(arbitration_id=WHEEL_SPEED, data=c.encode(WHEEL_SPEED, fb, i), is_extended_id=False,
+                        timestamp=time.time()) for i in range(n)]
+    listener = FeedbackListener(c)
+    t3 = time.perf_counter()
+    for m in msgs:
+        listener.on_message_received(m)
+    t4 = time.perf_counter()
     return {"can_encode_us_per_frame": round(1e6 * (t1 - t0) / n, 2),
-            "can_decode_us_per_frame": round(1e6 * (t2 - t1) / n, 2)}
+            "can_decode_us_per_frame": round(1e6 * (t2 - t1) / n, 2),
+            "can_feedback_listener_us_per_frame": round(1e6 * (t4 - t3) / n, 2)}
 
 
 def hil_virtual(sc) -> dict:

@@ -75,8 +75,8 @@ class Codec:
     def crc(self, frame_id: int, data7: bytes) -> int:
         """CRC-8/SAE-J1850 over the identifier (low byte first) and bytes 0-6, through
         a table built from crccheck's definition. crccheck's bitwise loop (6.5 µs a
-        frame) made the receive path 15 µs a feedback frame; with the table it is 4 µs,
-        which matters at the bus's ~330 frames/s on a slow embedded PC."""
+        frame) made the receive path 10-15 µs a feedback frame; with the table it is
+        about 4 µs (``harness bench``), which matters at the bus's ~330 frames/s."""
         t = self._table
         crc = self._crc_start.get(frame_id)
         if crc is None:
