@@ -105,6 +105,18 @@ class TargetDetector:
         params.cornerRefinementMinAccuracy = 0.01
         d = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50 if dictionary is None else dictionary)
         self.detector = cv2.aruco.ArucoDetector(d, params)
+        # Tried first: one adaptive-threshold window (3 px) instead of ArUco's three
+        # (3, 13, 23). It costs a third less, and on the shipped rendered missions it
+        # is also more accurate: where a cylinder's edge meets the marker's border, the
+        # wider windows merge the two into one contour and bend a corner by 6-7 px
+        # (BENCHMARKS.md). The three-window detector stays the fallback, for images
+        # (a real camera's lighting) where one window finds nothing.
+        fast = cv2.aruco.DetectorParameters()
+        for k in ("cornerRefinementMethod", "cornerRefinementWinSize", "cornerRefinementMaxIterations",
+                  "cornerRefinementMinAccuracy"):
+            setattr(fast, k, getattr(params, k))
+        fast.adaptiveThreshWinSizeMin = fast.adaptiveThreshWinSizeMax = 3
+        self.detectors = (cv2.aruco.ArucoDetector(d, fast), self.detector)
         self.last: np.ndarray | None = None      # last detected corners: where to look first
 
     def _find(self, image: np.ndarray, u0: int = 0, v0: int = 0, half: bool = False) -> np.ndarray | None:
@@ -114,11 +126,12 @@ class TargetDetector:
         cv2 = self.cv2
         gray = _gray(cv2, image)
         small = cv2.resize(gray, None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA) if half else gray
-        corners, ids, _ = self.detector.detectMarkers(small)
-        if ids is None:
-            return None
-        found = ids.ravel().tolist()
-        if self.marker_id not in found:
+        for detector in self.detectors:
+            corners, ids, _ = detector.detectMarkers(small)
+            found = [] if ids is None else ids.ravel().tolist()
+            if self.marker_id in found:
+                break
+        else:
             return None
         c = corners[found.index(self.marker_id)].reshape(4, 2).astype(np.float32)
         if half:
@@ -262,10 +275,12 @@ _MISS_SLOPE = 10.0        # fit surrogate for a cone the circle misses (see _pre
 
 
 def _beams(layout: SonarLayout, idx: np.ndarray):
-    """What ``_predicted_ranges`` needs of the sensors ``idx``: x, y, yaw and the
-    yaw's cosine and sine (computed once per fit, not once per evaluation)."""
-    yaw = layout.yaw[idx]
-    return layout.x[idx], layout.y[idx], yaw, np.cos(yaw), np.sin(yaw)
+    """What ``_predicted_ranges`` needs of the sensors ``idx``: x, y, the axis's
+    cosine and sine, and the directions of the cone's two edges (yaw ± half-beam),
+    computed once per fit, not once per evaluation."""
+    yaw, hb = layout.yaw[idx], layout.half_beam
+    return (layout.x[idx], layout.y[idx], np.cos(yaw), np.sin(yaw),
+            np.cos(yaw + hb), np.sin(yaw + hb), np.cos(yaw - hb), np.sin(yaw - hb))
 
 
 def _predicted_ranges(layout: SonarLayout, idx: np.ndarray, c: np.ndarray, rho, no_echo=None,
@@ -279,16 +294,19 @@ def _predicted_ranges(layout: SonarLayout, idx: np.ndarray, c: np.ndarray, rho, 
     pushed it away: on the paper mission the fit then missed by up to 0.8 rad; with
     slope 1 a circle beside the cone could still explain the echo, a false minimum
     that 40 of 144 noise-free test circles fell into.) ``beams``: ``_beams(layout,
-    idx)``, when the caller evaluates the same sensors many times."""
+    idx)``, when the caller evaluates the same sensors many times.
+
+    The centre's bearing ψ off the axis is never computed as an angle: the centre is
+    inside the cone when cos ψ ≥ cos(half-beam), and the nearer edge is the one on
+    the side of sin ψ (the fit's hot path: no arctan2, cos or sin per evaluation)."""
     c = np.asarray(c, float)
     rho = np.asarray(rho, float)[..., None]
-    sx, sy, yaw, cy_, sy_ = _beams(layout, idx) if beams is None else beams
+    sx, sy, ca, sa, cp, sp, cm, sm = _beams(layout, idx) if beams is None else beams
     wx, wy = c[..., 0:1] - sx, c[..., 1:2] - sy
     dist = np.hypot(wx, wy)
-    psi = np.arctan2(cy_ * wy - sy_ * wx, cy_ * wx + sy_ * wy)
-    inside = np.abs(psi) <= layout.half_beam
-    edge = yaw + np.sign(psi) * layout.half_beam
-    ex, ey = np.cos(edge), np.sin(edge)
+    left = ca * wy - sa * wx >= 0.0                # ψ ≥ 0: the centre is left of the axis
+    inside = ca * wx + sa * wy >= math.cos(layout.half_beam) * dist
+    ex, ey = np.where(left, cp, cm), np.where(left, sp, sm)
     along = ex * wx + ey * wy
     perp = np.abs(ex * wy - ey * wx)
     edge_hit = along - np.sqrt(np.maximum(rho * rho - perp * perp, 0.0))
@@ -354,6 +372,69 @@ def _solve3(M: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.linalg.solve(M, b)
 
 
+def _echo_rows(beams: list, half_cos: float, cx: float, cy: float, lr: float, r: list, noise: float):
+    """The fit's range residuals (predicted − measured, over the noise) at x = (cx,
+    cy, log ρ) and their analytic Jacobian rows, on the model of ``_predicted_ranges``
+    (the same three pieces: on the axis, grazing an edge, missing the cone). Plain
+    floats: for the 1-6 echoes of one object, 4-8 times cheaper than numpy's
+    per-call cost (this is the sonar fit's inner loop)."""
+    rho = math.exp(lr) if lr < 700.0 else math.inf
+    res, jac = [], []
+    for (sx, sy, ca, sa, cp, sp, cm, sm), rk in zip(beams, r):
+        wx, wy = cx - sx, cy - sy
+        dist = math.hypot(wx, wy)
+        if ca * wx + sa * wy >= half_cos * dist:            # the centre inside the cone
+            pred = dist - rho
+            g = (wx / dist, wy / dist, -rho) if dist > 0.0 else (0.0, 0.0, -rho)
+        else:
+            ex, ey = (cp, sp) if ca * wy - sa * wx >= 0.0 else (cm, sm)
+            along, cross = ex * wx + ey * wy, ex * wy - ey * wx
+            perp, sgn = abs(cross), (1.0 if cross >= 0.0 else -1.0)
+            dpx, dpy = -sgn * ey, sgn * ex                  # ∂perp/∂(cx, cy)
+            if perp < rho:                                  # the edge ray meets the circle
+                q = math.sqrt(rho * rho - perp * perp)
+                pred = along - q
+                k = perp / q if q > 0.0 else math.inf
+                g = (ex + k * dpx, ey + k * dpy, -rho * rho / q if q > 0.0 else -math.inf)
+            else:
+                pred = along + _MISS_SLOPE * (perp - rho)
+                g = (ex + _MISS_SLOPE * dpx, ey + _MISS_SLOPE * dpy, -_MISS_SLOPE * rho)
+        res.append((pred - rk) / noise)
+        jac.append((g[0] / noise, g[1] / noise, g[2] / noise))
+    return res, jac
+
+
+def _normal_equations(res: list, jac: list):
+    """(JᵀJ as 3 rows, Jᵀres, resᵀres), accumulated row by row."""
+    a00 = a01 = a02 = a11 = a12 = a22 = g0 = g1 = g2 = cost = 0.0
+    for (j0, j1, j2), e in zip(jac, res):
+        a00 += j0 * j0
+        a01 += j0 * j1
+        a02 += j0 * j2
+        a11 += j1 * j1
+        a12 += j1 * j2
+        a22 += j2 * j2
+        g0 += j0 * e
+        g1 += j1 * e
+        g2 += j2 * e
+        cost += e * e
+    return [[a00, a01, a02], [a01, a11, a12], [a02, a12, a22]], [g0, g1, g2], cost
+
+
+def _solve3_py(M: list, b: list) -> list:
+    """The 3×3 system M x = b by Cramer's rule (M is LM-damped, positive definite);
+    anything but a finite answer goes to np.linalg.solve for its exact outcome."""
+    (a, b_, c), (d, e, f), (g, h, i) = M
+    det = a * (e * i - f * h) - b_ * (d * i - f * g) + c * (d * h - e * g)
+    if det != 0.0 and math.isfinite(det):
+        x0 = (b[0] * (e * i - f * h) - b_ * (b[1] * i - f * b[2]) + c * (b[1] * h - e * b[2])) / det
+        x1 = (a * (b[1] * i - f * b[2]) - b[0] * (d * i - f * g) + c * (d * b[2] - b[1] * g)) / det
+        x2 = (a * (e * b[2] - b[1] * h) - b_ * (d * b[2] - b[1] * g) + b[0] * (d * h - e * g)) / det
+        if math.isfinite(x0) and math.isfinite(x1) and math.isfinite(x2):
+            return [x0, x1, x2]
+    return np.linalg.solve(np.array(M, float), np.array(b, float)).tolist()
+
+
 def _fit_circle(layout: SonarLayout, idx: np.ndarray, r: np.ndarray, noise: float = 0.01,
                 prior: CirclePrior | None = None, prior_start_only: bool = False):
     """Circle (centre, radius) whose beam-model echoes match the ranges ``r`` of the
@@ -372,44 +453,36 @@ def _fit_circle(layout: SonarLayout, idx: np.ndarray, r: np.ndarray, noise: floa
         prior = _RADIUS_ONLY
         starts = []
     else:
-        starts = [np.array(prior.mean, float)]
+        starts = [[float(v) for v in prior.mean]]
     for k in range(0 if prior_start_only else len(idx)):
-        u = np.array([math.cos(layout.yaw[idx[k]]), math.sin(layout.yaw[idx[k]])])
-        starts.append(np.concatenate([[layout.x[idx[k]], layout.y[idx[k]]] + (r[k] + _RADIUS_PRIOR) * u,
-                                      [math.log(_RADIUS_PRIOR)]]))
-    eps = _EPS
-    probe = _PROBE
-    beams = _beams(layout, idx)
-    n = len(idx)
-    r_row = r[None, :]
-    mean, ST = prior.mean, prior.S.T
+        i = int(idx[k])
+        reach = float(r[k]) + _RADIUS_PRIOR
+        starts.append([float(layout.x[i]) + reach * math.cos(float(layout.yaw[i])),
+                       float(layout.y[i]) + reach * math.sin(float(layout.yaw[i])), math.log(_RADIUS_PRIOR)])
+    beams = list(zip(*(b.tolist() for b in _beams(layout, idx))))
+    half_cos = math.cos(layout.half_beam)
+    rl = [float(v) for v in r]
+    mean = [float(v) for v in prior.mean]
+    S = prior.S.tolist()
 
-    def residuals(X):                       # X: (m, 3) → (m, n + 3), as np.hstack of the two parts
-        out = np.empty((X.shape[0], n + 3))
-        pred = _predicted_ranges(layout, idx, X[:, :2], np.exp(X[:, 2]), beams=beams)
-        np.divide(np.subtract(pred, r_row, out=out[:, :n]), noise, out=out[:, :n])
-        out[:, n:] = (X - mean) @ ST
-        return out
+    def rows(x):                             # residuals and Jacobian: the echoes, then the prior
+        res, jac = _echo_rows(beams, half_cos, x[0], x[1], x[2], rl, noise)
+        dx = [x[0] - mean[0], x[1] - mean[1], x[2] - mean[2]]
+        res += [s[0] * dx[0] + s[1] * dx[1] + s[2] * dx[2] for s in S]
+        return res, jac + [tuple(s) for s in S]
 
     best = None
     for x in starts:
         lam = 1e-3
-        res_all = residuals(x + probe)
-        cost = float(res_all[0] @ res_all[0])
+        A, g, cost = _normal_equations(*rows(x))
         for _ in range(15):
-            res = res_all[0]
-            J = (res_all[1:] - res).T / eps
-            A = J.T @ J
-            # A + lam·diag(diag(A) + 1e-12), with the off-diagonal terms as A + 0.0 gives them
-            M = A + 0.0
-            dA = A.diagonal()
-            M[_DIAG] = dA + lam * (dA + 1e-12)
-            step = _solve3(M, -(J.T @ res))
-            trial = residuals((x + step) + probe)
-            new = float(trial[0] @ trial[0])
+            M = [[A[a][b] + (lam * (A[a][a] + 1e-12) if a == b else 0.0) for b in range(3)] for a in range(3)]
+            step = _solve3_py(M, [-g[0], -g[1], -g[2]])
+            trial = [x[0] + step[0], x[1] + step[1], x[2] + step[2]]
+            At, gt, new = _normal_equations(*rows(trial))
             if new < cost:
-                x, res_all, lam = x + step, trial, lam * 0.3
-                done = cost - new < 1e-6 * cost + 1e-9 or abs(step).max() < 1e-6
+                x, A, g, lam = trial, At, gt, lam * 0.3
+                done = cost - new < 1e-6 * cost + 1e-9 or max(map(abs, step)) < 1e-6
                 cost = new
                 if done:
                     break
@@ -417,13 +490,12 @@ def _fit_circle(layout: SonarLayout, idx: np.ndarray, r: np.ndarray, noise: floa
                 lam *= 10.0
                 if lam > 1e4:
                     break
-        if np.isfinite(x).all() and (best is None or cost < best[0]):
-            best = (cost, x, res_all)
+        if all(map(math.isfinite, x)) and math.isfinite(cost) and (best is None or cost < best[0]):
+            best = (cost, x, A)
     if best is None:
         return None
-    _, x, res_all = best
-    J = (res_all[1:] - res_all[0]).T / eps
-    return x[:2], float(math.exp(x[2])), J.T @ J
+    _, x, A = best
+    return np.array(x[:2]), float(math.exp(x[2])), np.array(A)
 
 
 @dataclass(frozen=True)

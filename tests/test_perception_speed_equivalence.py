@@ -1,8 +1,13 @@
 """The speed-ups of issue 11 ("Speed") give the controller the same inputs: each
-rewritten function is compared, bit for bit, with the implementation it replaced
-(copied below from the commit before the change, renamed ``ref_*``) on many
-random and recorded-like inputs. No timing is asserted here (BENCHMARKS.md has the
-figures)."""
+rewritten function is compared with the implementation it replaced (copied below
+from the commit before the change, renamed ``ref_*``) on many random and
+recorded-like inputs: bit for bit, except where the arithmetic itself changed. The
+sonar fit's Jacobian is now analytic (it was a forward difference), so its results
+are compared within tolerances a forward difference's error explains, and the
+Jacobian itself against central differences of the beam model. The target detector
+now tries one adaptive-threshold window first: it is scored against the exact
+corners of the marker it is shown. No timing is asserted here (BENCHMARKS.md has
+the figures)."""
 
 from __future__ import annotations
 
@@ -406,16 +411,46 @@ def _same(a, b) -> bool:
     return a.shape == b.shape and bool(np.all((a == b) | (np.isnan(a) & np.isnan(b))))
 
 
-def _same_estimate(e1: SonarEstimate, e2: SonarEstimate) -> bool:
+def _same_estimate(e1: SonarEstimate, e2: SonarEstimate, tol: tuple[float, float] | None = None) -> bool:
+    """The same estimate: bit for bit, or with ``tol`` = (on d_av and the normal,
+    on the circle's shape: log ρ and the centre) within those tolerances."""
     m1, m2 = e1.model, e2.model
     if (m1 is None) != (m2 is None) or e1.clusters != e2.clusters or e1.tracked != e2.tracked:
         return False
-    if m1 is not None and not _same([m1.d_av, m1.normal_angle, m1.radius, m1.sigma],
-                                    [m2.d_av, m2.normal_angle, m2.radius, m2.sigma]):
+    if (e1.fit is None) != (e2.fit is None):
         return False
-    if (e1.fit is None) != (e2.fit is None) or not _same(e1.centre, e2.centre):
+    if tol is None:
+        return (m1 is None or _same([m1.d_av, m1.normal_angle, m1.radius, m1.sigma],
+                                    [m2.d_av, m2.normal_angle, m2.radius, m2.sigma])) \
+            and _same(e1.centre, e2.centre) \
+            and (e1.fit is None or (_same(e1.fit[0], e2.fit[0]) and _same(e1.fit[1], e2.fit[1])))
+    t_d, t_shape = tol
+    # the information matrix is not compared: where an echo grazes a cone's edge its
+    # row's derivative grows without bound, and a forward difference there is off by
+    # percents (test_fit_jacobian_is_the_beam_models checks the analytic one)
+    return (m1 is None or (_close([m1.d_av, m1.normal_angle, m1.sigma], [m2.d_av, m2.normal_angle, m2.sigma], t_d)
+                           and _close(np.log(m1.radius), np.log(m2.radius), t_shape))) \
+        and _close(e1.centre, e2.centre, t_shape) and (e1.fit is None or _close(e1.fit[0], e2.fit[0], t_shape))
+
+
+def _close(a, b, tol: float) -> bool:
+    """Within ``tol`` (inf equal to inf), or both None."""
+    if a is None or b is None:
+        return a is None and b is None
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    if a.shape != b.shape:
         return False
-    return e1.fit is None or (_same(e1.fit[0], e2.fit[0]) and _same(e1.fit[1], e2.fit[1]))
+    same = (a == b) | (np.isnan(a) & np.isnan(b))
+    with np.errstate(invalid="ignore"):                 # inf − inf where both are inf: `same`
+        return bool(np.all(same | (np.abs(a - b) <= tol)))
+
+
+#: the fit's results, forward-difference Jacobian against analytic: LM stops on a
+#: relative cost change of 1e-6, so two paths to one minimum stop apart by what the
+#: cost leaves undetermined. Measured on the 600 one-scan scenes: d_av within
+#: 2.6e-5 m, the normal 4.1e-5 rad, log ρ 1.2e-3 (the radius, which three wide
+#: beams barely determine; the centre moves with it)
+FIT_TOL = (1e-4, 5e-3)
 
 
 def _scan(layout, rng, circles, noise=0.01):
@@ -426,7 +461,7 @@ def _scan(layout, rng, circles, noise=0.01):
 
 # ---- sonar -------------------------------------------------------------------------
 
-def test_one_scan_obstacle_model_is_bit_identical(layout):
+def test_one_scan_obstacle_model_agrees(layout):
     """obstacle_from_sonar (no track) on 600 random scenes of 1–3 circles, noisy."""
     rng = np.random.default_rng(11)
     fitted = 0
@@ -437,12 +472,12 @@ def test_one_scan_obstacle_model_is_bit_identical(layout):
             circles.append(((0.2 + d + rho) * math.cos(a), (0.2 + d + rho) * math.sin(a), rho))
         r = _scan(layout, rng, circles)
         e_new, e_ref = P.obstacle_from_sonar(r, layout), ref_obstacle_from_sonar(r, layout)
-        assert _same_estimate(e_new, e_ref), (circles, r)
+        assert _same_estimate(e_new, e_ref, FIT_TOL), (circles, r)
         fitted += e_ref.fit is not None
     assert fitted > 100          # the LM path was exercised, not only flat objects
 
 
-def test_tracked_obstacle_model_is_bit_identical_along_a_drive(layout):
+def test_tracked_obstacle_model_agrees_along_a_drive(layout):
     """The track (the fit with a prior, association, consistency test) over 8 drives
     past 1–2 cylinders: every period's estimate and the track's state agree."""
     rng = np.random.default_rng(5)
@@ -456,8 +491,8 @@ def test_tracked_obstacle_model_is_bit_identical_along_a_drive(layout):
             circles = [(c * (x - st.x) + s * (y - st.y), -s * (x - st.x) + c * (y - st.y), rho) for x, y, rho in cyl]
             r = _scan(layout, rng, circles)
             e_new, e_ref = new(r, st.l, st.theta), ref(r, st.l, st.theta)
-            assert _same_estimate(e_new, e_ref), (run, k)
-            assert _same(new.x, ref.x) and _same(new.info, ref.info)
+            assert _same_estimate(e_new, e_ref, FIT_TOL), (run, k)
+            assert _close(new.x, ref.x, FIT_TOL[1])
             tracked += e_ref.tracked
             st = world.integrate(st, 0.3, 0.4 * math.sin(0.1 * k + run), 0.0, 0.15)
     assert tracked > 50
@@ -474,6 +509,55 @@ def test_predicted_ranges_with_cached_beams_is_bit_identical(layout):
         assert _same(P._predicted_ranges(layout, idx, c, rho, beams=P._beams(layout, idx)), ref)
         assert _same(P._predicted_ranges(layout, idx, c[3], rho[3], no_echo=np.inf),
                      ref_predicted_ranges(layout, idx, c[3], rho[3], no_echo=np.inf))
+
+
+def test_fit_jacobian_is_the_beam_models(layout):
+    """The fit's residuals equal the beam model's ranges (``_predicted_ranges``, the
+    numpy implementation), and its analytic Jacobian their central differences, on
+    every piece (inside the cone, grazing an edge, missing it); points within 1e-4
+    of a piece's boundary, where the model has a kink, are left out."""
+    rng = np.random.default_rng(12)
+    pieces = set()
+    h = 1e-6
+    for _ in range(400):
+        n = int(rng.integers(1, 6))
+        idx = np.sort(rng.choice(16, n, replace=False))
+        x = np.array([*rng.uniform(-2.5, 2.5, 2), rng.uniform(-2.5, 0.5)])
+        r = rng.uniform(0.1, 2.0, n)
+        beams = list(zip(*(b.tolist() for b in P._beams(layout, idx))))
+        res, jac = P._echo_rows(beams, math.cos(layout.half_beam), *x, r.tolist(), 0.01)
+
+        def model(x):
+            return (P._predicted_ranges(layout, idx, x[None, :2], np.exp(x[None, 2]))[0] - r) / 0.01
+
+        assert np.allclose(res, model(x), rtol=0, atol=1e-9)
+        fd = np.column_stack([(model(x + h * e) - model(x - h * e)) / (2 * h) for e in np.eye(3)])
+        # the kinks: the cone's boundary (cos ψ = cos half-beam), the grazing circle (perp = ρ)
+        w = x[:2] - np.column_stack([layout.x[idx], layout.y[idx]])
+        dist = np.hypot(w[:, 0], w[:, 1])
+        cos_psi = (np.cos(layout.yaw[idx]) * w[:, 0] + np.sin(layout.yaw[idx]) * w[:, 1]) / dist
+        smooth = np.abs(cos_psi - math.cos(layout.half_beam)) > 1e-4
+        edge = layout.yaw[idx] + np.where(np.sin(layout.yaw[idx]) * -w[:, 0] + np.cos(layout.yaw[idx]) * w[:, 1] >= 0,
+                                          layout.half_beam, -layout.half_beam)
+        perp = np.abs(np.cos(edge) * w[:, 1] - np.sin(edge) * w[:, 0])
+        rho = math.exp(x[2])
+        smooth &= np.abs(perp - rho) > 1e-3 * max(rho, 1.0)
+        for k in np.flatnonzero(smooth):
+            piece = "inside" if cos_psi[k] >= math.cos(layout.half_beam) else "edge" if perp[k] < rho else "miss"
+            pieces.add(piece)
+            assert np.allclose(jac[k], fd[k], rtol=1e-5, atol=1e-4), (piece, jac[k], fd[k])
+    assert pieces == {"inside", "edge", "miss"}
+
+
+def test_fit_3x3_solve_is_numpys():
+    rng = np.random.default_rng(13)
+    for _ in range(300):
+        J = rng.normal(size=(6, 3))
+        M = J.T @ J + 1e-3 * np.eye(3)
+        b = rng.normal(size=3)
+        assert np.allclose(P._solve3_py(M.tolist(), b.tolist()), np.linalg.solve(M, b), rtol=1e-9, atol=1e-12)
+    with pytest.raises(np.linalg.LinAlgError):
+        P._solve3_py([[1.0, 2.0, 3.0], [2.0, 4.0, 6.0], [1.0, 1.0, 1.0]], [1.0, 2.0, 3.0])
 
 
 def test_solve3_is_numpys_solve():
@@ -510,7 +594,9 @@ def test_gray_from_the_rgba_pixels_equals_the_rgb_conversion():
 
 
 def _marker_scene(rng, size_px, u, v):
-    """An RGBA frame (as the renderer returns it) with ArUco marker 0 on a white board."""
+    """An RGBA frame (as the renderer returns it) with ArUco marker 0 on a white
+    board, and the marker's exact outer corners (top-left, top-right, bottom-right,
+    bottom-left; pixel centres at integers)."""
     img = np.full((480, 640, 4), 255, np.uint8)
     img[:, :, :3] = rng.integers(60, 200, 3, dtype=np.uint8)
     m = cv2.aruco.generateImageMarker(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50), 0, 200)
@@ -524,27 +610,58 @@ def _marker_scene(rng, size_px, u, v):
     mask = cv2.warpAffine(np.full_like(board, 255), H, (640, 480), flags=cv2.INTER_NEAREST, borderValue=0) > 0
     for ch in range(3):
         img[:, :, ch][mask] = warped[mask]
-    return img
+    # the marker's outer edge lies half a board pixel outside its first and last pixels
+    corners = np.array([[49.5, 49.5, 1.0], [249.5, 49.5, 1.0], [249.5, 249.5, 1.0], [49.5, 249.5, 1.0]]) @ H.T
+    return img, corners
 
 
-def test_target_detection_is_bit_identical(paper):
-    """The detector on a marker moving and growing across the image (the window and
-    its half-resolution path, and the whole-image search when it is lost)."""
-    rng = np.random.default_rng(6)
-    new, ref = TargetDetector(paper.intrinsics, paper.target.size), RefDetector(paper.intrinsics, paper.target.size)
-    seen = 0
+def _moving_marker(rng):
+    """A marker moving and growing across the image, jumping once out of the
+    detector's window (the window, its half-resolution path, the whole-image search)."""
     for k in range(80):
         size = 30 + 140 * (k % 40) / 40
         u, v = 320 + 180 * math.sin(0.2 * k), 240 + 120 * math.cos(0.13 * k)
         if k == 50:
-            u = 80.0                                   # a jump out of the window: searched again
-        rgba = _marker_scene(rng, size, u, v)
-        f_new, f_ref = new.detect(rgba[:, :, :3]), ref.detect(rgba[:, :, :3])
-        assert (f_new is None) == (f_ref is None), k
-        if f_ref is not None:
-            seen += 1
-            assert np.array_equal(f_new.points_px, f_ref.points_px) and np.array_equal(f_new.depths, f_ref.depths), k
-    assert seen > 60
+            u = 80.0
+        yield k, *_marker_scene(rng, size, u, v)
+
+
+def test_target_detection_finds_the_exact_corners(paper):
+    """The detector (one threshold window first) against the marker's exact corners,
+    beside the three-window detector it replaced: it finds every frame (the old one
+    missed some), and is at least as accurate on average. Measured (seeds 6-8): mean
+    error 0.41-0.42 px against 0.41-0.43, the worst frame (a 30 px marker) the same
+    0.8-1.15 px for both."""
+    for seed in (6, 7, 8):
+        new, ref = TargetDetector(paper.intrinsics, paper.target.size), RefDetector(paper.intrinsics, paper.target.size)
+        e_new, e_ref = [], []
+        for k, rgba, exact in _moving_marker(np.random.default_rng(seed)):
+            f_new, f_ref = new.detect(rgba[:, :, :3]), ref.detect(rgba[:, :, :3])
+            assert f_new is not None, (seed, k)
+            e_new.append(np.abs(f_new.points_px - exact).max())
+            if f_ref is not None:
+                e_ref.append(np.abs(f_ref.points_px - exact).max())
+        assert len(e_ref) >= 75
+        assert np.mean(e_new) <= np.mean(e_ref) + 0.005 and max(e_new) < 1.2, (seed, np.mean(e_new), np.mean(e_ref))
+
+
+def test_target_detection_falls_back_on_three_windows(paper):
+    """Where the one-window pass finds nothing, the three-window detector runs: the
+    result is then the previous detector's, bit for bit."""
+    class Blind:
+        def detectMarkers(self, image):
+            return (), None, ()
+
+    det, ref = TargetDetector(paper.intrinsics, paper.target.size), RefDetector(paper.intrinsics, paper.target.size)
+    det.detectors = (Blind(), det.detectors[1])
+    found = 0
+    for k, rgba, exact in _moving_marker(np.random.default_rng(7)):
+        f, f_ref = det.detect(rgba[:, :, :3]), ref.detect(rgba[:, :, :3])
+        assert (f is None) == (f_ref is None), k
+        if f is not None:
+            found += 1
+            assert np.array_equal(f.points_px, f_ref.points_px) and np.array_equal(f.depths, f_ref.depths), k
+    assert found >= 75
 
 
 # ---- depth image -------------------------------------------------------------------
