@@ -327,9 +327,26 @@ def scenario_from_dict(data, path: Path, check: bool = True) -> Scenario:
     else:
         robot = _with_urdf(sc.robot, path, path, "robot.")
     sc = replace(sc, robot=robot, control=_include(sc.control, ControlCfg, path, "control"), path=str(path))
+    ctrl = (path, "control.d_minus") if not isinstance(data.get("control"), str) else \
+        ((path.parent / data["control"]).resolve(), "d_minus")
+    _check_d_minus(sc, *ctrl)
     if check:
         check_scope(sc)
     return sc
+
+
+D_MINUS_MARGIN = 0.05      # m between ξ− and the robot's farthest point from M
+
+
+def _check_d_minus(sc: Scenario, where: Path, key: str) -> None:
+    """d−, d0, d+ are measured from M (the paper's d_av): a ξ− that the footprint
+    reaches past would let the robot touch an obstacle before it is inside ξ−."""
+    from harness.urdf import robot_footprint
+    reach = robot_footprint(sc.robot).reach
+    if sc.control.d_minus < reach + D_MINUS_MARGIN:
+        raise ConfigError(where, key, f"{sc.control.d_minus} m is less than the robot's reach from M, "
+                          f"{reach:.3f} m (its collision geometry), plus a margin of {D_MINUS_MARGIN} m: "
+                          f"d_minus must be at least {reach + D_MINUS_MARGIN:.3f} m")
 
 
 def resolve_scenario(name: str | None) -> Path:
@@ -343,10 +360,13 @@ def check_scope(sc: Scenario) -> None:
     intr = sc.intrinsics
     cyl = sc.cylinders
     st = sc.start_state()
+    from harness.urdf import robot_footprint
+    fp = robot_footprint(sc.robot)
     for i, c in enumerate(cyl):
-        clearance = math.hypot(st.x - c.x, st.y - c.y) - c.radius - sc.robot.body_radius
+        clearance = world.footprint_clearance(st, [c], fp)
         if clearance <= 0:
-            raise ConfigError(path, f"obstacles[{i}]", f"overlaps the robot's body at the start (clearance {clearance:.3f} m)")
+            raise ConfigError(path, f"obstacles[{i}]", f"overlaps the robot at the start (clearance {clearance:.3f} m "
+                              "from its collision geometry)")
     pts = sc.points
     Cs, Rs = sc.desired_camera()
     reach = sc.control.d_plus + abs(sc.robot.Dx) + abs(sc.robot.a) + abs(sc.robot.b)

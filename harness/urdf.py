@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from harness.config import ConfigError
+from harness.world import Footprint, FootprintPart
 
 
 def rpy_matrix(r: float, p: float, y: float) -> np.ndarray:
@@ -70,6 +71,12 @@ class RobotDescription:
     wheel_limits: JointLimits
     pan_limits: JointLimits
     base_height: float              # base_link origin above the floor at rest (= wheel radius)
+    footprint: Footprint            # every collision element, base frame at M (harness.world)
+
+    @property
+    def footprint_reach(self) -> float:
+        """The farthest point of the robot's collision geometry from M (any pan angle)."""
+        return self.footprint.reach
 
     @property
     def n_sonar(self) -> int:
@@ -84,6 +91,100 @@ def _radius(link, path, what) -> float:
             if e is not None:
                 return float(e.get("radius"))
     raise ConfigError(path, what, "needs a sphere or cylinder collision geometry")
+
+
+def _footprint_part(path, link: str, col, T: np.ndarray, z0: float, on_pan: bool) -> FootprintPart:
+    """One collision element whose pose in its carrier's frame is T (z0: that frame's
+    height above the floor). Only shapes whose floor section does not change with height
+    (vertical prisms) or that the distance handles exactly (spheres) are accepted, so
+    that the kinematic clearance is PyBullet's and not an approximation of it."""
+    name = f"{link}/{col.get('name') or 'collision'}"
+    g = col.find("geometry")
+    shape = g[0] if g is not None and len(g) else None
+    c = T[:3, 3]
+    z = float(z0 + c[2])
+    centre = ((float(c[0]), float(c[1])),)
+    if shape is not None and shape.tag == "sphere":
+        r = float(shape.get("radius"))
+        return FootprintPart(name, centre, r, z - r, z + r, sphere=True, on_pan=on_pan)
+    if shape is not None and shape.tag == "cylinder":
+        if abs(abs(T[2, 2]) - 1.0) > 1e-9:
+            raise ConfigError(path, f"link {link}", f"collision {name}: a cylinder whose axis is not vertical is not "
+                              "supported for the ground truth's footprint (use a sphere, as the wheels do, a vertical "
+                              "cylinder or a box)")
+        h = 0.5 * float(shape.get("length"))
+        return FootprintPart(name, centre, float(shape.get("radius")), z - h, z + h, on_pan=on_pan)
+    if shape is not None and shape.tag == "box":
+        half = [0.5 * float(v) for v in shape.get("size").split()]
+        up = [k for k in range(3) if abs(abs(T[2, k]) - 1.0) < 1e-9]
+        if not up:
+            raise ConfigError(path, f"link {link}", f"collision {name}: a box with no vertical edge is not supported "
+                              "for the ground truth's footprint")
+        i, j = [k for k in range(3) if k != up[0]]
+        ai, aj = T[:2, i] * half[i], T[:2, j] * half[j]
+        corners = tuple(tuple(float(v) for v in c[:2] + si * ai + sj * aj)
+                        for si, sj in ((1, 1), (-1, 1), (-1, -1), (1, -1)))
+        return FootprintPart(name, corners, 0.0, z - half[up[0]], z + half[up[0]], on_pan=on_pan)
+    what = shape.tag if shape is not None else "no geometry"
+    raise ConfigError(path, f"link {link}", f"collision {name}: {what} is not supported for the ground truth's "
+                      "footprint (use sphere, cylinder or box)")
+
+
+def _axis(joint) -> np.ndarray:
+    e = joint.find("axis")
+    return np.array([float(v) for v in (e.get("xyz") if e is not None else "1 0 0").split()])
+
+
+def _footprint(path, links, parent_of, chain, base_height: float) -> Footprint:
+    """Every collision element of the URDF, placed at zero joint angles. A part carried
+    by pan_joint turns with φ about the pan axis; one carried by any other moving joint
+    (a wheel) must not move when it turns (a sphere centred on its axis), or its place
+    would depend on an angle the ground truth does not follow."""
+    base_to_pan = chain("base_link", "pan_link")
+    Rp = base_to_pan[:3, :3]
+    parts = []
+    for name, link in links.items():
+        for col in link.findall("collision"):
+            on_pan, child = False, name
+            below = _transform(col.find("origin"))      # the element in child's frame
+            while child != "base_link":
+                j = parent_of.get(child)
+                if j is None:
+                    raise ConfigError(path, f"link {name}", "is not below base_link")
+                kind = j.get("type")
+                if j.get("name") == "pan_joint":
+                    on_pan = True
+                    if not np.allclose(Rp @ _axis(j), [0, 0, 1], atol=1e-9):
+                        raise ConfigError(path, f"link {name}", "a collision element on the pan link needs the pan "
+                                          "axis along base_link's +z")
+                elif kind in ("continuous", "revolute"):
+                    u = _axis(j)
+                    if col.find("geometry/sphere") is None or np.linalg.norm(np.cross(below[:3, 3], u)) > 1e-9:
+                        raise ConfigError(path, f"link {name}", f"moves with joint {j.get('name')}: its collision "
+                                          "element must be a sphere centred on the joint's axis (as a wheel is)")
+                elif kind != "fixed":
+                    raise ConfigError(path, f"link {name}", f"joint {j.get('name')} of type {kind} is not supported "
+                                      "for the ground truth's footprint")
+                below = _transform(j.find("origin")) @ below
+                child = j.find("parent").get("link")
+            T = chain("base_link", name) @ _transform(col.find("origin"))
+            z0 = base_height
+            if on_pan:      # about the pan axis, axes parallel to base_link's at φ = 0
+                T = np.linalg.inv(base_to_pan) @ T
+                T[:3, :3], T[:3, 3] = Rp @ T[:3, :3], Rp @ T[:3, 3]
+                z0 += base_to_pan[2, 3]
+            parts.append(_footprint_part(path, name, col, T, z0, on_pan))
+    if not parts:
+        raise ConfigError(path, "link base_link", "needs collision geometry (the ground truth measures from it)")
+    return Footprint(tuple(parts), (float(base_to_pan[0, 3]), float(base_to_pan[1, 3])))
+
+
+def robot_footprint(robot) -> Footprint:
+    """The footprint of a scenario's robot config: its URDF's collision geometry, or a
+    round body of ``body_radius`` when it is described without one."""
+    if robot.urdf:
+        return load_robot_description(robot.urdf).footprint
+    return Footprint.disc(robot.body_radius)
 
 
 def load_robot_description(path: str | Path) -> RobotDescription:
@@ -175,4 +276,5 @@ def _load(path: Path, mtime_ns: int, size: int) -> RobotDescription:
         wheel_limits=limits(wl),
         pan_limits=limits(pan),
         base_height=r_left,
+        footprint=_footprint(path, links, parent_of, chain, r_left),
     )

@@ -174,11 +174,91 @@ def nearest_obstacle(st: RobotState, cylinders: list[Cylinder]):
     return best
 
 
-def body_clearance(st: RobotState, cylinders: list[Cylinder], body_radius: float) -> float:
-    """Distance between the round body (centred on M) and the nearest cylinder; < 0: collision."""
-    if not cylinders:
-        return math.inf
-    return min(math.hypot(st.x - c.x, st.y - c.y) - c.radius - body_radius for c in cylinders)
+@dataclass(frozen=True)
+class FootprintPart:
+    """One collision element of the robot, as the ground truth needs it: the convex
+    polygon ``vertices`` (a single vertex for a sphere or a vertical cylinder) grown by
+    ``radius``, in the frame of the link that carries it (base_link at M, or the pan
+    link turned by φ about ``Footprint.pan_origin``), with its height range above the
+    floor at rest. A sphere (``sphere``) is round in height too, so that a low obstacle
+    meets it as PyBullet's sphere would; any other part is a vertical prism."""
+
+    name: str
+    vertices: tuple[tuple[float, float], ...]
+    radius: float
+    z_min: float
+    z_max: float
+    sphere: bool = False
+    on_pan: bool = False
+
+
+@dataclass(frozen=True)
+class Footprint:
+    """The robot's collision geometry (see ``harness.urdf``): what the ground truth's
+    clearance and collision are measured from, on every backend."""
+
+    parts: tuple[FootprintPart, ...]
+    pan_origin: tuple[float, float] = (0.0, 0.0)
+
+    @staticmethod
+    def disc(radius: float, height: float = math.inf) -> "Footprint":
+        """A round body centred on M (a robot described without a URDF)."""
+        return Footprint((FootprintPart("body", ((0.0, 0.0),), radius, 0.0, height),))
+
+    @property
+    def reach(self) -> float:
+        """The farthest footprint point from M, over every pan angle."""
+        px, py = self.pan_origin
+        return max(max(math.hypot(x, y) for x, y in part.vertices) + part.radius
+                   + (math.hypot(px, py) if part.on_pan else 0.0) for part in self.parts)
+
+
+def _polygon_distance(px: float, py: float, vertices) -> float:
+    """Signed distance from a point to a convex polygon (< 0 inside; one vertex: a point)."""
+    if len(vertices) == 1:
+        return math.hypot(px - vertices[0][0], py - vertices[0][1])
+    best, sides = math.inf, set()
+    for (ax, ay), (bx, by) in zip(vertices, vertices[1:] + vertices[:1]):
+        ex, ey, wx, wy = bx - ax, by - ay, px - ax, py - ay
+        t = min(max((wx * ex + wy * ey) / (ex * ex + ey * ey), 0.0), 1.0)
+        best = min(best, math.hypot(wx - t * ex, wy - t * ey))
+        sides.add(ex * wy - ey * wx > 0)
+    return -best if len(sides) == 1 else best
+
+
+def _part_clearance(part: FootprintPart, px: float, py: float, cyl: Cylinder) -> float:
+    """Signed distance between one part and a solid cylinder standing on the floor whose
+    axis is at (px, py) in the part's frame: exact while apart (3-D, so that a part
+    above a low cylinder's top keeps its gap), penetration depth when they overlap."""
+    dh = _polygon_distance(px, py, part.vertices) - cyl.radius
+    if part.sphere:
+        # the centre against the solid cylinder, less the sphere's radius
+        zc = 0.5 * (part.z_min + part.z_max)
+        dz = zc - cyl.height
+        if dh <= 0 and dz <= 0:
+            return max(dh, dz) - part.radius
+        return math.hypot(max(dh, 0.0), max(dz, 0.0)) - part.radius
+    dh -= part.radius
+    dz = part.z_min - cyl.height
+    return dh if dz <= 0 else math.hypot(max(dh, 0.0), dz)
+
+
+def footprint_clearance(st: RobotState, cylinders: list[Cylinder], fp: Footprint) -> float:
+    """Distance between the robot's collision geometry in pose ``st`` (pan angle
+    included) and the nearest cylinder; < 0: collision. It is what PyBullet's closest
+    points give over every link of the same URDF."""
+    best = math.inf
+    c, s = math.cos(st.theta), math.sin(st.theta)
+    cp, sp = math.cos(st.phi), math.sin(st.phi)
+    ox, oy = fp.pan_origin
+    for cyl in cylinders:
+        dx, dy = cyl.x - st.x, cyl.y - st.y
+        bx, by = c * dx + s * dy, -s * dx + c * dy              # the axis in the base frame
+        qx, qy = cp * (bx - ox) + sp * (by - oy), -sp * (bx - ox) + cp * (by - oy)   # pan frame
+        for part in fp.parts:
+            best = min(best, _part_clearance(part, qx, qy, cyl) if part.on_pan
+                       else _part_clearance(part, bx, by, cyl))
+    return best
 
 
 @dataclass(frozen=True)

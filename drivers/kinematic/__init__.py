@@ -4,7 +4,8 @@ It is the reference every other backend is compared with: features are the
 projections of the 4 target points (hidden when occluded or outside the image),
 the occluder is the exact silhouette of the closest cylinder in front of the
 target, and the obstacle model is the exact (d_av, normal, radius) of the nearest
-cylinder. Optional Gaussian pixel noise comes from the scenario's seed.
+cylinder. Clearance and collision are measured from the URDF's collision geometry,
+as PyBullet measures them. Optional Gaussian pixel noise comes from the scenario's seed.
 """
 
 from __future__ import annotations
@@ -42,6 +43,8 @@ class KinematicDriver(Driver):
         self.points = sc.points
         from harness.scenario import min_target_height
         self.min_height = min_target_height(sc)
+        from harness.urdf import robot_footprint
+        self.footprint = robot_footprint(sc.robot)
         self.noise = float(sc.sensors.pixel_noise_px)
         self._reset()
 
@@ -81,7 +84,7 @@ class KinematicDriver(Driver):
 
     def ground_truth(self) -> GroundTruth:
         _, _, view = self._view()
-        clearance = world.body_clearance(self.st, self.cyl, self.scenario.robot.body_radius)
+        clearance = world.footprint_clearance(self.st, self.cyl, self.footprint)
         return GroundTruth(self.st.x, self.st.y, self.st.theta, self.st.theta_pl, clearance, clearance < 0,
                            int(np.count_nonzero(view.occluded & view.in_image)),
                            int(np.count_nonzero(~view.in_image)), np.column_stack([view.u, view.v]))

@@ -191,9 +191,13 @@ class PyBulletDriver(Driver):
             vs = p.createVisualShape(p.GEOM_CYLINDER, radius=0.025, length=post_h, rgbaColor=[0.3, 0.3, 0.3, 1],
                                      physicsClientId=cid)
             self.post = p.createMultiBody(0, cs, vs, [base[0], base[1], post_h / 2], physicsClientId=cid)
+        # the implicit cylinder is the URDF's body; by default Bullet loads a convex
+        # hull inscribed in it and grown by a 1 mm margin, so the ground truth's
+        # clearance would depend on the heading by up to 1 mm
         with quiet_stdout():
             self.robot = p.loadURDF(self.desc.path, [0, 0, self.desc.base_height],
-                                    flags=p.URDF_MERGE_FIXED_LINKS, physicsClientId=cid)
+                                    flags=p.URDF_MERGE_FIXED_LINKS | p.URDF_USE_IMPLICIT_CYLINDER,
+                                    physicsClientId=cid)
         joints = {p.getJointInfo(self.robot, j, physicsClientId=cid)[1].decode(): j
                   for j in range(p.getNumJoints(self.robot, physicsClientId=cid))}
         links = {p.getJointInfo(self.robot, j, physicsClientId=cid)[12].decode(): j
@@ -393,9 +397,12 @@ class PyBulletDriver(Driver):
         collision = False
         clearance = math.inf
         for ob in self.obstacle_ids:
-            if p.getContactPoints(self.robot, ob, physicsClientId=cid):
+            # a contact manifold also holds points a few millimetres apart (the wheels'
+            # at 2 mm): only touching ones are a collision
+            if any(cp[8] <= 0 for cp in p.getContactPoints(self.robot, ob, physicsClientId=cid)):
                 collision = True
-            for cp in p.getClosestPoints(self.robot, ob, 5.0, linkIndexA=-1, physicsClientId=cid):
+            # every link, as contacts are: the wheels stand 6 cm beyond the body's side
+            for cp in p.getClosestPoints(self.robot, ob, 5.0, physicsClientId=cid):
                 clearance = min(clearance, cp[8])
         self.stages.add("pb_ground_truth", time.perf_counter() - t0)
         occluded = np.array([h[0] >= 0 for h in hits])
