@@ -90,6 +90,7 @@ class Observation:
     depth_image: np.ndarray | None = None     # linear depth (m); may be lazy (index it, or np.asarray)
     sonar: np.ndarray | None = None
     heading: float | None = None    # odometry: base heading turned since activation, r(φ_R − φ_L)/s (rad)
+    obstacles: tuple = ()           # every obstacle's ObstacleModel, closest first (``obstacle`` is the first)
 
     def numeric_fields(self) -> list[float]:
         vals = [self.t, self.phi, self.l]

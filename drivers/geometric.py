@@ -5,6 +5,8 @@ nearest cylinder."""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from drivers.base import OccluderPx, TargetFeatures
@@ -30,3 +32,16 @@ def exact_sensors(sc, st: world.RobotState, C, R, view: world.View, rng: np.rand
     near = world.nearest_obstacle(st, cyl)
     obstacle = None if near is None else ObstacleModel(near[0], near[1], near[2])
     return TargetFeatures(px, depths), occ, obstacle
+
+
+def exact_obstacles(st: world.RobotState, cylinders, within: float) -> tuple:
+    """The exact local model (d_av, normal, radius) of every cylinder whose surface
+    lies within ``within`` of M, closest first: what a perfect obstacle tracker gives."""
+    out = []
+    for c in cylinders:
+        dx, dy = st.x - c.x, st.y - c.y
+        d_av = math.hypot(dx, dy) - c.radius
+        if d_av <= within:
+            normal = (math.atan2(dy, dx) - st.theta + math.pi) % (2 * math.pi) - math.pi
+            out.append(ObstacleModel(d_av, normal, c.radius))
+    return tuple(sorted(out, key=lambda o: o.d_av))

@@ -155,8 +155,8 @@ def _cmd_campaign(args) -> int:
         return 2
     _sigterm_raises()
     n = args.n if args.n is not None or args.in_scope is not None else 100
-    camp = Campaign(Spec(str(resolve_family(args.family)), args.seed, n, args.in_scope, args.driver, args.sensors),
-                    args.out)
+    camp = Campaign(Spec(str(resolve_family(args.family)), args.seed, n, args.in_scope, args.driver, args.sensors,
+                         tuple(args.control)), args.out)
     if not args.quiet:
         print(f"harness: campaign {camp.family.name} seed {args.seed} on {camp.driver}, writing {camp.out}/",
               file=sys.stderr)
@@ -256,6 +256,9 @@ def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     c.add_argument("--run-timeout", type=float, default=None, metavar="S",
                    help="local workers: a run still going after S s of wall time is killed, tried once more, "
                    "then recorded as an error")
+    c.add_argument("--control", action="append", default=[], metavar="KEY=VALUE",
+                   help="a controller.yaml key for this campaign's runs (repeatable), e.g. clutter=paper: "
+                   "campaigns of one family and seed with different controllers compare scenario by scenario")
     c.add_argument("--out", default=None, help="output folder (default results/campaigns/<family>)")
     c.add_argument("--quiet", action="store_true", help="no progress bar")
     c.add_argument("--json", action="store_true", help="compare: JSON output")

@@ -60,8 +60,9 @@ def run_loop(driver, controller, perception: Perception | Intrinsics, Ts: float,
                 stages.ticks += 1
             if on_tick is not None:
                 on_tick(obs, inp, out, driver.ground_truth())
-            if should_stop is not None and should_stop(out):
-                stats.stopped_by = "converged"
+            reason = should_stop(out) if should_stop is not None else None
+            if reason:
+                stats.stopped_by = reason if isinstance(reason, str) else "converged"
                 break
             if realtime:
                 now = clock()

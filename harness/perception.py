@@ -36,7 +36,7 @@ def perceive(obs: Observation, intr: Intrinsics) -> ControlInput:
         o = obs.occluder
         occ = Occluder(Y_minus=(intr.cx - o.u_right) / intr.fx, Y_plus=(intr.cx - o.u_left) / intr.fx,
                        z_minus=o.z_right, z_plus=o.z_left)
-    return ControlInput(obs.t, X, Y, z, obs.phi, obs.l, occ, obs.obstacle)
+    return ControlInput(obs.t, X, Y, z, obs.phi, obs.l, occ, obs.obstacle, tuple(obs.obstacles))
 
 
 # -- camera ---------------------------------------------------------------------------

@@ -236,8 +236,12 @@ def _execute(run: Run):
         if run.video is not None and run.video.frames:
             stages.add("video", time.perf_counter() - t1)
 
-    def converged(o) -> bool:
-        return not o.lost and rec.last_error_px <= sc.converged_px and o.mu_oa == 0 and o.mu_ob == 0
+    def converged(o) -> str | None:
+        if o.blocked:
+            return "blocked"
+        if not o.lost and rec.last_error_px <= sc.converged_px and o.mu_oa == 0 and o.mu_ob == 0:
+            return "converged"
+        return None
 
     stats, perception, interrupted, exc = None, None, None, None
     loop_wall = math.nan

@@ -98,6 +98,10 @@ class ControlCfg:
     interaction: Literal["desired", "current", "mean"] = "desired"
     leave_tolerance: float = 0.02
     d_occ_min_px: float = 1.0
+    clutter: Literal["paper", "barrier"] = "barrier"
+    d_safe: float = 0.36
+    barrier_gamma: float = 2.0
+    blocked_after_s: float = 5.0
 
     def validate(self) -> None:
         try:
@@ -347,6 +351,12 @@ def _check_d_minus(sc: Scenario, where: Path, key: str) -> None:
         raise ConfigError(where, key, f"{sc.control.d_minus} m is less than the robot's reach from M, "
                           f"{reach:.3f} m (its collision geometry), plus a margin of {D_MINUS_MARGIN} m: "
                           f"d_minus must be at least {reach + D_MINUS_MARGIN:.3f} m")
+    # the clutter barrier's distance: the body must stay clear of every obstacle at it
+    if sc.control.clutter == "barrier" and sc.control.d_safe < reach + D_MINUS_MARGIN:
+        safe_key = key.rsplit("d_minus", 1)[0] + "d_safe"
+        raise ConfigError(where, safe_key, f"{sc.control.d_safe} m is less than the robot's reach from M, "
+                          f"{reach:.3f} m, plus a margin of {D_MINUS_MARGIN} m: the barrier would let the body touch "
+                          f"an obstacle (d_safe must be at least {reach + D_MINUS_MARGIN:.3f} m)")
 
 
 def resolve_scenario(name: str | None) -> Path:

@@ -20,6 +20,7 @@ TRACE_COLUMNS = (
     + [f"X{i}" for i in range(4)] + [f"Y{i}" for i in range(4)] + [f"z{i}" for i in range(4)]
     + [f"u{i}" for i in range(4)] + [f"v{i}" for i in range(4)]
     + ["visible", "clearance_m", "occluded"]
+    + ["n_obstacles", "d_av2_m", "barrier"]      # the clutter extension: obstacles within d+
 )
 
 
@@ -47,6 +48,7 @@ def trace_row(t: float, l: float, inp, out, gt, px: np.ndarray) -> list[str]:
     row += [num(c) for c in px[:, 0]] + [num(c) for c in px[:, 1]]
     row += [str(out.visible)]
     row += [num(gt.clearance_m), str(gt.occluded)] if gt is not None else ["", ""]
+    row += [str(out.n_obstacles), num(out.d_av2), str(int(out.barrier))]
     return row
 
 

@@ -58,9 +58,11 @@ class VideoRecorder:
             return
         img = np.ascontiguousarray(obs.image[:, :, ::-1])      # RGB → BGR
         H = self.intr.height
-        ob = obs.obstacle
-        if ob is not None and math.isfinite(ob.radius) and ob.sigma > 0:
-            if sonar_centre is not None:
+        # every obstacle perceived (the closest first: its centre is the sonar fit's)
+        for i, ob in enumerate(obs.obstacles or ((obs.obstacle,) if obs.obstacle is not None else ())):
+            if not (math.isfinite(ob.radius) and ob.sigma > 0):
+                continue
+            if i == 0 and sonar_centre is not None:
                 centre = sonar_centre
             else:
                 k = ob.d_av + ob.radius

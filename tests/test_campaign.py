@@ -193,8 +193,9 @@ def test_a_worker_that_dies_is_replaced_and_its_scenario_retried_once(tmp_path):
     for i in died:
         assert ran[i]["outcome"] == "error" and ran[i]["attempts"] == "2"
         assert "the worker died (exit code 7)" in ran[i]["reason"]
-    others = [r for i, r in ran.items() if i not in died]
-    assert others and all(r["outcome"] == "success" and r["attempts"] == "1" for r in others)
+    others = [r for i, r in ran.items() if i not in died]     # ran once, to a controller outcome
+    assert others and all(r["outcome"] not in ("error", "rejected") and r["attempts"] == "1" for r in others)
+    assert sum(r["outcome"] == "success" for r in others) >= len(others) - 2
 
 
 def _stopped_midway(out: Path, sig: int, code: int, runs_first: int) -> list[str]:
@@ -424,3 +425,39 @@ def test_ray_backend_without_ray_writes_nothing(tmp_path, monkeypatch, capsys):
     assert main(["campaign", "isolated", "--n", "10", "--backend", "ray", "--out", str(out), "--quiet"]) == 2
     assert "pip install '.[cluster]'" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_control_overrides_run_the_same_scenarios_with_another_controller(tmp_path, capsys):
+    """``--control clutter=paper``: the same drawn scenarios (comparable scenario by
+    scenario), run by the paper's law alone; the folder remembers its controller
+    (resuming with another is refused), the failure files carry it, and a bad key or
+    value exits 2 before anything is written."""
+    a, b = tmp_path / "barrier", tmp_path / "paper"
+    args = ["campaign", "clutter", "--n", "24", "--driver", "kinematic", "--quiet"]
+    assert main(args + ["--out", str(a)]) in (0, 1)
+    assert main(args + ["--control", "clutter=paper", "--out", str(b)]) in (0, 1)
+    ma, mb = (json.loads((f / "campaign.json").read_text()) for f in (a, b))
+    assert ma["family_digest"] == mb["family_digest"] and mb["control"] == {"clutter": "paper"} and ma["control"] == {}
+    ra, rb = _rows(a), _rows(b)
+    assert {i: r["scenario_seed"] for i, r in ra.items()} == {i: r["scenario_seed"] for i, r in rb.items()}
+    for f in (b / "scenarios").glob("*.yaml"):
+        assert "clutter: paper" in f.read_text()
+    capsys.readouterr()
+    assert main(["campaign", "compare", str(a), str(b)]) in (0, 1)
+    before = (b / "runs.csv").read_text()
+    assert main(args + ["--out", str(b)]) == 2                   # resuming with another controller
+    assert "control" in capsys.readouterr().err and (b / "runs.csv").read_text() == before
+    for bad, why in (("clutter=wall", "must be one of"), ("gain=3", "unknown key"), ("clutter", "KEY=VALUE")):
+        assert main(args + ["--control", bad, "--out", str(tmp_path / "bad")]) == 2
+        err = capsys.readouterr().err
+        assert "--control" in err and why in err and "Traceback" not in err, err
+        assert not (tmp_path / "bad").exists()
+
+
+def test_blocked_is_its_own_outcome():
+    from harness.campaign.runner import outcome
+    base = {"success": False, "collision": False, "occluded_steps": 0, "out_of_view_steps": 0, "lost_steps": 0,
+            "stopped_by": "blocked"}
+    assert outcome(base) == "blocked"
+    assert outcome({**base, "collision": True}) == "collision"
+    assert outcome({**base, "stopped_by": "duration"}) == "not_converged"

@@ -270,6 +270,8 @@ def test_d_minus_below_the_reach_is_a_config_error(write_yaml, tmp_path):
     with pytest.raises(ConfigError) as e:
         load_scenario(path)
     assert (e.value.path, e.value.key) == (str(path), "control.d_minus")
-    # at the reach plus the margin it is accepted (d0 = 0.55 m stays above it)
-    ctrl.write_text(ctrl.read_text().replace("d_minus: 0.45", f"d_minus: {reach + D_MINUS_MARGIN + 1e-9}"))
+    # at the reach plus the margin it is accepted (d0 = 0.55 m stays above it), with the
+    # paper's law alone: the clutter barrier's d_safe (inside ξ−) would need the margin too
+    ctrl.write_text(ctrl.read_text().replace("d_minus: 0.45", f"d_minus: {reach + D_MINUS_MARGIN + 1e-9}")
+                    .replace("clutter: barrier", "clutter: paper"))
     load_scenario(write_yaml(text), check=False)

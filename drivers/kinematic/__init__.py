@@ -16,7 +16,7 @@ import numpy as np
 
 from drivers.base import SENSORS_OPTION, Command, Driver, GroundTruth, Observation
 from drivers.errors import DriverConfigurationError
-from drivers.geometric import exact_sensors
+from drivers.geometric import exact_obstacles, exact_sensors
 from harness import world
 
 
@@ -72,7 +72,8 @@ class KinematicDriver(Driver):
         feats, occ, obstacle = exact_sensors(self.scenario, self.st, C, R, view, self.rng, self.noise,
                                              self.min_height)
         return Observation(self.t, self.st.phi, self.st.l, feats, occ, obstacle,
-                           heading=self.st.theta - self.scenario.start.theta)
+                           heading=self.st.theta - self.scenario.start.theta,
+                           obstacles=exact_obstacles(self.st, self.cyl, self.scenario.control.d_plus))
 
     def _write(self, cmd: Command) -> None:
         self.cmd = cmd

@@ -18,7 +18,7 @@ import numpy as np
 
 from drivers.base import SENSORS_OPTION, Command, Driver, GroundTruth, Observation, Option
 from drivers.errors import DriverConfigurationError, DriverOperationError
-from drivers.geometric import exact_sensors
+from drivers.geometric import exact_obstacles, exact_sensors
 from drivers.pybullet.camera import quiet_stdout
 from harness import world
 from harness.perception import SonarLayout
@@ -334,7 +334,8 @@ class PyBulletDriver(Driver):
             feats, occ, obstacle = exact_sensors(self.scenario, st, C, R, view, self.rng,
                                                  float(self.scenario.sensors.pixel_noise_px), self.min_height)
             self.stages.add("geometric_sensors", time.perf_counter() - t0)
-            return Observation(self.t, st.phi, st.l, feats, occ, obstacle, heading=self._odo_heading)
+            return Observation(self.t, st.phi, st.l, feats, occ, obstacle, heading=self._odo_heading,
+                               obstacles=exact_obstacles(st, self.cyl, self.scenario.control.d_plus))
         from drivers.pybullet.camera import LinearDepth
         t0 = time.perf_counter()
         rgb, dbuf = self.renderer.render(self.intr, C, R, self.proj)

@@ -20,8 +20,8 @@ import yaml
 
 from harness.campaign.family import Drawn, draw_scenario, family_digest, load_family, nearest_spacing
 from harness.campaign.runner import OUTCOMES, Task, local_results, ray_results
-from harness.config import ConfigError
-from harness.scenario import REPO, scenario_to_dict
+from harness.config import ConfigError, from_dict, to_dict
+from harness.scenario import REPO, ControlCfg, scenario_to_dict
 from harness.trace import TRACE_COLUMNS, atomic_write
 
 RUN_COLUMNS = ["index", "scenario", "scenario_seed", "outcome", "reason", "obstacles", "nearest_spacing_m",
@@ -44,6 +44,7 @@ class Spec:
     in_scope: int | None = None
     driver: str | None = None
     sensors: str | None = None
+    control: tuple[str, ...] = ()       # ``--control KEY=VALUE``: controller.yaml keys for this campaign
 
     def validate(self) -> None:
         if self.seed < 0:
@@ -77,6 +78,23 @@ def _row(d: Drawn, res: dict, d_plus: float) -> dict:
     return row
 
 
+def control_overrides(items: tuple[str, ...]) -> dict:
+    """``KEY=VALUE`` pairs (the value read as YAML: ``clutter=paper``,
+    ``barrier_gamma=3``) → {key: value}; the keys are checked with the rest of the
+    controller's configuration."""
+    out = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise ConfigError("harness campaign", "--control", f"expects KEY=VALUE, got {item!r}")
+        try:
+            out[key.strip()] = yaml.safe_load(value) if value.strip() else value
+        except yaml.YAMLError as exc:
+            raise ConfigError("harness campaign", f"--control {key.strip()}", f"unreadable value {value!r}: "
+                              f"{str(exc).splitlines()[0]}") from None
+    return out
+
+
 class Campaign:
     """One campaign folder: ``campaign.json`` (what it is), ``runs.csv``,
     ``scenarios/`` (every run that did not succeed), ``summary.json``, ``plots/``."""
@@ -97,13 +115,18 @@ class Campaign:
                               "robot): a campaign runs simulated backends only (kinematic, pybullet)")
         if self.driver == "kinematic" and base.sensors.mode == "rendered":
             raise ConfigError(spec.family_path, "--sensors", "the kinematic backend has no renderer")
+        digest = family_digest(self.family, base)      # the scenarios drawn; the controller may differ
+        self.control = control_overrides(spec.control)
+        if self.control:
+            merged = {**to_dict(base.control), **self.control}
+            base = replace(base, control=from_dict(ControlCfg, merged, "harness campaign --control", ""))
         self.base = base
         self.d_plus = base.control.d_plus
         self.out = Path(out) if out is not None else Path("results") / "campaigns" / self.family.name
         self.meta = {"family": self.family.name, "family_file": str(Path(spec.family_path).resolve()),
-                     "family_digest": family_digest(self.family, base), "seed": spec.seed, "requested_n": spec.n,
+                     "family_digest": digest, "seed": spec.seed, "requested_n": spec.n,
                      "requested_in_scope": spec.in_scope, "driver": self.driver, "sensors": base.sensors.mode,
-                     "code_digest": code_digest()}
+                     "control": self.control, "code_digest": code_digest()}
         self._lock = None
 
     # -- folder ------------------------------------------------------------------
@@ -116,7 +139,7 @@ class Campaign:
             raise CampaignError(self.out, "--out", "is not a folder")
         if meta_path.exists():
             old = read_meta(meta_path)
-            keys = ("family_digest", "seed", "driver", "sensors", "code_digest")
+            keys = ("family_digest", "seed", "driver", "sensors", "control", "code_digest")
             diff = [k for k in keys if old.get(k) != self.meta[k]]
             if diff:
                 why = ("the code changed since its runs (code_digest): compare before and after in two folders"

@@ -15,7 +15,7 @@ from harness.campaign.stats import wilson
 from harness.trace import read_trace
 
 COLOURS = {"success": "tab:green", "collision": "tab:red", "occluded": "tab:purple", "lost": "tab:orange",
-           "not_converged": "tab:gray"}
+           "not_converged": "tab:gray", "blocked": "tab:brown"}
 SPACING_BINS = (0.0, 0.5, 0.75, 1.0, 1.5, 2.0, math.inf)      # nearest gap / 2 d+
 GALLERY = 24
 

@@ -12,7 +12,7 @@ from harness.campaign.runner import OUTCOMES
 from harness.campaign.stats import rate, upper_bound
 from harness.trace import atomic_write
 
-RATED = ("success", "collision", "occluded", "lost", "not_converged")   # controller outcomes
+RATED = ("success", "collision", "blocked", "occluded", "lost", "not_converged")   # controller outcomes
 
 
 def _f(x: str) -> float:

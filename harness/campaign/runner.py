@@ -18,7 +18,7 @@ from collections import deque
 from dataclasses import dataclass, field
 from multiprocessing.connection import wait
 
-OUTCOMES = ("success", "collision", "occluded", "lost", "not_converged", "error", "rejected")
+OUTCOMES = ("success", "collision", "blocked", "occluded", "lost", "not_converged", "error", "rejected")
 _CLIENT = None                 # this worker's PyBullet connection
 
 
@@ -32,12 +32,15 @@ class Task:
 
 
 def outcome(summary: dict) -> str:
-    """success; else the first of collision, occluded, lost (out of view or not
-    detected), not_converged."""
+    """success; else the first of collision, blocked (stopped: the desired pose
+    cannot be reached outside ξ−), occluded, lost (out of view or not detected),
+    not_converged."""
     if summary["success"]:
         return "success"
     if summary["collision"]:
         return "collision"
+    if summary["stopped_by"] == "blocked":
+        return "blocked"
     if summary["occluded_steps"]:
         return "occluded"
     if summary["out_of_view_steps"] or summary["lost_steps"]:

@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from harness.control import laws
+from harness.control.barrier import apply_barrier, v_bounds
 from harness.control.geometry import J_red, L_red, stack_features
 from harness.control.params import ControlParams, Intrinsics, Limits, RobotGeometry
 from harness.control.supervisor import Supervisor, blend
@@ -48,7 +49,8 @@ class ControlInput:
     phi: float             # θ_pl − θ from the pan encoder
     l: float               # curvilinear abscissa from odometry
     occluder: Occluder | None = None
-    obstacle: ObstacleModel | None = None
+    obstacle: ObstacleModel | None = None      # the closest: the paper's local model
+    obstacles: tuple = ()                      # every obstacle perceived (ObstacleModel), closest first
 
 
 @dataclass
@@ -70,6 +72,13 @@ class ControlOutput:
     lost: bool
     e_vs: np.ndarray | None = field(default=None)
     fault: str | None = None
+    n_obstacles: int = 0       # obstacles within d+
+    d_av2: float = math.nan    # the second-closest one's d_av (m)
+    barrier: bool = False      # the clutter barrier changed v this period
+    blocked: bool = False      # the barrier has held the base still for blocked_after_s: stop
+
+
+BLOCKED_V = 0.01      # m/s: below it a barrier-held base counts as held still
 
 
 class Controller:
@@ -106,6 +115,9 @@ class Controller:
         self._sense = 1
         self._l_ref0 = 0.0
         self._t0 = 0.0
+        self._held_s = 0.0       # the barrier has held v at 0 this long (s)
+        self._turned = 0.0       # the base's turn since obstacles came within d+ (rad)
+        self._held_back = False  # the barrier held v back last period
 
     # -- helpers ---------------------------------------------------------------
 
@@ -186,8 +198,9 @@ class Controller:
                                 laws.g_s(s, self.s_star, L, J), p.beta_oa, p.lambda_oa)
 
         # C. obstacle avoidance
-        obs = inp.obstacle
-        q_ob, d_av, alpha = None, math.inf, math.nan
+        near = self._near(inp)
+        obs = self._followed(near) if p.clutter == "barrier" and near else inp.obstacle
+        q_ob, d_av, alpha, ag, e_ob = None, math.inf, math.nan, None, None
         if obs is not None and math.isfinite(obs.d_av) and obs.d_av <= p.d_plus and math.isfinite(obs.normal_angle):
             d_av = float(obs.d_av)
             if self._prev_mu_ob == 0.0:   # not yet acting: keep sense and e_av in steady state
@@ -198,6 +211,10 @@ class Controller:
             ag = laws.avoidance_geometry(d_av, obs.normal_angle, radius, self._sense, p.d_0, obs.sigma)
             alpha = ag.alpha
             l_ref = self._l_ref0 + p.v_r * (inp.t - self._t0)
+            if self._held_back:      # the barrier held v back: e_av's reference waits for l (anti-windup)
+                l_ref = min(l_ref, inp.l + p.v_r / p.lambda_ob)
+                self._l_ref0 = l_ref - p.v_r * (inp.t - self._t0)
+            e_ob = laws.e_av(inp.l, l_ref, ag, p.k)
             # h_occ keeps the target off both the occluder and the image side (target
             # loss): the paper's 1/d_occ when only one exists; with both, a p-norm of the
             # two barriers. Their max (p = ∞) switches the gradient's sign where they
@@ -209,7 +226,7 @@ class Controller:
                 og_b = laws.occlusion_geometry(Y, z, None, self.intr.Y_min, self.intr.Y_max)
                 g = laws.barrier_pnorm_gradient([og.d_occ, og_b.d_occ],
                                                 [g, laws.g_occ(og_b, J, self.d_min)], self.d_min)
-            q_ob = laws.qdot_ob(laws.W_av(ag, p.k), laws.e_av(inp.l, l_ref, ag, p.k), g, p.beta_ob, p.lambda_ob)
+            q_ob = laws.qdot_ob(laws.W_av(ag, p.k), e_ob, g, p.beta_ob, p.lambda_ob)
 
         # D. supervisor and eq. 18
         leave = self._leave_condition(phi)
@@ -224,10 +241,96 @@ class Controller:
         fault = None
         if not np.all(np.isfinite(q)):
             q, fault = zero, "non-finite command replaced by zero"
+        if p.clutter == "barrier" and near:
+            q = self._barrier_law(q, near, mu_ob, ag, q_ob, e_ob)
         cmd = self.saturate(q)
+        barrier = blocked = False
+        if p.clutter == "barrier":
+            if near:
+                cmd, barrier, blocked = self._barrier(cmd, near, mu_ob)
+            else:
+                self._held_s = self._turned = 0.0       # nothing within d+: the episode is over
+        self._held_back = barrier
         self.prev_command = cmd
         st = self.supervisor.state
         return ControlOutput(cmd, q_vs, q_oa, q_ob, mu_oa, mu_ob, st.OCCLU, st.AVOID, st.LEAVE,
                              og.d_occ * self.f if og.occluder else math.nan,
                              og.d_bord * self.f if og.occluder else math.nan,
-                             d_av, alpha, visible, False, e_vs, fault)
+                             d_av, alpha, visible, False, e_vs, fault, len(near),
+                             near[1].d_av if len(near) > 1 else math.nan, barrier, blocked)
+
+    # -- the clutter extension (harness.control.barrier) -------------------------
+
+    def _near(self, inp: ControlInput) -> list:
+        """The obstacles within d+ with a usable model, closest first."""
+        obs = inp.obstacles or ((inp.obstacle,) if inp.obstacle is not None else ())
+        near = [o for o in obs if math.isfinite(o.d_av) and math.isfinite(o.normal_angle) and o.d_av <= self.p.d_plus]
+        return sorted(near, key=lambda o: o.d_av)
+
+    def _followed(self, near: list):
+        """The obstacle eq. 14-17 act on: the closest (the paper's), unless the
+        barrier would hold the last command's v back for another one; then the one
+        that binds hardest. Following
+        ξ0 of A into B's envelope, B's barrier stops the base while A's law, already
+        tangent to A, asks for no turn: a deadlock. Handing the law to B keeps the
+        sense of motion (latched for the episode) and turns the base along B, around
+        the group on the same side."""
+        v = float(self.prev_command[0])
+        if v <= 0.0 or len(near) == 1:
+            return near[0]
+        hi, i = min((v_bounds([o], self.p.d_safe, self.p.barrier_gamma)[1], i) for i, o in enumerate(near))
+        return near[i] if hi < v else near[0]
+
+    def _barrier_law(self, q: np.ndarray, near: list, mu_ob: float, ag, q_ob, e_ob) -> np.ndarray:
+        """Eq. 18's q with v clipped by the barrier, and the avoidance law re-solved
+        for ω at that v. Eq. 16 turns the base through v as much as through ω
+        (ė_av,2 = (sin α + kχ cos α) v + sense·k·ω, W_av's second row): with v
+        clipped, the law's own ω no longer brings the base tangent to ξ0 and the base
+        stalls facing the obstacle. So the avoidance law's share (μ_ob) of ω becomes
+        the ω that gives ė_av,2 = −λ_ob e_av,2 at the clipped v, and ϖ changes by the
+        opposite, which keeps the camera's direction θ_pl (θ̇_pl = ω + ϖ) and with it
+        the target in view. A base the barrier drives backwards (it started inside
+        d_safe) keeps eq. 18's ω: the re-solved one would swing the camera off the
+        target while the base backs out."""
+        p = self.p
+        res = apply_barrier(float(q[0]), near, p.d_safe, p.barrier_gamma)
+        if not res.active:
+            return q
+        slowed = 0.0 <= res.v < q[0]          # held back, not driven backwards out of d_safe
+        q = q.copy()
+        q[0] = res.v
+        if slowed and ag is not None and q_ob is not None and mu_ob > 0.0:
+            gain = math.sin(ag.alpha) + p.k * ag.chi * math.cos(ag.alpha)
+            omega = (-p.lambda_ob * e_ob[1] - gain * res.v) / (ag.sense * p.k)
+            dw = mu_ob * (omega - q_ob[1])
+            q[1] += dw
+            q[2] -= dw
+        return q
+
+    def _barrier(self, cmd: np.ndarray, near: list, mu_ob: float) -> tuple[np.ndarray, bool, bool]:
+        """The saturated command's v clipped by the barrier once more (the
+        acceleration bound may have kept it above: safety before comfort), and
+        whether the robot is blocked: the desired pose cannot be reached without
+        entering d_safe. Blocked is the barrier holding v at 0 for
+        ``blocked_after_s``, or the base having turned a full circle while avoiding
+        (μ_ob > 0 or the barrier acting; the paper's avoidance of one obstacle turns
+        it by less than π): circling an obstacle or a ring of them. A blocked robot
+        is commanded to zero."""
+        p = self.p
+        res = apply_barrier(float(cmd[0]), near, p.d_safe, p.barrier_gamma)
+        held_back = res.active or self._pre_clipped(cmd, near)
+        if res.active:
+            cmd = cmd.copy()
+            cmd[0] = min(max(res.v, -self._vmax[0]), self._vmax[0])     # the wheels' limit wins
+        held = held_back and abs(cmd[0]) < BLOCKED_V
+        self._held_s = self._held_s + p.Ts if held else 0.0
+        self._turned += float(cmd[1]) * p.Ts if (held_back or mu_ob > 0.0) else 0.0
+        if self._held_s >= p.blocked_after_s - 1e-9 or abs(self._turned) >= 2.0 * math.pi:
+            return np.zeros(3), True, True
+        return cmd, held_back, False
+
+    def _pre_clipped(self, cmd: np.ndarray, near: list) -> bool:
+        """The barrier binds at the command's v (it clipped eq. 18's q before the
+        saturation, which then met it exactly)."""
+        lo, hi = v_bounds(near, self.p.d_safe, self.p.barrier_gamma)
+        return cmd[0] >= hi - 1e-9 or cmd[0] <= lo + 1e-9

@@ -100,6 +100,7 @@ class Limits:
 
 
 INTERACTIONS = ("desired", "current", "mean")
+CLUTTER = ("paper", "barrier")
 
 
 @dataclass(frozen=True)
@@ -122,11 +123,15 @@ class ControlParams:
     interaction: str = "desired"
     leave_tolerance: float = 0.02
     d_occ_min_px: float = 1.0
+    clutter: str = "barrier"
+    d_safe: float = 0.36
+    barrier_gamma: float = 2.0
+    blocked_after_s: float = 5.0
     Ts: float = 0.15
 
     def __post_init__(self) -> None:
         for n in ("lambda_vs", "lambda_oa", "lambda_ob", "beta_oa", "beta_ob", "k", "v_r",
-                  "leave_tolerance", "d_occ_min_px", "Ts"):
+                  "leave_tolerance", "d_occ_min_px", "d_safe", "barrier_gamma", "blocked_after_s", "Ts"):
             _positive(n, getattr(self, n))
         for n in ("D_minus", "D_0", "D_plus", "d_minus", "d_0", "d_plus"):
             _positive(n, getattr(self, n))
@@ -142,3 +147,11 @@ class ControlParams:
             raise ParameterError("d_occ_min_px", "saturation distance must be below D-")
         if self.interaction not in INTERACTIONS:
             raise ParameterError("interaction", f"must be one of {INTERACTIONS}, got {self.interaction!r}")
+        if self.d_safe >= self.d_minus:
+            raise ParameterError("d_safe", f"the barrier's distance must lie inside ξ− (below d- = {self.d_minus}), "
+                                 f"got {self.d_safe}")
+        if self.clutter not in CLUTTER:
+            raise ParameterError("clutter", f"must be one of {CLUTTER}, got {self.clutter!r}")
+        if self.barrier_gamma * self.Ts >= 1.0:
+            raise ParameterError("barrier_gamma", f"γ·Ts must be < 1 (a period's step would cross d−), got "
+                                 f"{self.barrier_gamma}·{self.Ts}")

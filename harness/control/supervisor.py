@@ -78,12 +78,17 @@ class Supervisor:
         if not st.LEAVE:
             if leave_condition:
                 st.LEAVE = True
-                st.d_s = d_av
+                # leaving starts at d_s; one reading inside ξ− (a sonar outlier, even
+                # a negative one) would otherwise set the ramp's foot below d− and hold
+                # μ_ob < 1 at distances where only obstacle avoidance is safe
+                st.d_s = max(d_av, d_m)
             return 1.0
         if d_av >= d_p:
             st.AVOID = st.LEAVE = False
             st.d_s = None
             return 0.0
+        if d_av < d_m:
+            return 1.0         # inside ξ−, whatever the flags say
         if d_av >= st.d_s:
             return (d_av - d_p) / (st.d_s - d_p)
         return 1.0

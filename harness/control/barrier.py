@@ -1,0 +1,71 @@
+"""The clutter extension: a barrier on every obstacle within reach, after eq. 18.
+
+Section III-C assumes obstacles more than 2 d+ apart, so that the avoidance law
+of eq. 14-17 only ever sees one. In clutter the law follows ξ0 of the closest
+obstacle while another one's envelope overlaps it, and nothing slows the base.
+
+On the paper's own model, the distance d_i from M to obstacle i changes only with
+the base's forward motion (M is the centre of rotation, so ω and ϖ leave it
+unchanged):
+
+    ḋ_i = v cos n_i,         n_i: direction of Q_i→M in the robot frame.
+
+The barrier keeps every d_i at or above a safety distance d_s inside ξ− (the
+paper's own law already enters ξ− on the shipped paper mission, down to 0.43 m
+for d− = 0.45 m, so a barrier at d− would change it) and beyond the footprint's
+reach from M by a margin (configuration: ``d_safe``, 0.36 m for a reach of
+0.26 m, so the body keeps 10 cm):
+
+    ḋ_i ≥ −γ (d_i − d_s)     for every tracked obstacle i.
+
+Each constraint bounds v alone: v ≤ γ(d_i − d_s)/(−cos n_i) for an obstacle M
+moves towards, v ≥ −γ(d_i − d_s)/cos n_i for one it moves away from. Inside d_s
+(a start there) the constraint is ḋ_i ≥ 0: the base may not come closer, and is
+not driven out backwards, which would swing the camera off the target. The
+smallest change of (v, ω, ϖ) that meets them is v clipped into the interval they
+leave, with ω and ϖ unchanged: the robot slows down and turns as eq. 18 asks. If
+no v meets them all (obstacles ahead of and behind M, both inside ξ−), v = 0,
+where every d_i stands still and turning on the spot is safe. The set {d_i ≥ d_s}
+is thereby forward invariant for exact distances, and nothing binds while every
+obstacle is far or passed tangentially, which is the paper's case.
+
+Discretely, with the command held over a period T_s, d_i changes by at most
+T_s·v·cos n_i ≥ −γT_s(d_i − d_s): γT_s < 1 keeps each step short of d_s.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class BarrierResult:
+    v: float             # the forward speed that meets every constraint
+    v_lo: float          # the interval the constraints leave (v_lo > v_hi: none)
+    v_hi: float
+    active: bool         # v was changed
+
+
+def v_bounds(obstacles, d_safe: float, gamma: float) -> tuple[float, float]:
+    """(v_lo, v_hi) of ḋ_i = v cos n_i ≥ −γ max(d_i − d_safe, 0) over ``obstacles``
+    (ObstacleModel: d_av, normal_angle)."""
+    lo, hi = -math.inf, math.inf
+    for ob in obstacles:
+        c = math.cos(ob.normal_angle)
+        b = gamma * max(ob.d_av - d_safe, 0.0)
+        if c < -1e-9:
+            hi = min(hi, b / -c)
+        elif c > 1e-9:
+            lo = max(lo, -b / c)
+
+    return lo, hi
+
+
+def apply_barrier(v: float, obstacles, d_safe: float, gamma: float) -> BarrierResult:
+    """``v`` clipped into the barrier's interval; 0 when the interval is empty."""
+    lo, hi = v_bounds(obstacles, d_safe, gamma)
+    if lo > hi:
+        return BarrierResult(0.0, lo, hi, v != 0.0)
+    out = min(max(v, lo), hi)
+    return BarrierResult(out, lo, hi, out != v)

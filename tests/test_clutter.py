@@ -1,0 +1,171 @@
+"""The clutter extension (issue 12): the barrier on every obstacle within d+, the
+supervisor inside ξ−, and the blocked outcome. The barrier's constraint is checked
+on the exact geometry of the robot's motion (the distance to each cylinder after
+a step of the unicycle), not on the barrier's own formula."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+from hypothesis import given, settings, strategies as st
+
+from harness import world
+from harness.control import ControlInput, ObstacleModel
+from harness.control.barrier import apply_barrier, v_bounds
+from harness.control.supervisor import Supervisor
+from harness.run import make_controller, simulate
+from harness.scenario import SCENARIO_DIR, CylinderCfg, load_scenario
+from harness.world import Cylinder
+
+D_SAFE, GAMMA, TS = 0.36, 2.0, 0.15
+
+
+def _model(st_: world.RobotState, c: Cylinder) -> ObstacleModel:
+    dx, dy = st_.x - c.x, st_.y - c.y
+    normal = (math.atan2(dy, dx) - st_.theta + math.pi) % (2 * math.pi) - math.pi
+    return ObstacleModel(math.hypot(dx, dy) - c.radius, normal, c.radius)
+
+
+def _distance(st_: world.RobotState, c: Cylinder) -> float:
+    return math.hypot(st_.x - c.x, st_.y - c.y) - c.radius
+
+
+cylinder = st.builds(lambda a, d, r: (a, d, r), st.floats(-math.pi, math.pi), st.floats(0.2, 1.2), st.floats(0.05, 0.8))
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(cylinder, min_size=1, max_size=4), st.floats(-0.5, 0.5), st.floats(-1.0, 1.0),
+       st.floats(-math.pi, math.pi))
+def test_barrier_keeps_every_distance_on_random_states(cyls, v, omega, theta):
+    """For any command, the barrier's v makes each cylinder's exact distance, over a
+    small step of the unicycle, fall no faster than γ (d − d_s), and it changes v
+    alone, and only when a constraint binds."""
+    st0 = world.RobotState(0.0, 0.0, theta, 0.0)
+    cyl = [Cylinder((d_ + r) * math.cos(a), (d_ + r) * math.sin(a), r, 1.0) for a, d_, r in cyls]
+    models = [_model(st0, c) for c in cyl]
+    res = apply_barrier(v, models, D_SAFE, GAMMA)
+    dt = 1e-5
+    st1 = world.integrate(st0, res.v, omega, 0.0, dt)
+    for c in cyl:
+        d0, d1 = _distance(st0, c), _distance(st1, c)
+        rate = (d1 - d0) / dt
+        if res.v_lo <= res.v_hi:
+            assert rate >= -GAMMA * max(d0 - D_SAFE, 0.0) - 1e-3, (rate, d0)     # inside d_s: no closer
+        else:
+            assert abs(rate) < 1e-3       # no v meets them all: the base stands still
+    lo, hi = v_bounds(models, D_SAFE, GAMMA)
+    if lo > hi:
+        assert res.v == 0.0 and res.active == (v != 0.0)
+    elif lo <= v <= hi:
+        assert res.v == v and not res.active
+    else:
+        assert res.active and res.v in (lo, hi)
+
+
+def test_barrier_is_inactive_far_from_obstacles_and_when_passing_tangentially():
+    far = [ObstacleModel(0.69, math.pi, 0.3)]           # dead ahead, near d+: v ≤ γ·0.33 = 0.66
+    assert not apply_barrier(0.5, far, D_SAFE, GAMMA).active
+    side = [ObstacleModel(0.37, math.pi / 2, 0.3)]      # beside the base: v does not change d
+    assert not apply_barrier(0.5, side, D_SAFE, GAMMA).active
+    ahead = [ObstacleModel(0.41, math.pi, 0.3)]         # ahead, 5 cm outside d_s: v ≤ γ·0.05
+    r = apply_barrier(0.3, ahead, D_SAFE, GAMMA)
+    assert r.active and math.isclose(r.v, GAMMA * 0.05)
+    assert not apply_barrier(-0.3, ahead, D_SAFE, GAMMA).active     # backing away is never limited
+    both = [ObstacleModel(0.40, math.pi, 0.3), ObstacleModel(0.30, 0.0, 0.3)]   # ahead, and behind inside d_s
+    r = apply_barrier(0.3, both, D_SAFE, GAMMA)
+    assert r.v_lo == 0.0 and math.isclose(r.v_hi, GAMMA * 0.04) and math.isclose(r.v, GAMMA * 0.04)
+    inside = [ObstacleModel(0.30, math.pi, 0.3)]        # a start inside d_s: no closer, not pushed out
+    assert apply_barrier(0.3, inside, D_SAFE, GAMMA).v == 0.0 and not apply_barrier(-0.2, inside, D_SAFE, GAMMA).active
+    crossed = [ObstacleModel(0.40, math.pi, 0.3), ObstacleModel(0.40, 0.0, 0.3)]
+    assert apply_barrier(0.0, crossed, D_SAFE, GAMMA).v == 0.0
+
+
+def test_discrete_steps_never_cross_the_safety_distance():
+    """Driving straight at a cylinder with the barrier applied once per period (the
+    command held over T_s, as the loop does): d approaches d_s and never crosses it."""
+    st_ = world.RobotState(0.0, 0.0, 0.0, 0.0)
+    c = Cylinder(1.5, 0.0, 0.3, 1.0)
+    d = []
+    for _ in range(200):
+        v = apply_barrier(0.5, [_model(st_, c)], D_SAFE, GAMMA).v
+        st_ = world.integrate(st_, v, 0.0, 0.0, TS)
+        d.append(_distance(st_, c))
+    assert min(d) >= D_SAFE and d[-1] < D_SAFE + 0.01
+
+
+def test_supervisor_holds_mu_ob_at_one_inside_xi_minus():
+    """The traced rendered collision: one outlier reading (−0.58 m) raised AVOID with
+    the leaving condition already true. μ_ob must be 1 at every d_av < d− after it,
+    and the leaving ramp starts no lower than d−."""
+    sup = Supervisor(40, 60, 75, 0.45, 0.55, 0.70)
+    assert sup.mu_ob(0.64, True) == 0.0
+    assert sup.mu_ob(-0.58, True) == 1.0
+    assert sup.state.LEAVE and sup.state.d_s == 0.45
+    for d in (0.53, 0.31, 0.20, 0.44):
+        assert sup.mu_ob(d, True) == (1.0 if d < 0.45 else (d - 0.70) / (0.45 - 0.70)), d
+    assert sup.mu_ob(0.60, True) == (0.60 - 0.70) / (0.45 - 0.70)
+
+
+def _paper_like(name: str, clutter: str):
+    sc = load_scenario(SCENARIO_DIR / f"{name}.yaml")
+    return dataclasses.replace(sc, control=dataclasses.replace(sc.control, clutter=clutter))
+
+
+def test_paper_traces_are_the_same_with_the_extension_on_and_off():
+    """Where the paper's assumption holds the behaviour stays the paper's: every
+    shipped mission's trace.csv is identical with ``clutter: barrier`` and
+    ``clutter: paper`` (the barrier never binds), on exact sensors."""
+    for name in ("paper", "nominal", "obstacle_only", "occlusion_only"):
+        rows = {}
+        for mode in ("paper", "barrier"):
+            r = simulate(_paper_like(name, mode), "kinematic", trace=True)
+            rows[mode] = r.trace.rows()
+        assert rows["paper"] == rows["barrier"], name
+        assert all(row[-1] == "0" for row in rows["barrier"]), name      # the barrier column
+
+
+def _ring(cx: float, cy: float, radius: float, n: int, rho: float, height: float) -> list[CylinderCfg]:
+    return [CylinderCfg(cx + radius * math.cos(2 * math.pi * k / n), cy + radius * math.sin(2 * math.pi * k / n),
+                        rho, height) for k in range(n)]
+
+
+def test_a_robot_ringed_in_ends_blocked_without_collision():
+    """A ring of low cylinders around the start with gaps of 5 cm (the footprint is
+    0.52 m wide): the target, seen over them, cannot be reached. The paper's law
+    alone fails; with the barrier the robot never enters ξ−, and the run ends as
+    ``blocked`` (it circles the ring's inside) well before the duration."""
+    base = _paper_like("nominal", "barrier")
+    ring = _ring(base.start.x, base.start.y, 1.0, 14, 0.2, 0.3)
+    out = {}
+    for mode in ("paper", "barrier"):
+        sc = dataclasses.replace(_paper_like("nominal", mode), obstacles=ring, duration=90.0)
+        out[mode] = simulate(sc, "kinematic").summary
+    b = out["barrier"]
+    assert b["stopped_by"] == "blocked" and not b["collision"] and b["min_clearance_m"] > 0.05, b
+    assert b["sim_time_s"] < 80.0
+    assert not out["paper"]["success"]
+
+
+def test_a_d_safe_inside_the_footprint_is_a_configuration_error(tmp_path):
+    """d_safe must keep the footprint (reach 0.26 m from M, from the URDF) clear: a
+    barrier at 0.28 m is refused, naming the file and key; the paper's law alone
+    (clutter: paper) does not use it."""
+    import pytest
+    import yaml
+
+    from harness.config import ConfigError
+    ctrl = yaml.safe_load((SCENARIO_DIR.parent / "controller.yaml").read_text())
+    for clutter, fails in (("barrier", True), ("paper", False)):
+        (tmp_path / "controller.yaml").write_text(yaml.safe_dump({**ctrl, "d_safe": 0.28, "clutter": clutter}))
+        sc = yaml.safe_load((SCENARIO_DIR / "nominal.yaml").read_text())
+        sc.update(robot=str(SCENARIO_DIR.parent / "robot.yaml"), control="controller.yaml")
+        (tmp_path / "s.yaml").write_text(yaml.safe_dump(sc))
+        if fails:
+            with pytest.raises(ConfigError) as e:
+                load_scenario(tmp_path / "s.yaml")
+            assert str(tmp_path / "controller.yaml") in str(e.value) and "d_safe" in str(e.value) \
+                and "0.26" in str(e.value), str(e.value)
+        else:
+            load_scenario(tmp_path / "s.yaml")
