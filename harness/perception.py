@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, replace
+from typing import NamedTuple
 
 import numpy as np
 
@@ -261,6 +262,12 @@ class SonarLayout:
     range_max: float
     noise_m: float = 0.01
 
+    def __post_init__(self):
+        # the sensor positions as Python floats, for the per-fit plausibility test
+        ring = tuple(zip(np.asarray(self.x, float).tolist(), np.asarray(self.y, float).tolist()))
+        object.__setattr__(self, "_ring", ring)
+        object.__setattr__(self, "_reach", max((math.hypot(x, y) for x, y in ring), default=0.0))
+
     @classmethod
     def from_frames(cls, frames: np.ndarray, cfg) -> "SonarLayout":
         """From the URDF's sonar frames (base frame, (S, 4, 4)) and the scenario's
@@ -498,6 +505,21 @@ def _fit_circle(layout: SonarLayout, idx: np.ndarray, r: np.ndarray, noise: floa
     return np.array(x[:2]), float(math.exp(x[2])), np.array(A)
 
 
+class SonarObject(NamedTuple):
+    """One object the ring echoes in one period: its model and where the model came
+    from (section III-C's local model, one per object). A named tuple: one is made
+    per echo group per period, four times cheaper than a frozen dataclass."""
+
+    model: ObstacleModel
+    sensors: tuple                     # the ring's sensors whose echoes are this object's
+    centre: np.ndarray | None = None   # fitted (or predicted) circle centre, robot frame (for drawing)
+    fit: tuple | None = None           # (x = (cx, cy, log ρ), information): a plausible convex fit of this period
+    tracked: bool = False              # the fit used its track's prediction as its prior
+    track: int | None = None           # index of the prior (track) its echoes were associated with
+    coasted: bool = False              # the model is the track's prediction: this period's fit was implausible
+    rejected: bool = False             # a circle was fitted and rejected as implausible (``_plausible``)
+
+
 @dataclass(frozen=True)
 class SonarEstimate:
     model: ObstacleModel | None
@@ -505,12 +527,43 @@ class SonarEstimate:
     centre: np.ndarray | None = None   # fitted circle centre, robot frame (for drawing)
     fit: tuple | None = None           # (x = (cx, cy, log ρ), information) of the returned object's circle
     tracked: bool = False              # the fit used the track's prediction as its prior
+    models: tuple = ()                 # every object's model, closest first (``model`` is the first)
+    objects: tuple = ()                # every object's SonarObject, in ring order
+    ids: tuple = ()                    # each of ``models``' track identity (None: untracked); ObstacleTracker
+
+
+def _plausible(layout: SonarLayout, cx: float, cy: float, rho: float, sigma: int) -> bool:
+    """A circle the robot can stand beside: a convex obstacle (σ = +1) contains neither
+    M nor any sensor (the body would be inside it, and a sensor cannot echo from
+    behind its own face); a concave one (σ = −1, a curved wall around the robot)
+    contains M and every sensor. The issue-12 outlier (d_av = −0.58 m between
+    readings of 0.64 and 0.53 m) was a convex circle containing M. Plain floats:
+    this runs on every fit."""
+    rc = math.hypot(cx, cy)
+    if sigma > 0 and rc - rho > layout._reach:
+        return True                     # the circle clears the disc that holds M and every sensor
+    inside = rc < rho
+    for sx, sy in layout._ring:
+        if (math.hypot(cx - sx, cy - sy) < rho) != inside:
+            return False                # some of the robot inside, some outside: it straddles the surface
+    return inside == (sigma < 0)
+
+
+def _predicted_model(layout: SonarLayout, prior: CirclePrior):
+    """(model, centre) of a track's predicted circle, or None where the prediction is
+    itself implausible (the robot has driven into it)."""
+    cx, cy, lr = (float(v) for v in prior.mean)
+    rho = math.exp(lr)
+    if not _plausible(layout, cx, cy, rho, 1):
+        return None
+    return ObstacleModel(math.hypot(cx, cy) - rho, math.atan2(-cy, -cx), rho, 1), np.array([cx, cy])
 
 
 def obstacle_from_sonar(ranges: np.ndarray, layout: SonarLayout, max_radius: float = 5.0,
                         join_gap: float = 0.35, fit_within: float = 1.2,
-                        prior: CirclePrior | None = None, gate_m: float = 0.1) -> SonarEstimate:
-    """Local model of the closest obstacle from the ring's ranges (section III-C).
+                        prior: CirclePrior | None = None, gate_m: float = 0.1,
+                        priors=(), bounds=(), merge: bool = False) -> SonarEstimate:
+    """Local model of every object the ring echoes, and of the closest (section III-C).
 
     Echo points (on each sensor's axis) are grouped into objects by adjacency on the
     ring. Each object gets a circle fit on the sensors' beam model with a weak
@@ -518,18 +571,53 @@ def obstacle_from_sonar(ranges: np.ndarray, layout: SonarLayout, max_radius: flo
     otherwise); when the fit fails or its radius exceeds ``max_radius`` the object
     is treated as flat (radius inf). Objects whose nearest echo is farther than
     ``fit_within`` from M (beyond ξ+, where the controller only needs d_av) skip the
-    fit and are treated as flat. The object whose closest point Q is nearest to M is
-    returned.
+    fit and are treated as flat. ``model`` is the object whose closest point Q is
+    nearest to M (the one the paper's law uses); ``models`` every object's, closest
+    first; ``objects`` each object's details.
 
-    ``prior``: a tracked obstacle's predicted circle (``ObstacleTracker``). The one
-    object whose echoes agree with it is fitted with it as the prior; the result
-    stands if every echo is within ``gate_m`` of its circle and the circle is where
-    the track allowed, else that object is fitted afresh.
+    ``priors``: tracked obstacles' predicted circles (``ObstacleTracker``; ``prior``:
+    one alone). Each is associated with at most one object, each object with at most
+    one of them (``_assign``); an associated object is fitted with its prior, and
+    the result stands if every echo is within ``gate_m`` of its circle and the circle
+    is where the track allowed, else that object is fitted afresh.
+
+    Implausible fits are rejected: a circle that contains M or a sensor
+    (``_plausible``: the robot would be inside the obstacle), and, for a tracked
+    object, a d_av outside ``bounds`` (per prior, (low, high): the odometry's
+    reach since the track's last period, see ``ObstacleTracker``). A rejected
+    tracked object takes its track's prediction (``coasted``), an untracked one is
+    treated as flat through its echoes.
+
+    ``merge``: groups that an associated track's circle also explains are fitted
+    with it as one object, and stay one if that tracked fit is consistent. Beyond
+    about 0.9 m an object's echoes on adjacent sensors lie farther apart than
+    ``join_gap`` (the axes diverge by 22.5°), so one cylinder arrives as two
+    single-echo groups; fitted apart they made two tracks of one cylinder.
     """
+    return _estimate(_sonar_objects(ranges, layout, max_radius, join_gap, fit_within, prior, gate_m, priors, bounds,
+                                    merge))
+
+
+def _estimate(objects: list, ids: list | None = None) -> SonarEstimate:
+    """The estimate from one period's objects (``ids``: each one's track identity):
+    ``model`` the closest's, the first of equals, as a stable sort puts it."""
+    if not objects:
+        return SonarEstimate(None, 0)
+    order = sorted(range(len(objects)), key=lambda k: objects[k].model.d_av)
+    best = objects[order[0]]
+    return SonarEstimate(best.model, len(objects), best.centre, best.fit, best.tracked,
+                         tuple(objects[k].model for k in order), tuple(objects),
+                         tuple(ids[k] for k in order) if ids is not None else ())
+
+
+def _sonar_objects(ranges: np.ndarray, layout: SonarLayout, max_radius: float = 5.0, join_gap: float = 0.35,
+                   fit_within: float = 1.2, prior: CirclePrior | None = None, gate_m: float = 0.1,
+                   priors=(), bounds=(), merge: bool = False) -> list:
+    """Every object's ``SonarObject``, in ring order (``obstacle_from_sonar``)."""
     r = np.asarray(ranges, float)
     valid = np.isfinite(r) & (r < layout.range_max)
     if not valid.any():
-        return SonarEstimate(None, 0)
+        return []
     rr = np.where(valid, r, 0.0)
     px = layout.x + rr * np.cos(layout.yaw)
     py = layout.y + rr * np.sin(layout.yaw)
@@ -547,70 +635,144 @@ def obstacle_from_sonar(ranges: np.ndarray, layout: SonarLayout, max_radius: flo
             and math.hypot(px[0] - px[n - 1], py[0] - py[n - 1]) < join_gap:
         groups[0] = groups.pop() + groups[0]
     noise = max(layout.noise_m, 1e-3)
-    # the track belongs to one object at most: the one its circle predicts best
-    tracked_group = _associate(layout, groups, r, prior, noise) if prior is not None else None
-    best: SonarEstimate | None = None
-    best_d = math.inf
+    if prior is not None:
+        priors = (prior,)
+    # each track belongs to one object at most: the one its circle predicts best
+    if merge and len(priors) > 1:
+        groups = _split_by_tracks(layout, groups, r, priors)
+    # a track can only take another object's echoes where there are two groups or more
+    assigned, extra = _assign(layout, groups, r, priors, noise, merge and len(groups) > 1) if len(priors) else ({}, {})
     pxy = np.column_stack([px, py])       # echo points; a group's rows are its points
     ring = np.hypot(px, py)               # their distances from M
-    for g in groups:
-        idx = np.array(g)
-        pts = pxy[idx]
-        model, centre, fit, tracked = None, None, None, False
-        dist = ring[idx]
-        near = float(np.min(dist))
-        if near <= fit_within:
-            if g is tracked_group:
-                # from the prediction alone first: it is nearly always in the right basin
-                for only in (True, False):
-                    fit = _fit_circle(layout, idx, r[idx], noise, prior, prior_start_only=only)
-                    tracked = fit is not None and _consistent(layout, idx, r[idx], fit, prior, gate_m)
-                    if tracked:
-                        break
-            if not tracked:
-                fit = _fit_circle(layout, idx, r[idx], noise)
-        if fit is not None and fit[1] <= max_radius:
-            c, rho, info = fit
-            rc = math.hypot(*c)
-            sigma = 1 if rc > float(np.mean(dist)) else -1
-            d_av = rc - rho if sigma > 0 else rho - rc
+    objects, merged = [], set()
+    for k, g in enumerate(groups):
+        if k in merged:
+            continue
+        t = assigned.get(k)
+        if merge and k in extra:
+            # the groups one track explains, as one object, if its tracked fit explains them all
+            G = g + [i for e in extra[k] for i in groups[e]]
+            ob = _object_model(layout, G, r, pxy, ring, t, priors, bounds, max_radius, fit_within,
+                               noise, gate_m, tracked_only=True)
+            if ob is not None:
+                objects.append(ob)
+                merged.update(extra[k])
+                continue
+        objects.append(_object_model(layout, g, r, pxy, ring, t, priors, bounds, max_radius, fit_within,
+                                     noise, gate_m))
+    return objects
+
+
+def _object_model(layout: SonarLayout, g: list[int], r: np.ndarray, pxy: np.ndarray, ring: np.ndarray,
+                  t: int | None, priors, bounds, max_radius: float, fit_within: float, noise: float,
+                  gate_m: float, tracked_only: bool = False) -> SonarObject | None:
+    """One object's model from its echoes ``g`` (``obstacle_from_sonar``; ``pxy``, ``ring``:
+    every sensor's echo point and its distance from M): the tracked fit (prior ``priors[t]``) or a
+    fresh one, checked for plausibility, else the track's prediction, else the flat
+    surface through the echoes. ``tracked_only``: None unless the tracked fit stands."""
+    idx = np.array(g)
+    pts, dist, rg = pxy[idx], ring[idx], r[idx]
+    tprior = priors[t] if t is not None else None
+    model, centre, fit, tracked, coasted, rejected = None, None, None, False, False, False
+    if float(np.min(dist)) <= fit_within:
+        if tprior is not None:
+            # from the prediction alone first: it is nearly always in the right basin
+            for only in (True, False):
+                fit = _fit_circle(layout, idx, rg, noise, tprior, prior_start_only=only)
+                tracked = fit is not None and _consistent(layout, idx, rg, fit, tprior, gate_m)
+                if tracked:
+                    break
+        if not tracked:
+            if tracked_only:
+                return None
+            fit = _fit_circle(layout, idx, rg, noise)
+    elif tracked_only:
+        return None
+    if fit is not None and fit[1] <= max_radius:
+        c, rho, info = fit
+        rc = math.hypot(*c)
+        sigma = 1 if rc > float(np.mean(dist)) else -1
+        d_av = rc - rho if sigma > 0 else rho - rc
+        if _plausible(layout, float(c[0]), float(c[1]), rho, sigma) \
+                and (t is None or not len(bounds) or bounds[t][0] <= d_av <= bounds[t][1]):
             normal = math.atan2(-c[1], -c[0]) if sigma > 0 else math.atan2(c[1], c[0])
             model, centre = ObstacleModel(d_av, normal, rho, sigma), c
             fit = (np.array([c[0], c[1], math.log(rho)]), info) if sigma > 0 else None   # concave: no track
         else:
-            fit = None
-        tracked = tracked and fit is not None
-        if model is None:
-            # flat: the plane through the echoes (one echo: normal along its sensor axis)
-            if len(g) >= 2:
-                mean = pts.mean(axis=0)
-                _, _, vt = np.linalg.svd(pts - mean)
-                nrm = vt[-1]
-                if nrm @ mean > 0:
-                    nrm = -nrm                      # point from the wall towards M
-                d_av = float(-(nrm @ mean))
-            else:
-                nrm = -np.array([math.cos(layout.yaw[g[0]]), math.sin(layout.yaw[g[0]])])
-                d_av = float(-(nrm @ pts[0]))
-            model = ObstacleModel(d_av, math.atan2(nrm[1], nrm[0]), math.inf, 1)
-        if model.d_av < best_d:
-            best_d = model.d_av
-            best = SonarEstimate(model, len(groups), centre, fit, tracked)
-    return best
+            fit, rejected = None, True
+    else:
+        fit = None
+    tracked = tracked and fit is not None
+    if tracked_only and not tracked:
+        return None
+    if model is None and rejected and tprior is not None:
+        pm = _predicted_model(layout, tprior)
+        if pm is not None:
+            (model, centre), coasted = pm, True
+    if model is None:
+        # flat: the plane through the echoes (one echo: normal along its sensor axis)
+        if len(g) >= 2:
+            mean = pts.mean(axis=0)
+            _, _, vt = np.linalg.svd(pts - mean)
+            nrm = vt[-1]
+            if nrm @ mean > 0:
+                nrm = -nrm                      # point from the wall towards M
+            d_av = float(-(nrm @ mean))
+        else:
+            nrm = -np.array([math.cos(layout.yaw[g[0]]), math.sin(layout.yaw[g[0]])])
+            d_av = float(-(nrm @ pts[0]))
+        model = ObstacleModel(d_av, math.atan2(nrm[1], nrm[0]), math.inf, 1)
+    return SonarObject(model, tuple(g), centre, fit, tracked, t, coasted, rejected)
 
 
-def _associate(layout: SonarLayout, groups: list[list[int]], r: np.ndarray, prior: CirclePrior, noise: float,
-               gate_m: float = 0.2, n_sigma: float = 3.0):
-    """The group whose echoes all lie within max(``gate_m``, ``n_sigma``·spread) of the
-    ranges the prior's circle predicts (spread: the innovation's, H P Hᵀ + σ²), the one
-    that agrees best (mean squared normalised innovation) if several do; None if none does. Obstacles stand at least 2 d+ apart
-    (section III-C), so 0.2 m never confuses two of them, and it admits an echo
-    grazing a cone's edge, whose range moves with the circle far more than a
-    linearised spread says."""
+def _split_by_tracks(layout: SonarLayout, groups: list[list[int]], r: np.ndarray, priors,
+                     gate_m: float = 0.1) -> list[list[int]]:
+    """The groups cut where adjacent echoes belong to different objects: each echo is
+    labelled with the track whose predicted circle echoes within ``gate_m`` of it
+    (the nearest such), as another object's where a track's circle lies in its cone
+    but farther from it, and unknown otherwise; a group is cut between two echoes of
+    different known labels. Two cylinders side by side give echo points closer than ``join_gap``;
+    as one group their circle fit straddled both and was rejected, and both tracks
+    lost their object."""
+    every = np.array([i for g in groups if len(g) > 1 for i in g], dtype=np.intp)
+    if every.size == 0:
+        return groups
+    err = np.array([np.abs(_predicted_ranges(layout, every, p.mean[:2], math.exp(float(p.mean[2])),
+                                             no_echo=np.inf) - r[every]) for p in priors])
+    best, near = err.argmin(axis=0), err.min(axis=0)
+    # -2: a track's circle lies in this cone but farther than gate_m from the echo (another object)
+    lab = np.where(near <= gate_m, best, np.where(np.isfinite(near), -2, -1))
+    label = dict(zip(every.tolist(), lab.tolist()))
+    out = []
+    for g in groups:
+        cur, last = [g[0]], label.get(g[0], -1)
+        for i in g[1:]:
+            li = label[i]
+            if li != -1 and last != -1 and li != last:
+                out.append(cur)
+                cur = []
+            cur.append(i)
+            last = li if li >= 0 else last
+        out.append(cur)
+    return out
+
+
+def _scores(layout: SonarLayout, groups: list[list[int]], r: np.ndarray, prior: CirclePrior, noise: float,
+            gate_m: float = 0.2, n_sigma: float = 3.0, need_echo: bool = False) -> list[float]:
+    """How well each group's echoes agree with the prior's circle: the mean squared
+    normalised innovation where every echo lies within max(``gate_m``,
+    ``n_sigma``·spread) of the range the circle predicts (spread: the innovation's,
+    H P Hᵀ + σ²), inf where one does not. 0.2 m admits an echo grazing a cone's
+    edge, whose range moves with the circle far more than a linearised spread says;
+    section III-C's obstacles stand at least 2 d+ apart, so it never confused two of
+    them. ``need_echo`` (several tracks): inf also where the circle lies in none of the
+    group's cones. A cone the circle misses has the fit's surrogate range, whose
+    spread (its slope is ``_MISS_SLOPE``) gates nearly any echo: alone, a track took
+    a single far echo of another cylinder over its own cylinder's three."""
     eps = _EPS
     X = prior.mean[None, :] + _PROBE
     P = np.linalg.inv(prior.S.T @ prior.S)
-    best, best_score = None, math.inf
+    out = []
     # every group's sensors in one evaluation (element by element, the same numbers)
     every = np.array([i for g in groups for i in g], dtype=np.intp)
     pred_all = _predicted_ranges(layout, every, X[:, :2], np.exp(X[:, 2]))
@@ -622,11 +784,42 @@ def _associate(layout: SonarLayout, groups: list[list[int]], r: np.ndarray, prio
         H = (pred[1:] - pred[0]).T / eps
         spread = np.sqrt(np.einsum("ij,jk,ik->i", H, P, H) + noise * noise)
         innov = np.abs(pred[0] - r[idx])
-        if np.all(innov <= np.maximum(gate_m, n_sigma * spread)):
-            score = float(np.mean((innov / spread) ** 2))
-            if score < best_score:
-                best, best_score = g, score
-    return best
+        ok = np.all(innov <= np.maximum(gate_m, n_sigma * spread))
+        if ok and need_echo:
+            ok = bool(np.isfinite(_predicted_ranges(layout, idx, X[0, :2], math.exp(X[0, 2]), no_echo=np.inf)).any())
+        out.append(float(np.mean((innov / spread) ** 2)) if ok else math.inf)
+    return out
+
+
+def _assign(layout: SonarLayout, groups: list[list[int]], r: np.ndarray, priors, noise: float,
+            need_echo: bool = False):
+    """({group index: prior index}, {group index: [further group indices]}): each prior to
+    at most one group and each group to at most one prior, the best-agreeing pairs
+    first (greedy on ``_scores``; ties in ring order), so with one prior it is the
+    best-agreeing gated group, the association before issue 12. Greedy rather than optimal: two tracks that both gate
+    one group are two circles within 0.2 m of the same echoes, and the better
+    explanation should win it. The second map: groups left over that an assigned
+    prior also explains, candidates for the same object (``obstacle_from_sonar``'s
+    ``merge``)."""
+    scores = [_scores(layout, groups, r, p, noise, need_echo=need_echo) for p in priors]
+    if len(scores) == 1:                 # one track (section III-C's case): no pairs to rank
+        row = scores[0]
+        best = min(range(len(row)), key=row.__getitem__)
+        if row[best] == math.inf:
+            return {}, {}
+        rest = [gi for gi, v in enumerate(row) if v < math.inf and gi != best]
+        return {best: 0}, ({best: sorted(rest, key=row.__getitem__)} if rest else {})
+    pairs = sorted((s, gi, t) for t, row in enumerate(scores) for gi, s in enumerate(row) if s < math.inf)
+    out, used = {}, {}
+    for _, gi, t in pairs:
+        if gi not in out and t not in used:
+            out[gi] = t
+            used[t] = gi
+    extra: dict = {}
+    for _, gi, t in pairs:
+        if gi not in out and t in used and not any(gi in v for v in extra.values()):
+            extra.setdefault(used[t], []).append(gi)
+    return out, extra
 
 
 def _consistent(layout: SonarLayout, idx: np.ndarray, r: np.ndarray, fit, prior: CirclePrior, gate_m: float,
@@ -641,19 +834,83 @@ def _consistent(layout: SonarLayout, idx: np.ndarray, r: np.ndarray, fit, prior:
     return bool(np.all(np.abs(pred - r) <= gate_m)) and float(np.linalg.norm(prior.S @ (x - prior.mean))) <= max_mahalanobis
 
 
+@dataclass(eq=False)
+class _Track:
+    """One tracked obstacle: its circle at its last fit, in the robot frame of then."""
+
+    id: int
+    x: np.ndarray                      # (cx, cy, log ρ)
+    info: np.ndarray                   # information matrix of x
+    odo: tuple                         # (l, heading) of the odometry at that fit
+    d_av: float                        # d_av then (the odometry gate's reference)
+    misses: int = 0                    # periods since, without a fit
+
+
+def _carried(t: _Track, l: float, heading: float) -> tuple:
+    """A track's circle (cx, cy, ρ) carried to the current odometry by the base's rigid
+    motion (``ObstacleTracker._moved``'s mean, in plain floats)."""
+    dl, dth = l - t.odo[0], heading - t.odo[1]
+    chord = dl * (math.sin(0.5 * dth) / (0.5 * dth) if abs(dth) > 1e-9 else 1.0)
+    x = float(t.x[0]) - chord * math.cos(0.5 * dth)
+    y = float(t.x[1]) - chord * math.sin(0.5 * dth)
+    c, s = math.cos(dth), math.sin(dth)
+    return c * x + s * y, -s * x + c * y, math.exp(float(t.x[2]))
+
+
+def _d_carried(t: _Track, l: float, heading: float) -> float:
+    """The carried circle's d_av."""
+    cx, cy, rho = _carried(t, l, heading)
+    return math.hypot(cx, cy) - rho
+
+
+def _disjoint(tracks: list, l: float, heading: float) -> list:
+    """The tracks less any whose circle overlaps an older one's (both carried to the
+    current odometry): solid obstacles do not overlap, so two such tracks are one
+    obstacle seen twice, and the younger (the higher identity) goes."""
+    circles = [_carried(t, l, heading) for t in tracks]
+    keep = []
+    for k in sorted(range(len(tracks)), key=lambda k: tracks[k].id):
+        xk, yk, rk = circles[k]
+        if all(math.hypot(xk - circles[j][0], yk - circles[j][1]) >= rk + circles[j][2] for j in keep):
+            keep.append(k)
+    return [tracks[k] for k in sorted(keep)]
+
+
 class ObstacleTracker:
-    """Carries the closest obstacle's circle from one period to the next (obstacles
+    """Carries every nearby obstacle's circle from one period to the next (obstacles
     are static), so each fit starts from everything the earlier echoes said.
 
     A single period's fit rests on 2–4 echoes from 30° beams: its centre, and so the
     normal at Q, can be off by 0.8 rad from one period to the next (measured on the
-    paper mission), and the avoidance law turns the base with it. The track's
+    paper mission), and the avoidance law turns the base with it. Each track's
     circle is moved through the odometry's motion since its last fit (an arc of
     length Δl turning by Δθ), its covariance grown by the odometry's error,
     and used as the prior of the next fit of the object that agrees with it: a MAP
-    update, the iterated-EKF step for a static landmark. A disagreeing object, a
-    flat one or none within range drops the track, and the next fit starts afresh.
+    update, the iterated-EKF step for a static landmark.
+
+    Several obstacles (issue 12: section III-C assumes one at a time, clutter has
+    several within d+). A track is born from every plausible convex fit of an
+    object within ``within`` of M (d+), and of the closest object wherever it is
+    fitted (the paper's law uses it, and its track must be settled before it
+    enters ξ+). Each track keeps an integer identity for its life. Echo groups and
+    tracks are associated one to one (``_assign``). A track that gets no fit in a
+    period (no echoes, an implausible fit, a flat object) is carried on its
+    odometry alone and dies after ``max_misses`` such periods in a row; while its
+    object echoes, it reports the prediction (``coasted``), never a model of an
+    object that gave no echo this period (``models`` has only echoing objects).
+
+    The odometry gate: obstacles are static, so the distance from M to one changes
+    by at most the path M drove, |Δl| (the chord of an arc is no longer than the
+    arc), since its track's last fit. A tracked object's d_av outside d_last ± (|Δl|
+    + ``D_SLACK``) is rejected. ``D_SLACK`` = 0.1 m is twice the worst single-scan
+    d_av error on PyBullet's ring (4.4 cm, low and wide cylinders at 0.3–0.7 m) and
+    a twelfth of the issue's outlier jump (0.64 → −0.58 m).
+
+    ``within=None``: only the closest object's track, dropped as soon as that object
+    gets no fit (the tracker before issue 12; section III-C's one obstacle).
     Without odometry heading (a backend that gives none) nothing is carried.
+    ``x``, ``info``, ``odo``: the closest object's track (None when it has none),
+    what ``predicted`` moves.
     """
 
     #: odometry error per period: a fixed part (wheel slip) and parts proportional to
@@ -662,44 +919,110 @@ class ObstacleTracker:
     SIGMA_PER_M = 0.05
     SIGMA_PER_RAD = 0.05
     SIGMA_LOG_RADIUS = 0.02
+    #: the odometry gate's allowance for the fit's own d_av error (m)
+    D_SLACK = 0.1
+    #: obstacle_from_sonar's fit_within: no object farther is fitted, so no track is kept there
+    FIT_WITHIN = 1.2
 
-    def __init__(self, layout: SonarLayout):
+    def __init__(self, layout: SonarLayout, within: float | None = 0.70, max_misses: int = 2):
         self.layout = layout
+        self.within = within
+        self.max_misses = max_misses if within is not None else 0
+        self._next_id = 0
         self.reset()
 
     def reset(self) -> None:
+        self.tracks: list[_Track] = []
         self.x: np.ndarray | None = None       # (cx, cy, log ρ), robot frame at the last fit
         self.info: np.ndarray | None = None
         self.odo: tuple[float, float] | None = None
 
     def predicted(self, l: float, heading: float) -> CirclePrior | None:
-        """The track's circle in the current robot frame, as a prior."""
+        """The closest object's track's circle in the current robot frame, as a prior."""
         if self.x is None or self.odo is None:
             return None
-        dl, dth = l - self.odo[0], heading - self.odo[1]
+        return self._moved(self.x, self.info, self.odo, l, heading)
+
+    def _moved(self, x: np.ndarray, info: np.ndarray, odo: tuple, l: float, heading: float) -> CirclePrior:
+        """A track's circle (x, info at odometry ``odo``) in the current robot frame."""
+        dl, dth = l - odo[0], heading - odo[1]
         # an arc of length Δl turning by Δθ: its chord lies along the mean heading
         chord = dl * (math.sin(0.5 * dth) / (0.5 * dth) if abs(dth) > 1e-9 else 1.0)
         d = chord * np.array([math.cos(0.5 * dth), math.sin(0.5 * dth)])
         c, s = math.cos(dth), math.sin(dth)
         Rt = np.array([[c, s], [-s, c]])            # previous robot frame → current one
-        mean = np.r_[Rt @ (self.x[:2] - d), self.x[2]]
+        m = Rt @ (x[:2] - d)
+        mean = np.array([m[0], m[1], x[2]])
         A = np.eye(3)
         A[:2, :2] = Rt
-        P = A @ np.linalg.inv(self.info + 1e-9 * np.eye(3)) @ A.T
+        P = A @ np.linalg.inv(info + 1e-9 * np.eye(3)) @ A.T
         rc = float(np.hypot(*mean[:2]))
         sp = self.SIGMA_FIXED + self.SIGMA_PER_M * abs(dl) + self.SIGMA_PER_RAD * abs(dth) * rc
         P = P + np.diag([sp * sp, sp * sp, self.SIGMA_LOG_RADIUS ** 2])
         return CirclePrior(mean, np.linalg.cholesky(np.linalg.inv(P)).T)
 
     def __call__(self, ranges: np.ndarray, l: float, heading: float | None) -> SonarEstimate:
-        prior = self.predicted(l, heading) if heading is not None else None
-        est = obstacle_from_sonar(ranges, self.layout, prior=prior)
-        if heading is not None and est.fit is not None:
-            self.x, self.info = est.fit
-            self.odo = (float(l), float(heading))
-        else:
+        if heading is None:
             self.reset()
-        return est
+            return obstacle_from_sonar(ranges, self.layout)
+        l, heading = float(l), float(heading)
+        if self.within is not None:     # a track carried beyond fit_within cannot be fitted again: it goes
+            self.tracks = [t for t in self.tracks if _d_carried(t, l, heading) <= self.FIT_WITHIN]
+        priors = [self._moved(t.x, t.info, t.odo, l, heading) for t in self.tracks]
+        bounds = [(t.d_av - abs(l - t.odo[0]) - self.D_SLACK, t.d_av + abs(l - t.odo[0]) + self.D_SLACK)
+                  for t in self.tracks]
+        objects = _sonar_objects(ranges, self.layout, fit_within=self.FIT_WITHIN, priors=priors, bounds=bounds,
+                                 merge=self.within is not None)
+        return _estimate(objects, self._update(objects, l, heading))
+
+    def _update(self, objects: list, l: float, heading: float) -> list:
+        """Tracks updated, born and dropped from one period's objects; each object's
+        track identity (None: untracked)."""
+        if not objects and not self.tracks:
+            self.x = self.info = self.odo = None
+            return []
+        old, keep, ids = self.tracks, [], [None] * len(objects)
+        seen = [False] * len(old)
+        closest = min(range(len(objects)), key=lambda k: objects[k].model.d_av) if objects else -1
+        primary = None
+        for k, ob in enumerate(objects):
+            t = old[ob.track] if ob.track is not None else None
+            if t is not None:
+                seen[ob.track] = True
+            if ob.fit is not None:
+                if t is None:
+                    if k != closest and (self.within is None or ob.model.d_av > self.within):
+                        continue
+                    t = _Track(self._next_id, *ob.fit, (l, heading), ob.model.d_av)
+                    self._next_id += 1
+                else:
+                    t.x, t.info = ob.fit
+                    t.odo, t.d_av, t.misses = (l, heading), ob.model.d_av, 0
+            elif t is not None:
+                t.misses += 1
+            if t is None or t.misses > self.max_misses or (self.within is None and k != closest):
+                continue
+            keep.append(t)
+            ids[k] = t
+            if k == closest:
+                primary = t
+        if self.within is not None:
+            for t, s in zip(old, seen):
+                if not s and t.misses < self.max_misses:
+                    t.misses += 1
+                    keep.append(t)
+        if len(keep) > 1:
+            keep = _disjoint(keep, l, heading)
+            alive = {id(t) for t in keep}
+            ids = [t if t is not None and id(t) in alive else None for t in ids]
+            if primary is not None and id(primary) not in alive:
+                primary = None
+        self.tracks = keep
+        if primary is None:
+            self.x = self.info = self.odo = None
+        else:
+            self.x, self.info, self.odo = primary.x, primary.info, primary.odo
+        return [None if t is None else t.id for t in ids]
 
 
 # -- the pipeline -------------------------------------------------------------------
@@ -747,6 +1070,7 @@ class Perception:
             est = self.tracker(obs.sonar, obs.l, obs.heading)
             self.last_sonar = est
             changes["obstacle"] = est.model
+            changes["obstacles"] = est.models
             t0 = self._t("sonar_fit", t0)
         if changes:
             if type(obs) is Observation:        # dataclasses.replace's result, without its field walk

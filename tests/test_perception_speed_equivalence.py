@@ -461,10 +461,21 @@ def _scan(layout, rng, circles, noise=0.01):
 
 # ---- sonar -------------------------------------------------------------------------
 
+def _robot_straddles(layout, centre, rho: float, sigma: int) -> bool:
+    """The circle holds M or a sensor (convex), or leaves one of them out (concave):
+    the robot would be inside the obstacle."""
+    pts = np.vstack([[0.0, 0.0], np.column_stack([layout.x, layout.y])])
+    inside = np.hypot(*(pts - np.asarray(centre)).T) < rho
+    return bool(inside.any()) if sigma > 0 else not bool(inside.all())
+
+
 def test_one_scan_obstacle_model_agrees(layout):
-    """obstacle_from_sonar (no track) on 600 random scenes of 1–3 circles, noisy."""
+    """obstacle_from_sonar (no track) on 600 random scenes of 1–3 circles, noisy. Issue
+    12 made the fit reject circles the robot would stand inside: in the one scene of
+    the 600 where that happens the reference's circle does straddle the robot and the
+    new estimate's d_av is nearer the exact closest circle's."""
     rng = np.random.default_rng(11)
-    fitted = 0
+    fitted = rejected = 0
     for _ in range(600):
         circles = []
         for _ in range(rng.integers(1, 4)):
@@ -472,18 +483,34 @@ def test_one_scan_obstacle_model_agrees(layout):
             circles.append(((0.2 + d + rho) * math.cos(a), (0.2 + d + rho) * math.sin(a), rho))
         r = _scan(layout, rng, circles)
         e_new, e_ref = P.obstacle_from_sonar(r, layout), ref_obstacle_from_sonar(r, layout)
+        if any(o.rejected for o in e_new.objects) and not _same_estimate(e_new, e_ref, FIT_TOL):
+            rejected += 1
+            exact = min(math.hypot(x, y) - rho for x, y, rho in circles)
+            m = e_ref.model
+            assert m.radius < math.inf and _robot_straddles(layout, e_ref.centre, m.radius, m.sigma)
+            assert abs(e_new.model.d_av - exact) < abs(m.d_av - exact)
+            continue
         assert _same_estimate(e_new, e_ref, FIT_TOL), (circles, r)
         fitted += e_ref.fit is not None
     assert fitted > 100          # the LM path was exercised, not only flat objects
+    assert rejected <= 3
 
 
 def test_tracked_obstacle_model_agrees_along_a_drive(layout):
     """The track (the fit with a prior, association, consistency test) over 8 drives
-    past 1–2 cylinders: every period's estimate and the track's state agree."""
+    past 1–2 cylinders: every period's estimate and the track's state agree. Since
+    issue 12 the tracker follows every object within d+; ``within=None`` is its
+    single track of the closest object, the reference's behaviour (with several
+    tracks the closest's estimate differs wherever a second cylinder, already
+    tracked, becomes the closest: it keeps its prior where the reference starts
+    afresh). tests/test_sonar_multi.py tests the several tracks. Where the new
+    estimate rejects a circle the robot would stand in (issue 12), the reference's
+    circle is checked to be one and the new d_av to be nearer the exact one, and both
+    trackers start afresh."""
     rng = np.random.default_rng(5)
-    tracked = 0
+    tracked = rejected = 0
     for run in range(8):
-        new, ref = ObstacleTracker(layout), RefTracker(layout)
+        new, ref = ObstacleTracker(layout, within=None), RefTracker(layout)
         cyl = [(rng.uniform(0.5, 3.0), rng.uniform(-0.8, 0.8), rng.uniform(0.1, 0.5)) for _ in range(rng.integers(1, 3))]
         st = world.RobotState(0.0, 0.0, 0.0, 0.0)
         for k in range(60):
@@ -491,11 +518,23 @@ def test_tracked_obstacle_model_agrees_along_a_drive(layout):
             circles = [(c * (x - st.x) + s * (y - st.y), -s * (x - st.x) + c * (y - st.y), rho) for x, y, rho in cyl]
             r = _scan(layout, rng, circles)
             e_new, e_ref = new(r, st.l, st.theta), ref(r, st.l, st.theta)
-            assert _same_estimate(e_new, e_ref, FIT_TOL), (run, k)
-            assert _close(new.x, ref.x, FIT_TOL[1])
+            if any(o.rejected for o in e_new.objects) and not _same_estimate(e_new, e_ref, FIT_TOL):
+                # issue 12's plausibility rule: the reference accepted a circle the robot
+                # straddles; the new estimate is nearer the exact one. Both start afresh.
+                rejected += 1
+                exact = min(math.hypot(x, y) - rho for x, y, rho in circles)
+                m = e_ref.model
+                assert m.radius < math.inf and _robot_straddles(layout, e_ref.centre, m.radius, m.sigma)
+                assert abs(e_new.model.d_av - exact) < abs(m.d_av - exact)
+                new.reset()
+                ref.reset()
+            else:
+                assert _same_estimate(e_new, e_ref, FIT_TOL), (run, k)
+                assert _close(new.x, ref.x, FIT_TOL[1])
             tracked += e_ref.tracked
             st = world.integrate(st, 0.3, 0.4 * math.sin(0.1 * k + run), 0.0, 0.15)
     assert tracked > 50
+    assert rejected <= 10        # 8 of the 480 periods: concave circles of 3-36 cm behind M, d_av 0 to -0.55 m
 
 
 def test_predicted_ranges_with_cached_beams_is_bit_identical(layout):

@@ -1,0 +1,182 @@
+"""Several obstacles through the sonar (issue 12, items 2 and 5): every cylinder within
+d+ tracked with a stable identity, and implausible circle fits rejected, on ranges
+ray-cast by PyBullet's ring (5 rays a cone, 1–2 cm noise) against the exact cylinder
+geometry. The fitter's own beam model is never the reference."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+import drivers
+from harness import world
+from harness.perception import ObstacleTracker
+from harness.scenario import SCENARIO_DIR, CylinderCfg, StartCfg, load_scenario
+
+D_PLUS = 0.70
+#: d_av against the exact cylinder: the worst over the six drives below was 3.9 cm
+#: (p95 1.0 cm; a low wide cylinder seen by its cones' edge rays), with 1 cm range
+#: noise; 6 cm is that worst case with half again as margin
+TOL_D = 0.06
+
+
+@pytest.fixture(scope="module")
+def paper():
+    return load_scenario(SCENARIO_DIR / "paper.yaml")
+
+
+def _path(omega: float, n: int = 100) -> list[world.RobotState]:
+    st = world.RobotState(0.0, 0.0, 0.0, 0.0, 0.0)
+    out = [st]
+    for _ in range(n - 1):
+        st = world.integrate(st, 0.2, omega, 0.0, 0.15)
+        out.append(st)
+    return out
+
+
+def _beside(path, k: int, side: int, clear: float, radius: float, height: float) -> CylinderCfg:
+    """A cylinder ``clear`` from the path's point ``k`` (d_av at the closest pass), to its left (+1) or right."""
+    p = path[k]
+    nx, ny = -math.sin(p.theta), math.cos(p.theta)
+    return CylinderCfg(p.x + side * (clear + radius) * nx, p.y + side * (clear + radius) * ny, radius, height)
+
+
+def _echo_bodies(d, st: world.RobotState) -> np.ndarray:
+    """The body each sensor's first ray echo comes from (-1: none), by the same rays as
+    the driver's ``_sonar``: which cylinder each range is truly of."""
+    d._place(st)
+    _, _, _, bpos, bR = d._state()
+    S, n = d._ray_dirs.shape[:2]
+    dirs = d._ray_dirs.reshape(-1, 3) @ bR.T
+    orig = np.repeat(d._ray_orig @ bR.T + bpos, n, axis=0)
+    hits = d.p.rayTestBatch((orig + d._ray_start * dirs).tolist(),
+                            (orig + d.scenario.sensors.sonar.range_max * dirs).tolist(), physicsClientId=d.cid)
+    frac = np.array([h[2] if h[0] >= 0 and h[0] != d.robot else 1.0 for h in hits]).reshape(S, n)
+    body = np.array([h[0] for h in hits]).reshape(S, n)
+    k = frac.argmin(axis=1)
+    return np.where(frac.min(axis=1) < 1.0, body[np.arange(S), k], -1)
+
+
+def _drives():
+    out = []
+    for w in (0.0, 0.08, -0.08):
+        P = _path(w)
+        out.append((f"two, ω={w}", w, [_beside(P, 40, 1, 0.38, 0.25, 1.5), _beside(P, 55, -1, 0.36, 0.4, 0.4)]))
+        out.append((f"three, ω={w}", w, [_beside(P, 30, 1, 0.40, 0.25, 0.4), _beside(P, 48, -1, 0.37, 0.3, 1.5),
+                                         _beside(P, 80, 1, 0.36, 0.4, 1.5)]))
+    return out
+
+
+def test_every_cylinder_within_d_plus_is_tracked_with_a_stable_identity(paper):
+    """Six drives (straight and on arcs of 2.5 m radius) past two or three cylinders,
+    low (0.4 m) and tall, radius 0.25–0.4 m, passed at 0.36–0.40 m, 0.4–0.9 m apart.
+    Each period, each reported track's echoes are attributed to the cylinder their
+    rays hit: no track is a ghost (echoes from no cylinder, or a second track of one
+    cylinder), every track's d_av is within TOL_D of the exact one, every cylinder
+    within d+ that at least two sensors see has a track in all but a few periods
+    (measured: 4 of 742, cylinders just entering d+ or crossing a neighbour's echoes),
+    and a cylinder keeps one identity (measured: one switch in the six drives; 0
+    ghosts; d_av error 3.8 cm at worst, 1.0 cm p95, over 738 track-periods)."""
+    errs, ghosts, missing, in_view, switches = [], 0, 0, 0, 0
+    for name, w, cyls in _drives():
+        gaps = [math.hypot(a.x - b.x, a.y - b.y) - a.radius - b.radius
+                for i, a in enumerate(cyls) for b in cyls[i + 1:]]
+        assert min(gaps) > 0.4, name
+        sc = replace(paper, start=StartCfg(0.0, 0.0, 0.0, 0.0), obstacles=cyls)
+        ids_of = {i: [] for i in range(len(cyls))}
+        with drivers.create("pybullet", sc, sensors="rendered") as d:
+            trk = ObstacleTracker(d.sonar_layout, within=D_PLUS)
+            which = {b: i for i, b in enumerate(d.obstacle_ids)}
+            for st in _path(w):
+                bodies = [which.get(int(b), -1) for b in _echo_bodies(d, st)]
+                est = trk(d._sonar(*d._state()[3:5]), st.l, st.theta)
+                exact = [math.hypot(st.x - c.x, st.y - c.y) - c.radius for c in cyls]
+                assert min(exact) > 0.35, name                      # the drive never enters the sonar's blind range
+                track_of = dict(zip(map(id, est.models), est.ids))
+                claimed = {}
+                for ob in est.objects:
+                    tid = track_of[id(ob.model)]
+                    if tid is None:
+                        continue
+                    src = [bodies[s] for s in ob.sensors]
+                    ci = max(set(src), key=src.count)
+                    if ci < 0 or ci in claimed.values():
+                        ghosts += 1
+                        continue
+                    claimed[tid] = ci
+                    if exact[ci] <= D_PLUS:
+                        errs.append(abs(ob.model.d_av - exact[ci]))
+                        ids_of[ci].append(tid)
+                for ci in range(len(cyls)):
+                    if exact[ci] <= D_PLUS and bodies.count(ci) >= 2:
+                        in_view += 1
+                        missing += ci not in claimed.values()
+        switches += sum(sum(a != b for a, b in zip(v, v[1:])) for v in ids_of.values())
+    assert ghosts == 0
+    assert max(errs) < TOL_D
+    assert in_view > 600 and missing <= 0.02 * in_view
+    assert switches <= 1
+
+
+def test_implausible_fits_are_rejected_on_a_low_wide_cylinder(paper):
+    """The issue's rendered collision: a wide, low cylinder (radius 0.42 m, height
+    0.35 m). 40 drives towards and past it with 2 cm range noise, tracked: before
+    issue 12, two of these periods gave d_av = −0.70 and −0.51 m (concave circles of
+    0.2 m behind M; truth 0.74 and 0.53 m), the largest error 1.43 m. Now no
+    period within 0.75 m of the cylinder is off by more than 0.15 m (measured: 0.10
+    m) or puts the
+    obstacle inside the body (d_av below the body's 0.2 m radius). The drives stop at
+    0.35 m: nearer, the sensors' ranges fall below range_min (0.15 m) and are
+    clamped there, and no fit of them is exact (up to 0.36 m off at 0.28 m)."""
+    cyl = CylinderCfg(2.0, 0.0, 0.42, 0.35)
+    sc = replace(paper, sensors=replace(paper.sensors, sonar=replace(paper.sensors.sonar, noise_m=0.02)),
+                 start=StartCfg(0.0, 0.0, 0.0, 0.0), obstacles=[cyl])
+    rng = np.random.default_rng(1)
+    worst, periods = 0.0, 0
+    with drivers.create("pybullet", sc, sensors="rendered") as d:
+        for _ in range(40):
+            y0, omega = rng.uniform(-0.9, 0.9), rng.uniform(-0.3, 0.3)
+            st = world.RobotState(0.6, y0, rng.uniform(-0.3, 0.3), 0.0, 0.0)
+            trk = ObstacleTracker(d.sonar_layout, within=D_PLUS)
+            for _ in range(70):
+                exact = math.hypot(st.x - cyl.x, st.y - cyl.y) - cyl.radius
+                if exact < 0.35:        # the sonar's blind range (0.15 m from the sensors) begins
+                    break
+                est = trk(d.sonar_at(st), st.l, st.theta)
+                if exact < 0.75:
+                    periods += 1
+                    assert est.model.d_av > 0.2
+                    worst = max(worst, abs(est.model.d_av - exact))
+                st = world.integrate(st, 0.25, omega, 0.0, 0.15)
+    assert periods > 600
+    assert worst < 0.15          # measured 0.104 m
+
+
+def test_a_circle_the_robot_would_stand_in_is_rejected(paper):
+    """One scan (1 cm noise) of two overlapping circles 0.61 m away: the multi-start
+    fit's best circle has a 1.7 mm radius, 3 cm behind M: concave (nearer M than the
+    echoes), d_av = −0.03 m, which before issue 12 was the estimate. A concave
+    surface the robot is not inside is no surface at all, so the object is treated
+    as flat through its echoes: d_av 0.51 m, positive and nearer the exact 0.61 m.
+    (The scan is an input here, from the fitter's beam model, the one scene of the
+    equivalence test's 600 with such a fit; the reference is the exact geometry.)"""
+    from harness.perception import SonarLayout, _fit_circle, obstacle_from_sonar
+    from harness.urdf import load_robot_description
+    layout = SonarLayout.from_frames(load_robot_description(paper.robot.urdf).sonar_frames, paper.sensors.sonar)
+    circles = [(0.246, 1.724, 1.132), (-0.015, 2.571, 0.701), (1.158, 0.753, 0.773)]
+    r = np.array([0.544, 0.426, 0.426, 0.414, 0.417, 0.484] + [np.inf] * 10)
+    exact = min(math.hypot(x, y) - rho for x, y, rho in circles)
+    c, rho, _ = _fit_circle(layout, np.arange(6), r[:6])
+    robot = np.vstack([[0.0, 0.0], np.column_stack([layout.x, layout.y])])
+    inside = np.hypot(*(robot - c).T) < rho
+    echoes = np.column_stack([layout.x[:6] + r[:6] * np.cos(layout.yaw[:6]),
+                              layout.y[:6] + r[:6] * np.sin(layout.yaw[:6])])
+    # nearer M than its echoes, so they would come off its inside (a concave wall), which
+    # needs the robot inside it: M and every sensor lie outside
+    assert math.hypot(*c) < np.hypot(*echoes.T).mean() and not inside.any()
+    est = obstacle_from_sonar(r, layout)
+    assert est.objects[0].rejected
+    assert 0.2 < est.model.d_av and abs(est.model.d_av - exact) < 0.11
