@@ -1032,19 +1032,20 @@ class Perception:
     pass-through where it gave exact (geometric) data. Stage times go to ``stages``."""
 
     def __init__(self, intr: Intrinsics, target_size: float | None = None, camera_height: float | None = None,
-                 sonar_layout: SonarLayout | None = None, stages=None, distortion=None):
+                 sonar_layout: SonarLayout | None = None, stages=None, distortion=None, track_within: float = 0.70):
         self.intr = intr
         self.detector = TargetDetector(intr, target_size, distortion=distortion) if target_size is not None else None
         self.camera_height = camera_height
         self.sonar_layout = sonar_layout
-        self.tracker = ObstacleTracker(sonar_layout) if sonar_layout is not None else None
+        self.tracker = ObstacleTracker(sonar_layout, within=track_within) if sonar_layout is not None else None
         self.stages = stages
         self.last_sonar: SonarEstimate | None = None
 
     @classmethod
     def for_run(cls, sc, driver, stages=None) -> "Perception":
         return cls(sc.intrinsics, sc.target.size, sc.robot.camera_height,
-                   getattr(driver, "sonar_layout", None), stages, getattr(driver, "distortion", None))
+                   getattr(driver, "sonar_layout", None), stages, getattr(driver, "distortion", None),
+                   sc.control.d_plus)      # every obstacle the clutter barrier may need: those within d+
 
     def _t(self, name: str, t0: float) -> float:
         t1 = time.perf_counter()
