@@ -79,6 +79,9 @@ def _gray(cv2, image: np.ndarray) -> np.ndarray:
     return cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
 
 
+SMALL_MARKER_PX = 32      # a marker last seen narrower than this is searched for upsampled too
+
+
 class TargetDetector:
     """One ArUco marker whose outer corners are the 4 target points (top-left,
     top-right, bottom-right, bottom-left as the viewer sees them, the order of
@@ -119,14 +122,24 @@ class TargetDetector:
         fast.adaptiveThreshWinSizeMin = fast.adaptiveThreshWinSizeMax = 3
         self.detectors = (cv2.aruco.ArucoDetector(d, fast), self.detector)
         self.last: np.ndarray | None = None      # last detected corners: where to look first
+        self.last_size: float | None = None      # the last detected marker's width (px), kept while lost
 
-    def _find(self, image: np.ndarray, u0: int = 0, v0: int = 0, half: bool = False) -> np.ndarray | None:
+    def _find(self, image: np.ndarray, u0: int = 0, v0: int = 0, half: bool = False,
+              double: bool = False) -> np.ndarray | None:
         """Marker corners in ``image`` (offset by u0, v0). ``half``: detect at half
         resolution (a large marker: a quarter of the work), then refine the corners
-        at full resolution."""
+        at full resolution. ``double``: detect in the image upsampled ×2 (a marker
+        of ~18 px, 3 px a cell, whose cells the renderer's sampling can blur into
+        their neighbours: at 8.5 m the shipped target was found in 1 of 5 frames,
+        ×2 in 5 of 5)."""
         cv2 = self.cv2
         gray = _gray(cv2, image)
-        small = cv2.resize(gray, None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA) if half else gray
+        if half:
+            small = cv2.resize(gray, None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA)
+        elif double:
+            small = cv2.resize(gray, None, fx=2.0, fy=2.0, interpolation=cv2.INTER_CUBIC)
+        else:
+            small = gray
         for detector in self.detectors:
             corners, ids, _ = detector.detectMarkers(small)
             found = [] if ids is None else ids.ravel().tolist()
@@ -139,11 +152,14 @@ class TargetDetector:
             c = (c + 0.5) * 2.0 - 0.5             # pixel centres at integers at both scales
             crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 50, 0.01)
             c = cv2.cornerSubPix(gray, c.reshape(-1, 1, 2), (5, 5), (-1, -1), crit).reshape(4, 2)
+        elif double:
+            c = (c + 0.5) * 0.5 - 0.5             # refined by ArUco at the finer scale already
         return c.astype(float) + (u0, v0)
 
     def detect(self, image: np.ndarray) -> TargetFeatures | None:
         """Look first in a window around the last detection (the marker moves a few
-        pixels a period), then in the whole image."""
+        pixels a period), then in the whole image, then (a marker not seen yet, or
+        last seen small) in the whole image upsampled ×2."""
         px = None
         if self.last is not None:
             H, W = image.shape[:2]
@@ -157,7 +173,11 @@ class TargetDetector:
                 px = self._find(image[v0:v1, u0:u1], u0, v0, half=size > 90)
         if px is None:
             px = self._find(image)
+        if px is None and (self.last_size is None or self.last_size < SMALL_MARKER_PX):
+            px = self._find(image, double=True)  # not seen yet, or last seen small: a far target
         self.last = px
+        if px is not None:
+            self.last_size = float(np.ptp(px[:, 0]))
         if px is None:
             return None
         cv2 = self.cv2

@@ -131,6 +131,16 @@ def _ring(cx: float, cy: float, radius: float, n: int, rho: float, height: float
                         rho, height) for k in range(n)]
 
 
+def test_paper_mission_trace_is_the_same_with_the_extension_on_and_off_in_pybullet():
+    """The same on PyBullet, with exact and with rendered sensors (camera, ArUco,
+    sonar ring and its tracker): the barrier never binds on the paper mission."""
+    for sensors in ("geometric", "rendered"):
+        rows = {mode: simulate(_paper_like("paper", mode), "pybullet", {"sensors": sensors}, trace=True).trace.rows()
+                for mode in ("paper", "barrier")}
+        assert rows["paper"] == rows["barrier"], sensors
+        assert len(rows["paper"]) > 300 and all(row[-1] == "0" for row in rows["barrier"]), sensors
+
+
 def test_a_robot_ringed_in_ends_blocked_without_collision():
     """A ring of low cylinders around the start with gaps of 5 cm (the footprint is
     0.52 m wide): the target, seen over them, cannot be reached. The paper's law
@@ -169,3 +179,26 @@ def test_a_d_safe_inside_the_footprint_is_a_configuration_error(tmp_path):
                 and "0.26" in str(e.value), str(e.value)
         else:
             load_scenario(tmp_path / "s.yaml")
+
+
+def test_a_far_target_is_detected_in_the_rendered_image():
+    """Item 5, detection range: the shipped 0.30 m marker 8.5 m away (18 px, 3 px a
+    cell) was found in 1 of 5 rendered frames, and a campaign run then failed as
+    "lost" without an episode. Searched for upsampled ×2 when not found (or last seen
+    small), it is found in every frame, its corners within 1 px of the renderer's
+    exact projection of the target points."""
+    import numpy as np
+
+    import drivers
+    from harness.perception import TargetDetector
+    sc = load_scenario(SCENARIO_DIR / "nominal.yaml")
+    tx, ty, _ = sc.target.position
+    with drivers.create("pybullet", sc, sensors="rendered") as d:
+        for dist in (8.3, 8.5, 8.6):
+            for lat in (-0.6, -0.3, 0.0, 0.3, 0.6):
+                x, y = tx - dist, ty + lat
+                th = math.atan2(ty - y, tx - x)
+                d._place(world.RobotState(x, y, th, th))
+                f = TargetDetector(sc.intrinsics, sc.target.size).detect(d.read().image)
+                assert f is not None, (dist, lat)
+                assert np.abs(f.points_px - d.ground_truth().pixels).max() < 1.0, (dist, lat)
