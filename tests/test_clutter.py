@@ -156,6 +156,14 @@ def test_a_robot_ringed_in_ends_blocked_without_collision():
     assert b["stopped_by"] == "blocked" and not b["collision"] and b["min_clearance_m"] > 0.05, b
     assert b["sim_time_s"] < 80.0
     assert not out["paper"]["success"]
+    # the same on every other backend: PyBullet (exact and rendered sensors) and the
+    # HIL loop over a CAN bus (python-can's virtual bus, the motor node in a thread)
+    sc = dataclasses.replace(base, obstacles=ring, duration=90.0)
+    for driver, opts in (("pybullet", {"sensors": "geometric"}), ("pybullet", {"sensors": "rendered"}),
+                         ("hil", {"interface": "virtual", "channel": "ring", "world": "kinematic",
+                                  "motor_node": "thread"})):
+        s = simulate(sc, driver, opts).summary
+        assert s["stopped_by"] == "blocked" and not s["collision"] and s["min_clearance_m"] > 0.05, (driver, opts, s)
 
 
 def test_a_d_safe_inside_the_footprint_is_a_configuration_error(tmp_path):
