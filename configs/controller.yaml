@@ -15,9 +15,9 @@ d_plus: 0.70
 interaction: desired
 leave_tolerance: 0.05  # rad, |θ_pl − θ| that counts as θ = θ_pl
 d_occ_min_px: 1.0      # e_occ saturation
-# The clutter extension (README, "Clutter"): `paper` is the paper's law alone; `barrier`
-# adds, after eq. 18, a barrier on every obstacle within d+ (ḋ_i ≥ −γ (d_i − d_safe))
-# and the blocked stop.
+# The clutter extension (README, "Clutter"): `paper` is the paper's law (with the
+# supervisor's two safety readings, in both modes); `barrier` adds, after eq. 18, a
+# barrier on every obstacle within d+ (ḋ_i ≥ −γ (d_i − d_safe)) and the blocked stop.
 clutter: barrier
 d_safe: 0.36           # m from M: the footprint reaches 0.26 m
 barrier_gamma: 2.0     # 1/s (γ·Ts < 1)

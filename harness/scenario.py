@@ -377,6 +377,11 @@ def check_scope(sc: Scenario) -> None:
         if clearance <= 0:
             raise ConfigError(path, f"obstacles[{i}]", f"overlaps the robot at the start (clearance {clearance:.3f} m "
                               "from its collision geometry)")
+        d_av = math.hypot(st.x - c.x, st.y - c.y) - c.radius
+        if d_av < fp.reach + D_MINUS_MARGIN:
+            raise ConfigError(path, f"obstacles[{i}]", f"is {d_av:.3f} m from M at the start, within the robot's "
+                              f"reach ({fp.reach:.2f} m) plus {D_MINUS_MARGIN} m: it could not turn on the spot "
+                              "without touching it")
     pts = sc.points
     Cs, Rs = sc.desired_camera()
     reach = sc.control.d_plus + abs(sc.robot.Dx) + abs(sc.robot.a) + abs(sc.robot.b)

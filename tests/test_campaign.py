@@ -196,6 +196,7 @@ def test_a_worker_that_dies_is_replaced_and_its_scenario_retried_once(tmp_path):
     others = [r for i, r in ran.items() if i not in died]     # ran once, to a controller outcome
     assert others and all(r["outcome"] not in ("error", "rejected") and r["attempts"] == "1" for r in others)
     assert sum(r["outcome"] == "success" for r in others) >= len(others) - 2
+    assert not any(r["outcome"] == "collision" for r in others)
 
 
 def _stopped_midway(out: Path, sig: int, code: int, runs_first: int) -> list[str]:

@@ -51,14 +51,10 @@ def test_barrier_keeps_every_distance_on_random_states(cyls, v, omega, theta):
     for c in cyl:
         d0, d1 = _distance(st0, c), _distance(st1, c)
         rate = (d1 - d0) / dt
-        if res.v_lo <= res.v_hi:
-            assert rate >= -GAMMA * max(d0 - D_SAFE, 0.0) - 1e-3, (rate, d0)     # inside d_s: no closer
-        else:
-            assert abs(rate) < 1e-3       # no v meets them all: the base stands still
+        assert rate >= -GAMMA * max(d0 - D_SAFE, 0.0) - 1e-3, (rate, d0)     # inside d_s: no closer
     lo, hi = v_bounds(models, D_SAFE, GAMMA)
-    if lo > hi:
-        assert res.v == 0.0 and res.active == (v != 0.0)
-    elif lo <= v <= hi:
+    assert lo <= 0.0 <= hi                    # standing still always meets every constraint
+    if lo <= v <= hi:
         assert res.v == v and not res.active
     else:
         assert res.active and res.v in (lo, hi)
@@ -78,8 +74,67 @@ def test_barrier_is_inactive_far_from_obstacles_and_when_passing_tangentially():
     assert r.v_lo == 0.0 and math.isclose(r.v_hi, GAMMA * 0.04) and math.isclose(r.v, GAMMA * 0.04)
     inside = [ObstacleModel(0.30, math.pi, 0.3)]        # a start inside d_s: no closer, not pushed out
     assert apply_barrier(0.3, inside, D_SAFE, GAMMA).v == 0.0 and not apply_barrier(-0.2, inside, D_SAFE, GAMMA).active
-    crossed = [ObstacleModel(0.40, math.pi, 0.3), ObstacleModel(0.40, 0.0, 0.3)]
-    assert apply_barrier(0.0, crossed, D_SAFE, GAMMA).v == 0.0
+    crossed = [ObstacleModel(0.40, math.pi, 0.3), ObstacleModel(0.40, 0.0, 0.3)]    # ahead and behind
+    assert math.isclose(apply_barrier(0.3, crossed, D_SAFE, GAMMA).v, GAMMA * 0.04)
+    assert math.isclose(apply_barrier(-0.3, crossed, D_SAFE, GAMMA).v, -GAMMA * 0.04)
+
+
+_SC = load_scenario(SCENARIO_DIR / "nominal.yaml")
+
+
+@st.composite
+def _clutter_inputs(draw):
+    """The controller's input with the target seen near s* and 1-4 obstacles around M."""
+    Xs, Ys, zs = _SC.s_star()
+    jitter = draw(st.floats(-0.2, 0.2))
+    obstacles = tuple(sorted((ObstacleModel(draw(st.floats(0.31, 0.7)), draw(st.floats(-math.pi, math.pi)),
+                                            draw(st.floats(0.05, 0.8)))
+                              for _ in range(draw(st.integers(1, 4)))), key=lambda o: o.d_av))
+    return ControlInput(draw(st.floats(0, 100)), np.asarray(Xs) + jitter, np.asarray(Ys) - jitter, np.asarray(zs) * 1.5,
+                        draw(st.floats(-1.0, 1.0)), draw(st.floats(0, 20)), None, obstacles[0], obstacles)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(_clutter_inputs(), min_size=1, max_size=8))
+def test_every_controller_command_meets_the_barrier(seq):
+    """Controller.step as a whole (eq. 18, the re-solved law, the saturation and the
+    re-clip after it): every command's v meets every obstacle's constraint, within
+    the velocity limits; μ_ob is 1 whenever the closest obstacle is inside ξ−, and
+    the output's d_av is the closest one's."""
+    ctrl = make_controller(_SC)
+    p, lim = _SC.params, _SC.limits
+    for inp in seq:
+        out = ctrl.step(inp)
+        v = float(out.command[0])
+        assert abs(v) <= lim.v_max + 1e-12 and abs(out.command[1]) <= lim.omega_max + 1e-12
+        for o in inp.obstacles:
+            assert v * math.cos(o.normal_angle) >= -p.barrier_gamma * max(o.d_av - p.d_safe, 0.0) - 1e-9, (v, o)
+        if not out.lost:
+            assert out.d_av == inp.obstacles[0].d_av
+            if inp.obstacles[0].d_av < p.d_minus:
+                assert out.mu_ob == 1.0
+
+
+def test_a_start_too_close_to_turn_is_out_of_scope(tmp_path):
+    """A start with M closer to a cylinder than the footprint's reach plus 5 cm
+    (0.31 m) could not turn on the spot without touching it: rejected with the
+    obstacle's key and the numbers, even where the body itself is clear."""
+    import pytest
+    import yaml
+
+    from harness.config import ConfigError
+    doc = yaml.safe_load((SCENARIO_DIR / "nominal.yaml").read_text())
+    doc.update(robot=str(SCENARIO_DIR.parent / "robot.yaml"), control=str(SCENARIO_DIR.parent / "controller.yaml"))
+    sx, sy = doc["start"]["x"], doc["start"]["y"]
+    for d_av, ok in ((0.29, False), (0.33, True)):
+        doc["obstacles"] = [{"x": sx, "y": sy + d_av + 0.2, "radius": 0.2, "height": 0.5}]   # beside M: the wheel side
+        (tmp_path / "s.yaml").write_text(yaml.safe_dump(doc))
+        if ok:
+            load_scenario(tmp_path / "s.yaml")
+            continue
+        with pytest.raises(ConfigError) as e:
+            load_scenario(tmp_path / "s.yaml")
+        assert e.value.key == "obstacles[0]" and "0.290 m from M" in e.value.reason and "turn on the spot" in e.value.reason
 
 
 def test_discrete_steps_never_cross_the_safety_distance():

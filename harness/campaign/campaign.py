@@ -21,7 +21,7 @@ import yaml
 from harness.campaign.family import Drawn, draw_scenario, family_digest, load_family, nearest_spacing
 from harness.campaign.runner import OUTCOMES, Task, local_results, ray_results
 from harness.config import ConfigError, from_dict, to_dict
-from harness.scenario import REPO, ControlCfg, scenario_to_dict
+from harness.scenario import REPO, ControlCfg, _check_d_minus, scenario_to_dict
 from harness.trace import TRACE_COLUMNS, atomic_write
 
 RUN_COLUMNS = ["index", "scenario", "scenario_seed", "outcome", "reason", "obstacles", "nearest_spacing_m",
@@ -120,6 +120,7 @@ class Campaign:
         if self.control:
             merged = {**to_dict(base.control), **self.control}
             base = replace(base, control=from_dict(ControlCfg, merged, "harness campaign --control", ""))
+            _check_d_minus(base, "harness campaign --control", "d_minus")     # and d_safe: the footprint's reach
         self.base = base
         self.d_plus = base.control.d_plus
         self.out = Path(out) if out is not None else Path("results") / "campaigns" / self.family.name

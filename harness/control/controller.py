@@ -230,6 +230,8 @@ class Controller:
 
         # D. supervisor and eq. 18
         leave = self._leave_condition(phi)
+        if p.clutter == "barrier" and near:
+            d_av = near[0].d_av      # μ_ob and the trace from the closest, whichever obstacle eq. 16 follows
         mu_ob = self.supervisor.mu_ob(d_av, leave)
         if og.occluder:
             mu_oa = self.supervisor.mu_oa(og.d_occ, og.d_bord, True)
@@ -289,9 +291,8 @@ class Controller:
         stalls facing the obstacle. So the avoidance law's share (μ_ob) of ω becomes
         the ω that gives ė_av,2 = −λ_ob e_av,2 at the clipped v, and ϖ changes by the
         opposite, which keeps the camera's direction θ_pl (θ̇_pl = ω + ϖ) and with it
-        the target in view. A base the barrier drives backwards (it started inside
-        d_safe) keeps eq. 18's ω: the re-solved one would swing the camera off the
-        target while the base backs out."""
+        the target in view. Only a base slowed down (0 ≤ v < eq. 18's) is re-solved:
+        one the barrier leaves backing away keeps eq. 18's ω."""
         p = self.p
         res = apply_barrier(float(q[0]), near, p.d_safe, p.barrier_gamma)
         if not res.active:
@@ -324,7 +325,8 @@ class Controller:
             cmd[0] = min(max(res.v, -self._vmax[0]), self._vmax[0])     # the wheels' limit wins
         held = held_back and abs(cmd[0]) < BLOCKED_V
         self._held_s = self._held_s + p.Ts if held else 0.0
-        self._turned += float(cmd[1]) * p.Ts if (held_back or mu_ob > 0.0) else 0.0
+        # the turn of one avoidance episode: it ends when neither the barrier nor eq. 16 acts
+        self._turned = self._turned + float(cmd[1]) * p.Ts if (held_back or mu_ob > 0.0) else 0.0
         if self._held_s >= p.blocked_after_s - 1e-9 or abs(self._turned) >= 2.0 * math.pi:
             return np.zeros(3), True, True
         return cmd, held_back, False

@@ -153,5 +153,5 @@ class ControlParams:
         if self.clutter not in CLUTTER:
             raise ParameterError("clutter", f"must be one of {CLUTTER}, got {self.clutter!r}")
         if self.barrier_gamma * self.Ts >= 1.0:
-            raise ParameterError("barrier_gamma", f"γ·Ts must be < 1 (a period's step would cross d−), got "
+            raise ParameterError("barrier_gamma", f"γ·Ts must be < 1 (a period's step would cross d_safe), got "
                                  f"{self.barrier_gamma}·{self.Ts}")

@@ -87,9 +87,7 @@ class Supervisor:
             st.AVOID = st.LEAVE = False
             st.d_s = None
             return 0.0
-        if d_av < d_m:
-            return 1.0         # inside ξ−, whatever the flags say
-        if d_av >= st.d_s:
+        if d_av >= st.d_s:     # d_s ≥ d−: inside ξ− this never holds, and μ_ob stays 1
             return (d_av - d_p) / (st.d_s - d_p)
         return 1.0
 
