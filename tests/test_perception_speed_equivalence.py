@@ -469,6 +469,16 @@ def _robot_straddles(layout, centre, rho: float, sigma: int) -> bool:
     return bool(inside.any()) if sigma > 0 else not bool(inside.all())
 
 
+def _check_rejected(layout, circles, e_new, e_ref) -> None:
+    """Where the new estimate rejected a fit and differs from the reference: the
+    reference's circle is one the robot straddles (issue 12's plausibility rule), and
+    the new d_av is nearer the exact distance to the circles."""
+    exact = min(math.hypot(x, y) - rho for x, y, rho in circles)
+    m = e_ref.model
+    assert m.radius < math.inf and _robot_straddles(layout, e_ref.centre, m.radius, m.sigma)
+    assert abs(e_new.model.d_av - exact) < abs(m.d_av - exact)
+
+
 def test_one_scan_obstacle_model_agrees(layout):
     """obstacle_from_sonar (no track) on 600 random scenes of 1–3 circles, noisy. Issue
     12 made the fit reject circles the robot would stand inside: in the one scene of
@@ -485,10 +495,7 @@ def test_one_scan_obstacle_model_agrees(layout):
         e_new, e_ref = P.obstacle_from_sonar(r, layout), ref_obstacle_from_sonar(r, layout)
         if any(o.rejected for o in e_new.objects) and not _same_estimate(e_new, e_ref, FIT_TOL):
             rejected += 1
-            exact = min(math.hypot(x, y) - rho for x, y, rho in circles)
-            m = e_ref.model
-            assert m.radius < math.inf and _robot_straddles(layout, e_ref.centre, m.radius, m.sigma)
-            assert abs(e_new.model.d_av - exact) < abs(m.d_av - exact)
+            _check_rejected(layout, circles, e_new, e_ref)
             continue
         assert _same_estimate(e_new, e_ref, FIT_TOL), (circles, r)
         fitted += e_ref.fit is not None
@@ -522,10 +529,7 @@ def test_tracked_obstacle_model_agrees_along_a_drive(layout):
                 # issue 12's plausibility rule: the reference accepted a circle the robot
                 # straddles; the new estimate is nearer the exact one. Both start afresh.
                 rejected += 1
-                exact = min(math.hypot(x, y) - rho for x, y, rho in circles)
-                m = e_ref.model
-                assert m.radius < math.inf and _robot_straddles(layout, e_ref.centre, m.radius, m.sigma)
-                assert abs(e_new.model.d_av - exact) < abs(m.d_av - exact)
+                _check_rejected(layout, circles, e_new, e_ref)
                 new.reset()
                 ref.reset()
             else:
