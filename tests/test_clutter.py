@@ -265,3 +265,16 @@ def test_a_far_target_is_detected_in_the_rendered_image():
                 f = TargetDetector(sc.intrinsics, sc.target.size).detect(d.read().image)
                 assert f is not None, (dist, lat)
                 assert np.abs(f.points_px - d.ground_truth().pixels).max() < 1.0, (dist, lat)
+
+
+def test_bad_clutter_settings_name_their_key():
+    """The extension's keys in controller.yaml: each bad value is refused with its key."""
+    import pytest
+
+    from harness.control import ParameterError
+    base = dataclasses.asdict(_SC.params)
+    for key, value, why in (("clutter", "walls", "must be one of"), ("barrier_gamma", 7.0, "γ·Ts must be < 1"),
+                            ("d_safe", 0.45, "inside ξ−"), ("blocked_after_s", 0.0, "")):
+        with pytest.raises(ParameterError) as e:
+            type(_SC.params)(**{**base, key: value})
+        assert e.value.name == key and why in str(e.value), (key, str(e.value))
