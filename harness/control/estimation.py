@@ -1,0 +1,231 @@
+"""Visual features estimated while they are hidden (the paper's section V next step,
+after Folio & Cadenat, ICINCO 2007).
+
+A point of the target evolves, on the model the controller already has, as
+
+    (Ẋ, Ẏ) = L_red(X, Y, z) · J_red(φ) · q̇                          (eq. 4-5)
+    ż     = (0, −1, −z·Y) · J_red(φ) · q̇                             (the same model's depth)
+    φ̇     = ϖ
+
+the last row because the camera moves with T_red = (V_yc, V_zc, Ω_xc) only: a point
+at p = (x, y, z) in F_C has ṗ = −V − Ω × p, so ż = −V_zc − Ω_xc·y with y = Y·z.
+Between two periods q̇ is the command that was applied (held constant, a zero-order
+hold), so each scheme integrates an autonomous system over one period.
+
+Schemes (``SCHEMES``): Euler (order 1), classical Runge-Kutta (4), Adams-Bashforth-
+Moulton in PECE form (AB4 predictor, AM3 corrector: order 4) and BDF2 (order 2,
+implicit, Newton-solved each step). The multistep schemes keep the past values on a
+fixed step; until enough exist (a start, an irregular period) they start from RK4
+(ABM) and implicit Euler (BDF).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from harness.control.geometry import J_red
+from harness.control.params import ESTIMATORS as SCHEMES, RobotGeometry
+
+
+
+
+def rates(P: np.ndarray, phi: float, qdot: np.ndarray, geom: RobotGeometry) -> tuple[np.ndarray, float]:
+    """(Ẋ, Ẏ, ż) of N points P = [[X, Y, z], ...] (shape (N, 3)) and φ̇, at pan angle φ
+    under the command q̇ = (v, ω, ϖ)."""
+    Vy, Vz, Wx = J_red(phi, geom) @ qdot
+    X, Y, z = P[:, 0], P[:, 1], P[:, 2]
+    d = np.empty_like(P)
+    d[:, 0] = X * Vz / z + X * Y * Wx
+    d[:, 1] = -Vy / z + Y * Vz / z + (1.0 + Y * Y) * Wx
+    d[:, 2] = -Vz - z * Y * Wx
+    return d, float(qdot[2])
+
+
+def _jacobian(P: np.ndarray, phi: float, qdot: np.ndarray, geom: RobotGeometry) -> np.ndarray:
+    """∂(Ẋ, Ẏ, ż)/∂(X, Y, z) per point, shape (N, 3, 3) (φ enters through J_red only)."""
+    Vy, Vz, Wx = J_red(phi, geom) @ qdot
+    X, Y, z = P[:, 0], P[:, 1], P[:, 2]
+    Jf = np.zeros((P.shape[0], 3, 3))
+    Jf[:, 0, 0] = Vz / z + Y * Wx
+    Jf[:, 0, 1] = X * Wx
+    Jf[:, 0, 2] = -X * Vz / (z * z)
+    Jf[:, 1, 1] = Vz / z + 2.0 * Y * Wx
+    Jf[:, 1, 2] = (Vy - Y * Vz) / (z * z)
+    Jf[:, 2, 1] = -z * Wx
+    Jf[:, 2, 2] = -Y * Wx
+    return Jf
+
+
+@dataclass
+class _Past:
+    """One past step of a multistep scheme: the state and its rate under the command
+    applied from it."""
+
+    P: np.ndarray
+    phi: float
+    dP: np.ndarray
+
+
+class Integrator:
+    """One scheme stepping (P, φ) on a fixed step ``h``; ``history`` holds the past
+    steps the multistep schemes need (most recent last)."""
+
+    def __init__(self, scheme: str, geom: RobotGeometry, h: float):
+        if scheme not in SCHEMES:
+            raise ValueError(f"estimator: unknown scheme {scheme!r}, expected one of {SCHEMES}")
+        self.scheme, self.geom, self.h = scheme, geom, h
+        self.history: deque[_Past] = deque(maxlen=3)
+
+    def reset(self) -> None:
+        self.history.clear()
+
+    def step(self, P: np.ndarray, phi: float, qdot: np.ndarray) -> tuple[np.ndarray, float]:
+        """(P, φ) one step h later under the constant command q̇; remembers (P, φ) as
+        the newest past step."""
+        dP, _ = rates(P, phi, qdot, self.geom)
+        out = getattr(self, "_" + self.scheme)(P, phi, qdot, dP)
+        self.history.append(_Past(P.copy(), phi, dP))
+        return out
+
+    def _euler(self, P, phi, qdot, dP):
+        return P + self.h * dP, phi + self.h * qdot[2]
+
+    def _rk4(self, P, phi, qdot, dP):
+        h, g = self.h, self.geom
+        w = float(qdot[2])
+        k1 = dP
+        k2, _ = rates(P + 0.5 * h * k1, phi + 0.5 * h * w, qdot, g)
+        k3, _ = rates(P + 0.5 * h * k2, phi + 0.5 * h * w, qdot, g)
+        k4, _ = rates(P + h * k3, phi + h * w, qdot, g)
+        return P + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4), phi + h * w
+
+    def _abm(self, P, phi, qdot, dP):
+        """AB4 predicts from f_n … f_(n−3), AM3 corrects with f at the prediction (PECE)."""
+        if len(self.history) < 3:
+            return self._rk4(P, phi, qdot, dP)
+        h = self.h
+        f1, f2, f3 = (q.dP for q in reversed(self.history))     # f_(n−1), f_(n−2), f_(n−3)
+        phi1 = phi + h * qdot[2]
+        pred = P + h / 24.0 * (55.0 * dP - 59.0 * f1 + 37.0 * f2 - 9.0 * f3)
+        fp, _ = rates(pred, phi1, qdot, self.geom)
+        return P + h / 24.0 * (9.0 * fp + 19.0 * dP - 5.0 * f1 + f2), phi1
+
+    def _bdf(self, P, phi, qdot, dP):
+        """BDF2: y₊ − 4/3 y − … = 2/3 h f(y₊) (implicit Euler without a past step),
+        solved by Newton's method per point (the points decouple once φ₊ is known)."""
+        h = self.h
+        phi1 = phi + h * qdot[2]               # φ̇ = ϖ: exact
+        if self.history:
+            rhs, c = (4.0 * P - self.history[-1].P) / 3.0, 2.0 * h / 3.0
+        else:
+            rhs, c = P, h
+        y = P + h * dP                         # Euler's guess
+        eye = np.eye(3)
+        for _ in range(20):
+            f, _ = rates(y, phi1, qdot, self.geom)
+            G = y - rhs - c * f
+            A = eye - c * _jacobian(y, phi1, qdot, self.geom)
+            dy = np.linalg.solve(A, G[..., None])[..., 0]
+            y = y - dy
+            if float(np.max(np.abs(dy))) < 1e-13:
+                break
+        return y, phi1
+
+
+def integrate(scheme: str, P: np.ndarray, phi: float, qdot: np.ndarray, T: float, n: int,
+              geom: RobotGeometry, past: list | None = None) -> tuple[np.ndarray, float]:
+    """(P, φ) after T under the constant command q̇, in n steps of ``scheme``;
+    ``past``: exact earlier states [(P, φ), …] one step apart, oldest first, for the
+    multistep schemes (without them they start as ``Integrator`` does)."""
+    it = Integrator(scheme, geom, T / n)
+    for Pk, phik in past or ():
+        dP, _ = rates(np.asarray(Pk, float), phik, qdot, geom)
+        it.history.append(_Past(np.asarray(Pk, float), phik, dP))
+    P = np.asarray(P, float)
+    for _ in range(n):
+        P, phi = it.step(P, phi, qdot)
+    return P, phi
+
+
+@dataclass
+class FeatureEstimate:
+    """The features the controller runs on this period: measured where seen,
+    estimated where hidden. ``age``: seconds since each point was last measured (0
+    when measured); ``prior``: for each point seen again this period, the (X, Y) its
+    estimate had reached (the re-anchoring jump is its distance to the measurement),
+    NaN elsewhere."""
+
+    X: np.ndarray
+    Y: np.ndarray
+    z: np.ndarray
+    estimated: np.ndarray
+    age: np.ndarray
+    prior: np.ndarray
+
+
+class FeatureEstimator:
+    """Keeps the 4 points' last values and predicts the hidden ones each period.
+
+    ``update`` takes this period's measurement (NaN where a point is hidden), the
+    pan angle and the command applied since the last call. Measured points are
+    taken as they are (re-anchored); the others are integrated over the period from
+    their previous value (measured or estimated). A point never measured has no
+    estimate (NaN). An estimate that leaves the model's domain (depth ≤ 0: the point
+    behind the camera) is dropped.
+    """
+
+    def __init__(self, scheme: str, geom: RobotGeometry, Ts: float, n_points: int = 4):
+        self.Ts, self.n = Ts, n_points
+        self.integrator = Integrator(scheme, geom, Ts)
+        self.reset()
+
+    def reset(self) -> None:
+        self.integrator.reset()
+        self.P: np.ndarray | None = None
+        self.phi = math.nan
+        self.t = math.nan
+        self.age = np.zeros(self.n)
+
+    def update(self, t: float, X, Y, z, phi: float, applied: np.ndarray) -> FeatureEstimate:
+        meas = np.column_stack([np.asarray(X, float), np.asarray(Y, float), np.asarray(z, float)])
+        seen = np.all(np.isfinite(meas), axis=1) & (meas[:, 2] > 0)
+        prior = np.full((self.n, 2), np.nan)
+        if self.P is None:
+            P = np.where(seen[:, None], meas, np.nan)
+            self.age = np.where(seen, 0.0, np.inf)
+        else:
+            dt = t - self.t
+            if abs(dt - self.Ts) > 1e-6 * self.Ts:    # not one period on: the fixed-step past is void
+                self.integrator.reset()
+                self.integrator.h = dt
+            pred = self._predict(np.asarray(applied, float))
+            again = seen & (self.age > 0)
+            prior[again] = pred[again, :2]
+            P = np.where(seen[:, None], meas, pred)
+            self.age = np.where(seen, 0.0, self.age + dt)
+            self.integrator.h = self.Ts
+        bad = ~np.all(np.isfinite(P), axis=1) | ~(P[:, 2] > 0)
+        P[bad] = np.nan
+        self.P, self.phi, self.t = P, float(phi), float(t)
+        return FeatureEstimate(P[:, 0].copy(), P[:, 1].copy(), P[:, 2].copy(), ~seen & ~bad,
+                               np.where(bad, np.inf, self.age), prior)
+
+    def _predict(self, qdot: np.ndarray) -> np.ndarray:
+        """Every point's value one period on (hidden points need it; measured ones
+        give the re-anchoring jump). A point without a value stays NaN, and the
+        multistep past restarts rather than carry NaN."""
+        P = self.P
+        if not np.all(np.isfinite(P)):
+            self.integrator.reset()
+            ok = np.all(np.isfinite(P), axis=1)
+            out = np.full_like(P, np.nan)
+            if ok.any():
+                out[ok], _ = self.integrator.step(P[ok], self.phi, qdot)
+                self.integrator.reset()
+            return out
+        out, _ = self.integrator.step(P, self.phi, qdot)
+        return out
