@@ -1,8 +1,9 @@
 """From what the sensors give to what the controller needs.
 
 - ``perceive``: pixels → the paper's normalized (X, Y) (geometric sensors).
-- ``TargetDetector``: the 4 target points from a camera image (OpenCV ArUco, sub-pixel
-  corners in the marker's fixed order) and their depths (solvePnP on the known size).
+- ``TargetDetector``: the 4 target points from a camera image, each the centre of
+  its own ArUco marker (``harness.board``; NaN while that marker is not found), and
+  their depths (solvePnP of the planar board on every marker corner found).
 - ``occluder_from_depth``: the occluding object's borders Y_obs−, Y_obs+ and depths
   from a linear depth image, as an RGB-D camera gives them.
 - ``obstacle_from_sonar``: the local obstacle model of section III-C (d_av, the
@@ -79,17 +80,21 @@ def _gray(cv2, image: np.ndarray) -> np.ndarray:
     return cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
 
 
-SMALL_MARKER_PX = 32      # a marker last seen narrower than this is searched for upsampled too
+SMALL_MARKER_PX = 32      # markers last seen narrower than this are searched for upsampled too
 
 
 class TargetDetector:
-    """One ArUco marker whose outer corners are the 4 target points (top-left,
-    top-right, bottom-right, bottom-left as the viewer sees them, the order of
-    ``harness.world.target_points``)."""
+    """The board of ``harness.board``: four ArUco markers, marker ``layout.ids[i]``
+    centred on target point i (top-left, top-right, bottom-right, bottom-left as the
+    viewer sees them, the order of ``harness.world.target_points``). Each marker is
+    found on its own: point i is the intersection of marker i's diagonals (its 4
+    sub-pixel corners), a NaN row while marker i is not found; depths from one pose
+    of the planar board fitted to every corner found."""
 
-    def __init__(self, intr: Intrinsics, size: float, dictionary: int | None = None, marker_id: int = 0,
-                 distortion=None):
+    def __init__(self, intr: Intrinsics, size: float, distortion=None, layout=None):
         import cv2
+
+        from harness import board
 
         self.cv2 = cv2
         self.intr = intr
@@ -99,39 +104,53 @@ class TargetDetector:
         d = np.zeros(5) if distortion is None else np.asarray(distortion, float).reshape(-1)
         self.distortion = d if np.any(d != 0) else None
         self.dist = np.zeros(5)
-        self.marker_id = marker_id
-        h = 0.5 * size
-        self.obj = np.array([[-h, h, 0.0], [h, h, 0.0], [h, -h, 0.0], [-h, -h, 0.0]])
+        self.layout = board.layout() if layout is None else layout
+        self.point_of = {m: i for i, m in enumerate(self.layout.ids)}     # marker id → target point
+        self.obj_corners = self.layout.object_corners(size)               # (4, 4, 3) m, board frame
+        self.obj_centres = self.layout.object_centres(size)               # (4, 3): the target points
+        h = 0.5 * self.layout.marker_side * size                          # one marker, for IPPE_SQUARE
+        self.obj_square = np.array([[-h, h, 0.0], [h, h, 0.0], [h, -h, 0.0], [-h, -h, 0.0]])
+        # the board's reach from any of its markers, in marker sides: where the others can be
+        self.reach = 1.0 / self.layout.marker_side
         params = cv2.aruco.DetectorParameters()
         params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
         params.cornerRefinementWinSize = 3
         params.cornerRefinementMaxIterations = 50
         params.cornerRefinementMinAccuracy = 0.01
-        d = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50 if dictionary is None else dictionary)
-        self.detector = cv2.aruco.ArucoDetector(d, params)
+        dic = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, self.layout.dictionary))
+        self.detector = cv2.aruco.ArucoDetector(dic, params)
         # Tried first: one adaptive-threshold window (3 px) instead of ArUco's three
         # (3, 13, 23). It costs a third less, and on the shipped rendered missions it
         # is also more accurate: where a cylinder's edge meets the marker's border, the
         # wider windows merge the two into one contour and bend a corner by 6-7 px
         # (BENCHMARKS.md). The three-window detector stays the fallback, for images
-        # (a real camera's lighting) where one window finds nothing.
+        # (a real camera's lighting) where one window finds no marker of the board.
         fast = cv2.aruco.DetectorParameters()
         for k in ("cornerRefinementMethod", "cornerRefinementWinSize", "cornerRefinementMaxIterations",
                   "cornerRefinementMinAccuracy"):
             setattr(fast, k, getattr(params, k))
         fast.adaptiveThreshWinSizeMin = fast.adaptiveThreshWinSizeMax = 3
-        self.detectors = (cv2.aruco.ArucoDetector(d, fast), self.detector)
-        self.last: np.ndarray | None = None      # last detected corners: where to look first
-        self.last_size: float | None = None      # the last detected marker's width (px), kept while lost
+        self.detectors = (cv2.aruco.ArucoDetector(dic, fast), self.detector)
+        # Upsampled ×2 (far markers, a cell 2-3 px), each pass adds the markers the one
+        # before missed: a 7 px window (about the 3 px one at the finer scale), then the
+        # three. In 90 rendered frames at 6-9 m, alone, the 3 px window missed most
+        # markers, the three windows 12 (at 8.6-8.8 m), the 7 px one 3; both: 1 (8.8 m).
+        wide = cv2.aruco.DetectorParameters()
+        for k in ("cornerRefinementMethod", "cornerRefinementWinSize", "cornerRefinementMaxIterations",
+                  "cornerRefinementMinAccuracy"):
+            setattr(wide, k, getattr(params, k))
+        wide.adaptiveThreshWinSizeMin = wide.adaptiveThreshWinSizeMax = 7
+        self.double_detectors = (cv2.aruco.ArucoDetector(dic, wide), self.detector)
+        self.last: dict[int, np.ndarray] = {}    # point → its marker's last corners (raw pixels): where to look
+        self.last_size: float | None = None      # the widest marker last detected (px), kept while lost
 
     def _find(self, image: np.ndarray, u0: int = 0, v0: int = 0, half: bool = False,
-              double: bool = False) -> np.ndarray | None:
-        """Marker corners in ``image`` (offset by u0, v0). ``half``: detect at half
-        resolution (a large marker: a quarter of the work), then refine the corners
-        at full resolution. ``double``: detect in the image upsampled ×2 (a marker
-        of ~18 px, 3 px a cell, whose cells the renderer's sampling can blur into
-        their neighbours: at 8.5 m the shipped target was found in 1 of 5 frames,
-        ×2 in 5 of 5)."""
+              double: bool = False) -> dict[int, np.ndarray]:
+        """The board's markers in ``image`` (offset by u0, v0): target point → its
+        marker's 4 corners. ``half``: detect at half resolution (large markers: a
+        quarter of the work), then refine the corners at full resolution. ``double``:
+        detect in the image upsampled ×2 (markers of ~16-18 px, 3 px a cell, whose
+        cells the renderer's sampling can blur into their neighbours)."""
         cv2 = self.cv2
         gray = _gray(cv2, image)
         if half:
@@ -140,62 +159,101 @@ class TargetDetector:
             small = cv2.resize(gray, None, fx=2.0, fy=2.0, interpolation=cv2.INTER_CUBIC)
         else:
             small = gray
-        for detector in self.detectors:
+        found: dict[int, np.ndarray] = {}
+        for detector in self.double_detectors if double else self.detectors:
             corners, ids, _ = detector.detectMarkers(small)
-            found = [] if ids is None else ids.ravel().tolist()
-            if self.marker_id in found:
+            for c, m in zip(corners, () if ids is None else ids.ravel().tolist()):
+                i = self.point_of.get(m)
+                if i is not None and i not in found:
+                    found[i] = c.reshape(4, 2).astype(np.float32)
+            if len(found) == len(self.point_of) or (found and not double):
                 break
-        else:
-            return None
-        c = corners[found.index(self.marker_id)].reshape(4, 2).astype(np.float32)
+        if not found:
+            return found
+        keys = sorted(found)
+        c = np.concatenate([found[i] for i in keys])
         if half:
             c = (c + 0.5) * 2.0 - 0.5             # pixel centres at integers at both scales
             crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 50, 0.01)
-            c = cv2.cornerSubPix(gray, c.reshape(-1, 1, 2), (5, 5), (-1, -1), crit).reshape(4, 2)
+            c = cv2.cornerSubPix(gray, c.reshape(-1, 1, 2), (5, 5), (-1, -1), crit).reshape(-1, 2)
         elif double:
             c = (c + 0.5) * 0.5 - 0.5             # refined by ArUco at the finer scale already
-        return c.astype(float) + (u0, v0)
+        c = c.astype(float) + (u0, v0)
+        return {i: c[4 * k:4 * k + 4] for k, i in enumerate(keys)}
+
+    @staticmethod
+    def _window(corners, pad: float, W: int, H: int) -> tuple[int, int, int, int]:
+        pts = np.concatenate(list(corners))
+        (ulo, vlo), (uhi, vhi) = pts.min(axis=0).tolist(), pts.max(axis=0).tolist()
+        return (int(max(ulo - pad, 0)), int(max(vlo - pad, 0)), int(min(uhi + pad, W)), int(min(vhi + pad, H)))
+
+    def _search(self, image: np.ndarray) -> dict[int, np.ndarray]:
+        """First a window enclosing every marker last seen (they move a few pixels a
+        period); the whole image while some marker is not found; and, the markers not
+        seen yet or last seen small, the image upsampled ×2 (where some were found,
+        only the part of it the board can reach from them)."""
+        H, W = image.shape[:2]
+        found: dict[int, np.ndarray] = {}
+        if self.last:
+            size = self.last_size
+            u0, v0, u1, v1 = self._window(self.last.values(), 0.3 * size + 16, W, H)
+            if u1 - u0 < W or v1 - v0 < H:
+                found = self._find(image[v0:v1, u0:u1], u0, v0, half=size > 90)
+        if len(found) < 4:
+            for i, c in self._find(image).items():
+                found.setdefault(i, c)
+        if len(found) < 4 and (self.last_size is None or self.last_size < SMALL_MARKER_PX):
+            u0, v0, u1, v1 = 0, 0, W, H
+            if found:
+                side = max(float(np.ptp(c[:, 0])) for c in found.values())
+                u0, v0, u1, v1 = self._window(found.values(), 1.5 * self.reach * side + 8, W, H)
+            for i, c in self._find(image[v0:v1, u0:u1], u0, v0, double=True).items():
+                found.setdefault(i, c)
+        return found
 
     def detect(self, image: np.ndarray) -> TargetFeatures | None:
-        """Look first in a window around the last detection (the marker moves a few
-        pixels a period), then in the whole image, then (a marker not seen yet, or
-        last seen small) in the whole image upsampled ×2."""
-        px = None
-        if self.last is not None:
-            H, W = image.shape[:2]
-            us, vs = zip(*self.last.tolist())      # the 4 corners (finite: a detection), as floats
-            lo, hi = (min(us), min(vs)), (max(us), max(vs))
-            size = max(hi[0] - lo[0], hi[1] - lo[1])
-            pad = 0.3 * size + 16
-            u0, v0 = int(max(lo[0] - pad, 0)), int(max(lo[1] - pad, 0))
-            u1, v1 = int(min(hi[0] + pad, W)), int(min(hi[1] + pad, H))
-            if u1 - u0 < W or v1 - v0 < H:
-                px = self._find(image[v0:v1, u0:u1], u0, v0, half=size > 90)
-        if px is None:
-            px = self._find(image)
-        if px is None and (self.last_size is None or self.last_size < SMALL_MARKER_PX):
-            px = self._find(image, double=True)  # not seen yet, or last seen small: a far target
-        self.last = px
-        if px is not None:
-            self.last_size = float(np.ptp(px[:, 0]))
-        if px is None:
+        """The 4 points (NaN rows for markers not found) and their depths, or None when
+        no marker of the board is found."""
+        found = self._search(image)
+        self.last = found
+        if not found:
             return None
+        self.last_size = max(float(np.ptp(c[:, 0])) for c in found.values())
         cv2 = self.cv2
+        keys = sorted(found)
+        px = np.concatenate([found[i] for i in keys])                       # (4n, 2) raw pixels
         if self.distortion is not None:
-            px = cv2.undistortImagePoints(px.reshape(-1, 1, 2), self.K, self.distortion).reshape(4, 2).astype(float)
-        ok, rvec, tvec = cv2.solvePnP(self.obj, px, self.K, self.dist, flags=cv2.SOLVEPNP_IPPE_SQUARE)
+            px = cv2.undistortImagePoints(px.reshape(-1, 1, 2), self.K, self.distortion).reshape(-1, 2).astype(float)
+        from harness.board import diagonal_centres
+        centres = diagonal_centres(px.reshape(-1, 4, 2))
+        if len(keys) == 1:
+            # one marker: IPPE_SQUARE on its corners, then its centre is the board point
+            ok, rvec, tvec = cv2.solvePnP(self.obj_square, px, self.K, self.dist, flags=cv2.SOLVEPNP_IPPE_SQUARE)
+            origin = self.obj_centres[keys[0]]
+        else:
+            obj = self.obj_corners[keys].reshape(-1, 3)
+            ok, rvec, tvec = cv2.solvePnP(obj, px, self.K, self.dist, flags=cv2.SOLVEPNP_IPPE)
+            origin = np.zeros(3)
         if not ok:
             return None
         Rm, _ = cv2.Rodrigues(rvec)
-        depths = (self.obj @ Rm.T + tvec.reshape(1, 3))[:, 2]
-        return TargetFeatures(px, depths)
+        depths = np.full(4, np.nan)
+        depths[keys] = ((self.obj_centres[keys] - origin) @ Rm.T + tvec.reshape(1, 3))[:, 2]
+        points = np.full((4, 2), np.nan)
+        points[keys] = centres
+        return TargetFeatures(points, depths)
 
 
 def target_depth_from_image(depth: np.ndarray, target_px: np.ndarray) -> float:
     """Median depth over the central half of the target's image box: the board itself,
-    as the RGB-D camera measures it (robust where a far, small marker makes PnP's
-    depth uncertain by decimetres)."""
+    as the RGB-D camera measures it (robust where far, small markers make PnP's
+    depth uncertain by decimetres). Only the points found count (NaN rows are
+    skipped); NaN when none is."""
     H, W = depth.shape
+    if not np.isfinite(target_px).all():
+        target_px = target_px[np.isfinite(target_px).all(axis=1)]
+        if len(target_px) == 0:
+            return math.nan
     c = target_px.mean(axis=0)
     half = 0.25 * (target_px.max(axis=0) - target_px.min(axis=0))
     u0, u1 = int(max(c[0] - half[0], 0)), int(min(c[0] + half[0], W - 1)) + 1
@@ -229,9 +287,14 @@ def occluder_from_depth(depth: np.ndarray, intr: Intrinsics, target_px: np.ndarr
     Columns holding candidates form objects, split where the depth jumps by
     ``split_jump``; the object closest in the image to the target points is
     returned, its borders on pixel edges and its depth at each border column.
+    Only the target points found count (NaN rows are skipped); None when none is.
     """
-    if not np.all(np.isfinite(target_px)) or not math.isfinite(target_depth):
+    if not math.isfinite(target_depth):
         return None
+    if not np.isfinite(target_px).all():
+        target_px = target_px[np.isfinite(target_px).all(axis=1)]
+        if len(target_px) == 0:
+            return None
     H, W = depth.shape
     vt = target_px[:, 1].tolist()
     v0 = max(int(math.floor(min(vt))), 0)
@@ -1083,7 +1146,7 @@ class Perception:
             if feats is not None and obs.depth_image is not None and self.camera_height is not None:
                 z_t = target_depth_from_image(obs.depth_image, feats.points_px)
                 if not math.isfinite(z_t):
-                    z_t = float(np.min(feats.depths))
+                    z_t = float(np.nanmin(feats.depths))     # a detection has a finite depth
                 changes["occluder"] = occluder_from_depth(obs.depth_image, self.intr, feats.points_px, z_t,
                                                           self.camera_height)
             t0 = self._t("occluder", t0)

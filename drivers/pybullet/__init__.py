@@ -20,13 +20,14 @@ from drivers.base import SENSORS_OPTION, Command, Driver, GroundTruth, Observati
 from drivers.errors import DriverConfigurationError, DriverOperationError
 from drivers.geometric import exact_obstacles, exact_sensors
 from drivers.pybullet.camera import quiet_stdout
-from harness import world
+from harness import board, world
 from harness.perception import SonarLayout
 
 ASSETS = Path(__file__).resolve().parents[2] / "urdf"
 BOARD_MESH = ASSETS / "target_board.obj"
-BOARD_TEXTURE = ASSETS / "target_aruco.png"
-BOARD_MARGIN = 512 / 384          # board side / marker side in target_aruco.png
+# the texture (four markers, one centred on each target point) is the layout's one
+# source: the board's side and its markers come from harness.board.layout()
+BOARD_TEXTURE = board.TEXTURE
 OPTIONS = {"gui", "physics_hz", "renderer", "sensors", "solver_iterations", "client"}
 # the flags of a PyBullet world, shared with the backends that run one inside (hil)
 SIM_OPTIONS = (
@@ -39,6 +40,9 @@ SIM_OPTIONS = (
 # correction it may add (rad/s)
 MOTOR_KI = 0.5
 MOTOR_I_MAX = 0.05
+# ground truth: a point is occluded (or out of view) when any of a PROBES × PROBES
+# grid over its marker is hidden from the camera (or outside the image)
+PROBES = 7
 
 
 def _yaw(q) -> float:
@@ -129,6 +133,16 @@ class PyBulletDriver(Driver):
         self.intr = sc.intrinsics
         self.cyl = sc.cylinders
         self.points = sc.points
+        t = sc.target
+        lay = board.layout(BOARD_TEXTURE)
+        self.board_side = lay.board_side * t.size
+        # per target point, what must be in sight for its marker to be found: a 7 × 7
+        # grid over the marker, one probe a cell's width apart (the corners, the
+        # centre, i.e. the point itself, among them), in the world
+        g = np.linspace(0.0, 1.0, PROBES)
+        a, b = (x.reshape(1, -1, 1) for x in np.meshgrid(g, g))
+        tl, tr, bl = lay.corners[:, :1], lay.corners[:, 1:2], lay.corners[:, 3:4]
+        self._marker_probes = lay.to_world(tl + a * (tr - tl) + b * (bl - tl), t.position, t.yaw, t.size)
         from harness.scenario import min_target_height
         self.min_height = min_target_height(sc)
         gui = bool(self.options.get("gui", False))
@@ -174,7 +188,7 @@ class PyBulletDriver(Driver):
                                      rgbaColor=[0.75, 0.45, 0.2, 1], physicsClientId=cid)
             self.obstacle_ids.append(p.createMultiBody(0, cs, vs, [c.x, c.y, 0.5 * c.height], physicsClientId=cid))
         t = sc.target
-        side = t.size * BOARD_MARGIN
+        side = self.board_side
         q = p.getQuaternionFromEuler([0, 0, t.yaw])
         cs = p.createCollisionShape(p.GEOM_BOX, halfExtents=[0.01, side / 2, side / 2],
                                     collisionFramePosition=[-0.011, 0, 0], physicsClientId=cid)
@@ -393,8 +407,13 @@ class PyBulletDriver(Driver):
         p, cid = self.p, self.cid
         st, C, R, _, _ = self._state()
         t0 = time.perf_counter()
-        ends = self.points + (C - self.points) * (0.01 / np.linalg.norm(C - self.points, axis=1))[:, None]
-        hits = p.rayTestBatch([C.tolist()] * 4, ends.tolist(), physicsClientId=cid)
+        # a point is hidden when anything stands between the camera and its marker
+        # (the probes' rays end 1 cm before the board): the marker is then not found,
+        # and the point is lost with it
+        probes = self._marker_probes.reshape(-1, 3)
+        to_cam = C - probes
+        ends = probes + to_cam * (0.01 / np.linalg.norm(to_cam, axis=1))[:, None]
+        hits = p.rayTestBatch([C.tolist()] * len(probes), ends.tolist(), physicsClientId=cid)
         collision = False
         clearance = math.inf
         for ob in self.obstacle_ids:
@@ -406,10 +425,14 @@ class PyBulletDriver(Driver):
             for cp in p.getClosestPoints(self.robot, ob, 5.0, physicsClientId=cid):
                 clearance = min(clearance, cp[8])
         self.stages.add("pb_ground_truth", time.perf_counter() - t0)
-        occluded = np.array([h[0] >= 0 for h in hits])
+        occluded = np.array([h[0] >= 0 for h in hits]).reshape(4, -1).any(axis=1)
         X, Y, z = world.project(self.points, C, R)
         u, v = self.intr.to_pixels(X, Y)
-        in_image = (z > 0) & (u >= 0) & (u <= self.intr.width) & (v >= 0) & (v <= self.intr.height)
+        # in view: the whole marker, as the detector needs it
+        Xp, Yp, zp = world.project(probes, C, R)
+        up, vp = self.intr.to_pixels(Xp, Yp)
+        in_image = ((zp > 0) & (up >= 0) & (up <= self.intr.width) & (vp >= 0)
+                    & (vp <= self.intr.height)).reshape(4, -1).all(axis=1)
         return GroundTruth(st.x, st.y, st.theta, st.theta_pl, clearance, collision or clearance < 0,
                            int(np.count_nonzero(occluded & in_image)), int(np.count_nonzero(~in_image)),
                            np.column_stack([u, v]))
