@@ -199,6 +199,10 @@ class TargetDetector:
             u0, v0, u1, v1 = self._window(self.last.values(), 0.3 * size + 16, W, H)
             if u1 - u0 < W or v1 - v0 < H:
                 found = self._find(image[v0:v1, u0:u1], u0, v0, half=size > 90)
+                if size > 90 and found and max(float(np.ptp(c[:, 0])) for c in found.values()) <= 90:
+                    # shrunk at once (the window's half resolution is for large markers
+                    # only: a small one's corners refined there drift by pixels)
+                    found = self._find(image[v0:v1, u0:u1], u0, v0)
         if len(found) < 4:
             for i, c in self._find(image).items():
                 found.setdefault(i, c)
