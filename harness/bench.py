@@ -269,11 +269,41 @@ def campaign_scaling(n: int) -> dict:
     return res
 
 
+def estimation_accuracy(pybullet: bool = True) -> dict:
+    """The hidden-target estimate's error (px) after 0.5, 1, 2 and 5 s, per scheme:
+    along the paper mission (every 5th period a start) and along avoidance manoeuvres
+    (starts where μ_ob > 0: the paper mission's and obstacle_only's), on the kinematic
+    backend (the command applied exactly: integration error alone) and on pybullet
+    (wheel dynamics: the model's error too)."""
+    from harness.estimation_bench import hidden_errors, summary
+
+    res = {}
+    for drv in ("kinematic",) + (("pybullet",) if pybullet else ()):
+        traces = {n: simulate(load_scenario(SCENARIO_DIR / f"{n}.yaml"), drv, trace=True)
+                  for n in ("paper", "obstacle_only")}
+        paper_sc = load_scenario(SCENARIO_DIR / "paper.yaml")
+        for k, v in summary(hidden_errors(paper_sc, traces["paper"].trace.rows())).items():
+            res[f"estimation_{drv}_paper_{k}"] = v
+        merged = {}
+        for n, r in traces.items():
+            e = hidden_errors(load_scenario(SCENARIO_DIR / f"{n}.yaml"), r.trace.rows(), avoidance=True)
+            for scheme, by_age in e.items():
+                m = merged.setdefault(scheme, {})
+                for a, arr in by_age.items():
+                    m[a] = np.concatenate([m.get(a, np.zeros(0)), arr])
+        for k, v in summary(merged).items():
+            res[f"estimation_{drv}_avoidance_{k}"] = v
+    return res
+
+
 def run_bench(quick: bool = False, pybullet: bool = True, hil_runs: int | None = None, seeds: int = 0,
-              campaign: int = 0) -> dict:
+              campaign: int = 0, estimation: bool = False) -> dict:
     sc = load_scenario(SCENARIO_DIR / "paper.yaml")
     res = {"machine": f"{platform.machine()} {platform.processor() or ''}".strip(),
            "python": platform.python_version()}
+    if estimation:                     # its own figures: the rest of the bench is not re-run
+        res.update(estimation_accuracy(pybullet))
+        return res
     res.update(control_tick_cost(sc, 2 if quick else 10))
     rtf = []
     for _ in range(1 if quick else 3):

@@ -104,6 +104,9 @@ def _cmd_run(args) -> int:
 
     _sigterm_raises()
     sc = load_scenario(resolve_scenario(args.scenario))
+    if args.control:
+        from harness.campaign.campaign import control_overrides, with_control
+        sc = with_control(sc, control_overrides(tuple(args.control), "harness run"), "harness run --control")
     driver = args.driver or sc.driver
     out = args.out or f"results/{sc.name}"
     opts, bad = _driver_options(args, driver)
@@ -175,7 +178,7 @@ def _cmd_bench(args) -> int:
     from harness.bench import run_bench
 
     res = run_bench(quick=args.quick, pybullet=not args.no_pybullet, hil_runs=args.hil_runs, seeds=args.seeds,
-                    campaign=args.campaign)
+                    campaign=args.campaign, estimation=args.estimation)
     if args.json:
         print(json.dumps(res, indent=2))
     else:
@@ -234,6 +237,8 @@ def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     r.add_argument("--quiet", action="store_true", help="no progress lines")
     r.add_argument("--no-plots", action="store_true")
     r.add_argument("--no-video", action="store_true", help="do not write camera.mp4")
+    r.add_argument("--control", action="append", default=[], metavar="KEY=VALUE",
+                   help="a controller.yaml key for this run (repeatable), e.g. occlusion=both")
     if argv is None or argv[:1] == ["run"]:
         _add_backend_options(r, _chosen_driver(argv or []))
     else:
@@ -273,6 +278,9 @@ def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
                    help="also run the direct rendered paper mission with seeds 0..N-1 and count successes")
     b.add_argument("--campaign", type=int, default=0, metavar="N",
                    help="also run N isolated kinematic scenarios on 1 and 2 workers and on local Ray (scaling)")
+    b.add_argument("--estimation", action="store_true",
+                   help="only the hidden-target estimate's error after 0.5/1/2/5 s per scheme (paper mission, "
+                        "avoidance manoeuvres; kinematic and pybullet)")
     b.set_defaults(func=_cmd_bench)
     m = sub.add_parser("motor-node", help="play the robot's motor controllers on a CAN bus")
     m.add_argument("--channel", required=True)

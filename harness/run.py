@@ -60,6 +60,30 @@ class Recorder:
         self.last_true_error_px = math.nan
         self.xy: list[tuple[float, float, float, float]] = []
         self.leave: list[bool] = []
+        self.estimated_steps = 0
+        self.max_age_s = 0.0
+        self.max_estimate_error_px = math.nan       # estimated points against the true pixels
+        self.reanchors: list[dict] = []             # every point seen again: {t, jump_px}
+        self.intrinsics = None
+
+    def _estimation(self, obs, out, gt) -> np.ndarray | None:
+        """The pixels the law ran on when some were estimated; the estimate's figures."""
+        if out.estimated is None or out.X_used is None:
+            return None
+        if math.isfinite(out.reanchor_px):
+            self.reanchors.append({"t": round(float(obs.t), 6), "jump_px": round(float(out.reanchor_px), 3)})
+        if not out.estimated.any():
+            return None
+        self.estimated_steps += 1
+        self.max_age_s = max(self.max_age_s, float(np.max(out.age_s[np.isfinite(out.age_s)], initial=0.0)))
+        u, v = self.intrinsics.to_pixels(out.X_used, out.Y_used)
+        ctl = np.column_stack([u, v])
+        if gt is not None:
+            d = np.hypot(*(ctl[out.estimated] - gt.pixels[out.estimated]).T)
+            d = d[np.isfinite(d)]
+            if d.size:
+                self.max_estimate_error_px = float(np.nanmax([self.max_estimate_error_px, d.max()]))
+        return ctl
 
     def feature_error_px(self, u, v) -> float:
         return float(np.max(np.hypot(u - self.u_star, v - self.v_star)))
@@ -81,8 +105,9 @@ class Recorder:
         self.mu_oa.append(out.mu_oa)
         self.mu_ob.append(out.mu_ob)
         self.leave.append(bool(out.leave))
+        ctl = self._estimation(obs, out, gt)
         if self.sink is not None:
-            self.sink.add(obs.t, obs.l, inp, out, gt, px)
+            self.sink.add(obs.t, obs.l, inp, out, gt, px, ctl)
 
 
 @dataclass
@@ -208,6 +233,7 @@ def build(sc: Scenario, driver_name: str | None = None, driver_options: dict | N
     controller = make_controller(sc)
     u_star, v_star = sc.intrinsics.to_pixels(controller.X_star, controller.Y_star)
     rec = Recorder(u_star, v_star, TraceWriter(Path(out) / "trace.csv") if out is not None else sink)
+    rec.intrinsics = sc.intrinsics
     run = Run(sc, driver_name, drivers.create(driver_name, sc, **options), controller, rec)
     if video and out is not None:
         from harness.video import VideoTap
@@ -239,6 +265,8 @@ def _execute(run: Run):
     def converged(o) -> str | None:
         if o.blocked:
             return "blocked"
+        if o.target_lost:
+            return "target_lost"
         if not o.lost and rec.last_error_px <= sc.converged_px and o.mu_oa == 0 and o.mu_ob == 0:
             return "converged"
         return None
@@ -275,10 +303,12 @@ def summarise(run: Run, stats: LoopStats | None, info: dict, wall: float, loop_w
     stages = driver.stages
     sim_time = rec.t[-1] if rec.t else 0.0
     final_err = rec.last_error_px
-    success = (interrupted is None and math.isfinite(final_err) and final_err <= sc.success_px
-               and not rec.collision and rec.occluded_steps == 0 and rec.out_of_view_steps == 0)
-    Xs, Ys, zs = sc.s_star()
     p = sc.params
+    # with `avoid` (the paper) an occlusion is a failure; with accept/both it is accepted
+    seen_throughout = p.occlusion != "avoid" or (rec.occluded_steps == 0 and rec.out_of_view_steps == 0)
+    success = (interrupted is None and math.isfinite(final_err) and final_err <= sc.success_px
+               and not rec.collision and seen_throughout)
+    Xs, Ys, zs = sc.s_star()
     summary = {
         "scenario": sc.name,
         "scenario_file": sc.path,
@@ -312,7 +342,9 @@ def summarise(run: Run, stats: LoopStats | None, info: dict, wall: float, loop_w
         "control": {"lambda_vs": p.lambda_vs, "lambda_oa": p.lambda_oa, "lambda_ob": p.lambda_ob,
                     "beta_oa": p.beta_oa, "beta_ob": p.beta_ob, "k": p.k, "v_r": p.v_r,
                     "D_minus": p.D_minus, "D_0": p.D_0, "D_plus": p.D_plus,
-                    "d_minus": p.d_minus, "d_0": p.d_0, "d_plus": p.d_plus, "interaction": p.interaction},
+                    "d_minus": p.d_minus, "d_0": p.d_0, "d_plus": p.d_plus, "interaction": p.interaction,
+                    "clutter": p.clutter, "occlusion": p.occlusion, "estimator": p.estimator},
+        "estimation": _estimation_summary(p, rec),
         "s_star": [float(v) for pair in zip(Xs, Ys) for v in pair],
         "z_star": [float(v) for v in zs],
         "warnings": spacing_warnings(sc),
@@ -326,6 +358,19 @@ def summarise(run: Run, stats: LoopStats | None, info: dict, wall: float, loop_w
     if interrupted == "driver error":
         summary["error"] = str(exc)
     return RunResult(summary, np.array(rec.xy, float).reshape(-1, 4))
+
+
+def _estimation_summary(p, rec: Recorder) -> dict | None:
+    """What the estimator did (occlusion accept/both): periods run on an estimate, the
+    oldest estimate, its worst error against the true pixels, and the re-anchoring
+    jumps (those above reanchor_warn_px listed)."""
+    if p.occlusion == "avoid":
+        return None
+    jumps = [r["jump_px"] for r in rec.reanchors]
+    return {"estimated_steps": rec.estimated_steps, "max_age_s": round(rec.max_age_s, 6),
+            "max_error_px": _finite_or_none(rec.max_estimate_error_px),
+            "reanchors": len(jumps), "max_reanchor_jump_px": max(jumps, default=None),
+            "large_reanchor_jumps": [r for r in rec.reanchors if r["jump_px"] > p.reanchor_warn_px]}
 
 
 def execute(run: Run) -> tuple[RunResult, BaseException | None]:

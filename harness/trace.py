@@ -21,6 +21,13 @@ TRACE_COLUMNS = (
     + [f"u{i}" for i in range(4)] + [f"v{i}" for i in range(4)]
     + ["visible", "clearance_m", "occluded"]
     + ["n_obstacles", "d_av2_m", "barrier"]      # the clutter extension: obstacles within d+
+    # feature estimation (occlusion accept/both): per point estimated or measured, the
+    # estimate's age, the pixels the control law ran on and the true ones they are scored
+    # against; the re-anchoring jump of a point seen again
+    + [f"est{i}" for i in range(4)] + [f"age{i}_s" for i in range(4)]
+    + [f"u_ctl{i}" for i in range(4)] + [f"v_ctl{i}" for i in range(4)]
+    + [f"u_true{i}" for i in range(4)] + [f"v_true{i}" for i in range(4)]
+    + ["reanchor_px"]
 )
 
 
@@ -32,9 +39,10 @@ def num(x) -> str:
     return "" if not math.isfinite(x) else repr(round(x, 9))
 
 
-def trace_row(t: float, l: float, inp, out, gt, px: np.ndarray) -> list[str]:
+def trace_row(t: float, l: float, inp, out, gt, px: np.ndarray, ctl_px: np.ndarray | None = None) -> list[str]:
     """The row of one period: time and odometry, controller input and output, the
-    detected pixels, truth."""
+    detected pixels, truth; ``ctl_px``: the pixels the control law ran on, when some
+    were estimated."""
     def three(q):
         return [""] * 3 if q is None else [num(c) for c in q]
 
@@ -49,6 +57,11 @@ def trace_row(t: float, l: float, inp, out, gt, px: np.ndarray) -> list[str]:
     row += [str(out.visible)]
     row += [num(gt.clearance_m), str(gt.occluded)] if gt is not None else ["", ""]
     row += [str(out.n_obstacles), num(out.d_av2), str(int(out.barrier))]
+    row += [str(int(e)) for e in out.estimated] if out.estimated is not None else [""] * 4
+    row += [num(a) for a in out.age_s] if out.age_s is not None else [""] * 4
+    row += [num(c) for c in ctl_px[:, 0]] + [num(c) for c in ctl_px[:, 1]] if ctl_px is not None else [""] * 8
+    row += [num(c) for c in gt.pixels[:, 0]] + [num(c) for c in gt.pixels[:, 1]] if gt is not None else [""] * 8
+    row += [num(out.reanchor_px)]
     return row
 
 

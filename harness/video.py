@@ -1,6 +1,7 @@
 """``camera.mp4``: the rendered view with what the controller saw drawn on it.
 
-Green: detected target points; red crosses: s*; yellow: occluder borders with the
+Green: detected target points; magenta squares: points the controller estimated
+while hidden (occlusion accept/both), with the estimate's age; red crosses: s*; yellow: occluder borders with the
 D−/D0/D+ bands beside them; blue: the security envelopes Ξ− (d−), ξ0 (d0), Ξ+ (d+)
 of the obstacle model, drawn on the floor. Written to a temporary file and renamed
 when complete, so a run never leaves half a video under the final name.
@@ -84,10 +85,24 @@ class VideoRecorder:
             for u, v in obs.features.points_px:
                 if math.isfinite(u) and math.isfinite(v):
                     cv2.circle(img, (int(round(u)), int(round(v))), 4, (0, 220, 0), 1, cv2.LINE_AA)
+        self._estimated(img, out)
         cv2.putText(img, f"t={obs.t:6.2f}s  mu_oa={out.mu_oa:.2f}  mu_ob={out.mu_ob:.2f}", (8, H - 10),
                     cv2.FONT_HERSHEY_SIMPLEX, 0.5, (20, 20, 20), 1, cv2.LINE_AA)
         self.writer.write(img)
         self.frames += 1
+
+    def _estimated(self, img: np.ndarray, out) -> None:
+        """The estimated points in their own colour, each with its age (s)."""
+        if out.estimated is None or out.X_used is None or not out.estimated.any():
+            return
+        cv2 = self.cv2
+        us, vs = self.intr.to_pixels(out.X_used, out.Y_used)
+        for u, v, e, a in zip(us, vs, out.estimated, out.age_s):
+            if e and math.isfinite(u) and math.isfinite(v) and abs(u) < 1e5 and abs(v) < 1e5:
+                p = (int(round(u)), int(round(v)))
+                cv2.drawMarker(img, p, (255, 0, 255), cv2.MARKER_SQUARE, 9, 1, cv2.LINE_AA)
+                cv2.putText(img, f"{a:.1f}s", (p[0] + 6, p[1] - 6), cv2.FONT_HERSHEY_SIMPLEX, 0.35,
+                            (255, 0, 255), 1, cv2.LINE_AA)
 
     def close(self, keep: bool = True) -> None:
         self.writer.release()

@@ -17,6 +17,7 @@ from harness.control.barrier import apply_barrier, v_bounds
 from harness.control.supervisor import Supervisor
 from harness.run import make_controller, simulate
 from harness.scenario import SCENARIO_DIR, CylinderCfg, load_scenario
+from harness.trace import TRACE_COLUMNS
 from harness.world import Cylinder
 
 D_SAFE, GAMMA, TS = 0.36, 2.0, 0.15
@@ -178,7 +179,10 @@ def test_paper_traces_are_the_same_with_the_extension_on_and_off():
             r = simulate(_paper_like(name, mode), "kinematic", trace=True)
             rows[mode] = r.trace.rows()
         assert rows["paper"] == rows["barrier"], name
-        assert all(row[-1] == "0" for row in rows["barrier"]), name      # the barrier column
+        assert all(row[BARRIER] == "0" for row in rows["barrier"]), name
+
+
+BARRIER = TRACE_COLUMNS.index("barrier")
 
 
 def _ring(cx: float, cy: float, radius: float, n: int, rho: float, height: float) -> list[CylinderCfg]:
@@ -193,7 +197,7 @@ def test_paper_mission_trace_is_the_same_with_the_extension_on_and_off_in_pybull
         rows = {mode: simulate(_paper_like("paper", mode), "pybullet", {"sensors": sensors}, trace=True).trace.rows()
                 for mode in ("paper", "barrier")}
         assert rows["paper"] == rows["barrier"], sensors
-        assert len(rows["paper"]) > 300 and all(row[-1] == "0" for row in rows["barrier"]), sensors
+        assert len(rows["paper"]) > 300 and all(row[BARRIER] == "0" for row in rows["barrier"]), sensors
 
 
 def test_a_robot_ringed_in_ends_blocked_without_collision():

@@ -78,7 +78,7 @@ def _row(d: Drawn, res: dict, d_plus: float) -> dict:
     return row
 
 
-def control_overrides(items: tuple[str, ...]) -> dict:
+def control_overrides(items: tuple[str, ...], where: str = "harness campaign") -> dict:
     """``KEY=VALUE`` pairs (the value read as YAML: ``clutter=paper``,
     ``barrier_gamma=3``) → {key: value}; the keys are checked with the rest of the
     controller's configuration."""
@@ -86,13 +86,23 @@ def control_overrides(items: tuple[str, ...]) -> dict:
     for item in items:
         key, sep, value = item.partition("=")
         if not sep or not key.strip():
-            raise ConfigError("harness campaign", "--control", f"expects KEY=VALUE, got {item!r}")
+            raise ConfigError(where, "--control", f"expects KEY=VALUE, got {item!r}")
         try:
             out[key.strip()] = yaml.safe_load(value) if value.strip() else value
         except yaml.YAMLError as exc:
-            raise ConfigError("harness campaign", f"--control {key.strip()}", f"unreadable value {value!r}: "
+            raise ConfigError(where, f"--control {key.strip()}", f"unreadable value {value!r}: "
                               f"{str(exc).splitlines()[0]}") from None
     return out
+
+
+def with_control(base, control: dict, where: str = "harness campaign --control"):
+    """The scenario with controller.yaml keys replaced, checked as controller.yaml is."""
+    if not control:
+        return base
+    merged = {**to_dict(base.control), **control}
+    base = replace(base, control=from_dict(ControlCfg, merged, where, ""))
+    _check_d_minus(base, where, "d_minus")     # and d_safe: the footprint's reach
+    return base
 
 
 class Campaign:
@@ -117,10 +127,7 @@ class Campaign:
             raise ConfigError(spec.family_path, "--sensors", "the kinematic backend has no renderer")
         digest = family_digest(self.family, base)      # the scenarios drawn; the controller may differ
         self.control = control_overrides(spec.control)
-        if self.control:
-            merged = {**to_dict(base.control), **self.control}
-            base = replace(base, control=from_dict(ControlCfg, merged, "harness campaign --control", ""))
-            _check_d_minus(base, "harness campaign --control", "d_minus")     # and d_safe: the footprint's reach
+        base = with_control(base, self.control)
         self.base = base
         self.d_plus = base.control.d_plus
         self.out = Path(out) if out is not None else Path("results") / "campaigns" / self.family.name

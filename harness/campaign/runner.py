@@ -33,17 +33,21 @@ class Task:
 
 def outcome(summary: dict) -> str:
     """success; else the first of collision, blocked (stopped: the desired pose
-    cannot be reached outside ξ−), occluded, lost (out of view or not detected),
-    not_converged."""
+    cannot be reached outside ξ−), occluded, lost (out of view, not detected, or,
+    with occlusion accept/both, estimated for longer than max_estimate_age_s),
+    not_converged. With accept/both an occlusion alone is no failure."""
     if summary["success"]:
         return "success"
     if summary["collision"]:
         return "collision"
     if summary["stopped_by"] == "blocked":
         return "blocked"
-    if summary["occluded_steps"]:
+    if summary["stopped_by"] == "target_lost":      # occlusion accept/both: the estimate grew too old
+        return "lost"
+    avoid = summary["control"].get("occlusion", "avoid") == "avoid"
+    if summary["occluded_steps"] and avoid:
         return "occluded"
-    if summary["out_of_view_steps"] or summary["lost_steps"]:
+    if (summary["out_of_view_steps"] and avoid) or summary["lost_steps"]:
         return "lost"
     return "not_converged"
 

@@ -9,6 +9,7 @@ import numpy as np
 
 from harness.control import laws
 from harness.control.barrier import apply_barrier, v_bounds
+from harness.control.estimation import FeatureEstimate, FeatureEstimator
 from harness.control.geometry import J_red, L_red, stack_features
 from harness.control.params import ControlParams, Intrinsics, Limits, RobotGeometry
 from harness.control.supervisor import Supervisor, blend
@@ -76,6 +77,12 @@ class ControlOutput:
     d_av2: float = math.nan    # the second-closest one's d_av (m)
     barrier: bool = False      # the clutter barrier changed v this period
     blocked: bool = False      # the barrier has held the base still for blocked_after_s: stop
+    estimated: np.ndarray | None = None   # (4,) the point was estimated, not measured (occlusion accept/both)
+    age_s: np.ndarray | None = None       # (4,) seconds since each point was last measured
+    X_used: np.ndarray | None = None      # the features the control law ran on (measured or estimated)
+    Y_used: np.ndarray | None = None
+    reanchor_px: float = math.nan         # the largest estimate-to-measurement jump of a point seen again
+    target_lost: bool = False             # an estimate passed max_estimate_age_s: the run stops
 
 
 BLOCKED_V = 0.01      # m/s: below it a barrier-held base counts as held still
@@ -106,6 +113,8 @@ class Controller:
                                                   self.X_star, self.Y_star, self.z_star)
         self._vmax = np.array([limits.v_max, limits.omega_max, limits.varpi_max])
         self._amax = np.array([limits.dv_max, limits.domega_max, limits.dvarpi_max]) * params.Ts
+        self.estimator = (FeatureEstimator(params.estimator, geom, params.Ts, self.X_star.size)
+                          if params.occlusion != "avoid" else None)
         self.reset()
 
     def reset(self) -> None:
@@ -118,6 +127,8 @@ class Controller:
         self._held_s = 0.0       # the barrier has held v at 0 this long (s)
         self._turned = 0.0       # the base's turn since obstacles came within d+ (rad)
         self._held_back = False  # the barrier held v back last period
+        if self.estimator is not None:
+            self.estimator.reset()
 
     # -- helpers ---------------------------------------------------------------
 
@@ -161,15 +172,49 @@ class Controller:
             out.lost = False
             return out
 
+    def _estimate(self, inp: ControlInput, X, Y, z) -> tuple[FeatureEstimate | None, ControlOutput | None]:
+        """The features with the hidden ones estimated (occlusion accept/both), or the
+        output that stops the robot: a point never seen, or an estimate older than
+        max_estimate_age_s (target_lost)."""
+        est = self.estimator.update(inp.t, X, Y, z, float(inp.phi), self.prev_command)
+        visible = int(np.count_nonzero(~est.estimated & np.isfinite(est.X)))
+        if not np.all(np.isfinite(est.X)):
+            return est, self.stop_output(visible)
+        if float(np.max(est.age)) > self.p.max_estimate_age_s + 1e-9:
+            out = self.stop_output(visible)
+            out.target_lost, out.estimated, out.age_s = True, est.estimated, est.age
+            return est, out
+        return est, None
+
+    def _reanchor_px(self, est: FeatureEstimate, X, Y) -> float:
+        """The largest jump (px) between a re-appearing point's estimate and its measurement."""
+        if est is None or not np.any(np.isfinite(est.prior[:, 0])):
+            return math.nan
+        d = np.hypot(self.intr.fy * (est.prior[:, 0] - X), self.intr.fx * (est.prior[:, 1] - Y))
+        return float(np.nanmax(d))
+
     def _step(self, inp: ControlInput) -> ControlOutput:
         p, geom = self.p, self.geom
         X = np.asarray(inp.X, float)
         Y = np.asarray(inp.Y, float)
         z = np.asarray(inp.z, float)
+        if X.size != self.X_star.size:
+            return self.stop_output(int(np.count_nonzero(np.isfinite(X))))
+        est = None
+        if self.estimator is not None:
+            est, stop = self._estimate(inp, X, Y, z)
+            if stop is not None:
+                return stop
+            jump = self._reanchor_px(est, X, Y)
+            X, Y, z = est.X, est.Y, est.z
         ok = np.isfinite(X) & np.isfinite(Y) & np.isfinite(z) & (z > 0)
-        visible = int(np.count_nonzero(ok))
-        if visible < X.size or X.size != self.X_star.size:
+        visible = int(np.count_nonzero(ok)) if est is None else int(np.count_nonzero(~est.estimated))
+        if not ok.all():
             return self.stop_output(visible)
+        # occlusion: accept, or both while a point is hidden (the avoidance failed): no
+        # occlusion avoidance; the law runs on the estimates
+        estimating = est is not None and bool(est.estimated.any())
+        avoid_occ = p.occlusion == "avoid" or (p.occlusion == "both" and not estimating)
         phi = float(inp.phi)
         J = J_red(phi, geom)
         s = stack_features(X, Y)
@@ -188,10 +233,19 @@ class Controller:
             occ = None
         if occ is not None and (occ.z_minus <= 0 or occ.z_plus <= 0):
             occ = None
-        og = laws.occlusion_geometry(Y, z, occ, self.intr.Y_min, self.intr.Y_max)
+        if estimating:
+            # the occlusion is accepted: h_occ keeps the estimated points off the image
+            # sides only (points inside the occluder's silhouette sit at d_occ = 0, where
+            # its gradient, saturated, swings the pan from one border to the other)
+            occ = None
+        # an estimate may lie beyond an image side: there it counts as half a pixel inside
+        # it, so that h_occ's gradient (signed by which side of it the point lies) brings it back
+        inset = 0.5 / self.f
+        Y_img = np.clip(Y, self.intr.Y_min + inset, self.intr.Y_max - inset) if estimating else Y
+        og = laws.occlusion_geometry(Y_img, z, occ, self.intr.Y_min, self.intr.Y_max)
         st = self.supervisor.state
         q_oa = None
-        if og.occluder or st.OCCLU:
+        if avoid_occ and (og.occluder or st.OCCLU):
             L = L_red(X, Y, z)
             W = laws.W_occ(og, J, self.D_plus, self.d_min)
             q_oa = laws.qdot_oa(W, laws.e_occ(og, self.D_plus, self.d_min),
@@ -223,7 +277,7 @@ class Controller:
             # keeps nearly the max's value
             g = laws.g_occ(og, J, self.d_min)
             if og.occluder:
-                og_b = laws.occlusion_geometry(Y, z, None, self.intr.Y_min, self.intr.Y_max)
+                og_b = laws.occlusion_geometry(Y_img, z, None, self.intr.Y_min, self.intr.Y_max)
                 g = laws.barrier_pnorm_gradient([og.d_occ, og_b.d_occ],
                                                 [g, laws.g_occ(og_b, J, self.d_min)], self.d_min)
             q_ob = laws.qdot_ob(laws.W_av(ag, p.k), e_ob, g, p.beta_ob, p.lambda_ob)
@@ -233,7 +287,10 @@ class Controller:
         if p.clutter == "barrier" and near:
             d_av = near[0].d_av      # μ_ob and the trace from the closest, whichever obstacle eq. 16 follows
         mu_ob = self.supervisor.mu_ob(d_av, leave)
-        if og.occluder:
+        if not avoid_occ:
+            mu_oa = 0.0
+            st.OCCLU, st.D_leave = False, None       # seen again, the supervisor starts afresh
+        elif og.occluder:
             mu_oa = self.supervisor.mu_oa(og.d_occ, og.d_bord, True)
         else:
             mu_oa = self.supervisor.mu_oa(og.d_occ, 0.0, False)
@@ -255,11 +312,14 @@ class Controller:
         self._held_back = barrier
         self.prev_command = cmd
         st = self.supervisor.state
-        return ControlOutput(cmd, q_vs, q_oa, q_ob, mu_oa, mu_ob, st.OCCLU, st.AVOID, st.LEAVE,
-                             og.d_occ * self.f if og.occluder else math.nan,
-                             og.d_bord * self.f if og.occluder else math.nan,
-                             d_av, alpha, visible, False, e_vs, fault, len(near),
-                             near[1].d_av if len(near) > 1 else math.nan, barrier, blocked)
+        out = ControlOutput(cmd, q_vs, q_oa, q_ob, mu_oa, mu_ob, st.OCCLU, st.AVOID, st.LEAVE,
+                            og.d_occ * self.f if og.occluder else math.nan,
+                            og.d_bord * self.f if og.occluder else math.nan,
+                            d_av, alpha, visible, False, e_vs, fault, len(near),
+                            near[1].d_av if len(near) > 1 else math.nan, barrier, blocked)
+        if est is not None:
+            out.estimated, out.age_s, out.X_used, out.Y_used, out.reanchor_px = est.estimated, est.age, X, Y, jump
+        return out
 
     # -- the clutter extension (harness.control.barrier) -------------------------
 

@@ -101,6 +101,8 @@ class Limits:
 
 INTERACTIONS = ("desired", "current", "mean")
 CLUTTER = ("paper", "barrier")
+OCCLUSION = ("avoid", "accept", "both")
+ESTIMATORS = ("euler", "rk4", "abm", "bdf")      # harness.control.estimation.SCHEMES
 
 
 @dataclass(frozen=True)
@@ -127,11 +129,16 @@ class ControlParams:
     d_safe: float = 0.36
     barrier_gamma: float = 2.0
     blocked_after_s: float = 5.0
+    occlusion: str = "avoid"
+    estimator: str = "rk4"
+    max_estimate_age_s: float = 5.0
+    reanchor_warn_px: float = 10.0
     Ts: float = 0.15
 
     def __post_init__(self) -> None:
         for n in ("lambda_vs", "lambda_oa", "lambda_ob", "beta_oa", "beta_ob", "k", "v_r",
-                  "leave_tolerance", "d_occ_min_px", "d_safe", "barrier_gamma", "blocked_after_s", "Ts"):
+                  "leave_tolerance", "d_occ_min_px", "d_safe", "barrier_gamma", "blocked_after_s", "max_estimate_age_s",
+                  "reanchor_warn_px", "Ts"):
             _positive(n, getattr(self, n))
         for n in ("D_minus", "D_0", "D_plus", "d_minus", "d_0", "d_plus"):
             _positive(n, getattr(self, n))
@@ -152,6 +159,10 @@ class ControlParams:
                                  f"got {self.d_safe}")
         if self.clutter not in CLUTTER:
             raise ParameterError("clutter", f"must be one of {CLUTTER}, got {self.clutter!r}")
+        if self.occlusion not in OCCLUSION:
+            raise ParameterError("occlusion", f"must be one of {OCCLUSION}, got {self.occlusion!r}")
+        if self.estimator not in ESTIMATORS:
+            raise ParameterError("estimator", f"must be one of {ESTIMATORS}, got {self.estimator!r}")
         if self.barrier_gamma * self.Ts >= 1.0:
             raise ParameterError("barrier_gamma", f"γ·Ts must be < 1 (a period's step would cross d_safe), got "
                                  f"{self.barrier_gamma}·{self.Ts}")

@@ -1,0 +1,84 @@
+"""``occlusion: avoid | accept | both`` (README, "Occlusions") on whole missions: the
+shipped ``posts`` mission, whose occlusion cannot be avoided, fails with the paper's
+``avoid`` and succeeds with ``both``; the estimate is scored against the true pixels."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from harness.campaign.runner import outcome
+from harness.run import simulate
+from harness.scenario import SCENARIO_DIR, load_scenario
+from harness.trace import TRACE_COLUMNS
+
+COL = {c: i for i, c in enumerate(TRACE_COLUMNS)}
+ESTIMATION_COLS = [c for c in TRACE_COLUMNS if c.startswith(("est", "age", "u_ctl", "v_ctl", "u_true", "v_true"))
+                   or c == "reanchor_px"]
+
+
+def _mode(name: str, occlusion: str, **control):
+    sc = load_scenario(SCENARIO_DIR / f"{name}.yaml")
+    return dataclasses.replace(sc, control=dataclasses.replace(sc.control, occlusion=occlusion, **control))
+
+
+def _cells(rows, col: str) -> np.ndarray:
+    return np.array([float(r[COL[col]]) if r[COL[col]] != "" else np.nan for r in rows])
+
+
+@pytest.mark.parametrize("driver", ["kinematic", "pybullet"])
+def test_an_unavoidable_occlusion_fails_with_avoid_and_succeeds_with_both(driver):
+    opts = {"sensors": "geometric"} if driver == "pybullet" else {}
+    avoid = simulate(_mode("posts", "avoid"), driver, opts)
+    assert not avoid.success and outcome(avoid.summary) in ("lost", "occluded")
+    assert avoid.summary["out_of_view_steps"] > 100            # the target left the image and never came back
+    both = simulate(_mode("posts", "both"), driver, opts, trace=True)
+    s = both.summary
+    assert both.success and both.stopped_by == "converged" and not both.collision, s
+    assert s["occluded_steps"] + s["out_of_view_steps"] > 5     # it did go through the occlusion
+    est = s["estimation"]
+    assert est["estimated_steps"] >= 10 and est["reanchors"] >= 1
+    rows = both.trace.rows()
+    # the estimate against the true pixels, where a point was estimated
+    worst = 0.0
+    for i in range(4):
+        e = _cells(rows, f"est{i}") == 1
+        du = _cells(rows, f"u_ctl{i}")[e] - _cells(rows, f"u_true{i}")[e]
+        dv = _cells(rows, f"v_ctl{i}")[e] - _cells(rows, f"v_true{i}")[e]
+        worst = max(worst, float(np.max(np.hypot(du, dv), initial=0.0)))
+        # an estimated point is one the sensors did not give: its detected pixel is empty
+        assert np.all(np.isnan(_cells(rows, f"u{i}")[e]))
+    assert worst == pytest.approx(est["max_error_px"], abs=1e-6)
+    assert worst < (0.05 if driver == "kinematic" else 3.0)
+
+
+def test_the_estimate_too_old_stops_the_robot_as_target_lost():
+    res = simulate(_mode("posts", "both", max_estimate_age_s=0.3), "kinematic", trace=True)
+    assert res.stopped_by == "target_lost" and not res.success
+    assert outcome(res.summary) == "lost"
+    last = res.trace.rows()[-1]
+    assert [float(last[COL[c]]) for c in ("v", "omega", "varpi")] == [0.0, 0.0, 0.0]
+    ages = [_cells(res.trace.rows(), f"age{i}_s")[-1] for i in range(4)]
+    assert max(ages) > 0.3
+
+
+def test_both_is_the_paper_where_every_point_stays_seen():
+    """On the shipped missions, where the paper's avoidance keeps the target in view,
+    ``both`` gives the same trace as ``avoid`` (its estimation columns aside, which
+    say that nothing was estimated)."""
+    keep = [i for i, c in enumerate(TRACE_COLUMNS) if c not in ESTIMATION_COLS]
+    for name in ("paper", "occlusion_only", "obstacle_only"):
+        rows = {m: simulate(_mode(name, m), "kinematic", trace=True).trace.rows() for m in ("avoid", "both")}
+        assert [[r[i] for i in keep] for r in rows["avoid"]] == [[r[i] for i in keep] for r in rows["both"]], name
+        assert all(r[COL[f"est{i}"]] == "0" for r in rows["both"] for i in range(4)), name
+        assert all(r[COL["est0"]] == "" for r in rows["avoid"]), name
+
+
+def test_accept_never_avoids_occlusions():
+    res = simulate(_mode("occlusion_only", "accept"), "kinematic", trace=True)
+    assert res.summary["mu_oa_max"] == 0.0
+    assert all(r[COL["oa_v"]] == "" for r in res.trace.rows())
+    avoid = simulate(_mode("occlusion_only", "avoid"), "kinematic")
+    assert avoid.summary["mu_oa_max"] > 0.5                    # the paper's law does act on this mission
