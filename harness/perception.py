@@ -38,7 +38,8 @@ def perceive(obs: Observation, intr: Intrinsics) -> ControlInput:
         o = obs.occluder
         occ = Occluder(Y_minus=(intr.cx - o.u_right) / intr.fx, Y_plus=(intr.cx - o.u_left) / intr.fx,
                        z_minus=o.z_right, z_plus=o.z_left)
-    return ControlInput(obs.t, X, Y, z, obs.phi, obs.l, occ, obs.obstacle, tuple(obs.obstacles))
+    return ControlInput(obs.t, X, Y, z, obs.phi, obs.l, occ, obs.obstacle, tuple(obs.obstacles),
+                        obs.heading if obs.heading is not None else math.nan)
 
 
 # -- camera ---------------------------------------------------------------------------

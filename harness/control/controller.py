@@ -52,6 +52,7 @@ class ControlInput:
     occluder: Occluder | None = None
     obstacle: ObstacleModel | None = None      # the closest: the paper's local model
     obstacles: tuple = ()                      # every obstacle perceived (ObstacleModel), closest first
+    heading: float = math.nan                  # odometry: the base's heading turned since the start (rad)
 
 
 @dataclass
@@ -127,6 +128,7 @@ class Controller:
         self._held_s = 0.0       # the barrier has held v at 0 this long (s)
         self._turned = 0.0       # the base's turn since obstacles came within d+ (rad)
         self._held_back = False  # the barrier held v back last period
+        self._odo: tuple | None = None    # (t, l, heading, φ) of the last period: the motion applied since
         if self.estimator is not None:
             self.estimator.reset()
 
@@ -176,7 +178,7 @@ class Controller:
         """The features with the hidden ones estimated (occlusion accept/both), or the
         output that stops the robot: a point never seen, or an estimate older than
         max_estimate_age_s (target_lost)."""
-        est = self.estimator.update(inp.t, X, Y, z, float(inp.phi), self.prev_command)
+        est = self.estimator.update(inp.t, X, Y, z, float(inp.phi), self._applied(inp))
         visible = int(np.count_nonzero(~est.estimated & np.isfinite(est.X)))
         if not np.all(np.isfinite(est.X)):
             return est, self.stop_output(visible)
@@ -185,6 +187,17 @@ class Controller:
             out.target_lost, out.estimated, out.age_s = True, est.estimated, est.age
             return est, out
         return est, None
+
+    def _applied(self, inp: ControlInput) -> np.ndarray:
+        """q̇ as applied over the last period: the odometry's increments of l, θ and φ
+        over the period's length where the backend gives them (latency, the wheels'
+        dynamics and the acceleration limits included), else the last command sent."""
+        odo = (float(inp.t), float(inp.l), float(inp.heading), float(inp.phi))
+        last, self._odo = self._odo, odo
+        if last is None or not all(map(math.isfinite, odo + last)) or odo[0] <= last[0]:
+            return self.prev_command
+        dt = odo[0] - last[0]
+        return np.array([odo[1] - last[1], laws.wrap(odo[2] - last[2]), laws.wrap(odo[3] - last[3])]) / dt
 
     def _reanchor_px(self, est: FeatureEstimate, X, Y) -> float:
         """The largest jump (px) between a re-appearing point's estimate and its measurement."""
