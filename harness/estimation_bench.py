@@ -2,10 +2,12 @@
 against the exact projection of the target points from the robot's true pose
 (``harness bench --estimation``; BENCHMARKS.md).
 
-A recorded run's trace gives the true pose and the command applied each period.
-From each start period the four points are taken as measured for the periods
-before it, then hidden: the estimator runs on the applied commands only, and its
-pixels are compared with the truth after 0.5, 1, 2 and 5 s.
+A recorded run's trace gives the true pose each period. From each start period the
+four points are taken as measured for the periods before it, then hidden: the
+estimator runs on the motion applied over each period, as the controller takes it
+from odometry (the increments of l, θ and φ over the period; θ here the true one,
+which the wheels' odometry follows closely), and its pixels are compared with the
+truth after 0.5, 1, 2 and 5 s.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ from harness.trace import TRACE_COLUMNS
 from harness.world import RobotState, camera_pose, project, target_points
 
 AGES = (0.5, 1.0, 2.0, 5.0)
-_COLS = ("t", "x", "y", "theta", "theta_pl", "v", "omega", "varpi", "mu_ob")
+_COLS = ("t", "x", "y", "theta", "theta_pl", "l", "omega", "varpi", "mu_ob")
 
 
 def _table(rows: list) -> np.ndarray:
@@ -46,6 +48,15 @@ def starts(table: np.ndarray, Ts: float, avoidance: bool, every: int = 5) -> lis
     return ks[::every] if avoidance else ks
 
 
+def _applied(table: np.ndarray, states: list, k: int) -> np.ndarray:
+    """(v, ω, ϖ) applied from period k−1 to k: the increments of l, θ and φ over it."""
+    if k == 0:
+        return np.zeros(3)
+    dt = table[k, 0] - table[k - 1, 0]
+    a, b = states[k - 1], states[k]
+    return np.array([table[k, 5] - table[k - 1, 5], b.theta - a.theta, b.phi - a.phi]) / dt
+
+
 def hidden_errors(sc, rows: list, avoidance: bool = False, schemes=SCHEMES, every: int = 5) -> dict:
     """{scheme: {age: array of the worst point's error (px) at that age, one per start}}."""
     table = _table(rows)
@@ -61,7 +72,7 @@ def hidden_errors(sc, rows: list, avoidance: bool = False, schemes=SCHEMES, ever
             hidden = np.full((4, 3), np.nan)
             for k in range(k0 - 4, k0 + max(at.values())):
                 P = truth[k] if k < k0 else hidden
-                out = est.update(table[k, 0], *P.T, states[k].phi, table[k - 1, 5:8])
+                out = est.update(table[k, 0], *P.T, states[k].phi, _applied(table, states, k))
                 for a, m in at.items():
                     if k == k0 + m - 1:
                         d = np.hypot(fy * (out.X - truth[k, :, 0]), fx * (out.Y - truth[k, :, 1]))
