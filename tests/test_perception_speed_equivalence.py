@@ -17,11 +17,11 @@ import cv2
 import numpy as np
 import pytest
 
-from drivers.base import OccluderPx, TargetFeatures
+from drivers.base import OccluderPx
 from harness import perception as P
 from harness import world
 from harness.perception import (CirclePrior, ObstacleModel, ObstacleTracker, SonarEstimate, SonarLayout,
-                                TargetDetector, beam_ranges)
+                                beam_ranges)
 from harness.scenario import SCENARIO_DIR, load_scenario
 from harness.urdf import load_robot_description
 
@@ -325,58 +325,6 @@ def ref_segment_hits_cylinder(p0: np.ndarray, p1: np.ndarray, cyl: Cylinder) -> 
     return z_lo <= cyl.height
 
 
-class RefDetector(TargetDetector):
-    """The detector as it was: gray from the RGB view, numpy window arithmetic."""
-
-    def _find(self, image: np.ndarray, u0: int = 0, v0: int = 0, half: bool = False) -> np.ndarray | None:
-        """Marker corners in ``image`` (offset by u0, v0). ``half``: detect at half
-        resolution (a large marker: a quarter of the work), then refine the corners
-        at full resolution."""
-        cv2 = self.cv2
-        gray = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY) if image.ndim == 3 else image
-        small = cv2.resize(gray, None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA) if half else gray
-        corners, ids, _ = self.detector.detectMarkers(small)
-        if ids is None:
-            return None
-        hit = np.flatnonzero(ids.ravel() == self.marker_id)
-        if hit.size == 0:
-            return None
-        c = corners[int(hit[0])].reshape(4, 2).astype(np.float32)
-        if half:
-            c = (c + 0.5) * 2.0 - 0.5             # pixel centres at integers at both scales
-            crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 50, 0.01)
-            c = cv2.cornerSubPix(gray, c.reshape(-1, 1, 2), (5, 5), (-1, -1), crit).reshape(4, 2)
-        return c.astype(float) + (u0, v0)
-
-
-    def detect(self, image: np.ndarray) -> TargetFeatures | None:
-        """Look first in a window around the last detection (the marker moves a few
-        pixels a period), then in the whole image."""
-        px = None
-        if self.last is not None:
-            H, W = image.shape[:2]
-            lo, hi = self.last.min(axis=0), self.last.max(axis=0)
-            pad = 0.3 * float(np.max(hi - lo)) + 16
-            u0, v0 = int(max(lo[0] - pad, 0)), int(max(lo[1] - pad, 0))
-            u1, v1 = int(min(hi[0] + pad, W)), int(min(hi[1] + pad, H))
-            if u1 - u0 < W or v1 - v0 < H:
-                px = self._find(image[v0:v1, u0:u1], u0, v0, half=float(np.max(hi - lo)) > 90)
-        if px is None:
-            px = self._find(image)
-        self.last = px
-        if px is None:
-            return None
-        cv2 = self.cv2
-        if self.distortion is not None:
-            px = cv2.undistortImagePoints(px.reshape(-1, 1, 2), self.K, self.distortion).reshape(4, 2).astype(float)
-        ok, rvec, tvec = cv2.solvePnP(self.obj, px, self.K, self.dist, flags=cv2.SOLVEPNP_IPPE_SQUARE)
-        if not ok:
-            return None
-        Rm, _ = cv2.Rodrigues(rvec)
-        depths = (self.obj @ Rm.T + tvec.reshape(1, 3))[:, 2]
-        return TargetFeatures(px, depths)
-
-
 class RefTracker(ObstacleTracker):
     """ObstacleTracker (unchanged) driving the previous obstacle_from_sonar."""
 
@@ -636,75 +584,9 @@ def test_gray_from_the_rgba_pixels_equals_the_rgb_conversion():
     assert P._gray(cv2, g) is g
 
 
-def _marker_scene(rng, size_px, u, v):
-    """An RGBA frame (as the renderer returns it) with ArUco marker 0 on a white
-    board, and the marker's exact outer corners (top-left, top-right, bottom-right,
-    bottom-left; pixel centres at integers)."""
-    img = np.full((480, 640, 4), 255, np.uint8)
-    img[:, :, :3] = rng.integers(60, 200, 3, dtype=np.uint8)
-    m = cv2.aruco.generateImageMarker(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50), 0, 200)
-    board = np.full((300, 300), 255, np.uint8)
-    board[50:250, 50:250] = m
-    s = size_px * 300 / 200
-    a = rng.uniform(-0.2, 0.2)
-    H = np.array([[s / 300 * math.cos(a), -s / 300 * math.sin(a), u - s / 2],
-                  [s / 300 * math.sin(a), s / 300 * math.cos(a), v - s / 2]])
-    warped = cv2.warpAffine(board, H, (640, 480), flags=cv2.INTER_LINEAR, borderValue=0)
-    mask = cv2.warpAffine(np.full_like(board, 255), H, (640, 480), flags=cv2.INTER_NEAREST, borderValue=0) > 0
-    for ch in range(3):
-        img[:, :, ch][mask] = warped[mask]
-    # the marker's outer edge lies half a board pixel outside its first and last pixels
-    corners = np.array([[49.5, 49.5, 1.0], [249.5, 49.5, 1.0], [249.5, 249.5, 1.0], [49.5, 249.5, 1.0]]) @ H.T
-    return img, corners
-
-
-def _moving_marker(rng):
-    """A marker moving and growing across the image, jumping once out of the
-    detector's window (the window, its half-resolution path, the whole-image search)."""
-    for k in range(80):
-        size = 30 + 140 * (k % 40) / 40
-        u, v = 320 + 180 * math.sin(0.2 * k), 240 + 120 * math.cos(0.13 * k)
-        if k == 50:
-            u = 80.0
-        yield k, *_marker_scene(rng, size, u, v)
-
-
-def test_target_detection_finds_the_exact_corners(paper):
-    """The detector (one threshold window first) against the marker's exact corners,
-    beside the three-window detector it replaced: it finds every frame (the old one
-    missed some), and is at least as accurate on average. Measured (seeds 6-8): mean
-    error 0.41-0.42 px against 0.41-0.43, the worst frame (a 30 px marker) the same
-    0.8-1.15 px for both."""
-    for seed in (6, 7, 8):
-        new, ref = TargetDetector(paper.intrinsics, paper.target.size), RefDetector(paper.intrinsics, paper.target.size)
-        e_new, e_ref = [], []
-        for k, rgba, exact in _moving_marker(np.random.default_rng(seed)):
-            f_new, f_ref = new.detect(rgba[:, :, :3]), ref.detect(rgba[:, :, :3])
-            assert f_new is not None, (seed, k)
-            e_new.append(np.abs(f_new.points_px - exact).max())
-            if f_ref is not None:
-                e_ref.append(np.abs(f_ref.points_px - exact).max())
-        assert len(e_ref) >= 75
-        assert np.mean(e_new) <= np.mean(e_ref) + 0.005 and max(e_new) < 1.2, (seed, np.mean(e_new), np.mean(e_ref))
-
-
-def test_target_detection_falls_back_on_three_windows(paper):
-    """Where the one-window pass finds nothing, the three-window detector runs: the
-    result is then the previous detector's, bit for bit."""
-    class Blind:
-        def detectMarkers(self, image):
-            return (), None, ()
-
-    det, ref = TargetDetector(paper.intrinsics, paper.target.size), RefDetector(paper.intrinsics, paper.target.size)
-    det.detectors = (Blind(), det.detectors[1])
-    found = 0
-    for k, rgba, exact in _moving_marker(np.random.default_rng(7)):
-        f, f_ref = det.detect(rgba[:, :, :3]), ref.detect(rgba[:, :, :3])
-        assert (f is None) == (f_ref is None), k
-        if f is not None:
-            found += 1
-            assert np.array_equal(f.points_px, f_ref.points_px) and np.array_equal(f.depths, f_ref.depths), k
-    assert found >= 75
+# The target detector's equivalence tests compared it with the one-marker detector it
+# replaced; the target is now four markers (tests/test_target_four.py checks every
+# marker against its exact centre, with and without the one-window pass).
 
 
 # ---- depth image -------------------------------------------------------------------
