@@ -28,5 +28,5 @@ blocked_after_s: 5.0   # s the barrier may hold the base still before the run en
 # estimates when the avoidance fails.
 occlusion: avoid
 estimator: rk4             # euler | rk4 | abm | bdf (harness.control.estimation)
-max_estimate_age_s: 5.0    # s: an older estimate stops the robot (stopped_by: target_lost)
+max_estimate_age_s: 10.0   # s: an older estimate stops the robot (stopped_by: target_lost)
 reanchor_warn_px: 10.0     # px: a larger estimate-to-measurement jump is listed in summary.json

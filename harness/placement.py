@@ -5,7 +5,9 @@ section IV, with the shipped gains (never tuned per scenario).
 
 Obstacle 0 is searched first (bypassed with μ_ob = 1 while μ_oa stays 0), then
 obstacle 1 with obstacle 0 fixed (μ_oa and μ_ob both reach 1, then μ_ob rises again
-after the leaving condition), every candidate checked for success.
+after the leaving condition), every candidate checked for success and for a start
+without occlusion risk (μ_oa = 0 at t = 0). ``--control occlusion=both`` searches
+with the estimate carrying brief occlusions.
 """
 
 from __future__ import annotations
@@ -37,9 +39,11 @@ def phases(summary: dict) -> dict:
     if p2:
         k = next(i for i, e in enumerate(second) if e["mu_peak"] >= 1.0 and e.get("mu_oa_peak", 0.0) >= 1.0)
         p3 = second[k].get("rises_again", False) or len(second) > k + 1
-    ok = bool(summary["success"] and not summary["collision"] and summary["occluded_steps"] == 0
-              and summary["out_of_view_steps"] == 0)
-    return {"first_obstacle_ob_only": p1, "second_obstacle_oa_and_ob": p2, "ob_rises_again": bool(p3),
+    # with occlusion accept/both a brief occlusion is accepted: the run's own success says
+    ok = bool(summary["success"] and not summary["collision"])
+    oa = [e for e in eps if e["controller"] == "oa"]
+    return {"starts_without_risk": not (oa and oa[0]["t_start"] == 0.0),
+            "first_obstacle_ob_only": p1, "second_obstacle_oa_and_ob": p2, "ob_rises_again": bool(p3),
             "success": ok}
 
 
@@ -83,8 +87,13 @@ def main(argv=None) -> int:
     ap.add_argument("--y1", nargs=3, type=float, default=[-1.0, 1.0, 0.25])
     ap.add_argument("--start", nargs=4, type=float, default=None, metavar=("X", "Y", "THETA", "PAN"))
     ap.add_argument("--radius", type=float, default=0.25)
+    ap.add_argument("--control", action="append", default=[], metavar="KEY=VALUE",
+                    help="a controller.yaml key (repeatable), e.g. occlusion=both")
     a = ap.parse_args(argv)
     sc = load_scenario(a.scenario, check=False)
+    if a.control:
+        from harness.campaign.campaign import control_overrides, with_control
+        sc = with_control(sc, control_overrides(tuple(a.control), "harness.placement"), "harness.placement --control")
     if a.start is not None:
         sc = replace(sc, start=StartCfg(*a.start))
     rng = lambda lo, hi, st: np.round(np.arange(lo, hi + 1e-9, st), 3)

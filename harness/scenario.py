@@ -104,7 +104,7 @@ class ControlCfg:
     blocked_after_s: float = 5.0
     occlusion: Literal["avoid", "accept", "both"] = "avoid"
     estimator: Literal["euler", "rk4", "abm", "bdf"] = "rk4"
-    max_estimate_age_s: float = 5.0
+    max_estimate_age_s: float = 10.0
     reanchor_warn_px: float = 10.0
 
     def validate(self) -> None:

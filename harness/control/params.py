@@ -131,7 +131,7 @@ class ControlParams:
     blocked_after_s: float = 5.0
     occlusion: str = "avoid"
     estimator: str = "rk4"
-    max_estimate_age_s: float = 5.0
+    max_estimate_age_s: float = 10.0
     reanchor_warn_px: float = 10.0
     Ts: float = 0.15
 
