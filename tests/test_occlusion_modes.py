@@ -28,12 +28,15 @@ def _cells(rows, col: str) -> np.ndarray:
     return np.array([float(r[COL[col]]) if r[COL[col]] != "" else np.nan for r in rows])
 
 
-@pytest.mark.parametrize("driver", ["kinematic", "pybullet"])
-def test_an_unavoidable_occlusion_fails_with_avoid_and_succeeds_with_both(driver):
-    opts = {"sensors": "geometric"} if driver == "pybullet" else {}
-    avoid = simulate(_mode("posts", "avoid"), driver, opts)
+@pytest.mark.parametrize("driver,sensors", [("kinematic", None), ("pybullet", "geometric"), ("pybullet", "rendered")])
+def test_an_unavoidable_occlusion_fails_with_avoid_and_succeeds_with_both(driver, sensors):
+    """Rendered: the four-marker board loses the markers behind a post one by one, and
+    the detector's points are what the estimate starts from."""
+    opts = {"sensors": sensors} if sensors else {}
+    # the avoid run loses the target for good at t ≈ 25 s: 40 s show it (the rendered run is paid in real time)
+    avoid = simulate(dataclasses.replace(_mode("posts", "avoid"), duration=40.0), driver, opts)
     assert not avoid.success and outcome(avoid.summary) in ("lost", "occluded")
-    assert avoid.summary["out_of_view_steps"] > 100            # the target left the image and never came back
+    assert avoid.summary["out_of_view_steps"] > 60             # the target left the image and never came back
     both = simulate(_mode("posts", "both"), driver, opts, trace=True)
     s = both.summary
     assert both.success and both.stopped_by == "converged" and not both.collision, s
@@ -51,7 +54,8 @@ def test_an_unavoidable_occlusion_fails_with_avoid_and_succeeds_with_both(driver
         # an estimated point is one the sensors did not give: its detected pixel is empty
         assert np.all(np.isnan(_cells(rows, f"u{i}")[e]))
     assert worst == pytest.approx(est["max_error_px"], abs=1e-6)
-    assert worst < (0.05 if driver == "kinematic" else 5.0)       # measured 0.003 and 3.0 px
+    # measured 0.003 (kinematic), 3.0 (geometric), 2.2 px (rendered: the start is the detector's)
+    assert worst < {None: 0.05, "geometric": 5.0, "rendered": 5.0}[sensors]
 
 
 def test_the_estimate_too_old_stops_the_robot_as_target_lost():
