@@ -33,7 +33,7 @@ def test_an_unavoidable_occlusion_fails_with_avoid_and_succeeds_with_both(driver
     """Rendered: the four-marker board loses the markers behind a post one by one, and
     the detector's points are what the estimate starts from."""
     opts = {"sensors": sensors} if sensors else {}
-    # the avoid run loses the target for good at t ≈ 25 s: 40 s show it (the rendered run is paid in real time)
+    # avoid loses the target for good at t ≈ 13 s (rendered) to 24 s (kinematic): 40 s show it
     avoid = simulate(dataclasses.replace(_mode("posts", "avoid"), duration=40.0), driver, opts)
     assert not avoid.success and outcome(avoid.summary) in ("lost", "occluded")
     assert avoid.summary["out_of_view_steps"] > 60             # the target left the image and never came back
