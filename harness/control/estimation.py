@@ -91,6 +91,13 @@ class Integrator:
         self.history.append(_Past(P.copy(), phi, dP))
         return out
 
+    def remember(self, P: np.ndarray, phi: float, qdot: np.ndarray) -> None:
+        """Record (P, φ) as the newest past step without stepping from it (the one-step
+        schemes keep no past)."""
+        if self.scheme in ("abm", "bdf"):
+            dP, _ = rates(P, phi, qdot, self.geom)
+            self.history.append(_Past(P.copy(), phi, dP))
+
     def _euler(self, P, phi, qdot, dP):
         return P + self.h * dP, phi + self.h * qdot[2]
 
@@ -189,10 +196,14 @@ class FeatureEstimator:
         self.phi = math.nan
         self.t = math.nan
         self.age = np.zeros(self.n)
+        self._nothing_hidden = False     # every point was seen at the last update
 
     def update(self, t: float, X, Y, z, phi: float, applied: np.ndarray) -> FeatureEstimate:
-        meas = np.column_stack([np.asarray(X, float), np.asarray(Y, float), np.asarray(z, float)])
-        seen = np.all(np.isfinite(meas), axis=1) & (meas[:, 2] > 0)
+        X, Y, z = np.asarray(X, float), np.asarray(Y, float), np.asarray(z, float)
+        seen = np.isfinite(X) & np.isfinite(Y) & np.isfinite(z) & (z > 0)
+        if self.P is not None and seen.all() and self._nothing_hidden:
+            return self._all_seen(t, X, Y, z, phi, applied)
+        meas = np.column_stack([X, Y, z])
         prior = np.full((self.n, 2), np.nan)
         if self.P is None:
             P = np.where(seen[:, None], meas, np.nan)
@@ -211,8 +222,19 @@ class FeatureEstimator:
         bad = ~np.all(np.isfinite(P), axis=1) | ~(P[:, 2] > 0)
         P[bad] = np.nan
         self.P, self.phi, self.t = P, float(phi), float(t)
+        self._nothing_hidden = bool(seen.all())
         return FeatureEstimate(P[:, 0].copy(), P[:, 1].copy(), P[:, 2].copy(), ~seen & ~bad,
                                np.where(bad, np.inf, self.age), prior)
+
+    def _all_seen(self, t: float, X, Y, z, phi: float, applied) -> FeatureEstimate:
+        """Every point seen now and a period ago: nothing to predict (the multistep
+        past still records the period), the measurement as it is."""
+        if abs(t - self.t - self.Ts) > 1e-6 * self.Ts:
+            self.integrator.reset()
+        self.integrator.remember(self.P, self.phi, np.asarray(applied, float))
+        self.P, self.phi, self.t = np.column_stack([X, Y, z]), float(phi), float(t)
+        self.age = np.zeros(self.n)
+        return FeatureEstimate(X, Y, z, np.zeros(self.n, bool), self.age, np.full((self.n, 2), np.nan))
 
     def _predict(self, qdot: np.ndarray) -> np.ndarray:
         """Every point's value one period on (hidden points need it; measured ones
