@@ -104,3 +104,15 @@ def test_both_carries_the_hil_loop_through_the_occlusion(tmp_path):
     # the motion applied comes from the wheel and pan encoders, latency included: the
     # last command instead put the estimate 444 px off when the pan swung at 2 rad/s
     assert est["max_error_px"] < 1.0 and est["max_reanchor_jump_px"] < 1.0, est
+
+
+def test_campaign_outcomes_of_the_estimation_modes():
+    """With accept/both an occlusion alone is no failure; an estimate too old is `lost`."""
+    base = {"success": False, "collision": False, "occluded_steps": 12, "out_of_view_steps": 3, "lost_steps": 0,
+            "stopped_by": "duration"}
+    assert outcome({**base, "control": {"occlusion": "avoid"}}) == "occluded"
+    assert outcome({**base, "control": {"occlusion": "both"}}) == "not_converged"
+    assert outcome({**base, "control": {"occlusion": "accept"}, "stopped_by": "target_lost"}) == "lost"
+    assert outcome({**base, "occluded_steps": 0, "control": {"occlusion": "both"}}) == "not_converged"
+    assert outcome({**base, "occluded_steps": 0, "control": {"occlusion": "avoid"}}) == "lost"
+    assert outcome({**base, "success": True, "control": {"occlusion": "both"}}) == "success"

@@ -44,7 +44,7 @@ def outcome(summary: dict) -> str:
         return "blocked"
     if summary["stopped_by"] == "target_lost":      # occlusion accept/both: the estimate grew too old
         return "lost"
-    avoid = summary["control"].get("occlusion", "avoid") == "avoid"
+    avoid = summary.get("control", {}).get("occlusion", "avoid") == "avoid"     # summaries from before issue 13: avoid
     if summary["occluded_steps"] and avoid:
         return "occluded"
     if (summary["out_of_view_steps"] and avoid) or summary["lost_steps"]:
