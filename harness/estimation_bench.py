@@ -17,6 +17,7 @@ import math
 import numpy as np
 
 from harness.control.estimation import SCHEMES, FeatureEstimator
+from harness.control.laws import wrap
 from harness.trace import TRACE_COLUMNS
 from harness.world import RobotState, camera_pose, project, target_points
 
@@ -54,7 +55,7 @@ def _applied(table: np.ndarray, states: list, k: int) -> np.ndarray:
         return np.zeros(3)
     dt = table[k, 0] - table[k - 1, 0]
     a, b = states[k - 1], states[k]
-    return np.array([table[k, 5] - table[k - 1, 5], b.theta - a.theta, b.phi - a.phi]) / dt
+    return np.array([table[k, 5] - table[k - 1, 5], wrap(b.theta - a.theta), wrap(b.phi - a.phi)]) / dt
 
 
 def hidden_errors(sc, rows: list, avoidance: bool = False, schemes=SCHEMES, every: int = 5) -> dict:

@@ -159,3 +159,42 @@ def test_a_point_never_seen_has_no_estimate():
 def test_an_unknown_scheme_is_refused():
     with pytest.raises(ValueError, match="unknown scheme 'ab2'"):
         FeatureEstimator("ab2", GEOM, 0.15)
+
+
+def test_bdf_newton_jacobian_is_the_rates_derivative():
+    from harness.control.estimation import _jacobian
+
+    P = exact(START)
+    J = _jacobian(P, START.phi, QDOT, GEOM)
+    h = 1e-6
+    for j in range(3):
+        d = np.zeros(3)
+        d[j] = h
+        fd = (rates(P + d, START.phi, QDOT, GEOM)[0] - rates(P - d, START.phi, QDOT, GEOM)[0]) / (2 * h)
+        np.testing.assert_allclose(J[:, :, j], fd, rtol=1e-6, atol=1e-9)
+
+
+@pytest.mark.parametrize("scheme", ["abm", "bdf"])
+def test_an_irregular_period_voids_the_multistep_past(scheme):
+    """All points hidden, one period twice as long in the middle (a missed tick):
+    after it the multistep past restarts (RK4 for ABM, implicit Euler for BDF) rather
+    than take the long step for one period. Measured: ABM 6e-6 px (0.035 px with the
+    past kept across the gap), BDF 0.68 px (its implicit-Euler restart)."""
+    q = np.array([0.2, 0.4, -0.5])
+    states = [START.copy()]
+    for dt in [0.15] * 4 + [0.30] + [0.15] * 3:
+        states.append(arc(states[-1], *q, dt))
+    times = np.cumsum([0.0] + [0.15] * 4 + [0.30] + [0.15] * 3)
+    est = FeatureEstimator(scheme, GEOM, 0.15)
+    for k, (t, st) in enumerate(zip(times, states)):
+        P = exact(st) if k < 3 else np.full((4, 3), np.nan)
+        out = est.update(t, *P.T, st.phi, q if k else np.zeros(3))
+    err = 500 * np.max(np.abs(np.column_stack([out.X, out.Y]) - exact(states[-1])[:, :2]))
+    assert err < {"abm": 0.005, "bdf": 1.0}[scheme], err
+
+
+def test_a_too_short_max_age_is_refused():
+    from harness.control import ControlParams, ParameterError
+
+    with pytest.raises(ParameterError, match="max_estimate_age_s"):
+        ControlParams(0.3, 0.3, 0.8, 0.02, 0.1, 0.5, 0.2, occlusion="both", max_estimate_age_s=0.1, Ts=0.15)

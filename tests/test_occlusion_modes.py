@@ -65,7 +65,37 @@ def test_the_estimate_too_old_stops_the_robot_as_target_lost():
     last = res.trace.rows()[-1]
     assert [float(last[COL[c]]) for c in ("v", "omega", "varpi")] == [0.0, 0.0, 0.0]
     ages = [_cells(res.trace.rows(), f"age{i}_s")[-1] for i in range(4)]
-    assert max(ages) > 0.3
+    assert 0.3 < max(ages) <= 0.3 + 0.15 + 1e-9          # stopped the first period past the age
+
+
+def test_reanchoring_jumps_are_reported_in_pixels():
+    """The controller in `both`, the target hidden for 1.5 s while the odometry is
+    wrong by 0.3 rad/s of heading: when it is seen again, the jump it reports is the
+    distance in pixels between what it estimated and the measurement."""
+    from harness.control import ControlInput
+    from harness.run import make_controller
+
+    sc = _mode("nominal", "both")
+    c = make_controller(sc)
+    X, Y, z = c.X_star + 0.02, c.Y_star - 0.05, c.z_star * 3.0
+    nan = np.full(4, np.nan)
+    out = None
+    for k in range(12):
+        seen = k == 0 or k == 11
+        out = c.step(ControlInput(0.15 * k, X if seen else nan, Y if seen else nan, z if seen else nan,
+                                  0.0, 0.0, heading=0.3 * 0.15 * k))
+    assert not out.estimated.any() and np.isfinite(out.reanchor_px)
+    prior = c.estimator.P        # after re-anchoring: the measurement
+    np.testing.assert_array_equal(prior[:, 0], X)
+    # the same hidden periods with the same odometry, independently: what the estimate had reached
+    from harness.control.estimation import FeatureEstimator
+    twin = FeatureEstimator("rk4", sc.geometry, sc.Ts)
+    twin.update(0.0, X, Y, z, 0.0, np.zeros(3))
+    for k in range(1, 12):       # to period 11, where the controller saw the target again
+        e = twin.update(0.15 * k, nan, nan, nan, 0.0, np.array([0.0, 0.3, 0.0]))
+    jump = np.hypot(sc.intrinsics.fy * (e.X - X), sc.intrinsics.fx * (e.Y - Y))
+    assert out.reanchor_px == pytest.approx(float(np.max(jump)), rel=1e-9)
+    assert out.reanchor_px > 20.0
 
 
 def test_both_is_the_paper_where_every_point_stays_seen():
@@ -116,3 +146,22 @@ def test_campaign_outcomes_of_the_estimation_modes():
     assert outcome({**base, "occluded_steps": 0, "control": {"occlusion": "both"}}) == "not_converged"
     assert outcome({**base, "occluded_steps": 0, "control": {"occlusion": "avoid"}}) == "lost"
     assert outcome({**base, "success": True, "control": {"occlusion": "both"}}) == "success"
+
+
+def test_large_reanchoring_jumps_are_listed_above_the_threshold():
+    s = simulate(_mode("posts", "both", reanchor_warn_px=0.005), "kinematic").summary["estimation"]
+    listed = s["large_reanchor_jumps"]
+    assert s["reanchors"] >= 2 and listed and all(j["jump_px"] > 0.005 for j in listed)
+    assert max(j["jump_px"] for j in listed) == s["max_reanchor_jump_px"]
+    assert simulate(_mode("posts", "both"), "kinematic").summary["estimation"]["large_reanchor_jumps"] == []
+
+
+def test_run_control_overrides_are_checked_before_anything_is_written(tmp_path, capsys):
+    from harness.cli import main
+
+    for bad, reason in (("nokey=1", "nokey: unknown key"), ("occlusion=sometimes", "occlusion: must be one of"),
+                        ("max_estimate_age_s=0.1", "max_estimate_age_s: must be at least one period"),
+                        ("occlusion", "expects KEY=VALUE")):
+        assert main(["run", "posts", "--control", bad, "--out", str(tmp_path / "out")]) == 2
+        assert reason in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()

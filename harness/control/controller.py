@@ -180,9 +180,10 @@ class Controller:
         max_estimate_age_s (target_lost)."""
         est = self.estimator.update(inp.t, X, Y, z, float(inp.phi), self._applied(inp))
         visible = int(np.count_nonzero(~est.estimated & np.isfinite(est.X)))
-        if not np.all(np.isfinite(est.X)):
-            return est, self.stop_output(visible)
-        if float(np.max(est.age)) > self.p.max_estimate_age_s + 1e-9:
+        if not np.all(np.isfinite(est.X)) and not est.dropped.any():
+            return est, self.stop_output(visible)          # a point never seen: nothing to estimate
+        if est.dropped.any() or float(np.max(est.age)) > self.p.max_estimate_age_s + 1e-9:
+            # too old, or an estimate that left the model's domain (the point behind the camera)
             out = self.stop_output(visible)
             out.target_lost, out.estimated, out.age_s = True, est.estimated, est.age
             return est, out

@@ -30,6 +30,8 @@ import numpy as np
 from harness.control.geometry import J_red
 from harness.control.params import ESTIMATORS as SCHEMES, RobotGeometry
 
+JITTER = 0.1          # a period within 10 % of Ts counts as one step of the fixed-step past
+
 
 
 
@@ -138,9 +140,10 @@ class Integrator:
             A = eye - c * _jacobian(y, phi1, qdot, self.geom)
             dy = np.linalg.solve(A, G[..., None])[..., 0]
             y = y - dy
-            if float(np.max(np.abs(dy))) < 1e-13:
-                break
-        return y, phi1
+            if float(np.max(np.abs(dy))) < 1e-12:
+                return y, phi1
+        # the controller turns this into a fault period (zero command), never a wrong estimate
+        raise FloatingPointError("BDF2: Newton's method did not converge in 20 iterations")
 
 
 def integrate(scheme: str, P: np.ndarray, phi: float, qdot: np.ndarray, T: float, n: int,
@@ -172,6 +175,7 @@ class FeatureEstimate:
     estimated: np.ndarray
     age: np.ndarray
     prior: np.ndarray
+    dropped: np.ndarray     # an estimate that left the model's domain this period (depth ≤ 0)
 
 
 class FeatureEstimator:
@@ -198,6 +202,11 @@ class FeatureEstimator:
         self.age = np.zeros(self.n)
         self._nothing_hidden = False     # every point was seen at the last update
 
+    def _regular(self, dt: float) -> bool:
+        """A period within ``JITTER`` of Ts: the fixed-step past holds (a wall-clock
+        loop's periods jitter by milliseconds; the step then uses the actual dt)."""
+        return abs(dt - self.Ts) <= JITTER * self.Ts
+
     def update(self, t: float, X, Y, z, phi: float, applied: np.ndarray) -> FeatureEstimate:
         X, Y, z = np.asarray(X, float), np.asarray(Y, float), np.asarray(z, float)
         seen = np.isfinite(X) & np.isfinite(Y) & np.isfinite(z) & (z > 0)
@@ -205,36 +214,44 @@ class FeatureEstimator:
             return self._all_seen(t, X, Y, z, phi, applied)
         meas = np.column_stack([X, Y, z])
         prior = np.full((self.n, 2), np.nan)
+        known = np.zeros(self.n, bool) if self.P is None else np.all(np.isfinite(self.P), axis=1)
         if self.P is None:
             P = np.where(seen[:, None], meas, np.nan)
             self.age = np.where(seen, 0.0, np.inf)
         else:
             dt = t - self.t
-            if abs(dt - self.Ts) > 1e-6 * self.Ts:    # not one period on: the fixed-step past is void
+            regular = self._regular(dt)
+            if not regular:                 # the fixed-step past is void, before and after this step
                 self.integrator.reset()
-                self.integrator.h = dt
-            pred = self._predict(np.asarray(applied, float))
+            self.integrator.h = dt
+            pred = self._predict(np.asarray(applied, float)) if dt > 0 else self.P.copy()
             again = seen & (self.age > 0)
             prior[again] = pred[again, :2]
+            if not regular or again.any():
+                # nor does it hold across a re-anchoring jump: the past would pull a
+                # point seen again and hidden at once back towards its drifted estimate
+                self.integrator.reset()
             P = np.where(seen[:, None], meas, pred)
-            self.age = np.where(seen, 0.0, self.age + dt)
+            self.age = np.where(seen, 0.0, self.age + max(dt, 0.0))
             self.integrator.h = self.Ts
         bad = ~np.all(np.isfinite(P), axis=1) | ~(P[:, 2] > 0)
         P[bad] = np.nan
         self.P, self.phi, self.t = P, float(phi), float(t)
         self._nothing_hidden = bool(seen.all())
         return FeatureEstimate(P[:, 0].copy(), P[:, 1].copy(), P[:, 2].copy(), ~seen & ~bad,
-                               np.where(bad, np.inf, self.age), prior)
+                               np.where(bad, np.inf, self.age), prior, bad & known)
 
     def _all_seen(self, t: float, X, Y, z, phi: float, applied) -> FeatureEstimate:
         """Every point seen now and a period ago: nothing to predict (the multistep
         past still records the period), the measurement as it is."""
-        if abs(t - self.t - self.Ts) > 1e-6 * self.Ts:
+        if self._regular(t - self.t):
+            self.integrator.remember(self.P, self.phi, np.asarray(applied, float))
+        else:
             self.integrator.reset()
-        self.integrator.remember(self.P, self.phi, np.asarray(applied, float))
         self.P, self.phi, self.t = np.column_stack([X, Y, z]), float(phi), float(t)
         self.age = np.zeros(self.n)
-        return FeatureEstimate(X, Y, z, np.zeros(self.n, bool), self.age, np.full((self.n, 2), np.nan))
+        none = np.zeros(self.n, bool)
+        return FeatureEstimate(X, Y, z, none, self.age, np.full((self.n, 2), np.nan), none)
 
     def _predict(self, qdot: np.ndarray) -> np.ndarray:
         """Every point's value one period on (hidden points need it; measured ones

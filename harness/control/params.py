@@ -163,6 +163,9 @@ class ControlParams:
             raise ParameterError("occlusion", f"must be one of {OCCLUSION}, got {self.occlusion!r}")
         if self.estimator not in ESTIMATORS:
             raise ParameterError("estimator", f"must be one of {ESTIMATORS}, got {self.estimator!r}")
+        if self.max_estimate_age_s < self.Ts:
+            raise ParameterError("max_estimate_age_s", f"must be at least one period (Ts = {self.Ts} s), got "
+                                 f"{self.max_estimate_age_s}")
         if self.barrier_gamma * self.Ts >= 1.0:
             raise ParameterError("barrier_gamma", f"γ·Ts must be < 1 (a period's step would cross d_safe), got "
                                  f"{self.barrier_gamma}·{self.Ts}")
