@@ -126,24 +126,24 @@ class TargetDetector:
         # wider windows merge the two into one contour and bend a corner by 6-7 px
         # (BENCHMARKS.md). The three-window detector stays the fallback, for images
         # (a real camera's lighting) where one window finds no marker of the board.
-        fast = cv2.aruco.DetectorParameters()
-        for k in ("cornerRefinementMethod", "cornerRefinementWinSize", "cornerRefinementMaxIterations",
-                  "cornerRefinementMinAccuracy"):
-            setattr(fast, k, getattr(params, k))
-        fast.adaptiveThreshWinSizeMin = fast.adaptiveThreshWinSizeMax = 3
-        self.detectors = (cv2.aruco.ArucoDetector(dic, fast), self.detector)
+        self.detectors = (self._one_window(dic, params, 3), self.detector)
         # Upsampled ×2 (far markers, a cell 2-3 px), each pass adds the markers the one
         # before missed: a 7 px window (about the 3 px one at the finer scale), then the
         # three. In 90 rendered frames at 6-9 m, alone, the 3 px window missed most
         # markers, the three windows 12 (at 8.6-8.8 m), the 7 px one 3; both: 1 (8.8 m).
-        wide = cv2.aruco.DetectorParameters()
-        for k in ("cornerRefinementMethod", "cornerRefinementWinSize", "cornerRefinementMaxIterations",
-                  "cornerRefinementMinAccuracy"):
-            setattr(wide, k, getattr(params, k))
-        wide.adaptiveThreshWinSizeMin = wide.adaptiveThreshWinSizeMax = 7
-        self.double_detectors = (cv2.aruco.ArucoDetector(dic, wide), self.detector)
+        self.double_detectors = (self._one_window(dic, params, 7), self.detector)
         self.last: dict[int, np.ndarray] = {}    # point → its marker's last corners (raw pixels): where to look
         self.last_size: float | None = None      # the widest marker last detected (px), kept while lost
+
+    def _one_window(self, dic, params, win: int):
+        """An ArUco detector with ``params``' corner refinement and one adaptive-threshold
+        window of ``win`` px."""
+        one = self.cv2.aruco.DetectorParameters()
+        for k in ("cornerRefinementMethod", "cornerRefinementWinSize", "cornerRefinementMaxIterations",
+                  "cornerRefinementMinAccuracy"):
+            setattr(one, k, getattr(params, k))
+        one.adaptiveThreshWinSizeMin = one.adaptiveThreshWinSizeMax = win
+        return self.cv2.aruco.ArucoDetector(dic, one)
 
     def _find(self, image: np.ndarray, u0: int = 0, v0: int = 0, half: bool = False,
               double: bool = False) -> dict[int, np.ndarray]:
