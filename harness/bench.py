@@ -278,15 +278,14 @@ def estimation_accuracy(pybullet: bool = True) -> dict:
     from harness.estimation_bench import hidden_errors, summary
 
     res = {}
+    scenarios = {n: load_scenario(SCENARIO_DIR / f"{n}.yaml") for n in ("paper", "obstacle_only")}
     for drv in ("kinematic",) + (("pybullet",) if pybullet else ()):
-        traces = {n: simulate(load_scenario(SCENARIO_DIR / f"{n}.yaml"), drv, trace=True)
-                  for n in ("paper", "obstacle_only")}
-        paper_sc = load_scenario(SCENARIO_DIR / "paper.yaml")
-        for k, v in summary(hidden_errors(paper_sc, traces["paper"].trace.rows())).items():
+        rows = {n: simulate(sc, drv, trace=True).trace.rows() for n, sc in scenarios.items()}
+        for k, v in summary(hidden_errors(scenarios["paper"], rows["paper"])).items():
             res[f"estimation_{drv}_paper_{k}"] = v
         merged = {}
-        for n, r in traces.items():
-            e = hidden_errors(load_scenario(SCENARIO_DIR / f"{n}.yaml"), r.trace.rows(), avoidance=True)
+        for n, r in rows.items():
+            e = hidden_errors(scenarios[n], r, avoidance=True)
             for scheme, by_age in e.items():
                 m = merged.setdefault(scheme, {})
                 for a, arr in by_age.items():

@@ -106,6 +106,7 @@ class TargetDetector:
         self.distortion = d if np.any(d != 0) else None
         self.dist = np.zeros(5)
         self.layout = board.layout() if layout is None else layout
+        self._centres = board.diagonal_centres          # looked up once, not per frame
         self.point_of = {m: i for i, m in enumerate(self.layout.ids)}     # marker id → target point
         self.obj_corners = self.layout.object_corners(size)               # (4, 4, 3) m, board frame
         self.obj_centres = self.layout.object_centres(size)               # (4, 3): the target points
@@ -229,8 +230,7 @@ class TargetDetector:
         px = np.concatenate([found[i] for i in keys])                       # (4n, 2) raw pixels
         if self.distortion is not None:
             px = cv2.undistortImagePoints(px.reshape(-1, 1, 2), self.K, self.distortion).reshape(-1, 2).astype(float)
-        from harness.board import diagonal_centres
-        centres = diagonal_centres(px.reshape(-1, 4, 2))
+        centres = self._centres(px.reshape(-1, 4, 2))
         if len(keys) == 1:
             # one marker: IPPE_SQUARE on its corners, then its centre is the board point
             ok, rvec, tvec = cv2.solvePnP(self.obj_square, px, self.K, self.dist, flags=cv2.SOLVEPNP_IPPE_SQUARE)

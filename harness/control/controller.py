@@ -202,7 +202,7 @@ class Controller:
 
     def _reanchor_px(self, est: FeatureEstimate, X, Y) -> float:
         """The largest jump (px) between a re-appearing point's estimate and its measurement."""
-        if est is None or not np.any(np.isfinite(est.prior[:, 0])):
+        if not np.any(np.isfinite(est.prior[:, 0])):
             return math.nan
         d = np.hypot(self.intr.fy * (est.prior[:, 0] - X), self.intr.fx * (est.prior[:, 1] - Y))
         return float(np.nanmax(d))

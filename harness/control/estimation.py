@@ -9,8 +9,9 @@ A point of the target evolves, on the model the controller already has, as
 
 the last row because the camera moves with T_red = (V_yc, V_zc, Ω_xc) only: a point
 at p = (x, y, z) in F_C has ṗ = −V − Ω × p, so ż = −V_zc − Ω_xc·y with y = Y·z.
-Between two periods q̇ is the command that was applied (held constant, a zero-order
-hold), so each scheme integrates an autonomous system over one period.
+Between two periods q̇ is the motion that was applied, held constant over the period
+(the controller takes it from odometry's increments), so each scheme integrates an
+autonomous system over one period.
 
 Schemes (``SCHEMES``): Euler (order 1), classical Runge-Kutta (4), Adams-Bashforth-
 Moulton in PECE form (AB4 predictor, AM3 corrector: order 4) and BDF2 (order 2,
@@ -31,8 +32,6 @@ from harness.control.geometry import J_red
 from harness.control.params import ESTIMATORS as SCHEMES, RobotGeometry
 
 JITTER = 0.1          # a period within 10 % of Ts counts as one step of the fixed-step past
-
-
 
 
 def rates(P: np.ndarray, phi: float, qdot: np.ndarray, geom: RobotGeometry) -> tuple[np.ndarray, float]:
@@ -153,8 +152,7 @@ def integrate(scheme: str, P: np.ndarray, phi: float, qdot: np.ndarray, T: float
     multistep schemes (without them they start as ``Integrator`` does)."""
     it = Integrator(scheme, geom, T / n)
     for Pk, phik in past or ():
-        dP, _ = rates(np.asarray(Pk, float), phik, qdot, geom)
-        it.history.append(_Past(np.asarray(Pk, float), phik, dP))
+        it.remember(np.asarray(Pk, float), phik, qdot)
     P = np.asarray(P, float)
     for _ in range(n):
         P, phi = it.step(P, phi, qdot)
@@ -182,7 +180,7 @@ class FeatureEstimator:
     """Keeps the 4 points' last values and predicts the hidden ones each period.
 
     ``update`` takes this period's measurement (NaN where a point is hidden), the
-    pan angle and the command applied since the last call. Measured points are
+    pan angle and the motion applied since the last call. Measured points are
     taken as they are (re-anchored); the others are integrated over the period from
     their previous value (measured or estimated). A point never measured has no
     estimate (NaN). An estimate that leaves the model's domain (depth ≤ 0: the point
