@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import itertools
 import json
+import sys
 import tempfile
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
@@ -90,10 +91,15 @@ def main(argv=None) -> int:
     ap.add_argument("--control", action="append", default=[], metavar="KEY=VALUE",
                     help="a controller.yaml key (repeatable), e.g. occlusion=both")
     a = ap.parse_args(argv)
-    sc = load_scenario(a.scenario, check=False)
-    if a.control:
-        from harness.campaign.campaign import control_overrides, with_control
-        sc = with_control(sc, control_overrides(tuple(a.control), "harness.placement"), "harness.placement --control")
+    try:
+        sc = load_scenario(a.scenario, check=False)
+        if a.control:
+            from harness.campaign.campaign import control_overrides, with_control
+            sc = with_control(sc, control_overrides(tuple(a.control), "harness.placement"),
+                              "harness.placement --control")
+    except ConfigError as exc:
+        print(f"harness.placement: error: {exc}", file=sys.stderr)
+        return 2
     if a.start is not None:
         sc = replace(sc, start=StartCfg(*a.start))
     rng = lambda lo, hi, st: np.round(np.arange(lo, hi + 1e-9, st), 3)

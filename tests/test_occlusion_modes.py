@@ -161,7 +161,16 @@ def test_run_control_overrides_are_checked_before_anything_is_written(tmp_path, 
 
     for bad, reason in (("nokey=1", "nokey: unknown key"), ("occlusion=sometimes", "occlusion: must be one of"),
                         ("max_estimate_age_s=0.1", "max_estimate_age_s: must be at least one period"),
+                        ("estimator=ab3", "estimator: must be one of"),
                         ("occlusion", "expects KEY=VALUE")):
         assert main(["run", "posts", "--control", bad, "--out", str(tmp_path / "out")]) == 2
         assert reason in capsys.readouterr().err
     assert not (tmp_path / "out").exists()
+
+
+def test_placement_control_overrides_are_checked(tmp_path, capsys):
+    from harness.placement import main
+
+    rep = tmp_path / "rep.json"
+    assert main([str(SCENARIO_DIR / "paper.yaml"), "--report", str(rep), "--control", "occlusion=sometimes"]) == 2
+    assert "occlusion: must be one of" in capsys.readouterr().err and not rep.exists()
