@@ -124,7 +124,7 @@ def test_both_carries_the_hil_loop_through_the_occlusion(tmp_path):
     estimate is the controller's, whatever the backend."""
     from harness.run import run_scenario
 
-    sc = dataclasses.replace(_mode("posts", "both"), duration=60.0)     # within success_px by then, on the wall clock
+    sc = dataclasses.replace(_mode("posts", "both"), duration=90.0)     # within success_px by then (60 s was 1.56 px once)
     s = run_scenario(sc, "hil", tmp_path, plots=False, video=False,
                      driver_options={"interface": "virtual", "channel": "hil-posts", "world": "kinematic",
                                      "motor_node": "thread"})
