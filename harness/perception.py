@@ -81,6 +81,36 @@ def _gray(cv2, image: np.ndarray) -> np.ndarray:
     return cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
 
 
+class _Found(NamedTuple):
+    """Markers of the board found in an image: the target points they carry,
+    ascending, and their corners, (n, 4, 2) image pixels (None when none is)."""
+
+    points: list[int]
+    corners: np.ndarray | None
+
+    def merge(self, other: "_Found") -> "_Found":
+        """These markers, and those only ``other`` found."""
+        if other.corners is None:
+            return self
+        if self.corners is None:
+            return other
+        extra = [k for k, i in enumerate(other.points) if i not in self.points]
+        if not extra:
+            return self
+        points = self.points + [other.points[k] for k in extra]
+        order = sorted(range(len(points)), key=points.__getitem__)
+        return _Found([points[k] for k in order], np.concatenate([self.corners, other.corners[extra]])[order])
+
+
+_NOTHING = _Found([], None)
+
+
+def _widest(c: np.ndarray) -> float:
+    """The widest marker's extent along u (px) among corners ``c`` (n, 4, 2)."""
+    u = c[..., 0]
+    return float((u.max(axis=1) - u.min(axis=1)).max())
+
+
 SMALL_MARKER_PX = 32      # markers last seen narrower than this are searched for upsampled too
 
 
@@ -128,13 +158,24 @@ class TargetDetector:
         # (BENCHMARKS.md). The three-window detector stays the fallback, for images
         # (a real camera's lighting) where one window finds no marker of the board.
         self.detectors = (self._one_window(dic, params, 3), self.detector)
+        self._one = self.detectors[0]
+        self._one_params = self._one.getDetectorParameters()
+        self._default_perimeter_rate = self._perimeter_rate = self._one_params.minMarkerPerimeterRate
         # Upsampled ×2 (far markers, a cell 2-3 px), each pass adds the markers the one
         # before missed: a 7 px window (about the 3 px one at the finer scale), then the
         # three. In 90 rendered frames at 6-9 m, alone, the 3 px window missed most
         # markers, the three windows 12 (at 8.6-8.8 m), the 7 px one 3; both: 1 (8.8 m).
         self.double_detectors = (self._one_window(dic, params, 7), self.detector)
-        self.last: dict[int, np.ndarray] = {}    # point → its marker's last corners (raw pixels): where to look
+        self.last = _NOTHING                     # the markers last found (raw pixels): where to look
         self.last_size: float | None = None      # the widest marker last detected (px), kept while lost
+
+    def _min_perimeter(self, rate: float) -> None:
+        """The one-window detector's ``minMarkerPerimeterRate``: ``rate`` of the
+        image's larger side, ArUco's default (0.03) when that is larger."""
+        rate = max(rate, self._default_perimeter_rate)
+        if rate != self._perimeter_rate:
+            self._one_params.minMarkerPerimeterRate = self._perimeter_rate = rate
+            self._one.setDetectorParameters(self._one_params)
 
     def _one_window(self, dic, params, win: int):
         """An ArUco detector with ``params``' corner refinement and one adaptive-threshold
@@ -146,75 +187,90 @@ class TargetDetector:
         one.adaptiveThreshWinSizeMin = one.adaptiveThreshWinSizeMax = win
         return self.cv2.aruco.ArucoDetector(dic, one)
 
-    def _find(self, image: np.ndarray, u0: int = 0, v0: int = 0, half: bool = False,
-              double: bool = False) -> dict[int, np.ndarray]:
-        """The board's markers in ``image`` (offset by u0, v0): target point → its
-        marker's 4 corners. ``half``: detect at half resolution (large markers: a
-        quarter of the work), then refine the corners at full resolution. ``double``:
-        detect in the image upsampled ×2 (markers of ~16-18 px, 3 px a cell, whose
-        cells the renderer's sampling can blur into their neighbours)."""
+    def _find(self, pix: np.ndarray, u0: int = 0, v0: int = 0, half: bool = False,
+              double: bool = False, min_perimeter: float = 0.0) -> _Found:
+        """The board's markers in ``pix`` (RGBA, RGB or gray; offset by u0, v0).
+        ``half``: detect at half resolution (large markers: a quarter of the work),
+        then refine the corners at full resolution. ``double``: detect in the image
+        upsampled ×2 (markers of ~16-18 px, 3 px a cell, whose cells the renderer's
+        sampling can blur into their neighbours). ``min_perimeter`` (px): the
+        one-window detector skips smaller contours (ArUco's default otherwise)."""
         cv2 = self.cv2
-        gray = _gray(cv2, image)
+        gray = _gray(cv2, pix)
         if half:
             small = cv2.resize(gray, None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA)
+            min_perimeter *= 0.5
         elif double:
             small = cv2.resize(gray, None, fx=2.0, fy=2.0, interpolation=cv2.INTER_CUBIC)
         else:
             small = gray
-        found: dict[int, np.ndarray] = {}
+        self._min_perimeter(min_perimeter / max(small.shape))
+        found: dict[int, np.ndarray] = {}       # point → its marker's (1, 4, 2) corners
         for detector in self.double_detectors if double else self.detectors:
             corners, ids, _ = detector.detectMarkers(small)
-            for c, m in zip(corners, () if ids is None else ids.ravel().tolist()):
-                i = self.point_of.get(m)
-                if i is not None and i not in found:
-                    found[i] = c.reshape(4, 2).astype(np.float32)
+            if ids is not None:
+                for c, m in zip(corners, ids.ravel().tolist()):
+                    i = self.point_of.get(m)
+                    if i is not None and i not in found:
+                        found[i] = c
             if len(found) == len(self.point_of) or (found and not double):
                 break
         if not found:
-            return found
+            return _NOTHING
         keys = sorted(found)
-        c = np.concatenate([found[i] for i in keys])
+        c = np.concatenate([found[i] for i in keys])                # (n, 4, 2) float32
         if half:
             c = (c + 0.5) * 2.0 - 0.5             # pixel centres at integers at both scales
             crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 50, 0.01)
-            c = cv2.cornerSubPix(gray, c.reshape(-1, 1, 2), (5, 5), (-1, -1), crit).reshape(-1, 2)
+            c = cv2.cornerSubPix(gray, c.reshape(-1, 1, 2), (5, 5), (-1, -1), crit).reshape(-1, 4, 2)
         elif double:
             c = (c + 0.5) * 0.5 - 0.5             # refined by ArUco at the finer scale already
-        c = c.astype(float) + (u0, v0)
-        return {i: c[4 * k:4 * k + 4] for k, i in enumerate(keys)}
+        return _Found(keys, c.astype(float) + (u0, v0))
 
     @staticmethod
-    def _window(corners, pad: float, W: int, H: int) -> tuple[int, int, int, int]:
-        pts = np.concatenate(list(corners))
-        (ulo, vlo), (uhi, vhi) = pts.min(axis=0).tolist(), pts.max(axis=0).tolist()
-        return (int(max(ulo - pad, 0)), int(max(vlo - pad, 0)), int(min(uhi + pad, W)), int(min(vhi + pad, H)))
+    def _window(c: np.ndarray, pad: float, W: int, H: int) -> tuple[int, int, int, int]:
+        """The box (u0, v0, u1, v1) around corners ``c`` (n, 4, 2), ``pad`` px wider,
+        within the image."""
+        u, v = c[..., 0], c[..., 1]
+        return (int(max(u.min() - pad, 0)), int(max(v.min() - pad, 0)),
+                int(min(u.max() + pad, W)), int(min(v.max() + pad, H)))
 
-    def _search(self, image: np.ndarray) -> dict[int, np.ndarray]:
+    def _reach_window(self, found: _Found, W: int, H: int) -> tuple[int, int, int, int]:
+        """Where the board's other markers can be, given those found (the whole image
+        when none is): the board reaches ``reach`` marker sides beyond any of its
+        markers, with half as much again for perspective."""
+        if found.corners is None:
+            return 0, 0, W, H
+        return self._window(found.corners, 1.5 * self.reach * _widest(found.corners) + 8, W, H)
+
+    def _search(self, image: np.ndarray) -> _Found:
         """First a window enclosing every marker last seen (they move a few pixels a
-        period); the whole image while some marker is not found; and, the markers not
-        seen yet or last seen small, the image upsampled ×2 (where some were found,
-        only the part of it the board can reach from them)."""
+        period); where some marker is not found, the part of the image the board can
+        reach from those found (the whole image when none is); and, the markers not
+        seen yet or last seen small, that part upsampled ×2."""
         H, W = image.shape[:2]
-        found: dict[int, np.ndarray] = {}
-        if self.last:
+        rgba = _rgba_parent(image)     # the renderer's RGBA buffer: to gray without a copy
+        pix = image if rgba is None else rgba
+        found = _NOTHING
+        if self.last.corners is not None:
             size = self.last_size
-            u0, v0, u1, v1 = self._window(self.last.values(), 0.3 * size + 16, W, H)
+            u0, v0, u1, v1 = self._window(self.last.corners, 0.3 * size + 16, W, H)
             if u1 - u0 < W or v1 - v0 < H:
-                found = self._find(image[v0:v1, u0:u1], u0, v0, half=size > 90)
-                if size > 90 and found and max(float(np.ptp(c[:, 0])) for c in found.values()) <= 90:
+                # the board's markers are about as wide as last period: contours of
+                # less than 1.5 × that perimeter are their cells (a 2×2-cell patch is
+                # 1.33), not worth decoding; a marker missed goes to the passes below
+                found = self._find(pix[v0:v1, u0:u1], u0, v0, half=size > 90, min_perimeter=1.5 * size)
+                if size > 90 and found.corners is not None and _widest(found.corners) <= 90:
                     # shrunk at once (the window's half resolution is for large markers
                     # only: a small one's corners refined there drift by pixels)
-                    found = self._find(image[v0:v1, u0:u1], u0, v0)
-        if len(found) < 4:
-            for i, c in self._find(image).items():
-                found.setdefault(i, c)
-        if len(found) < 4 and (self.last_size is None or self.last_size < SMALL_MARKER_PX):
-            u0, v0, u1, v1 = 0, 0, W, H
-            if found:
-                side = max(float(np.ptp(c[:, 0])) for c in found.values())
-                u0, v0, u1, v1 = self._window(found.values(), 1.5 * self.reach * side + 8, W, H)
-            for i, c in self._find(image[v0:v1, u0:u1], u0, v0, double=True).items():
-                found.setdefault(i, c)
+                    found = self._find(pix[v0:v1, u0:u1], u0, v0)
+        if len(found.points) < 4:
+            u0, v0, u1, v1 = self._reach_window(found, W, H)
+            side = 0.0 if found.corners is None else _widest(found.corners)
+            found = found.merge(self._find(pix[v0:v1, u0:u1], u0, v0, min_perimeter=1.5 * side))
+        if len(found.points) < 4 and (self.last_size is None or self.last_size < SMALL_MARKER_PX):
+            u0, v0, u1, v1 = self._reach_window(found, W, H)
+            found = found.merge(self._find(pix[v0:v1, u0:u1], u0, v0, double=True))
         return found
 
     def detect(self, image: np.ndarray) -> TargetFeatures | None:
@@ -222,12 +278,12 @@ class TargetDetector:
         no marker of the board is found."""
         found = self._search(image)
         self.last = found
-        if not found:
+        if found.corners is None:
             return None
-        self.last_size = max(float(np.ptp(c[:, 0])) for c in found.values())
+        self.last_size = _widest(found.corners)
         cv2 = self.cv2
-        keys = sorted(found)
-        px = np.concatenate([found[i] for i in keys])                       # (4n, 2) raw pixels
+        keys = found.points
+        px = found.corners.reshape(-1, 2)                                   # (4n, 2) raw pixels
         if self.distortion is not None:
             px = cv2.undistortImagePoints(px.reshape(-1, 1, 2), self.K, self.distortion).reshape(-1, 2).astype(float)
         centres = self._centres(px.reshape(-1, 4, 2))
