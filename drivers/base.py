@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -37,9 +38,19 @@ class Option:
     store: Any = None                 # a flag without a value: stores this
     default: Any = None
     to_options: Any = None
+    minimum: float | None = None      # a number must be above it (at or above it with ``inclusive``)
+    inclusive: bool = False
 
     def options(self, value) -> dict:
         return self.to_options(value) if self.to_options is not None else {self.key: value}
+
+    def problem(self, value) -> str | None:
+        """Why ``value`` is not acceptable for this flag, or None."""
+        if self.minimum is None or value is None or self.store is not None:
+            return None
+        if not math.isfinite(value) or value < self.minimum or (value == self.minimum and not self.inclusive):
+            return f"{self.flag}: must be {'>=' if self.inclusive else '>'} {self.minimum:g}, got {value:g}"
+        return None
 
 
 @dataclass(frozen=True)
@@ -118,6 +129,13 @@ SENSORS_OPTION = Option("--sensors", "sensors", "simulator sensors (default: the
                         choices=("rendered", "geometric"))
 
 
+def staged_path(path) -> Path:
+    """Where a backend writes the output file ``path`` while its run goes (a hidden
+    name beside it; see ``Driver.output_files``)."""
+    path = Path(path)
+    return path.with_name(f".{path.stem}.partial{path.suffix}")     # the suffix kept: readers go by it
+
+
 class Driver(ABC):
     """Base of every backend. Subclasses implement the ``_on_*`` hooks and
     ``_read``/``_write``; the lifecycle is enforced here."""
@@ -126,7 +144,11 @@ class Driver(ABC):
     simulated: bool = True
     known_options: frozenset | None = None      # None: the backend takes no option check
     cli_options: tuple[Option, ...] = ()        # its flags on ``harness run``
-    output_files: dict[str, str] = {}           # option → file name the run puts in its folder (can.log)
+    # option → file name the run puts in its folder (can.log). The backend writes each
+    # to ``staged_path`` of the path it is given; the runner renames it into place once
+    # the run's outputs are written, or deletes it when the run never started, so a
+    # failed start neither leaves an empty file nor truncates an earlier run's.
+    output_files: dict[str, str] = {}
 
     def __init__(self, scenario, **options):
         if self.known_options is not None:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -53,6 +54,8 @@ def _driver_options(args, driver: str) -> tuple[dict, str | None]:
             value = opt.default
         elif opt.store is not None:
             value = opt.store
+        elif opt.problem(value):
+            return {}, opt.problem(value)
         if value is not None:
             opts.update(opt.options(value))
     if foreign:
@@ -91,11 +94,16 @@ def _chosen_driver(argv: list[str]) -> str | None:
     return None
 
 
+INTERFACE_HELP = "python-can interface (default: python-can's configuration, else socketcan on Linux)"
+
+
 def _sigterm_raises() -> None:
     """SIGTERM raises ``Terminated``: handled like Ctrl-C, exit 143."""
     import signal
+    import threading
 
-    signal.signal(signal.SIGTERM, _on_sigterm)
+    if threading.current_thread() is threading.main_thread():     # handlers belong to the main thread
+        signal.signal(signal.SIGTERM, _on_sigterm)
 
 
 def _cmd_run(args) -> int:
@@ -109,6 +117,7 @@ def _cmd_run(args) -> int:
         sc = with_control(sc, control_overrides(tuple(args.control), "harness run"), "harness run --control")
     driver = args.driver or sc.driver
     out = args.out or f"results/{sc.name}"
+    args.results_dir = out
     opts, bad = _driver_options(args, driver)
     if bad:
         print(f"harness: error: {bad}", file=sys.stderr)
@@ -191,6 +200,15 @@ def _cmd_motor_node(args) -> int:
     from drivers.can.motor_node import MotorNodeCfg, main as node_main
 
     cfg = MotorNodeCfg(watchdog_s=args.watchdog_ms / 1e3, feedback_period_s=args.feedback_ms / 1e3)
+    try:
+        cfg.validate()
+    except ConfigError as exc:
+        flag = {"watchdog_s": "--watchdog-ms", "feedback_period_s": "--feedback-ms"}.get(exc.key, exc.key)
+        print(f"harness motor-node: error: {flag}: {exc.reason}", file=sys.stderr)
+        return 2
+    if cfg.feedback_period_s >= cfg.watchdog_s:
+        print("harness motor-node: error: --feedback-ms must be shorter than --watchdog-ms", file=sys.stderr)
+        return 2
     return node_main(args.channel, args.interface, cfg, verbose=args.verbose, report=args.report)
 
 
@@ -219,6 +237,10 @@ def _cmd_replay(args) -> int:
 
 def _cmd_check_frames(args) -> int:
     from harness.canlog import check_frames, format_report
+
+    if not (args.period_ms > 0 and math.isfinite(args.period_ms)):
+        print(f"harness check-frames: error: --period-ms must be > 0, got {args.period_ms:g}", file=sys.stderr)
+        return 2
 
     rep = check_frames(args.log, args.trace, Ts=args.period_ms / 1e3)
     print(json.dumps(rep, indent=2) if args.json else format_report(rep))
@@ -284,7 +306,7 @@ def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     b.set_defaults(func=_cmd_bench)
     m = sub.add_parser("motor-node", help="play the robot's motor controllers on a CAN bus")
     m.add_argument("--channel", required=True)
-    m.add_argument("--interface", default="socketcan")
+    m.add_argument("--interface", default=None, help=INTERFACE_HELP)
     m.add_argument("--watchdog-ms", type=float, default=450.0)
     m.add_argument("--feedback-ms", type=float, default=10.0)
     m.add_argument("--report", default=None, help="write the final counts (JSON) to this file")
@@ -292,7 +314,7 @@ def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     m.set_defaults(func=_cmd_motor_node)
     sn = sub.add_parser("sonar-node", help="play the robot's ultrasonic board on a CAN bus (fixed obstacles)")
     sn.add_argument("--channel", required=True)
-    sn.add_argument("--interface", default="socketcan")
+    sn.add_argument("--interface", default=None, help=INTERFACE_HELP)
     sn.add_argument("--urdf", default=str(Path(__file__).resolve().parents[1] / "urdf" / "scout.urdf"),
                     help="robot description with the sonar frames (default urdf/scout.urdf)")
     sn.add_argument("--obstacle", action="append", default=[], metavar="X,Y,R",
@@ -304,7 +326,7 @@ def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     rp = sub.add_parser("replay", help="replay a candump -L log with its recorded timing")
     rp.add_argument("log")
     rp.add_argument("--channel", required=True)
-    rp.add_argument("--interface", default="socketcan")
+    rp.add_argument("--interface", default=None, help=INTERFACE_HELP)
     rp.add_argument("--ids", default=None, help="only these identifiers (hex, comma-separated)")
     rp.set_defaults(func=_cmd_replay)
     cf = sub.add_parser("check-frames", help="validate the command frames of a candump -L log")
@@ -329,18 +351,47 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except KeyboardInterrupt as exc:
         what = "terminated" if isinstance(exc, Terminated) else "interrupted"
-        print(f"harness: {what}; robot commanded to zero, outputs written", file=sys.stderr)
+        where = getattr(exc, "outputs_written", None)
+        print(f"harness: {what}; " + (f"robot commanded to zero, outputs written to {where}/" if where else
+                                       "before the run started: nothing was written"), file=sys.stderr)
         return 143 if isinstance(exc, Terminated) else 130
     except Exception as exc:
-        from drivers.errors import DriverError
-        from drivers.errors import DriverConfigurationError
+        from drivers.errors import DriverConfigurationError, DriverError
         if isinstance(exc, DriverConfigurationError):
             print(f"harness: error: {exc}", file=sys.stderr)
             return 2
         if isinstance(exc, DriverError):
             print(f"harness: driver error: {exc}", file=sys.stderr)
             return 3
-        raise
+        return _internal_error(exc, getattr(args, "results_dir", None))
+
+
+INTERNAL_ERROR = 4      # a fault of the harness itself: not 1, "mission failed" (the robot's unit accepts 1)
+
+
+def _internal_error(exc: BaseException, results_dir: str | None) -> int:
+    """One line on stderr; the traceback in the run's results folder when the run
+    wrote one, else in a file of the system's temporary folder."""
+    import tempfile
+    import traceback
+
+    text = "".join(traceback.format_exception(exc))
+    folder = Path(results_dir) if results_dir and Path(results_dir, "summary.json").is_file() else None
+    try:
+        if folder is not None:
+            from harness.trace import atomic_write
+            path = folder / "traceback.txt"
+            atomic_write(path, lambda fh: fh.write(text))
+        else:
+            fd, name = tempfile.mkstemp(prefix="harness-traceback-", suffix=".txt")
+            with open(fd, "w") as fh:
+                fh.write(text)
+            path = Path(name)
+        where = f"traceback in {path}"
+    except OSError as e:
+        where = f"the traceback could not be written ({e.strerror})"
+    print(f"harness: internal error: {type(exc).__name__}: {exc}; {where}", file=sys.stderr)
+    return INTERNAL_ERROR
 
 
 if __name__ == "__main__":

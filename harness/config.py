@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+import re
 import types
 import typing
 from pathlib import Path
@@ -128,18 +129,73 @@ def _join(a: str, b: str) -> str:
     return f"{a}.{b}"
 
 
+class _DuplicateKey(yaml.YAMLError):
+    def __init__(self, key: str, reason: str):
+        super().__init__(reason)
+        self.key, self.reason = key, reason
+
+
+class StrictLoader(yaml.SafeLoader):
+    """PyYAML's safe loader, stricter where YAML 1.1 surprises: a key given twice in
+    one mapping is an error (1.1 lets the last one win), and a number with an
+    exponent but no dot or no exponent sign (``5e2``, ``1e-3``) is a float, as in
+    YAML 1.2 (1.1 reads it as a string)."""
+
+    # PyYAML's add_implicit_resolver shares the inner lists with SafeLoader's: copy them
+    yaml_implicit_resolvers = {k: list(v) for k, v in yaml.SafeLoader.yaml_implicit_resolvers.items()}
+
+    def construct_mapping(self, node, deep=False):
+        if isinstance(node, yaml.MappingNode):
+            seen: dict = {}
+            for key_node, _ in node.value:
+                key = self.construct_object(key_node, deep=True)
+                line = key_node.start_mark.line + 1
+                try:
+                    first = seen.get(key)
+                except TypeError:           # an unhashable key: the base class says so
+                    break
+                seen[key] = line
+                if first is not None:
+                    raise _DuplicateKey(str(key), f"given twice (lines {first} and {line}); "
+                                        "strict YAML: keep one")
+        return super().construct_mapping(node, deep)
+
+
+_EXP_FLOAT = re.compile(r"^[-+]?(?:[0-9][0-9_]*(?:\.[0-9_]*)?|\.[0-9_]+)[eE][-+]?[0-9]+$")
+for _c in "-+0123456789.":
+    StrictLoader.yaml_implicit_resolvers.setdefault(_c, []).insert(0, ("tag:yaml.org,2002:float", _EXP_FLOAT))
+
+
+def parse_yaml(text: str, path: str | Path | None = None) -> Any:
+    """``text`` by ``StrictLoader``; a YAML error is a ConfigError naming ``path``."""
+    try:
+        return yaml.load(text, Loader=StrictLoader)
+    except _DuplicateKey as exc:
+        raise ConfigError(path, exc.key, exc.reason) from None
+    except yaml.MarkedYAMLError as exc:
+        mark = exc.problem_mark or exc.context_mark
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+        what = "; ".join(x for x in (exc.context, exc.problem) if x)
+        raise ConfigError(path, "", f"invalid YAML{where}: {what}") from None
+    except yaml.YAMLError as exc:
+        raise ConfigError(path, "", f"invalid YAML: {' '.join(str(exc).split())}") from None
+
+
 def load_yaml(path: str | Path) -> Any:
     path = Path(path)
     try:
-        text = path.read_text()
+        data = path.read_bytes()
     except FileNotFoundError:
         raise ConfigError(path, "", "file not found") from None
+    except IsADirectoryError:
+        raise ConfigError(path, "", "is a folder, not a file") from None
     except OSError as exc:
         raise ConfigError(path, "", f"cannot read: {exc.strerror}") from None
     try:
-        return yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise ConfigError(path, "", f"invalid YAML: {exc}") from None
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(path, "", f"not UTF-8 text (byte 0x{data[exc.start]:02x} at offset {exc.start})") from None
+    return parse_yaml(text, path)
 
 
 def resolve_shipped(name: str, folder: Path, what: str) -> Path:

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import sys
 import time
 from dataclasses import dataclass, field
@@ -24,6 +25,8 @@ from harness.control import Controller
 from harness.loop import LoopStats, run_loop
 from harness.perception import Perception
 from harness.scenario import Scenario, spacing_warnings
+from drivers.base import staged_path
+from harness.config import ConfigError
 from harness.trace import TRACE_COLUMNS, TraceRows, TraceWriter, atomic_write  # noqa: F401 (re-exported)
 
 __all__ = ["TRACE_COLUMNS", "RunResult", "atomic_write", "build", "episodes", "execute", "make_controller",
@@ -290,6 +293,10 @@ def _execute(run: Run):
         if driver.state == "unconfigured" or not rec.steps:
             raise                                  # nothing ran: no outputs to write
         interrupted, exc, info = "driver error", e, {}
+    except Exception as e:
+        if not rec.steps:
+            raise
+        interrupted, exc, info = "internal error", e, {}     # the periods that ran are kept, then it propagates
     finally:
         if run.video is not None:
             run.video.close()
@@ -356,8 +363,8 @@ def summarise(run: Run, stats: LoopStats | None, info: dict, wall: float, loop_w
     summary.update(driver.report())
     if stats is not None and stats.errors:
         summary["loop_errors"] = stats.errors
-    if interrupted == "driver error":
-        summary["error"] = str(exc)
+    if interrupted in ("driver error", "internal error"):
+        summary["error"] = f"{type(exc).__name__}: {exc}"
     return RunResult(summary, np.array(rec.xy, float).reshape(-1, 4))
 
 
@@ -394,18 +401,70 @@ def simulate(sc: Scenario, driver_name: str | None = None, driver_options: dict 
     trace.csv come back in ``RunResult.trace.rows()``). Ctrl-C propagates."""
     rows = TraceRows() if trace else None
     res, exc = execute(build(sc, driver_name, driver_options, sink=rows))
-    if isinstance(exc, KeyboardInterrupt):
-        raise exc
+    if isinstance(exc, KeyboardInterrupt) or (exc is not None and not isinstance(exc, drivers.DriverError)):
+        raise exc                          # Ctrl-C, or a fault of the harness itself
     res.trace = rows
     return res
 
 
+def check_out_folder(out: Path) -> None:
+    """``out`` can hold a run's outputs: a folder (or nothing yet) below folders, the
+    nearest existing one writable. Checked before the run, so that a bad ``--out``
+    costs no mission; a ConfigError naming ``--out`` otherwise."""
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise ConfigError("--out", str(out), "is a file, not a folder")
+    p = out
+    while not p.exists():
+        p = p.parent
+    if not p.is_dir():
+        raise ConfigError("--out", str(out), f"{p} is a file, not a folder")
+    if not os.access(p, os.W_OK | os.X_OK):
+        raise ConfigError("--out", str(out), f"{p} is not writable")
+
+
+def _backend_files(run: Run, out: Path) -> list[Path]:
+    cls = type(run.driver)
+    return [Path(out) / name for name in cls.output_files.values()]
+
+
+def discard_outputs(run: Run, out: Path, created: list[Path]) -> None:
+    """A run that never started: its staged files removed, and the folders it created
+    if they are empty, so that nothing is left and an earlier run's files are intact."""
+    for path in _backend_files(run, out):
+        staged_path(path).unlink(missing_ok=True)
+    for d in created:
+        try:
+            d.rmdir()
+        except OSError:
+            pass
+
+
+def _missing_dirs(out: Path) -> list[Path]:
+    """The folders ``out`` needs that do not exist yet, deepest first."""
+    missing, p = [], Path(out)
+    while not p.exists():
+        missing.append(p)
+        p = p.parent
+    return missing
+
+
 def write_outputs(out: Path, run: Run, res: RunResult, plots: bool = True) -> None:
-    """summary.json (atomically), the streamed trace.csv under its final name, plots/."""
+    """summary.json (atomically), the streamed trace.csv and the backend's staged files
+    (can.log) under their final names, plots/. A file of an earlier run in the same
+    folder that this run does not write again (camera.mp4, can.log) is removed, so
+    the folder holds one run."""
     out.mkdir(parents=True, exist_ok=True)
     if not isinstance(run.recorder.sink, TraceWriter):
         raise ValueError("write_outputs: the run was built without an output folder (build(..., out=...))")
     run.recorder.sink.commit()
+    for path in _backend_files(run, out):
+        if staged_path(path).exists():
+            os.replace(staged_path(path), path)
+        else:
+            path.unlink(missing_ok=True)
+    if res.summary.get("video") is None:
+        (out / "camera.mp4").unlink(missing_ok=True)
     atomic_write(out / "summary.json", lambda fh: json.dump(res.summary, fh, indent=2))
     if plots and res.summary["steps"]:
         from harness.plots import write_plots
@@ -419,9 +478,16 @@ def run_scenario(sc: Scenario, driver_name: str | None = None, out_dir: str | Pa
     returns the summary. An interrupt or a driver error mid-run still writes them,
     then propagates."""
     out = Path(out_dir) if out_dir is not None else Path("results") / sc.name
+    check_out_folder(out)
+    created = _missing_dirs(out)
     run = build(sc, driver_name, driver_options, out, video, progress)
-    res, exc = execute(run)
+    try:
+        res, exc = execute(run)
+    except BaseException:
+        discard_outputs(run, out, created)
+        raise
     write_outputs(out, run, res, plots)
     if exc is not None:
+        exc.outputs_written = str(out)     # what the command line may say about them
         raise exc
     return res.summary

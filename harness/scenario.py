@@ -47,6 +47,10 @@ class RobotCfg:
     wheel_separation: float | None = None
 
     def validate(self) -> None:
+        try:
+            Limits(**vars(self.limits))
+        except ParameterError as e:
+            raise ConfigError(None, f"limits.{e.name}", e.reason) from None
         if self.urdf is None:
             missing = [k for k in GEOMETRY_KEYS if getattr(self, k) is None]
             if missing:
@@ -54,14 +58,14 @@ class RobotCfg:
             self.check_geometry()
 
     def check_geometry(self) -> None:
+        """The geometry keys (from this file, or from the URDF when it names one)."""
         for n in ("camera_height", "body_radius", "wheel_radius", "wheel_separation"):
             if getattr(self, n) <= 0:
                 raise ConfigError(None, n, "must be > 0")
         try:
             RobotGeometry(self.Dx, self.a, self.b)
-            Limits(**vars(self.limits))
         except ParameterError as e:
-            raise ConfigError(None, e.name if e.name in ("Dx", "a", "b") else f"limits.{e.name}", e.reason) from None
+            raise ConfigError(None, e.name, e.reason) from None
 
 
 @dataclass(frozen=True)
@@ -201,6 +205,17 @@ class SensorsCfg:
             raise ConfigError(None, "pixel_noise_px", "must be >= 0")
 
 
+MAX_DURATION_S = 86400.0       # a mission of a day; longer is a typo (1.0e+308 overflowed the step count)
+MAX_PERIODS = 1e7
+
+
+def _check_name(name: str) -> None:
+    """A scenario's name is a folder under results/: a plain, non-empty name."""
+    if not name or name in (".", "..") or not all(c.isalnum() or c in "._-" for c in name):
+        raise ConfigError(None, "name", f"must be a plain name of letters, digits, '.', '_' and '-' (it names the "
+                          f"results folder), got {name!r}")
+
+
 @dataclass(frozen=True)
 class Scenario:
     name: str
@@ -221,10 +236,16 @@ class Scenario:
     path: str = field(default="<memory>", compare=False)
 
     def validate(self) -> None:
+        _check_name(self.name)
+        if self.seed < 0:
+            raise ConfigError(None, "seed", f"must be >= 0 (numpy seeds are non-negative), got {self.seed}")
         if self.Ts <= 0:
             raise ConfigError(None, "Ts", "sampling period must be > 0")
         if self.duration < self.Ts:
             raise ConfigError(None, "duration", f"must be at least one period Ts = {self.Ts}")
+        if self.duration > MAX_DURATION_S or self.duration / self.Ts > MAX_PERIODS:
+            raise ConfigError(None, "duration", f"must be at most {MAX_DURATION_S:.0f} s (a day) and "
+                              f"{MAX_PERIODS:.0e} periods, got {self.duration} s at Ts = {self.Ts}")
         if self.success_px <= 0:
             raise ConfigError(None, "success_px", "must be > 0")
         if not 0 < self.converged_px <= self.success_px:

@@ -65,11 +65,33 @@ def trace_row(t: float, l: float, inp, out, gt, px: np.ndarray, ctl_px: np.ndarr
     return row
 
 
+def _umask() -> int:
+    """The process's umask, read without changing it (os.umask sets it, racing the
+    threads a run has: CAN, Ray)."""
+    try:
+        with open("/proc/self/status") as fh:
+            for line in fh:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError):
+        pass
+    return 0o022
+
+
+def open_temp(path: Path):
+    """A temporary file beside ``path`` (fd, name), with the mode a plain ``open``
+    would give ``path`` (0666 less the umask; mkstemp's own 0600 made summary.json
+    and trace.csv unreadable to the group where the plots were not)."""
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    os.fchmod(fd, 0o666 & ~_umask())
+    return fd, tmp
+
+
 def atomic_write(path: Path, writer) -> None:
     """Write through a temporary file in the same folder, then rename."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    fd, tmp = open_temp(path)
     try:
         with os.fdopen(fd, "w", newline="") as fh:
             writer(fh)
@@ -92,7 +114,7 @@ class TraceWriter:
 
     def _open(self) -> None:
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        fd, self.tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", dir=self.path.parent)
+        fd, self.tmp = open_temp(self.path)
         self.fh = os.fdopen(fd, "w", newline="")
         self.csv = csv.writer(self.fh)
         self.csv.writerow(TRACE_COLUMNS)

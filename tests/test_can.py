@@ -13,6 +13,7 @@ import can
 import numpy as np
 import pytest
 
+from drivers.base import staged_path
 from drivers.can.codec import (MODE_RUN, MODE_STOP, PAN_COMMAND, PAN_FEEDBACK, STATUS_WATCHDOG, WHEEL_COMMAND,
                                WHEEL_SPEED, Codec, CommandEncoder, FrameError, MotorLimits)
 from drivers.can.motor_node import MotorNode, MotorNodeCfg
@@ -405,7 +406,7 @@ def test_can_log_waits_for_a_backlogged_receiving_thread(tmp_path, monkeypatch):
     link, board = _backlogged_link(tmp_path, monkeypatch, "backlog", lambda: time.sleep(0.0075))
     link.close()
     board.shutdown()
-    frames = list(can.LogReader(str(tmp_path / "can.log")))
+    frames = list(can.LogReader(str(staged_path(tmp_path / "can.log"))))     # the run renames it
     assert link.log_complete is True and link.report()["log_complete"] is True
     assert [m.arbitration_id for m in frames] == [0x300] * 800 + [WHEEL_COMMAND, PAN_COMMAND]
     assert link.report()["rx_lag_max_ms"] > 3000

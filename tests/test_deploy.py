@@ -47,8 +47,11 @@ def test_robot_unit_runs_the_robot_driver_on_can0():
     assert args.interface == "socketcan" and args.camera == env["HARNESS_CAMERA"]
     assert args.calibration == env["HARNESS_CALIBRATION"]
     assert Path(SYSTEMD.parents[1] / env["HARNESS_SCENARIO"]).is_file()
-    # SIGTERM is the clean stop (stop frames, exit 143); 1 is a mission that failed
+    # SIGTERM is the clean stop (stop frames, exit 143); 1 is a mission that failed; a
+    # crash of the harness (4), a bad input (2) or a driver error (3) fails the unit
+    from harness.cli import INTERNAL_ERROR
     assert unit["KillSignal"] == ["SIGTERM"] and set(unit["SuccessExitStatus"][0].split()) == {"1", "143"}
+    assert INTERNAL_ERROR not in (0, 1, 2, 3, 143)
     assert "harness-can0.service" in unit["After"][0]
 
 

@@ -19,7 +19,8 @@ from pathlib import Path
 import can
 import numpy as np
 
-from drivers.base import Command, Option
+from drivers.base import Command, Option, staged_path
+from drivers.can.bus import open_bus
 from drivers.can.codec import (COMMAND_IDS, MODE_STOP, PAN_FEEDBACK, SONAR, SONAR_NO_ECHO, WHEEL_POSITION,
                                WHEEL_SPEED, Codec, CommandEncoder, FrameError, MotorLimits, counter_step)
 from drivers.can.sender import FlushingLogger, PeriodicSender
@@ -39,9 +40,9 @@ def _wall_delay(stamp: float) -> float:
 CAN_OPTIONS = (
     Option("--channel", "channel", "CAN channel (vcan0, can0; default: python-can config)"),
     Option("--interface", "interface", "python-can interface (default: python-can config, e.g. socketcan)"),
-    Option("--bitrate", "bitrate", "bitrate where the interface sets it", type=int),
+    Option("--bitrate", "bitrate", "bitrate where the interface sets it", type=int, minimum=0),
     Option("--can-lead-ms", "lead_ms", "how long before each transmission the loop's update must land "
-           "(default 30)", type=float),
+           "(default 30)", type=float, minimum=0.0, inclusive=True),
 )
 
 
@@ -140,22 +141,6 @@ class FeedbackListener(can.Listener):
             return self.sonar.copy(), t
 
 
-def open_bus(channel: str | None, interface: str | None, bitrate: int | None = None, **kw):
-    """A python-can bus from explicit options, else python-can's own configuration
-    (environment, ~/.canrc)."""
-    args = dict(kw)
-    if channel is not None:
-        args["channel"] = channel
-    if interface is not None:
-        args["interface"] = interface
-    if bitrate is not None:
-        args["bitrate"] = bitrate
-    try:
-        return can.Bus(**args)
-    except (can.CanError, OSError, ValueError, NotImplementedError, ImportError) as exc:
-        raise DriverConfigurationError(f"cannot open CAN bus {args or '(python-can configuration)'}: {exc}") from None
-
-
 def motor_limits(sc) -> MotorLimits:
     """The wheel and pan velocity limits of the URDF's joints."""
     if sc.robot.urdf:
@@ -185,6 +170,12 @@ class CanLink:
         self.log = log
         self.lead_s = float(lead_ms) / 1e3
         self.fb_timeout = float(feedback_timeout_s)
+        # a negative lead schedules each update after its transmission: repeated counters
+        if not (math.isfinite(self.lead_s) and 0.0 <= self.lead_s < self.Ts):
+            raise DriverConfigurationError(f"{name}: lead_ms must be in [0, Ts = {1e3 * self.Ts:g} ms), "
+                                           f"got {lead_ms}")
+        if not self.fb_timeout > 0:
+            raise DriverConfigurationError(f"{name}: feedback_timeout_s must be > 0, got {feedback_timeout_s}")
         self.bus = None
         self.notifier = None
         self.logger = None
@@ -203,8 +194,9 @@ class CanLink:
         self.feedback = FeedbackListener(self.codec)
         listeners = [self.feedback]
         if self.log:
+            # the run renames it to self.log once its outputs are written (drivers.base.staged_path)
             Path(self.log).parent.mkdir(parents=True, exist_ok=True)
-            self.logger = FlushingLogger(self.log, self.channel_name)
+            self.logger = FlushingLogger(staged_path(self.log), self.channel_name)
             listeners.append(self.logger)
         self.notifier = can.Notifier(self.bus, listeners, timeout=0.05)
 

@@ -241,14 +241,16 @@ def _clip24(a: float) -> float:
     return max(-8388.608, min(8388.607, a))
 
 
-def open_node_bus(prog: str, channel: str, interface: str):
-    """A board's own handle on the bus, or None after saying why on stderr."""
-    import can
+def open_node_bus(prog: str, channel: str, interface: str | None):
+    """A board's own handle on the bus, or None after saying why on stderr (the
+    interface by drivers.can.bus's rule)."""
+    from drivers.can.bus import open_bus
+    from drivers.errors import DriverConfigurationError
 
     try:
-        return can.Bus(channel=channel, interface=interface, receive_own_messages=False)
-    except (can.CanError, OSError, ValueError) as exc:
-        print(f"harness {prog}: cannot open {interface} channel {channel!r}: {exc}", file=sys.stderr)
+        return open_bus(channel, interface, receive_own_messages=False)
+    except DriverConfigurationError as exc:
+        print(f"harness {prog}: {exc}", file=sys.stderr)
         return None
 
 
@@ -272,7 +274,7 @@ def main(channel: str, interface: str, cfg: MotorNodeCfg, verbose: bool = False,
     if bus is None:
         return 3
     node = MotorNode(bus, cfg=cfg, verbose=verbose)
-    run_until_signalled(node, bus, f"motor-node: on {interface} {channel}, feedback every "
+    run_until_signalled(node, bus, f"motor-node: on {type(bus).__name__} {channel}, feedback every "
                         f"{cfg.feedback_period_s * 1e3:.0f} ms, watchdog {cfg.watchdog_s * 1e3:.0f} ms")
     text = json.dumps(node.report())
     print(text, flush=True)

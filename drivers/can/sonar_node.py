@@ -144,7 +144,7 @@ def main(channel: str, interface: str, urdf: str, circles, period_s: float, repo
     if bus is None:
         return 3
     node = SonarNode(bus, layout, circles, period_s, wheels=(desc.wheel_radius, desc.wheel_separation))
-    run_until_signalled(node, bus, f"sonar-node: {len(layout.x)} sensors on {interface} {channel}, every "
+    run_until_signalled(node, bus, f"sonar-node: {len(layout.x)} sensors on {type(bus).__name__} {channel}, every "
                         f"{period_s * 1e3:.0f} ms, obstacles fixed in the world by wheel odometry, ranges at the "
                         f"start {np.round(node.ranges, 3).tolist()}")
     print(f"sonar-node: {node.frames} frames sent, {node.errors} send errors", file=sys.stderr)

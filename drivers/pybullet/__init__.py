@@ -11,6 +11,8 @@ radius and separation, camera and sonar frames) is read from the URDF.
 from __future__ import annotations
 
 import math
+import os
+import sys
 import time
 from pathlib import Path
 
@@ -34,7 +36,8 @@ SIM_OPTIONS = (
     SENSORS_OPTION,
     Option("--gui", "gui", "open the GUI instead of DIRECT", store=True),
     Option("--renderer", "renderer", "camera renderer", choices=("auto", "egl", "tiny")),
-    Option("--physics-hz", "physics_hz", "physics rate (default 240; must divide the period)", type=int),
+    Option("--physics-hz", "physics_hz", "physics rate (default 240; must divide the period)", type=int,
+           minimum=0),
 )
 # motor drives' integral action on the encoders, per period: gain, and the largest
 # correction it may add (rad/s)
@@ -148,6 +151,11 @@ class PyBulletDriver(Driver):
         gui = bool(self.options.get("gui", False))
         if self.client is not None and gui:
             raise DriverConfigurationError("pybullet: a shared client is DIRECT; it cannot open the GUI")
+        if gui and sys.platform.startswith("linux") and not (os.environ.get("DISPLAY")
+                                                              or os.environ.get("WAYLAND_DISPLAY")):
+            # PyBullet's GUI ends the process with exit 1 ("mission failed") without a display
+            raise DriverConfigurationError("pybullet: --gui needs a display and DISPLAY is not set: run without "
+                                           "--gui, or under xvfb-run")
         self.cid = self.client.connect() if self.client is not None else p.connect(p.GUI if gui else p.DIRECT)
         if self.cid < 0:
             raise DriverConfigurationError("pybullet: could not connect (GUI needs a display; use DIRECT)")

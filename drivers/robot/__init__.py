@@ -45,7 +45,7 @@ class RobotDriver(Driver):
         Option("--calibration", "calibration", "OpenCV camera calibration file (default configs/camera.yaml)"),
         Option("--no-sonar", "sonar", "run without the ultrasonic ring's frames", store=False),
         Option("--sensor-timeout-ms", "camera_timeout_s", "the oldest camera frame or sonar reading a period "
-               "accepts (default 500)", type=float,
+               "accepts (default 500)", type=float, minimum=0.0,
                to_options=lambda ms: {"camera_timeout_s": ms / 1e3, "sonar_timeout_s": ms / 1e3}),
     )
     output_files = {"log": "can.log"}
@@ -92,9 +92,12 @@ class RobotDriver(Driver):
         self.r, self.s = sc.robot.wheel_radius, sc.robot.wheel_separation
         self.camera_timeout = float(o.get("camera_timeout_s", 0.5))
         self.sonar_timeout = float(o.get("sonar_timeout_s", 0.5))
+        if not (self.camera_timeout > 0 and self.sonar_timeout > 0):
+            raise DriverConfigurationError(f"robot: the sensor timeouts must be > 0, got camera "
+                                           f"{self.camera_timeout} s, sonar {self.sonar_timeout} s")
         self.camera = CameraStream(o.get("camera", 0), self.cal.width, self.cal.height)
         self.camera.open()
-        self.link = CanLink("robot", sc, o.get("channel", "can0"), o.get("interface", "socketcan"),
+        self.link = CanLink("robot", sc, o.get("channel", "can0"), o.get("interface"),
                             o.get("bitrate"), o.get("log"), float(o.get("lead_ms", 30.0)),
                             float(o.get("feedback_timeout_s", 0.6)))
         self.link.open()

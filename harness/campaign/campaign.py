@@ -20,7 +20,7 @@ import yaml
 
 from harness.campaign.family import Drawn, draw_scenario, family_digest, load_family, nearest_spacing
 from harness.campaign.runner import OUTCOMES, Task, local_results, ray_results
-from harness.config import ConfigError, from_dict, to_dict
+from harness.config import ConfigError, StrictLoader, from_dict, to_dict
 from harness.scenario import REPO, ControlCfg, _check_d_minus, scenario_to_dict
 from harness.trace import TRACE_COLUMNS, atomic_write
 
@@ -88,7 +88,7 @@ def control_overrides(items: tuple[str, ...], where: str = "harness campaign") -
         if not sep or not key.strip():
             raise ConfigError(where, "--control", f"expects KEY=VALUE, got {item!r}")
         try:
-            out[key.strip()] = yaml.safe_load(value) if value.strip() else value
+            out[key.strip()] = yaml.load(value, Loader=StrictLoader) if value.strip() else value
         except yaml.YAMLError as exc:
             raise ConfigError(where, f"--control {key.strip()}", f"unreadable value {value!r}: "
                               f"{str(exc).splitlines()[0]}") from None
