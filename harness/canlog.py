@@ -1,29 +1,152 @@
 """Recorded CAN traffic: ``harness check-frames`` (validate a candump ``-L`` log) and
 ``harness replay`` (put it back on a bus with its recorded timing). Reading and
-timing use python-can's ``LogReader`` and ``MessageSync``; decoding uses the DBC."""
+timing use python-can's ``CanutilsLogReader`` and ``MessageSync``; decoding uses the
+DBC. Every input (the log, the trace and its summary.json, the identifiers) is
+checked first: a bad one is a ``ConfigError`` naming the file and the line, or the
+option, before any bus is opened."""
+
 
 from __future__ import annotations
 
 import csv
+import io
 import math
+import re
 from pathlib import Path
 
 import numpy as np
 
 from drivers.can.codec import (COMMAND_IDS, MODE_RUN, MODE_STOP, PAN_COMMAND, VELOCITY_LSB, WHEEL_COMMAND, Codec,
                                FrameError, counter_step, wheel_speeds)
+from harness.config import ConfigError
 
 # trace.csv keeps 9 decimals of v, ω: through 1/r (≈ 12.5) that is up to ~1e-8 rad/s
 # on a wheel, on top of the half bit
 TRACE_ROUNDING = 1e-7
 
 
-def _read(path: Path):
+# the suffixes check-frames and replay read, and what each holds
+LOG_SUFFIXES = {".log": "candump -L"}
+MAX_CAN_ID = 0x1FFFFFFF
+_CAN_ERR_FLAG = 0x20000000
+_FD_LENGTHS = {0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64}
+_HEX = re.compile(r"[0-9A-Fa-f]*")
+# plain candump output: "  vcan0  123   [8]  01 02 ..." (with -t: "(stamp)  vcan0 ...")
+_PLAIN_CANDUMP = re.compile(r"\s*(\(.*?\)\s+)?\S+\s+[0-9A-Fa-f]{1,8}\s+\[[0-9]+\]")
+_TIMESTAMP = re.compile(r"\([0-9]+(\.[0-9]*)?\)")
+
+
+def _show(text: str, n: int = 60) -> str:
+    return repr(text if len(text) <= n else text[:n - 3] + "...")
+
+
+def _text_file(path: Path, what: str, suffixes: dict[str, str] | None = None) -> str:
+    """The UTF-8 text of ``path``; a ConfigError (key ``file``) for anything that is
+    not a readable regular text file (with ``suffixes``: named with one of them)."""
+    if not path.exists():
+        raise ConfigError(path, "file", f"no such {what}")
+    if path.is_dir():
+        raise ConfigError(path, "file", f"is a directory, not a {what}")
+    if not path.is_file():
+        raise ConfigError(path, "file", f"not a regular file (a {what} is expected)")
+    if suffixes is not None and path.suffix.lower() not in suffixes:
+        known = ", ".join(f"{k} ({v})" for k, v in suffixes.items())
+        raise ConfigError(path, "file", f"unsupported suffix {path.suffix or '(none)'!r}; supported: {known}")
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise ConfigError(path, "file", f"cannot read the {what}: {exc.strerror or exc}") from None
+    nul = raw.find(b"\0")
+    if nul >= 0:
+        raise ConfigError(path, "file", f"not a text file (NUL byte at offset {nul}); a {what} is expected")
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(path, "file", f"not a text file (byte 0x{raw[exc.start]:02X} at offset {exc.start} "
+                                        f"is not UTF-8); a {what} is expected") from None
+
+
+def _lines(text: str) -> list[str]:
+    """The lines as a text-mode file reads them (universal newlines)."""
+    return text.replace("\r\n", "\n").replace("\r", "\n").split("\n")
+
+
+def _data_problem(data: str) -> str | None:
+    if data[:1] == "#":                                   # CAN FD: ##<flags><data>
+        flags, payload = data[1:2], data[2:]
+        if not flags.isdigit() or not flags.isascii():
+            return f"CAN FD frame without its flags digit after '##' in {_show(data)}"
+        kind, most, allowed = "CAN FD", 64, _FD_LENGTHS
+    elif data[:1] in ("R", "r"):                          # remote frame: R or R<dlc>
+        if data[1:] and not (len(data) == 2 and data[1] in "012345678"):
+            return f"remote frame length {_show(data[1:])} is not one digit 0-8"
+        return None
+    else:
+        kind, most, allowed, payload = "classic CAN", 8, set(range(9)), data
+    if not _HEX.fullmatch(payload):
+        bad = next(c for c in payload if c not in "0123456789abcdefABCDEF")
+        return f"data {_show(payload)} is not hexadecimal ({bad!r})"
+    if len(payload) % 2:
+        return f"data {_show(payload)} has an odd number of hex digits (truncated?)"
+    if len(payload) // 2 > most or len(payload) // 2 not in allowed:
+        return f"{len(payload) // 2} data bytes is not a {kind} frame length"
+    return None
+
+
+def _line_problem(line: str) -> str | None:
+    """What keeps a (non-empty, stripped) line from being a candump -L record, or None."""
+    if _PLAIN_CANDUMP.match(line):
+        return "plain candump output: record with candump -L"
+    fields = line.split()
+    if line[-2:].lower() in (" r", " t"):         # the direction last (candump -L -x), as python-can reads it
+        fields = fields[:-1]
+    if len(fields) != 3:
+        what = "incomplete record (truncated?)" if len(fields) < 3 else "not a candump -L record"
+        return f"{what}: expected '(timestamp) channel ID#DATA', found {len(fields)} field(s) in {_show(line)}"
+    stamp, _channel, frame = fields
+    if not _TIMESTAMP.fullmatch(stamp):
+        return f"timestamp {_show(stamp)} is not '(seconds)' as candump -L writes it"
+    if "#" not in frame:
+        return f"no '#' between identifier and data in {_show(frame)}"
+    ident, data = frame.split("#", 1)
+    if not ident or not _HEX.fullmatch(ident) or len(ident) not in (3, 8):
+        return f"identifier {_show(ident)} is not 3 or 8 hexadecimal digits"
+    value = int(ident, 16)
+    if len(ident) == 3 and value > 0x7FF:
+        return f"standard identifier 0x{value:03X} is above 0x7FF"
+    if len(ident) == 8 and (value & ~_CAN_ERR_FLAG) > MAX_CAN_ID:
+        return f"identifier 0x{value:08X} is above 0x{MAX_CAN_ID:08X}"
+    return _data_problem(data)
+
+
+def _read(path: Path) -> list:
+    """The frames of a candump -L log, read by python-can's ``CanutilsLogReader``
+    after every line was checked: any bad input is a ConfigError naming the file and
+    the line."""
     import can
 
-    if not path.is_file():
-        raise FileNotFoundError(f"{path}: no such log file")
-    return list(can.LogReader(str(path)))
+    path = Path(path)
+    text = _text_file(path, "candump -L log", LOG_SUFFIXES)
+    numbers = []                                          # the line number of each record
+    for k, line in enumerate(_lines(text), 1):
+        line = line.strip()
+        if not line:
+            continue
+        problem = _line_problem(line)
+        if problem:
+            raise ConfigError(path, f"line {k}", problem)
+        numbers.append(k)
+    if not numbers:
+        raise ConfigError(path, "file", "empty log: no CAN frames")
+    frames = []
+    reader = can.io.CanutilsLogReader(io.StringIO(text, newline=None))     # the lines _lines() checked
+    try:
+        for m in reader:
+            frames.append(m)
+    except (ValueError, IndexError, TypeError) as exc:    # a shape the checks above let through
+        k = numbers[min(len(frames), len(numbers) - 1)]
+        raise ConfigError(path, f"line {k}", f"python-can cannot read it: {exc}") from None
+    return frames
 
 
 def _stats_ms(x: np.ndarray) -> dict:
@@ -38,10 +161,14 @@ def check_frames(log: str | Path, trace: str | Path | None = None, Ts: float = 0
                  wheel_radius: float | None = None, wheel_separation: float | None = None,
                  wheel_max: float = 12.0, pan_max: float = 3.0, period_tolerance: float | None = None) -> dict:
     """Validate the command frames of a log (and, with ``trace``, their values against
-    the commands of trace.csv). ``violations`` lists what makes the check fail."""
+    the commands of trace.csv). ``violations`` lists what makes the check fail; an
+    unreadable log or trace is a ``ConfigError``."""
     log = Path(log)
     codec = Codec()
     frames = _read(log)
+    if trace is not None:                       # every input checked before any work
+        cmds = _read_trace(Path(trace))
+        radius, separation = _robot_dims(Path(trace), wheel_radius, wheel_separation)
     tol = 0.5 * Ts if period_tolerance is None else period_tolerance
     per_id: dict[str, int] = {}
     report = {"log": str(log), "frames": len(frames), "per_id": per_id, "commands": {}, "violations": []}
@@ -97,7 +224,7 @@ def check_frames(log: str | Path, trace: str | Path | None = None, Ts: float = 0
         if not rows:
             viol.append(f"{name}: no frames")
     if trace is not None:
-        report["trace"] = _against_trace(Path(trace), decoded, wheel_radius, wheel_separation)
+        report["trace"] = _against_trace(Path(trace), cmds, decoded, radius, separation)
         if report["trace"]["max_abs_diff_rad_s"] is not None and \
                 report["trace"]["max_abs_diff_rad_s"] > 0.5 * VELOCITY_LSB + TRACE_ROUNDING:
             viol.append(f"trace: decoded velocities differ from trace.csv by "
@@ -111,22 +238,83 @@ def check_frames(log: str | Path, trace: str | Path | None = None, Ts: float = 0
     return report
 
 
-def _against_trace(trace: Path, decoded, r, s) -> dict:
-    if not trace.is_file():
-        raise FileNotFoundError(f"{trace}: no such trace file")
-    if r is None or s is None:
-        import json
-        summ = trace.parent / "summary.json"
-        if summ.is_file():
-            rob = json.loads(summ.read_text())["robot"]
-            r, s = rob["wheel_radius"], rob["wheel_separation"]
-        else:
-            from harness.scenario import SCENARIO_DIR, load_scenario
-            rob = load_scenario(SCENARIO_DIR / "nominal.yaml").robot
-            r, s = rob.wheel_radius, rob.wheel_separation
-    with open(trace) as fh:
-        rows = list(csv.DictReader(fh))
-    cmds = [(float(x["v"]), float(x["omega"]), float(x["varpi"])) for x in rows]
+TRACE_COMMAND_COLUMNS = ("v", "omega", "varpi")
+
+
+def _read_trace(trace: Path) -> list[tuple[float, float, float]]:
+    """The commands (v, ω, ϖ) of trace.csv, each row checked: a ConfigError names the
+    file and the line and column of a bad cell, or the missing columns."""
+    text = _text_file(trace, "trace CSV file")
+    reader = csv.DictReader(io.StringIO(text, newline=""))
+    cols = TRACE_COMMAND_COLUMNS
+    cmds = []
+    try:
+        header = reader.fieldnames
+        if not header:
+            raise ConfigError(trace, "file", f"empty trace: no header row (the columns {', '.join(cols)} "
+                                             "are needed)")
+        missing = [c for c in cols if c not in header]
+        if missing:
+            key = ("column " if len(missing) == 1 else "columns ") + ", ".join(missing)
+            raise ConfigError(trace, key, f"missing from the header (line {reader.line_num}: "
+                                          f"{_show(','.join(header))})")
+        for row in reader:
+            k = reader.line_num
+            vals = []
+            for c in cols:
+                cell = row[c]
+                if cell is None:
+                    raise ConfigError(trace, f"line {k}", f"too few cells: none for column {c} (truncated?)")
+                try:
+                    x = float(cell)
+                except ValueError:
+                    raise ConfigError(trace, f"line {k}, column {c}", "empty cell, a number is expected" if
+                                      not cell.strip() else f"{_show(cell)} is not a number") from None
+                if not math.isfinite(x):
+                    raise ConfigError(trace, f"line {k}, column {c}", f"{_show(cell)} is not a finite number")
+                vals.append(x)
+            cmds.append(tuple(vals))
+    except csv.Error as exc:
+        raise ConfigError(trace, f"line {reader.line_num}", f"not CSV: {exc}") from None
+    if not cmds:
+        raise ConfigError(trace, "file", "empty trace: no rows after the header")
+    return cmds
+
+
+def _robot_dims(trace: Path, r, s) -> tuple[float, float]:
+    """Wheel radius and separation: given, else from the run's summary.json next to
+    the trace, else the nominal scenario's robot."""
+    if r is not None and s is not None:
+        return r, s
+    import json
+
+    summ = trace.parent / "summary.json"
+    if not summ.is_file():
+        from harness.scenario import SCENARIO_DIR, load_scenario
+        rob = load_scenario(SCENARIO_DIR / "nominal.yaml").robot
+        return rob.wheel_radius, rob.wheel_separation
+    try:
+        data = json.loads(summ.read_bytes().decode("utf-8"))
+    except OSError as exc:
+        raise ConfigError(summ, "file", f"cannot read it: {exc.strerror or exc}") from None
+    except UnicodeDecodeError:
+        raise ConfigError(summ, "file", "not a text file (not UTF-8): the run's summary.json is expected") \
+            from None
+    except json.JSONDecodeError as exc:
+        raise ConfigError(summ, f"line {exc.lineno}", f"not JSON: {exc.msg}") from None
+    rob = data.get("robot") if isinstance(data, dict) else None
+    if not isinstance(rob, dict):
+        raise ConfigError(summ, "robot", "missing (the wheel radius and separation for --trace come from it)")
+    out = []
+    for k in ("wheel_radius", "wheel_separation"):
+        v = rob.get(k)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+            raise ConfigError(summ, f"robot.{k}", f"must be a positive number, got {v!r}")
+        out.append(float(v))
+    return out[0], out[1]
+
+
+def _against_trace(trace: Path, cmds, decoded, r, s) -> dict:
     run = {}
     for fid in COMMAND_IDS:
         seq = []
@@ -202,12 +390,48 @@ def format_report(rep: dict) -> str:
     return "\n".join(out)
 
 
+def parse_ids(text: str) -> set[int]:
+    """The identifiers of ``replay --ids``: hexadecimal, comma-separated (``110,111``,
+    ``0x110``), each at most 0x1FFFFFFF."""
+    items = text.split(",")
+    if not text.strip():
+        raise ConfigError("--ids", "value", "empty: give hexadecimal CAN identifiers separated by commas, "
+                                            "e.g. 110,111")
+    ids = set()
+    for item in items:
+        item = item.strip()
+        if not item:
+            raise ConfigError("--ids", "value", f"an empty identifier in {text!r} (hexadecimal identifiers "
+                                                "separated by commas, e.g. 110,111)")
+        if not re.fullmatch(r"(0[xX])?[0-9A-Fa-f]+", item):
+            raise ConfigError("--ids", "value", f"{item!r} is not a hexadecimal CAN identifier")
+        ids.add(_check_id(int(item, 16), repr(item)))
+    return ids
+
+
+def _check_id(value: int, shown: str | None = None) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise ConfigError("--ids", "value", f"{value!r} is not a CAN identifier")
+    shown = shown if shown is not None else (f"0x{value:X}" if value >= 0 else f"-0x{-value:X}")
+    if value < 0:
+        raise ConfigError("--ids", "value", f"{shown} is not a CAN identifier (negative)")
+    if value > MAX_CAN_ID:
+        raise ConfigError("--ids", "value", f"{shown} is not a CAN identifier: 0x{value:X} is above "
+                                            f"0x{MAX_CAN_ID:X}")
+    return value
+
+
 def replay(log: str | Path, channel: str | None, interface: str | None, ids: set[int] | None = None) -> int:
-    """Send the log's frames with their recorded spacing (python-can ``MessageSync``)."""
+    """Send the log's frames with their recorded spacing (python-can ``MessageSync``).
+    The identifiers and the log are checked before the bus is opened."""
     import can
 
     from drivers.can.link import open_bus
 
+    if ids is not None:
+        ids = {_check_id(i) for i in ids}
+        if not ids:
+            raise ConfigError("--ids", "value", "empty: no identifier to replay")
     frames = [m for m in _read(Path(log)) if ids is None or m.arbitration_id in ids]
     bus = open_bus(channel, interface)
     sent = 0
