@@ -117,14 +117,13 @@ def _cmd_run(args) -> int:
         sc = with_control(sc, control_overrides(tuple(args.control), "harness run"), "harness run --control")
     driver = args.driver or sc.driver
     out = args.out or f"results/{sc.name}"
-    args.results_dir = out
     opts, bad = _driver_options(args, driver)
     if bad:
         print(f"harness: error: {bad}", file=sys.stderr)
         return 2
-    print(f"harness: running {sc.name} ({sc.path}) on {driver}, writing {out}/", file=sys.stderr)
+    banner = f"harness: running {sc.name} ({sc.path}) on {driver}, writing {out}/"
     s = run_scenario(sc, driver, out, progress=not args.quiet, plots=not args.no_plots, driver_options=opts,
-                     video=not args.no_video)
+                     video=not args.no_video, banner=banner)
     def fmt(x, spec):
         return "n/a" if x is None else format(x, spec)
 
@@ -227,9 +226,9 @@ def _cmd_sonar_node(args) -> int:
 
 
 def _cmd_replay(args) -> int:
-    from harness.canlog import replay
+    from harness.canlog import parse_ids, replay
 
-    ids = {int(x, 16) for x in args.ids.split(",")} if args.ids else None
+    ids = parse_ids(args.ids) if args.ids is not None else None
     n = replay(args.log, args.channel, args.interface, ids)
     print(f"harness: replayed {n} frames from {args.log} on {args.channel}", file=sys.stderr)
     return 0
@@ -247,11 +246,18 @@ def _cmd_check_frames(args) -> int:
     return 0 if rep["ok"] else 1
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with its errors on one line (its usage block is for --help)."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     """The parser. Given the command line, the backends' flags are loaded for ``run``
     only (importing every backend costs a fifth of a second)."""
-    ap = argparse.ArgumentParser(prog="harness", description="Occlusion/obstacle-avoiding visual servoing harness")
-    sub = ap.add_subparsers(dest="command", required=True)
+    ap = _Parser(prog="harness", description="Occlusion/obstacle-avoiding visual servoing harness")
+    sub = ap.add_subparsers(dest="command", required=True, parser_class=_Parser)
     r = sub.add_parser("run", help="run a scenario and write results/<scenario>/")
     r.add_argument("scenario", nargs="?", default=None, help="scenario file or shipped name (default: paper)")
     r.add_argument("--driver", default=None, help="backend (default: the scenario's)")
@@ -363,20 +369,21 @@ def main(argv: list[str] | None = None) -> int:
         if isinstance(exc, DriverError):
             print(f"harness: driver error: {exc}", file=sys.stderr)
             return 3
-        return _internal_error(exc, getattr(args, "results_dir", None))
+        return _internal_error(exc, getattr(exc, "outputs_written", None))
 
 
 INTERNAL_ERROR = 4      # a fault of the harness itself: not 1, "mission failed" (the robot's unit accepts 1)
 
 
 def _internal_error(exc: BaseException, results_dir: str | None) -> int:
-    """One line on stderr; the traceback in the run's results folder when the run
-    wrote one, else in a file of the system's temporary folder."""
+    """One line on stderr; the traceback in the run's results folder when this run
+    wrote its outputs there (``results_dir``), else in a file of the system's
+    temporary folder (an earlier run's folder is not this run's)."""
     import tempfile
     import traceback
 
     text = "".join(traceback.format_exception(exc))
-    folder = Path(results_dir) if results_dir and Path(results_dir, "summary.json").is_file() else None
+    folder = Path(results_dir) if results_dir else None
     try:
         if folder is not None:
             from harness.trace import atomic_write

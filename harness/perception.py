@@ -1184,6 +1184,8 @@ class Perception:
         self.tracker = ObstacleTracker(sonar_layout, within=track_within) if sonar_layout is not None else None
         self.stages = stages
         self.last_sonar: SonarEstimate | None = None
+        cv_error = (self.detector.cv2.error,) if self.detector is not None else ()
+        self._faults = (ArithmeticError, np.linalg.LinAlgError, ValueError) + cv_error
 
     @classmethod
     def for_run(cls, sc, driver, stages=None) -> "Perception":
@@ -1198,6 +1200,19 @@ class Perception:
         return t1
 
     def __call__(self, obs: Observation) -> tuple[Observation, ControlInput]:
+        """The observation with what the detectors found, and the controller's input.
+        A detector's fault (OpenCV, linear algebra, arithmetic) is contained as the
+        controller's numerical faults are: the period's input carries it, the robot
+        stops for that period, and the run goes on."""
+        try:
+            return self._perceive(obs)
+        except self._faults as exc:
+            nan = np.full(4, np.nan)
+            return obs, ControlInput(obs.t, nan, nan, nan, obs.phi, obs.l,
+                                     heading=obs.heading if obs.heading is not None else math.nan,
+                                     fault=f"perception fault: {type(exc).__name__}: {exc}")
+
+    def _perceive(self, obs: Observation) -> tuple[Observation, ControlInput]:
         changes = {}
         t0 = time.perf_counter()
         if obs.image is not None and obs.features is None and self.detector is not None:

@@ -166,6 +166,18 @@ class Run:
     video: object = None
 
 
+class _Banner:
+    """A line on stderr at the first period."""
+
+    def __init__(self, text: str):
+        self.text = text
+
+    def __call__(self, obs, inp, out, gt) -> None:
+        if self.text:
+            print(self.text, file=sys.stderr, flush=True)
+            self.text = None
+
+
 class _Progress:
     """A line on stderr every 50 periods."""
 
@@ -449,6 +461,11 @@ def _missing_dirs(out: Path) -> list[Path]:
     return missing
 
 
+# files a run of some backend writes beside summary.json: one left by an earlier run in
+# the same folder that this run does not write again is removed
+EARLIER_OUTPUTS = ("can.log", "camera.mp4", "traceback.txt")
+
+
 def write_outputs(out: Path, run: Run, res: RunResult, plots: bool = True) -> None:
     """summary.json (atomically), the streamed trace.csv and the backend's staged files
     (can.log) under their final names, plots/. A file of an earlier run in the same
@@ -458,13 +475,15 @@ def write_outputs(out: Path, run: Run, res: RunResult, plots: bool = True) -> No
     if not isinstance(run.recorder.sink, TraceWriter):
         raise ValueError("write_outputs: the run was built without an output folder (build(..., out=...))")
     run.recorder.sink.commit()
+    produced = set()
     for path in _backend_files(run, out):
         if staged_path(path).exists():
             os.replace(staged_path(path), path)
-        else:
-            path.unlink(missing_ok=True)
-    if res.summary.get("video") is None:
-        (out / "camera.mp4").unlink(missing_ok=True)
+            produced.add(path.name)
+    if res.summary.get("video") is not None:
+        produced.add("camera.mp4")
+    for name in set(EARLIER_OUTPUTS) - produced:
+        (out / name).unlink(missing_ok=True)
     atomic_write(out / "summary.json", lambda fh: json.dump(res.summary, fh, indent=2))
     if plots and res.summary["steps"]:
         from harness.plots import write_plots
@@ -473,14 +492,17 @@ def write_outputs(out: Path, run: Run, res: RunResult, plots: bool = True) -> No
 
 def run_scenario(sc: Scenario, driver_name: str | None = None, out_dir: str | Path | None = None,
                  progress: bool = False, plots: bool = True, driver_options: dict | None = None,
-                 video: bool = True) -> dict:
+                 video: bool = True, banner: str | None = None) -> dict:
     """Run ``sc`` and write its outputs to ``out_dir`` (default results/<name>);
     returns the summary. An interrupt or a driver error mid-run still writes them,
-    then propagates."""
+    then propagates. ``banner`` goes to stderr once the first period ran (an error
+    before is then the only line)."""
     out = Path(out_dir) if out_dir is not None else Path("results") / sc.name
     check_out_folder(out)
     created = _missing_dirs(out)
     run = build(sc, driver_name, driver_options, out, video, progress)
+    if banner:
+        run.observers.insert(0, _Banner(banner))
     try:
         res, exc = execute(run)
     except BaseException:

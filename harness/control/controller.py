@@ -53,6 +53,7 @@ class ControlInput:
     obstacle: ObstacleModel | None = None      # the closest: the paper's local model
     obstacles: tuple = ()                      # every obstacle perceived (ObstacleModel), closest first
     heading: float = math.nan                  # odometry: the base's heading turned since the start (rad)
+    fault: str | None = None                   # perception failed this period: the robot stops
 
 
 @dataclass
@@ -163,7 +164,12 @@ class Controller:
 
     def step(self, inp: ControlInput) -> ControlOutput:
         """One period. Numerical breakdowns (degenerate inputs such as a depth near 0
-        or M inside an obstacle) give a zero command and a ``fault``, never inf/NaN."""
+        or M inside an obstacle) give a zero command and a ``fault``, never inf/NaN; so
+        does a period whose perception failed (``inp.fault``)."""
+        if inp.fault is not None:
+            out = self.stop_output(0, inp.fault)
+            out.lost = False
+            return out
         try:
             with np.errstate(over="raise", divide="raise", invalid="raise", under="ignore"):
                 return self._step(inp)
