@@ -127,11 +127,15 @@ def _cmd_run(args) -> int:
     def fmt(x, spec):
         return "n/a" if x is None else format(x, spec)
 
+    truth = (f"collision={s['collision']}, occluded_steps={s['occluded_steps']}, "
+             f"out_of_view_steps={s['out_of_view_steps']}, min clearance {fmt(s['min_clearance_m'], '.3f')} m"
+             if s["ground_truth"] else "no ground truth (collision, occlusion not measured)")
+    timing = (f", {s['deadline_misses']} deadline misses (worst {s['max_overrun_ms']:.0f} ms late)"
+              if s.get("deadline_misses") else "")
     print(f"{'SUCCESS' if s['success'] else 'FAILURE'}: {sc.name} on {driver}: "
-          f"final error {fmt(s['final_feature_error_px'], '.3f')} px, "
-          f"collision={s['collision']}, occluded_steps={s['occluded_steps']}, "
-          f"out_of_view_steps={s['out_of_view_steps']}, min clearance {fmt(s['min_clearance_m'], '.3f')} m, "
-          f"{s['steps']} steps, {s['sim_time_s']:.1f} s simulated, x{fmt(s['realtime_factor'], '.1f')} real time")
+          f"final error {fmt(s['final_feature_error_px'], '.3f')} px, {truth}, "
+          f"{s['steps']} steps, {s['sim_time_s']:.1f} s, x{fmt(s['realtime_factor'], '.1f')} real time{timing}"
+          + (f", stopped by {s['stopped_by']}" if s["stopped_by"] not in ("converged", "duration") else ""))
     if "renderer" in s["driver_info"]:
         print(f"  sensors {s['driver_info']['sensors']}, renderer {s['driver_info']['renderer']}")
     for e in s["episodes"]:

@@ -68,6 +68,7 @@ class Recorder:
         self.max_estimate_error_px = math.nan       # estimated points against the true pixels
         self.reanchors: list[dict] = []             # every point seen again: {t, jump_px}
         self.intrinsics = None
+        self.truth = False                          # ground truth seen (simulators); the robot has none
 
     def _estimation(self, obs, out, gt) -> np.ndarray | None:
         """The pixels the law ran on when some were estimated; the estimate's figures."""
@@ -95,6 +96,7 @@ class Recorder:
         px = obs.features.points_px if obs.features is not None else np.full((4, 2), np.nan)
         self.last_error_px = self.feature_error_px(px[:, 0], px[:, 1])
         if gt is not None:
+            self.truth = True
             self.last_true_error_px = self.feature_error_px(gt.pixels[:, 0], gt.pixels[:, 1])
             self.collision |= gt.collision
             self.occluded_steps += gt.occluded > 0
@@ -323,10 +325,20 @@ def summarise(run: Run, stats: LoopStats | None, info: dict, wall: float, loop_w
     sim_time = rec.t[-1] if rec.t else 0.0
     final_err = rec.last_error_px
     p = sc.params
-    # with `avoid` (the paper) an occlusion is a failure; with accept/both it is accepted
-    seen_throughout = p.occlusion != "avoid" or (rec.occluded_steps == 0 and rec.out_of_view_steps == 0)
+    truth = rec.truth
+    # with `avoid` (the paper) an occlusion is a failure; with accept/both it is accepted.
+    # Without ground truth (the robot) collisions and occlusions are not measured: success
+    # is then the measured image error alone (README, "Outputs")
+    seen_throughout = (p.occlusion != "avoid" or not truth
+                       or (rec.occluded_steps == 0 and rec.out_of_view_steps == 0))
     success = (interrupted is None and math.isfinite(final_err) and final_err <= sc.success_px
                and not rec.collision and seen_throughout)
+    measured = (lambda v: v) if truth else (lambda v: None)
+    steps_run = max(rec.steps, 1)
+    overrun = stats is not None and realtime_overrun(stats, steps_run, sc.Ts)
+    stopped_by = interrupted or (stats.stopped_by if stats else "error")
+    if overrun and not success and interrupted is None:
+        stopped_by = "overrun"         # the loop could not keep its period: not a control failure
     Xs, Ys, zs = sc.s_star()
     summary = {
         "scenario": sc.name,
@@ -335,11 +347,12 @@ def summarise(run: Run, stats: LoopStats | None, info: dict, wall: float, loop_w
         "driver_info": info,
         "seed": sc.seed,
         "success": bool(success),
-        "stopped_by": interrupted or (stats.stopped_by if stats else "error"),
-        "collision": bool(rec.collision),
+        "stopped_by": stopped_by,
+        "ground_truth": truth,
+        "collision": measured(bool(rec.collision)),
         "min_clearance_m": _finite_or_none(min(rec.clearance, default=math.inf)),
-        "occluded_steps": int(rec.occluded_steps),
-        "out_of_view_steps": int(rec.out_of_view_steps),
+        "occluded_steps": measured(int(rec.occluded_steps)),
+        "out_of_view_steps": measured(int(rec.out_of_view_steps)),
         "lost_steps": int(rec.lost_steps),
         "numerical_faults": int(rec.faults),
         "final_feature_error_px": _finite_or_none(final_err),
@@ -350,6 +363,7 @@ def summarise(run: Run, stats: LoopStats | None, info: dict, wall: float, loop_w
         "wall_time_s": wall,
         "realtime_factor": (sim_time / wall) if wall > 0 else None,
         "deadline_misses": stats.deadline_misses if stats else None,
+        "max_overrun_ms": round(1e3 * stats.max_overrun_s, 1) if stats else None,
         "mu_oa_max": float(max(rec.mu_oa, default=0.0)),
         "mu_ob_max": float(max(rec.mu_ob, default=0.0)),
         "episodes": sorted(episodes(rec.t, rec.mu_oa, "oa")
@@ -373,11 +387,40 @@ def summarise(run: Run, stats: LoopStats | None, info: dict, wall: float, loop_w
         "video": "camera.mp4" if run.video is not None and run.video.kept else None,
     }
     summary.update(driver.report())
+    summary["warnings"] = summary["warnings"] + timing_warnings(summary, sc.Ts)
     if stats is not None and stats.errors:
         summary["loop_errors"] = stats.errors
     if interrupted in ("driver error", "internal error"):
         summary["error"] = f"{type(exc).__name__}: {exc}"
     return RunResult(summary, np.array(rec.xy, float).reshape(-1, 4))
+
+
+def realtime_overrun(stats: LoopStats, steps: int, Ts: float) -> bool:
+    """The real-time loop could not keep its period: a period late by more than a
+    whole period, or more than 5 % of the periods (at least 2) late."""
+    return stats.max_overrun_s > Ts or stats.deadline_misses > max(1, 0.05 * steps)
+
+
+def timing_warnings(summary: dict, Ts: float) -> list[str]:
+    """What a run on a bus says about its own timing: deadline misses, the receiving
+    thread's lag, the motor node's watchdog, frames the bus refused."""
+    out = []
+    misses, steps = summary.get("deadline_misses") or 0, summary["steps"]
+    if misses:
+        out.append(f"the loop missed {misses} of {steps} deadlines (worst {summary['max_overrun_ms']:.0f} ms late, "
+                   f"period {1e3 * Ts:.0f} ms)")
+    can = summary.get("can") or {}
+    lag = can.get("rx_lag_max_ms") or 0.0
+    if lag > 1e3 * Ts:
+        out.append(f"the CAN receiving thread fell {lag / 1e3:.1f} s behind the bus: the controller ran on "
+                   "feedback that old")
+    if can.get("watchdog_seen"):
+        out.append("the motor node's watchdog tripped (commands arrived too late or were refused)")
+    if can.get("feedback_counter_gaps"):
+        out.append(f"{can['feedback_counter_gaps']} gaps in the feedback frames' counters")
+    if can.get("tx_errors"):
+        out.append(f"{can['tx_errors']} command frames the bus refused")
+    return out
 
 
 def _estimation_summary(p, rec: Recorder) -> dict | None:

@@ -65,3 +65,16 @@ class OptionDriver(KinematicDriver):
     def _on_configure(self) -> None:
         OptionDriver.seen.append(dict(self.options))
         super()._on_configure()
+
+
+class SlowRealtimeDriver(KinematicDriver):
+    """A real-time backend whose every read takes longer than the 150 ms period (an
+    embedded PC too slow for the loop)."""
+
+    simulated = False
+
+    def _read(self):
+        import time
+
+        time.sleep(0.2)
+        return super()._read()

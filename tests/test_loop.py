@@ -82,3 +82,29 @@ def test_realtime_loop_sleeps_to_absolute_deadlines_and_counts_misses(nominal):
     assert stats.deadline_misses == 1
     assert stats.max_overrun_s == pytest.approx(0.15, abs=1e-9)
     assert all(s > 0 for s in slept)
+
+
+def test_a_loop_too_slow_for_its_period_says_so(tmp_path, capsys):
+    """Every period 50 ms late: the run ends stopped_by overrun (not a control
+    failure), the warnings and the final line say how late."""
+    import json
+
+    import yaml
+
+    from harness import cli
+    from harness.scenario import SCENARIO_DIR
+
+    doc = yaml.safe_load((SCENARIO_DIR / "paper.yaml").read_text())
+    doc.update(duration=1.5, robot=str(SCENARIO_DIR.parent / "robot.yaml"),
+               control=str(SCENARIO_DIR.parent / "controller.yaml"))
+    (tmp_path / "slow.yaml").write_text(yaml.safe_dump(doc))
+    rc = cli.main(["run", str(tmp_path / "slow.yaml"), "--driver", "tests.fake_drivers:SlowRealtimeDriver",
+                   "--out", str(tmp_path / "out"), "--quiet", "--no-video", "--no-plots"])
+    out, err = capsys.readouterr()
+    s = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert rc == 1 and not s["success"] and s["stopped_by"] == "overrun"
+    assert s["deadline_misses"] >= s["steps"] - 2 and s["max_overrun_ms"] >= 40
+    assert any("missed" in w and "deadlines" in w for w in s["warnings"])
+    final = next(line for line in out.splitlines() if line.startswith("FAILURE"))
+    assert "deadline misses" in final and "stopped by overrun" in final
+    assert "warning: the loop missed" in err

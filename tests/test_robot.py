@@ -115,6 +115,10 @@ def test_robot_run_over_the_bus_with_its_fakes(nominal, video, tmp_path):
     assert s["steps"] >= 15 and s["lost_steps"] == 0 and s["numerical_faults"] == 0
     assert s["can"]["sonar_frames"] > 50 and s["can"]["feedback_bad"] == 0 and s["can"]["camera_frames"] > 30
     assert s["can"]["log_complete"] is True
+    # no ground truth on the robot: what was not measured is null, not a reassuring 0/false
+    assert s["ground_truth"] is False
+    assert s["collision"] is None and s["occluded_steps"] is None and s["out_of_view_steps"] is None
+    assert s["min_clearance_m"] is None and s["final_feature_error_true_px"] is None
     rows = list(csv.DictReader(open(tmp_path / "trace.csv")))
     # the fake's obstacle stays fixed in the world as the robot drives (wheel odometry
     # from the motor node's frames): each period's d_av matches the exact one of a sonar
