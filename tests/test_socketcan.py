@@ -153,10 +153,15 @@ def _start_run(tmp: Path, duration: float, out: Path, extra=()):
 
 
 def _wait_for_commands(path: Path, timeout: float = 120.0) -> None:
+    """Until the run's log holds a command frame: while the run goes it is the staged
+    file beside can.log (renamed when the outputs are written)."""
+    from drivers.base import staged_path
+
     t0 = time.time()
     while time.time() - t0 < timeout:
-        if path.exists() and " 110#" in path.read_text():
-            return
+        for p in (staged_path(path), path):
+            if p.exists() and " 110#" in p.read_text():
+                return
         time.sleep(0.2)
     raise AssertionError("no command frame on vcan0")
 
