@@ -29,12 +29,15 @@ OPTIONS = {"channel", "interface", "world", "sensors", "log", "motor_node", "bit
            "renderer", "physics_hz", "gui", "lead_ms"}
 
 
+DEFAULT_WORLD = "pybullet"     # one default, for the command line and for library calls alike
+
+
 class HilDriver(Driver):
     name = "hil"
     known_options = frozenset(OPTIONS)
     cli_options = CAN_OPTIONS + SIM_OPTIONS + (
-        Option("--world", "world", "the simulated world the motor node's feedback drives (default pybullet)",
-               default="pybullet", choices=("kinematic", "pybullet")),
+        Option("--world", "world", f"the simulated world the motor node's feedback drives (default {DEFAULT_WORLD})",
+               default=DEFAULT_WORLD, choices=("kinematic", "pybullet")),
         Option("--motor-node-thread", "motor_node", "run the motor node in this process (for the virtual "
                "interface)", store="thread"),
     )
@@ -50,7 +53,7 @@ class HilDriver(Driver):
     # -- lifecycle ---------------------------------------------------------------
     def _on_configure(self) -> None:
         o, sc = self.options, self.scenario
-        world = o.get("world", "kinematic")
+        world = o.get("world", DEFAULT_WORLD)
         if world not in ("kinematic", "pybullet"):
             raise DriverConfigurationError(f"hil: world must be kinematic or pybullet, not {world!r}")
         inner_opts = {}
