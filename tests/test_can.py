@@ -475,3 +475,23 @@ def test_counters_advance_when_the_receiving_thread_is_behind(tmp_path, monkeypa
         assert distinct == [k % 16 for k in range(14)], distinct              # +1 per new command
         # a counter is never reused for other data
         assert len({c for c, _ in seq}) == len({d for _, d in seq})
+
+
+def test_the_dbc_states_every_periodic_frame_s_cycle_time():
+    """GenMsgCycleTime for every frame, equal to what the emulated boards and the
+    controller use (cantools dump showed 'Cycle time: - ms')."""
+    from pathlib import Path
+
+    import cantools
+
+    from harness.cli import build_parser
+
+    db = cantools.database.load_file(str(Path(__file__).resolve().parents[1] / "configs" / "robot.dbc"))
+    cycle = {m.name: m.cycle_time for m in db.messages}
+    assert all(cycle.values()), cycle
+    Ts_ms = round(1e3 * load_scenario(SCENARIO_DIR / "paper.yaml").Ts)
+    assert cycle["WheelCommand"] == cycle["PanCommand"] == Ts_ms == 150
+    fb = round(1e3 * MotorNodeCfg().feedback_period_s)
+    assert cycle["WheelSpeedFeedback"] == cycle["PanFeedback"] == cycle["WheelPositionFeedback"] == fb
+    sonar_ms = build_parser(["sonar-node"]).parse_args(["sonar-node", "--channel", "x"]).period_ms
+    assert {cycle[f"SonarRanges{i}"] for i in range(4)} == {sonar_ms}
