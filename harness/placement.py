@@ -62,7 +62,6 @@ def _evaluate(args):
 
 def search(sc, grid0, grid1, radius=0.25, height=1.5, workers=2):
     report = {"stage0": [], "stage1": []}
-    fixed1 = sc.obstacles[1] if len(sc.obstacles) > 1 else None
     with ProcessPoolExecutor(workers) as ex:
         jobs = [(sc, [(x, y, radius, height)]) for x, y in grid0]
         good0 = []

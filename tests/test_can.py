@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from drivers.base import staged_path
-from drivers.can.codec import (MODE_RUN, MODE_STOP, PAN_COMMAND, PAN_FEEDBACK, STATUS_WATCHDOG, WHEEL_COMMAND,
+from drivers.can.codec import (MODE_RUN, MODE_STOP, PAN_COMMAND, STATUS_WATCHDOG, WHEEL_COMMAND,
                                WHEEL_SPEED, Codec, CommandEncoder, FrameError, MotorLimits)
 from drivers.can.motor_node import MotorNode, MotorNodeCfg
 from harness.scenario import SCENARIO_DIR, load_scenario
@@ -260,7 +260,6 @@ def test_hil_closes_the_loop_through_the_bus(tmp_path):
     assert rep["trace"]["max_abs_diff_rad_s"] <= 0.0005 + 1e-7
     assert rep["commands"]["WheelCommand"]["stop_frames"] >= 1
     # the robot moved as the encoders say: l from the wheel positions
-    import csv
     rows = list(csv.DictReader(open(tmp_path / "trace.csv")))
     assert float(rows[-1]["l"]) > 0.3
 

@@ -13,7 +13,7 @@ from harness.control import ControlParams, ParameterError, RobotGeometry, J_red,
 from harness.control import laws
 from harness.control.geometry import J_red_inv, stack_features
 from harness.control.supervisor import Supervisor, blend
-from tests.helpers import (CAM_H, GEOM, INTR, POINTS, STATE, camera, fd_jacobian, occluder_of, view)
+from tests.helpers import (GEOM, INTR, POINTS, STATE, camera, fd_jacobian, occluder_of, view)
 
 
 @pytest.mark.parametrize("phi", np.linspace(-3.0, 3.0, 13))

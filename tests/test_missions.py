@@ -6,7 +6,6 @@ import csv
 import json
 from dataclasses import replace
 
-import pytest
 
 from harness.cli import main
 from harness.run import TRACE_COLUMNS, run_scenario

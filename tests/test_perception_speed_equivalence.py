@@ -20,6 +20,8 @@ import pytest
 from drivers.base import OccluderPx
 from harness import perception as P
 from harness import world
+from harness.control import Intrinsics
+from harness.world import Cylinder
 from harness.perception import (CirclePrior, ObstacleModel, ObstacleTracker, SonarEstimate, SonarLayout,
                                 beam_ranges)
 from harness.scenario import SCENARIO_DIR, load_scenario

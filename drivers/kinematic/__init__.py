@@ -10,8 +10,6 @@ as PyBullet measures them. Optional Gaussian pixel noise comes from the scenario
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from drivers.base import SENSORS_OPTION, Command, Driver, GroundTruth, Observation
