@@ -67,3 +67,34 @@ def test_can0_unit_sets_the_bitrate():
 def test_units_have_the_sections_systemd_needs(name):
     text = (SYSTEMD / name).read_text()
     assert "[Unit]" in text and "[Service]" in text and "[Install]" in text
+
+
+def _verify(folder: Path) -> tuple[int, str]:
+    import subprocess
+
+    units = sorted(str(p) for p in folder.glob("*.service"))
+    proc = subprocess.run(["systemd-analyze", "verify", "--man=no", "--recursive-errors=no", *units],
+                          capture_output=True, text=True, timeout=60)
+    return proc.returncode, (proc.stdout + proc.stderr).strip()
+
+
+@pytest.mark.skipif(__import__("shutil").which("systemd-analyze") is None, reason="no systemd-analyze here")
+def test_units_pass_systemd_analyze_verify(tmp_path):
+    """systemd's own checker on the shipped units, installed where the README puts them
+    (/opt/harness → this checkout, whose .venv/bin/harness exists): no warning at all.
+    A unit with a mistyped key or value fails the same check."""
+    import sys
+
+    repo = SYSTEMD.parents[1]
+    harness_bin = Path(sys.executable).parent / "harness"
+    for p in SYSTEMD.glob("*.service"):
+        text = p.read_text().replace("/opt/harness/.venv/bin/harness", str(harness_bin))
+        (tmp_path / p.name).write_text(text.replace("/opt/harness", str(repo)))
+    rc, out = _verify(tmp_path)
+    assert rc == 0 and out == "", out
+    broken = tmp_path / "broken"
+    broken.mkdir()
+    text = (tmp_path / "harness-robot.service").read_text()
+    (broken / "harness-robot.service").write_text(text.replace("Restart=no", "Restart=sometimes"))
+    rc, out = _verify(broken)
+    assert "restart" in out.lower(), out
