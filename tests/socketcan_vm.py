@@ -48,7 +48,8 @@ def vm_tools() -> tuple[list[str] | None, str]:
 
 def run_in_vm(pytest_args: list[str], timeout: float, results: Path, rwdir: Path) -> subprocess.CompletedProcess:
     """Boot the VM, bring up vcan0 and run pytest there; the junit report lands in
-    ``results`` (shared filesystem)."""
+    ``results`` (shared filesystem), pytest's output in ``results``.out, and
+    ``results``.started says that the guest ran the script at all."""
     prefix, why = vm_tools()
     if prefix is None:
         raise RuntimeError(why)
@@ -56,6 +57,7 @@ def run_in_vm(pytest_args: list[str], timeout: float, results: Path, rwdir: Path
     script = results.parent / "guest.sh"
     script.write_text(textwrap.dedent(f"""\
         #!/bin/sh
+        echo started > {results}.started
         modprobe vcan && modprobe can-raw && modprobe can-bcm
         ip link add dev vcan0 type vcan && ip link set up vcan0 || exit 90
         cd {REPO}

@@ -62,10 +62,20 @@ def test_socketcan_suite(tmp_path):
             pytest.fail(msg)
         pytest.skip(msg)
     results = tmp_path / "junit.xml"
-    proc = run_in_vm(["-m", "socketcan", "tests/test_socketcan.py", "-o", "addopts=-ra"], timeout=900,
-                     results=results, rwdir=tmp_path)
+    started = Path(f"{results}.started")
+    for attempt in (1, 2):
+        proc = run_in_vm(["-m", "socketcan", "tests/test_socketcan.py", "-o", "addopts=-ra"], timeout=900,
+                         results=results, rwdir=tmp_path)
+        if started.exists() or attempt == 2:
+            break
+        # the guest never ran the script (seen once: rc 0, no output): a start-up failure of
+        # the VM, not of a test; one retry, reported
+        print(f"the VM did not start the guest script (rc {proc.returncode}); retrying once. Console:\n"
+              f"{proc.stdout[-2000:]}\n{proc.stderr[-2000:]}")
     out = (tmp_path / "junit.xml.out").read_text() if (tmp_path / "junit.xml.out").exists() else ""
-    assert results.exists(), f"the VM ran no tests (rc {proc.returncode}):\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}"
+    console = f"console (rc {proc.returncode}):\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}"
+    assert started.exists(), f"the VM never started the guest script, twice; {console}"
+    assert results.exists(), f"the guest started but wrote no test report; pytest said:\n{out[-3000:]}\n{console}"
     suite = ET.parse(results).getroot()
     suite = suite.find("testsuite") if suite.tag == "testsuites" else suite
     n, fails, errs, skips = (int(suite.get(k, 0)) for k in ("tests", "failures", "errors", "skipped"))
