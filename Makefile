@@ -1,18 +1,27 @@
 # `make run`: set up .venv and run the paper mission in PyBullet; `make test`: set up and run every test.
+# `make setup-robot`: the robot's install, the core dependencies only (no simulator, plots or tests).
+# Every install takes its versions from constraints.txt, the ones the tests passed with.
 PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+PIP_INSTALL := $(BIN)/pip install --quiet -c constraints.txt
 
-.PHONY: run test bench setup clean
+.PHONY: run test bench setup setup-robot clean
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml constraints.txt
 	$(PY) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
-	$(BIN)/pip install --quiet -e '.[test,cluster]'
+	$(PIP_INSTALL) -e '.[test,cluster]'
 	touch $(STAMP)
 
 setup: $(STAMP)
+
+setup-robot:
+	$(PY) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+	$(PIP_INSTALL) .
+	rm -f $(STAMP)
 
 run: $(STAMP)
 	$(BIN)/harness run configs/scenarios/paper.yaml --driver pybullet

@@ -21,7 +21,9 @@ from pathlib import Path
 
 import numpy as np
 
-TEXTURE = Path(__file__).resolve().parents[1] / "urdf" / "target_aruco.png"
+from harness import resources
+
+TEXTURE = resources.path("urdf/target_aruco.png")
 DICTIONARY = "DICT_4X4_50"
 
 # How the texture is drawn (texture pixels); nothing else reads these, ``layout()``

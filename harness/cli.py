@@ -8,6 +8,7 @@ import math
 import sys
 from pathlib import Path
 
+from harness import resources
 from harness.config import ConfigError
 
 
@@ -325,7 +326,7 @@ def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     sn = sub.add_parser("sonar-node", help="play the robot's ultrasonic board on a CAN bus (fixed obstacles)")
     sn.add_argument("--channel", required=True)
     sn.add_argument("--interface", default=None, help=INTERFACE_HELP)
-    sn.add_argument("--urdf", default=str(Path(__file__).resolve().parents[1] / "urdf" / "scout.urdf"),
+    sn.add_argument("--urdf", default=str(resources.path("urdf/scout.urdf")),
                     help="robot description with the sonar frames (default urdf/scout.urdf)")
     sn.add_argument("--obstacle", action="append", default=[], metavar="X,Y,R",
                     help="a cylinder in the robot's frame at the start (m; x forward, y left), then fixed in the "

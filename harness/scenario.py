@@ -9,12 +9,14 @@ from typing import Literal
 
 import numpy as np
 
-from harness import world
+from harness import resources, world
 from harness.config import ConfigError, from_dict, load_yaml, resolve_shipped, to_dict
 from harness.control import ControlParams, Intrinsics, Limits, ParameterError, RobotGeometry
 
-REPO = Path(__file__).resolve().parent.parent
-SCENARIO_DIR = REPO / "configs" / "scenarios"
+# The root of the shipped files (configs/, urdf/): the checkout, or harness/shipped in
+# an installed wheel. Relative file names in a campaign's documents are relative to it.
+REPO = resources.ROOT
+SCENARIO_DIR = resources.path("configs/scenarios")
 
 
 @dataclass(frozen=True)

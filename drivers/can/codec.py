@@ -11,7 +11,9 @@ from pathlib import Path
 
 import numpy as np
 
-DBC = Path(__file__).resolve().parents[2] / "configs" / "robot.dbc"
+from harness import resources
+
+DBC = resources.path("configs/robot.dbc")
 
 WHEEL_COMMAND = 0x110
 PAN_COMMAND = 0x111
@@ -48,14 +50,19 @@ class MotorLimits:
 
 
 def _crc8_table(spec) -> bytes:
-    """The byte-at-a-time table of a non-reflected CRC-8: entry i is crccheck's CRC of
-    the byte i with the same polynomial, zero initial value and no final XOR."""
-    from crccheck.crc import Crc
-
-    if spec._width != 8 or spec._reflect_input or spec._reflect_output:
+    """The byte-at-a-time table of a non-reflected CRC-8, from crccheck's public API:
+    entry i is the register after the byte i from a zero register, which is ``spec``'s
+    CRC of that byte with initial value 0, its final XOR undone. The table's CRC of
+    ``spec``'s check data must be crccheck's."""
+    if spec.width() != 8 or spec.reflect_input() or spec.reflect_output():
         raise ValueError(f"{spec.__name__}: only non-reflected 8-bit CRCs have this table")
-    engine = Crc(8, spec._poly)
-    return bytes(engine.calc(bytes([i])) for i in range(256))
+    table = bytes(spec.calc(bytes([i]), initvalue=0) ^ spec.xor_output() for i in range(256))
+    crc = spec.initvalue()
+    for b in spec.check_data():
+        crc = table[crc ^ b]
+    if crc ^ spec.xor_output() != spec.calc(spec.check_data()):
+        raise ValueError(f"{spec.__name__}: the table does not reproduce crccheck's CRC")
+    return table
 
 
 class Codec:
@@ -65,9 +72,9 @@ class Codec:
 
         self.path = Path(dbc)
         self.db = cantools.database.load_file(str(self.path))
-        self._crc = Crc8SaeJ1850
         self._by_id = {m.frame_id: m for m in self.db.messages}
         self._table, self._crc_start = _crc8_table(Crc8SaeJ1850), {}
+        self._crc_init, self._crc_xor = Crc8SaeJ1850.initvalue(), Crc8SaeJ1850.xor_output()
 
     def message(self, frame_id: int):
         return self._by_id[frame_id]
@@ -80,11 +87,11 @@ class Codec:
         t = self._table
         crc = self._crc_start.get(frame_id)
         if crc is None:
-            crc = t[t[self._crc._initvalue ^ (frame_id & 0xFF)] ^ ((frame_id >> 8) & 0xFF)]
+            crc = t[t[self._crc_init ^ (frame_id & 0xFF)] ^ ((frame_id >> 8) & 0xFF)]
             self._crc_start[frame_id] = crc
         for b in data7[:7]:
             crc = t[crc ^ b]
-        return crc ^ self._crc._xor_output
+        return crc ^ self._crc_xor
 
     def encode(self, frame_id: int, signals: dict, counter: int) -> bytes:
         """Physical signal values → 8 bytes with the counter and a valid CRC (cantools

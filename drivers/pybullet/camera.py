@@ -8,8 +8,8 @@ centres at i + 0.5, hence the half-pixel shift in ``projection_matrix``.
 from __future__ import annotations
 
 import contextlib
+import importlib.util
 import os
-import pkgutil
 
 import numpy as np
 
@@ -120,12 +120,13 @@ class Renderer:
             self._first = 0
             return
         if prefer_egl:
-            loader = pkgutil.get_loader("eglRenderer")
-            if loader is None:
+            # the plugin's file, found without importing it
+            spec = importlib.util.find_spec("eglRenderer")
+            if spec is None or not spec.has_location or spec.origin is None:
                 self.reason = "the eglRenderer module is not installed with pybullet"
             else:
                 with quiet_stdout():
-                    self.plugin = p.loadPlugin(loader.get_filename(), "_eglRendererPlugin", physicsClientId=cid)
+                    self.plugin = p.loadPlugin(spec.origin, "_eglRendererPlugin", physicsClientId=cid)
                 if self.plugin >= 0:
                     self.name = "egl"
                     self.reason = "eglRenderer plugin loaded"

@@ -18,11 +18,12 @@ from typing import Literal
 
 import numpy as np
 
+from harness import resources
 from harness.config import ConfigError, from_dict, load_yaml, resolve_shipped, to_dict
-from harness.scenario import (REPO, CylinderCfg, Scenario, StartCfg, TargetCfg, check_scope,
+from harness.scenario import (CylinderCfg, Scenario, StartCfg, TargetCfg, check_scope,
                               load_scenario, resolve_scenario)
 
-FAMILY_DIR = REPO / "configs" / "campaigns"
+FAMILY_DIR = resources.path("configs/campaigns")
 
 
 @dataclass(frozen=True)

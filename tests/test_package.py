@@ -1,0 +1,173 @@
+"""The package as a user installs it: the wheel built from this checkout holds the
+shipped files, and installed into a fresh venv it runs the shipped mission and a
+shipped campaign from another folder, with the checkout out of reach. The robot's
+path (``harness run --driver robot``) runs on the core dependencies alone."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import sysconfig
+import textwrap
+import uuid
+import zipfile
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+# the dependencies the fresh venv borrows: this environment's own site-packages
+DEPS = sysconfig.get_paths()["purelib"]
+# what only simulation, plots, campaigns and tests import (pyproject.toml's extras)
+NOT_CORE = ("pybullet", "pybullet_data", "eglRenderer", "matplotlib", "tqdm", "ray", "pytest", "hypothesis")
+
+
+def _tracked(*tops: str) -> list[str]:
+    """The checkout's files under ``tops``: tracked, or new and not ignored."""
+    out = subprocess.run(["git", "ls-files", "-z", "--cached", "--others", "--exclude-standard", "--", *tops],
+                         cwd=REPO, capture_output=True, check=True).stdout
+    return [f for f in out.decode().split("\0") if f and (REPO / f).is_file()]
+
+
+def _env() -> dict[str, str]:
+    """This environment less whatever would make the checkout importable."""
+    return {k: v for k, v in os.environ.items()
+            if k not in ("PYTHONPATH", "PYTHONHOME", "PYTHONSTARTUP", "PYTHONSAFEPATH", "VIRTUAL_ENV")}
+
+
+@pytest.fixture(scope="module")
+def wheel(tmp_path_factory) -> Path:
+    """The wheel of the working tree's files (those git would commit), built in a copy (no build/ or
+    egg-info left in the checkout, nothing stale from an earlier build) without
+    network: setuptools comes from this environment (the [test] extra)."""
+    if shutil.which("git") is None or not (REPO / ".git").exists():
+        pytest.fail("tests/test_package.py builds the wheel from the git checkout's tracked files")
+    src = tmp_path_factory.mktemp("src")
+    for f in _tracked("."):
+        (src / f).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(REPO / f, src / f)
+    out = tmp_path_factory.mktemp("wheel")
+    done = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "--no-index",
+                           "--quiet", str(src), "-w", str(out)], capture_output=True, text=True, env=_env())
+    assert done.returncode == 0, done.stdout + done.stderr
+    (whl,) = out.glob("harness-*.whl")
+    return whl
+
+
+@pytest.fixture(scope="module")
+def venv(wheel, tmp_path_factory) -> Path:
+    """A fresh venv with the wheel installed and the dependencies borrowed through a
+    .pth file, which puts them after the venv's own site-packages."""
+    d = tmp_path_factory.mktemp("venv")
+    subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(d)], check=True)
+    py = d / "bin" / "python"
+    done = subprocess.run([sys.executable, "-m", "pip", "--python", str(py), "install", "--quiet", "--no-deps",
+                           "--no-index", str(wheel)], capture_output=True, text=True, env=_env())
+    assert done.returncode == 0, done.stdout + done.stderr
+    site = subprocess.run([str(py), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+                          capture_output=True, text=True, check=True).stdout.strip()
+    assert Path(site).is_relative_to(d)
+    Path(site, "zz_harness_test_deps.pth").write_text(DEPS + "\n")
+    return d
+
+
+def _run(venv: Path, args: list[str], cwd: Path, timeout: float = 120) -> subprocess.CompletedProcess:
+    env = _env()
+    env["PATH"] = f"{venv / 'bin'}{os.pathsep}{env.get('PATH', '')}"
+    return subprocess.run(args, cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout)
+
+
+def test_wheel_holds_every_module_and_shipped_file(wheel):
+    names = set(zipfile.ZipFile(wheel).namelist())
+    modules = [f for f in _tracked("harness", "drivers") if f.endswith(".py")]
+    assert modules and not [f for f in modules if f not in names]
+    shipped = _tracked("configs", "urdf")
+    assert "configs/robot.dbc" in shipped and "urdf/target_aruco.png" in shipped
+    assert not [f for f in shipped if f"harness/shipped/{f}" not in names]
+    assert not [n for n in names if n.split("/")[0] not in ("harness", "drivers") and ".dist-info/" not in n]
+
+
+def test_installed_wheel_not_the_checkout_is_what_runs(venv, tmp_path):
+    probe = textwrap.dedent("""
+        import json, sys
+        import drivers, harness
+        from harness import resources
+        from harness.scenario import load_scenario, resolve_scenario
+        from drivers.can.codec import Codec
+        sc = load_scenario(resolve_scenario("paper"))
+        print(json.dumps({"harness": harness.__file__, "drivers": drivers.__file__, "root": str(resources.ROOT),
+                          "dbc": str(Codec().path), "urdf": sc.robot.urdf, "path": sys.path}))
+    """)
+    done = _run(venv, [str(venv / "bin" / "python"), "-c", probe], tmp_path)
+    assert done.returncode == 0, done.stderr
+    got = json.loads(done.stdout)
+    for k in ("harness", "drivers", "root", "dbc", "urdf"):
+        assert Path(got[k]).resolve().is_relative_to(venv.resolve()), (k, got[k])
+        assert not Path(got[k]).resolve().is_relative_to(REPO), (k, got[k])
+    assert str(REPO) not in got["path"] and "" not in got["path"][1:]
+    # the borrowed dependencies come after the venv's own site-packages
+    own = next(i for i, p in enumerate(got["path"]) if Path(p).resolve().is_relative_to(venv.resolve())
+               and p.endswith("site-packages"))
+    assert got["path"].index(DEPS) > own
+
+
+def test_installed_wheel_runs_the_paper_mission_from_elsewhere(venv, tmp_path):
+    out = tmp_path / "out"
+    done = _run(venv, ["harness", "run", "paper", "--driver", "kinematic", "--out", str(out), "--no-video",
+                       "--no-plots", "--quiet"], tmp_path)
+    assert done.returncode == 0, done.stdout + done.stderr
+    s = json.loads((out / "summary.json").read_text())
+    assert s["success"] is True and s["driver"] == "kinematic"
+    assert Path(s["scenario_file"]).resolve().is_relative_to(venv.resolve())
+
+
+def test_installed_wheel_runs_a_shipped_campaign_from_elsewhere(venv, tmp_path):
+    out = tmp_path / "campaign"
+    done = _run(venv, ["harness", "campaign", "isolated", "--n", "3", "--driver", "kinematic", "--workers", "1",
+                       "--quiet", "--out", str(out)], tmp_path)
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert (out / "summary.json").is_file() and (out / "runs.csv").is_file()
+
+
+ROBOT_RUN = """
+import json, sys
+for m in {blocked!r}:
+    sys.modules[m] = None                  # importing any of them now fails
+from pathlib import Path
+from harness import cli, resources
+from drivers.robot.fakes import FakeNodes
+
+out = Path({out!r})
+cfg = resources.path("configs")
+text = (cfg / "scenarios/nominal.yaml").read_text()
+text = text.replace("duration: 120.0", "duration: 3.0").replace("../", str(cfg) + "/")
+scenario = out.parent / "short.yaml"
+scenario.write_text(text)
+with FakeNodes({channel!r}, "virtual", str(resources.path("urdf/scout.urdf")), [(0.8, 0.45, 0.3)]):
+    rc = cli.main(["run", str(scenario), "--driver", "robot", "--interface", "virtual", "--channel", {channel!r},
+                   "--camera", {video!r}, "--calibration", {calibration!r}, "--out", str(out), "--quiet",
+                   "--no-video", "--no-plots"])
+print(json.dumps({{"rc": rc, "loaded": sorted(m for m in {blocked!r} if sys.modules.get(m) is not None)}}))
+"""
+
+
+def test_robot_path_runs_on_the_core_dependencies_alone(venv, nominal, tmp_path):
+    """``harness run --driver robot`` on its fakes (a video as the camera, the motor and
+    sonar nodes on the in-process bus), from the installed wheel, with everything that
+    only the extras bring made unimportable."""
+    from drivers.robot.fakes import calibration_path, record_camera_video
+
+    video = record_camera_video(nominal, tmp_path / "camera.avi", frames=150)
+    out = tmp_path / "robot"
+    script = ROBOT_RUN.format(blocked=NOT_CORE, out=str(out), channel=f"pkg-{uuid.uuid4().hex[:6]}",
+                              video=str(video), calibration=str(calibration_path(video)))
+    done = _run(venv, [str(venv / "bin" / "python"), "-c", script], tmp_path)
+    assert done.returncode == 0, done.stdout + done.stderr
+    got = json.loads(done.stdout.strip().splitlines()[-1])
+    assert got["rc"] in (0, 1) and got["loaded"] == [], (got, done.stderr)     # 1: 3 s is too short to converge
+    s = json.loads((out / "summary.json").read_text())
+    assert s["driver"] == "robot" and s["ground_truth"] is False
+    assert s["steps"] >= 15 and s["lost_steps"] == 0 and s["can"]["log_complete"] is True
