@@ -14,7 +14,6 @@ import math
 import os
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
@@ -22,10 +21,10 @@ from drivers.base import SENSORS_OPTION, Command, Driver, GroundTruth, Observati
 from drivers.errors import DriverConfigurationError, DriverOperationError
 from drivers.geometric import exact_obstacles, exact_sensors
 from drivers.pybullet.camera import quiet_stdout
-from harness import board, world
+from harness import board, resources, world
 from harness.perception import SonarLayout
 
-ASSETS = Path(__file__).resolve().parents[2] / "urdf"
+ASSETS = resources.path("urdf")
 BOARD_MESH = ASSETS / "target_board.obj"
 # the texture (four markers, one centred on each target point) is the layout's one
 # source: the board's side and its markers come from harness.board.layout()

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import time
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 
@@ -28,8 +27,9 @@ from drivers.can.codec import body_velocity
 from drivers.can.link import CAN_OPTIONS, CanLink
 from drivers.errors import DriverConfigurationError, DriverTimeoutError
 from drivers.robot.camera import CameraStream, load_calibration
+from harness import resources
 
-DEFAULT_CALIBRATION = Path(__file__).resolve().parents[2] / "configs" / "camera.yaml"
+DEFAULT_CALIBRATION = resources.path("configs/camera.yaml")
 OPTIONS = {"channel", "interface", "bitrate", "camera", "calibration", "log", "lead_ms", "feedback_timeout_s",
            "camera_timeout_s", "sonar", "sonar_timeout_s"}
 

@@ -347,11 +347,20 @@ def _lock(folder: Path):
 def code_digest() -> str:
     """What the outcomes depend on besides the scenarios: this package's code and
     shipped configs, URDF and assets."""
+    from importlib import resources as ir
+
+    from harness import resources
+
     h = hashlib.sha256()
-    for top in ("harness", "drivers", "configs", "urdf"):
-        for p in sorted((REPO / top).rglob("*")):
-            if p.is_file() and p.suffix in (".py", ".yaml", ".urdf", ".dbc", ".obj", ".png"):
-                h.update(str(p.relative_to(REPO)).encode())
+    # the packages where they are imported from (a checkout or site-packages), the
+    # shipped files where harness.resources finds them
+    tops = [(top, Path(str(ir.files(top)))) for top in ("harness", "drivers")]
+    tops += [(top, resources.path(top)) for top in resources.TOPS]
+    for top, folder in tops:
+        for p in sorted(folder.rglob("*")):
+            if p.is_file() and p.suffix in (".py", ".yaml", ".urdf", ".dbc", ".obj", ".png") \
+                    and resources.SHIPPED not in p.relative_to(folder).parts[:1]:
+                h.update(f"{top}/{p.relative_to(folder).as_posix()}".encode())
                 h.update(p.read_bytes())
     return h.hexdigest()[:16]
 
