@@ -26,8 +26,12 @@ setup-robot:
 run: $(STAMP)
 	$(BIN)/harness run configs/scenarios/paper.yaml --driver pybullet
 
+# the whole suite, the SocketCAN group included: the system packages it needs are
+# installed where this can (root), else the one command to run is printed; a skip of
+# the group is then a failure
 test: $(STAMP)
-	$(BIN)/python -m pytest -q
+	.ci/system-packages
+	HARNESS_CI=1 $(BIN)/python -m pytest -q
 
 bench: $(STAMP)
 	$(BIN)/harness bench
