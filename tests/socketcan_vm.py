@@ -55,6 +55,8 @@ def run_in_vm(pytest_args: list[str], timeout: float, results: Path, rwdir: Path
         raise RuntimeError(why)
     py = Path(sys.executable)
     script = results.parent / "guest.sh"
+    wd = os.environ.get("HARNESS_TEST_WATCHDOG_MS")
+    knob = f"export HARNESS_TEST_WATCHDOG_MS={int(float(wd))}" if wd else ""
     script.write_text(textwrap.dedent(f"""\
         #!/bin/sh
         echo started > {results}.started
@@ -62,6 +64,7 @@ def run_in_vm(pytest_args: list[str], timeout: float, results: Path, rwdir: Path
         ip link add dev vcan0 type vcan && ip link set up vcan0 || exit 90
         cd {REPO}
         export HARNESS_SOCKETCAN=vm PATH={py.parent}:$PATH PYTHONDONTWRITEBYTECODE=1 HARNESS_FIGURES={rwdir}/figures.json
+        {knob}
         {py} -m pytest -q -p no:cacheprovider {' '.join(pytest_args)} --junitxml={results} > {results}.out 2>&1
         echo "exit $?" >> {results}.out
         """))

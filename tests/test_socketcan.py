@@ -144,10 +144,16 @@ def _no_run_frame_after_stop(path: Path) -> None:
     assert not late, f"run frames after the stop frames: {late[:4]} ({len(late)})"
 
 
+# a test-only knob: the node's watchdog made late (ms), which the watchdog test must catch
+WATCHDOG_MS = os.environ.get("HARNESS_TEST_WATCHDOG_MS")
+WATCHDOG_SLACK_S = 0.05
+
+
 @pytest.fixture(scope="module")
 def motor_node(tmp_path_factory):
     report = tmp_path_factory.mktemp("node") / "report.json"
-    proc = subprocess.Popen(HARNESS + ["motor-node", *CH, "--report", str(report)], stderr=subprocess.PIPE,
+    knob = ["--watchdog-ms", WATCHDOG_MS] if WATCHDOG_MS else []
+    proc = subprocess.Popen(HARNESS + ["motor-node", *CH, "--report", str(report), *knob], stderr=subprocess.PIPE,
                             text=True)
     line = proc.stderr.readline()          # its banner: it is on the bus
     assert "motor-node: on" in line, line
@@ -319,25 +325,33 @@ def test_controller_killed_motor_node_stops_within_450_ms(tmp_path, motor_node):
         proc = _start_run(tmp_path, 120.0, tmp_path / "run")
         _wait_for_commands(log)
         time.sleep(3.0)
-        t_kill = time.time()
         proc.send_signal(signal.SIGKILL)
         proc.wait(timeout=30)
         time.sleep(1.5)
     import can
+
+    from drivers.can.motor_node import MotorNodeCfg
+
+    # every time from candump's one clock: the last command the dead controller's
+    # broadcast manager sent, then the node's feedback (the kill's time.time() is another
+    # clock: once 130 ms apart in the VM)
     cmds = [m.timestamp for m in can.LogReader(str(log)) if m.arbitration_id == 0x110]
-    t_last = max(t for t in cmds if t <= t_kill + 0.05)
-    fb = [(t, s) for t, s in _feedback(log) if t > t_kill]
+    t_last = max(cmds)
+    fb = [(t, s) for t, s in _feedback(log) if t > t_last]
     t_wd = next(t for t, s in fb if int(s["Status"]) & 0x01)
     t_still = next(t for t, s in fb if int(s["Status"]) & 0x01 and s["LeftWheelSpeed"] == 0
                    and s["RightWheelSpeed"] == 0)
+    late = (t_wd - t_last) - MotorNodeCfg().watchdog_s
     _figures({"sigkill_watchdog_after_last_command_ms": round((t_wd - t_last) * 1e3, 1),
-              "sigkill_standstill_after_kill_ms": round((t_still - t_kill) * 1e3, 1),
-              "sigkill_watchdog_after_kill_ms": round((t_wd - t_kill) * 1e3, 1)})
-    # watchdog: 3 periods after the last valid command (plus one 10 ms node tick); inside
-    # the emulated VM the node's ticks and candump's timestamps jitter by tens of ms more
-    slack = 0.15 if INSIDE else 0.05
-    assert t_wd - t_kill <= 0.45 + slack
-    assert t_still - t_kill <= 0.45 + slack + 0.1   # and the wheels at rest (80 rad/s² braking)
+              "sigkill_standstill_after_last_command_ms": round((t_still - t_last) * 1e3, 1),
+              "watchdog_ms": WATCHDOG_MS})
+    # the specified quantity: the watchdog trips 3 periods (450 ms) after the last valid
+    # command, plus one 10 ms node tick; in the emulated VM the node's Python ticks late
+    # by up to ~20 ms more (measured 456-470 ms there). A node whose watchdog is 100 ms
+    # late fails this (HARNESS_TEST_WATCHDOG_MS=550 checks that it does)
+    assert -0.02 <= late <= WATCHDOG_SLACK_S, f"watchdog {1e3 * (t_wd - t_last):.0f} ms after the last command"
+    # and the wheels at rest soon after (80 rad/s² from at most 12 rad/s: 150 ms)
+    assert t_still - t_wd <= 0.15 + WATCHDOG_SLACK_S
 
 
 @socketcan
