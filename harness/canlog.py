@@ -159,11 +159,18 @@ def _stats_ms(x: np.ndarray) -> dict:
 
 def check_frames(log: str | Path, trace: str | Path | None = None, Ts: float = 0.15,
                  wheel_radius: float | None = None, wheel_separation: float | None = None,
-                 wheel_max: float = 12.0, pan_max: float = 3.0, period_tolerance: float | None = None) -> dict:
+                 wheel_max: float | None = None, pan_max: float | None = None,
+                 period_tolerance: float | None = None) -> dict:
     """Validate the command frames of a log (and, with ``trace``, their values against
     the commands of trace.csv). ``violations`` lists what makes the check fail; an
-    unreadable log or trace is a ``ConfigError``."""
+    unreadable log or trace is a ``ConfigError``. The velocity limits default to the
+    shipped URDF's joint limits."""
     log = Path(log)
+    if wheel_max is None or pan_max is None:
+        from drivers.can.motor_node import shipped_motor_limits
+        lim = shipped_motor_limits()
+        wheel_max = lim.wheel if wheel_max is None else wheel_max
+        pan_max = lim.pan if pan_max is None else pan_max
     codec = Codec()
     frames = _read(log)
     if trace is not None:                       # every input checked before any work

@@ -6,10 +6,16 @@ frames on the fixed schedule of ``PeriodicSender``. Counters follow the bus echo
 of our own frames, so an update that replaces a payload not yet sent reuses its
 counter (no jump), and a period without a new command repeats one (the E2E rule
 refuses it). On every end it sends stop frames (mode 0), outside the schedule.
+
+Feedback is kept per frame: a wheel-position or pan-angle frame older than the
+feedback timeout (and than three of its periods) fails the run with an error naming
+it, however many wheel-speed frames still arrive; ages are bus times on the
+monotonic clock, so a receiving thread that runs behind makes feedback old.
 """
 
 from __future__ import annotations
 
+import collections
 import math
 import sys
 import threading
@@ -26,16 +32,6 @@ from drivers.can.codec import (COMMAND_IDS, MODE_STOP, PAN_FEEDBACK, SONAR, SONA
 from drivers.can.sender import FlushingLogger, PeriodicSender
 from drivers.errors import DriverConfigurationError, DriverOperationError, DriverTimeoutError
 
-FEEDBACK_IDS = (WHEEL_SPEED, PAN_FEEDBACK, WHEEL_POSITION)
-
-
-def _wall_delay(stamp: float) -> float:
-    """Seconds from a frame's bus timestamp to now; NaN where the interface's
-    timestamps are not the host's wall clock (a device clock)."""
-    d = time.time() - stamp
-    return d if -1.0 < d < 3600.0 else math.nan
-
-
 # the bus flags of every backend that talks to the motor controllers (hil, robot)
 CAN_OPTIONS = (
     Option("--channel", "channel", "CAN channel (vcan0, can0; default: python-can config)"),
@@ -46,29 +42,94 @@ CAN_OPTIONS = (
 )
 
 
-class FeedbackListener(can.Listener):
-    """The latest feedback and sonar ranges, CRC-checked, with counter continuity
-    counted per identifier, and our own command counters as they went out."""
+FEEDBACK_IDS = (WHEEL_SPEED, PAN_FEEDBACK, WHEEL_POSITION)
+USED_FEEDBACK = (WHEEL_POSITION, PAN_FEEDBACK)      # the controller's l and heading, and φ
 
-    def __init__(self, codec: Codec):
+
+class FrameFeedback:
+    """One feedback identifier: its latest applied signals, their bus time on the
+    monotonic clock, and the intervals between its applied frames."""
+
+    def __init__(self, name: str):
+        self.name = name
+        self.signals: dict[str, float] = {}
+        self.time: float | None = None
+        self.frames = 0
+        self.intervals: collections.deque = collections.deque(maxlen=16)
+
+    def period(self) -> float | None:
+        """The median interval of its recent frames (None before two)."""
+        if not self.intervals:
+            return None
+        return float(sorted(self.intervals)[len(self.intervals) // 2])
+
+
+class FeedbackListener(can.Listener):
+    """The motor node's feedback, each identifier on its own (signals, freshness,
+    period), the sonar ranges, and our own command counters as they went out.
+
+    E2E, the motor node's rule for commands applied to what it sends: a frame is
+    applied only with DLC 8, a valid CRC and an alive counter 1 or 2 past the last
+    applied one of its identifier (2: one frame lost, counted in ``counter_gaps``).
+    A repeat (0) is not applied and is counted (``repeats``, ``counter_gaps``); so is
+    a jump (3 to 15: ``jumps``, ``counter_gaps``), and, as on the motor node, the
+    jumped-to counter is not adopted: nothing is applied after a jump until a frame's
+    counter is again 1 or 2 past the last applied one, or until the identifier has
+    had no frame applied for ``RESYNC_PERIODS`` of its periods (the motor node's
+    watchdog, 3 command periods); then the next frame with a valid CRC and a counter
+    other than the last applied one is applied and its counter adopted (a repeat is
+    never applied: a sender stuck on one frame goes stale). A bad CRC or length is
+    counted in ``bad`` and not applied.
+
+    Times are bus times on the host's monotonic clock, so that a receiving thread that
+    runs behind the bus makes the frames it handles old, not fresh. The frames'
+    timestamps (the wall clock on SocketCAN and the virtual bus, a device clock
+    elsewhere) serve only as intervals: each frame's bus time is the previous one's
+    plus the difference of their timestamps, never later than its handling. An
+    interval a first-in-first-out queue cannot produce (backwards, or longer than
+    the time since the previous frame was on the bus) is a step of the stamping
+    clock (NTP at boot): that frame keeps the previous one's lag (``clock_steps``). A
+    stamping clock may run up to ``DRIFT`` slower than ours without ageing frames.
+
+    The 24-bit wheel positions are unwrapped: each applied frame adds the change in
+    counts modulo 2**24 (the shorter way round), so the odometry stays continuous
+    where a controller's counter wraps."""
+
+    STAMP_TOLERANCE_S = 0.002  # timestamps of frames queued by two senders may be this far out of order
+    DRIFT = 1e-3               # s/s a frame stamping clock may lose against ours (a device clock)
+    STALE_PERIODS = 3          # a frame is stale after max(timeout_s, this many of its periods)
+    RESYNC_PERIODS = 3         # counters re-synchronised after this many periods without an applied frame
+
+    def __init__(self, codec: Codec, timeout_s: float = 0.6, period_s: float | None = None):
         self.codec = codec
+        self.timeout_s = float(timeout_s)
+        self.period_s = period_s               # the configured feedback period; None: measured
         self.lock = threading.Lock()
-        self.values: dict[str, float] = {}
-        self.last_time: float | None = None
+        self.fb = {fid: FrameFeedback(codec.message(fid).name) for fid in FEEDBACK_IDS}
         self.sonar = np.full(16, np.inf)
         self.sonar_time: dict[int, float] = {}
         self.sonar_frames = 0
         self.frames = 0
         self.bad = 0
         self.counter_gaps = 0
+        self.repeats = 0
+        self.jumps = 0
         self._counters: dict[int, int] = {}
+        self._applied: dict[int, float] = {}    # bus time of each identifier's latest applied frame
+        pos = codec.message(WHEEL_POSITION)
+        sig = pos.get_signal_by_name("LeftWheelPosition")
+        self._pos_lsb, self._pos_mod = float(sig.scale), 1 << sig.length
+        self._pos_counts: tuple[int, int] | None = None
+        self.wheel_positions: tuple[float, float] | None = None    # unwrapped (rad)
         self.watchdog_seen = False
         self.tx_counter: dict[int, int] = {}
         self.tx_last: dict[int, bytes] = {}
         self.error: Exception | None = None
         self.received = 0
-        self.last_stamp: float | None = None       # bus timestamp of the latest frame handled
-        self.lag_max = 0.0                        # s: bus timestamp to handling, worst frame
+        self._prev: tuple[float, float, float] | None = None     # the latest frame's (stamp, bus time, handled)
+        self.clock_steps = 0
+        self.lag = math.inf                      # s: the latest frame's bus time to its handling
+        self.lag_max = 0.0
 
     def on_error(self, exc: Exception) -> bool:
         """A receive error (interface down): kept for the driver to report; the
@@ -83,17 +144,72 @@ class FeedbackListener(can.Listener):
             return {fid: (self.tx_counter[fid] + 1) % 16 if fid in self.tx_counter else 0 for fid in COMMAND_IDS}
 
     def behind(self) -> float:
-        """Seconds between now and the bus time of the latest frame handled: on a bus
-        this busy (a frame every few ms) how far this thread runs behind it. NaN where
-        the interface's timestamps are not the wall clock."""
-        return math.inf if self.last_stamp is None else _wall_delay(self.last_stamp)
+        """Seconds the receiving thread ran behind the bus at the latest frame it
+        handled (inf before any)."""
+        return self.lag
+
+    def _bus_time(self, stamp: float, now: float) -> float:
+        """A frame's bus time on the monotonic clock (``now``: its handling; see the
+        class for the rule)."""
+        if not (isinstance(stamp, (int, float)) and math.isfinite(stamp) and stamp > 0):
+            self._prev = None
+            return now                           # an interface without timestamps
+        prev = self._prev
+        if prev is None:
+            t = now                              # the first frame: the thread is not behind yet
+        else:
+            p_stamp, p_t, p_now = prev
+            ds, dm = stamp - p_stamp, now - p_now
+            if ds < -self.STAMP_TOLERANCE_S or ds > (now - p_t) + self.STAMP_TOLERANCE_S:
+                self.clock_steps += 1            # the stamping clock was stepped: keep the lag
+                t = now - (p_now - p_t)
+            else:
+                t = min(p_t + max(ds, 0.0) + self.DRIFT * dm, now)
+        self._prev = (stamp, t, now)
+        return t
+
+    def period(self, fid: int) -> float | None:
+        """The feedback period of ``fid``: configured, else measured."""
+        if self.period_s is not None:
+            return self.period_s
+        f = self.fb.get(fid)
+        return f.period() if f is not None else None
+
+    def stale_after(self, fid: int) -> float:
+        """Seconds after which the latest applied frame of ``fid`` is stale: the
+        timeout, and never less than STALE_PERIODS of its periods (a controller that
+        sends at 20 Hz is not stale between two frames)."""
+        p = self.period(fid)
+        return self.timeout_s if p is None else max(self.timeout_s, self.STALE_PERIODS * p)
+
+    def _e2e(self, fid: int, c: int, t: float) -> bool:
+        """The counter rule (see the class); ``t``: the frame's bus time."""
+        last = self._counters.get(fid)
+        if last is not None:
+            step = counter_step(last, c)
+            if step != 1:
+                self.counter_gaps += 1
+            if step == 0:                        # never applied, even after a silence: a frozen
+                self.repeats += 1                # sender repeating its last frame goes stale
+                return False
+            if step > 2:
+                self.jumps += 1
+                p = self.period(fid)
+                quiet = self.timeout_s if p is None else self.RESYNC_PERIODS * p
+                if t - self._applied[fid] <= quiet:
+                    return False
+                # nothing applied for RESYNC_PERIODS periods: re-synchronised on this frame
+                # (the motor node after its watchdog)
+        self._counters[fid] = c
+        return True
 
     def on_message_received(self, msg: can.Message) -> None:
         self.received += 1
-        self.last_stamp = msg.timestamp
-        lag = _wall_delay(msg.timestamp)
-        if lag > self.lag_max:                    # NaN (not comparable) never is
-            self.lag_max = lag
+        now = time.monotonic()
+        t = self._bus_time(msg.timestamp, now)
+        self.lag = now - t
+        if self.lag > self.lag_max:
+            self.lag_max = self.lag
         fid = msg.arbitration_id
         if msg.is_extended_id:
             return
@@ -109,29 +225,53 @@ class FeedbackListener(can.Listener):
         except FrameError:
             self.bad += 1
             return
-        c = int(sig["AliveCounter"])
-        if fid in self._counters and counter_step(self._counters[fid], c) != 1:
-            self.counter_gaps += 1
-        self._counters[fid] = c
-        now = time.monotonic()
         with self.lock:
+            if not self._e2e(fid, int(sig["AliveCounter"]), t):
+                return
+            prev = self._applied.get(fid)
+            self._applied[fid] = t
             if fid in SONAR:
                 k = SONAR.index(fid)
                 for i in range(4):
                     r = float(sig[f"Range{4 * k + i}"])
                     self.sonar[4 * k + i] = math.inf if r >= SONAR_NO_ECHO - 1e-9 else r
-                self.sonar_time[fid] = now
+                self.sonar_time[fid] = t
                 self.sonar_frames += 1
                 return
-            self.values.update(sig)
-            self.last_time = now
+            f = self.fb[fid]
+            if prev is not None and t > prev:
+                f.intervals.append(t - prev)
+            f.signals, f.time = sig, t
+            f.frames += 1
             self.frames += 1
+            if fid == WHEEL_POSITION:
+                self._unwrap(sig["LeftWheelPosition"], sig["RightWheelPosition"])
             if "Status" in sig and int(sig["Status"]) & 0x01:
                 self.watchdog_seen = True
 
-    def snapshot(self) -> tuple[dict, float | None]:
+    def _unwrap(self, left: float, right: float) -> None:
+        counts = (round(left / self._pos_lsb), round(right / self._pos_lsb))
+        if self._pos_counts is None:
+            self.wheel_positions = (float(left), float(right))
+        else:
+            m, half = self._pos_mod, self._pos_mod // 2
+            self.wheel_positions = tuple(
+                p + (((c - c0 + half) % m) - half) * self._pos_lsb
+                for p, c, c0 in zip(self.wheel_positions, counts, self._pos_counts))
+        self._pos_counts = counts
+
+    def frame(self, fid: int) -> tuple[dict, float | None]:
+        """The latest applied signals of one feedback identifier and their bus time
+        (monotonic; None before the first)."""
         with self.lock:
-            return dict(self.values), self.last_time
+            f = self.fb[fid]
+            return dict(f.signals), f.time
+
+    def positions(self) -> tuple[float | None, float | None, float | None]:
+        """The unwrapped wheel positions and the pan angle (None before their frames)."""
+        with self.lock:
+            wp, pan = self.wheel_positions, self.fb[PAN_FEEDBACK].signals.get("PanAngle")
+        return (None, None, pan) if wp is None else (wp[0], wp[1], pan)
 
     def sonar_snapshot(self) -> tuple[np.ndarray, float | None]:
         """The 16 ranges (inf: no echo) and the time of the oldest of their 4 frames
@@ -142,25 +282,26 @@ class FeedbackListener(can.Listener):
 
 
 def motor_limits(sc) -> MotorLimits:
-    """The wheel and pan velocity limits of the URDF's joints."""
+    """The wheel and pan velocity limits of the scenario's URDF's joints, else of the
+    shipped URDF's."""
     if sc.robot.urdf:
         from harness.urdf import load_robot_description
         d = load_robot_description(sc.robot.urdf)
         return MotorLimits(d.wheel_limits.velocity, d.pan_limits.velocity)
-    return MotorLimits(wheel=12.0, pan=3.0)
+    from drivers.can.motor_node import shipped_motor_limits
+    return shipped_motor_limits()
 
 
 class CanLink:
     """Bus, recording, feedback and the command schedule of one run."""
 
-    ECHO_CURRENT_S = 0.05     # receiving thread at most this far behind: the echo says what went out
     RCVBUF = 4 << 20          # bytes: several seconds of the bus, if the receiving thread is starved
     STOP_TRIES = 10           # stop-frame attempts, 20 ms apart on failure
     DRAIN_IDLE_S = 2.0        # the receiving thread handled no frame for this long: it will not reach them
     DRAIN_S = 60.0            # at most this long for can.log to reach the stop frames
 
     def __init__(self, name: str, sc, channel=None, interface=None, bitrate=None, log=None,
-                 lead_ms: float = 30.0, feedback_timeout_s: float = 0.6):
+                 lead_ms: float = 30.0, feedback_timeout_s: float = 0.6, feedback_period_s: float | None = None):
         self.name = name
         self.Ts = sc.Ts
         self.codec = Codec()
@@ -170,12 +311,16 @@ class CanLink:
         self.log = log
         self.lead_s = float(lead_ms) / 1e3
         self.fb_timeout = float(feedback_timeout_s)
+        # the motor controller's feedback period where it is known; else measured from the frames
+        self.fb_period = None if feedback_period_s is None else float(feedback_period_s)
         # a negative lead schedules each update after its transmission: repeated counters
         if not (math.isfinite(self.lead_s) and 0.0 <= self.lead_s < self.Ts):
             raise DriverConfigurationError(f"{name}: lead_ms must be in [0, Ts = {1e3 * self.Ts:g} ms), "
                                            f"got {lead_ms}")
         if not self.fb_timeout > 0:
             raise DriverConfigurationError(f"{name}: feedback_timeout_s must be > 0, got {feedback_timeout_s}")
+        if self.fb_period is not None and not (math.isfinite(self.fb_period) and self.fb_period > 0):
+            raise DriverConfigurationError(f"{name}: feedback_period_s must be > 0, got {feedback_period_s}")
         self.bus = None
         self.notifier = None
         self.logger = None
@@ -191,7 +336,7 @@ class CanLink:
         self._enlarge_receive_buffer()
         # python-can's channel attribute is not a name on every interface (virtual: queues)
         self.channel_name = str(self.channel or getattr(self.bus, "channel_info", None) or "can0")
-        self.feedback = FeedbackListener(self.codec)
+        self.feedback = FeedbackListener(self.codec, self.fb_timeout, self.fb_period)
         listeners = [self.feedback]
         if self.log:
             # the run renames it to self.log once its outputs are written (drivers.base.staged_path)
@@ -221,17 +366,18 @@ class CanLink:
         encoder positions (left, right, pan) at the start."""
         self.t0 = time.monotonic()
         deadline = self.t0 + wait_s
-        fb, _ = self.feedback.snapshot()
-        while "LeftWheelPosition" not in fb or "PanAngle" not in fb:
+        pos = self.feedback.positions()
+        while None in pos:
             self.raise_receive_error()
             if time.monotonic() > deadline:
-                raise DriverTimeoutError(f"{self.name}: no feedback from a motor node on {self.channel_name} "
-                                         f"within {wait_s:g} s (is `harness motor-node` or the robot's motor "
-                                         "controller running?)")
+                missing = [self.feedback.fb[fid].name for fid in USED_FEEDBACK if self.feedback.fb[fid].time is None]
+                raise DriverTimeoutError(f"{self.name}: no {' or '.join(missing)} from a motor node on "
+                                         f"{self.channel_name} within {wait_s:g} s (is `harness motor-node` or "
+                                         "the robot's motor controller running?)")
             time.sleep(0.01)
-            fb, _ = self.feedback.snapshot()
+            pos = self.feedback.positions()
         self.sender = PeriodicSender(self.bus, self.Ts, COMMAND_IDS, lead_s=self.lead_s)
-        return fb["LeftWheelPosition"], fb["RightWheelPosition"], fb["PanAngle"]
+        return pos
 
     def raise_receive_error(self) -> None:
         if self.feedback.error is not None:
@@ -239,15 +385,40 @@ class CanLink:
             raise DriverOperationError(f"{self.name}: CAN receive failed on {self.channel_name}: {err}")
 
     def positions(self) -> tuple[float, float, float]:
-        """The latest encoder positions (left, right wheel; pan angle), or a clear
-        error when the bus failed or the motor node went quiet."""
+        """The latest encoder positions (left, right wheel, unwrapped; pan angle), or a
+        clear error when the bus failed or a feedback frame they come from is stale:
+        older (bus time, monotonic clock) than ``feedback_timeout_s`` and than
+        STALE_PERIODS of its feedback period. Another frame still arriving (the wheel
+        speeds) does not make them fresh."""
         self.raise_receive_error()
+        f = self.feedback
         now = time.monotonic()
-        fb, t_fb = self.feedback.snapshot()
-        if t_fb is None or now - t_fb > self.fb_timeout:
-            raise DriverTimeoutError(f"{self.name}: no feedback from the motor node on {self.channel_name} for "
-                                     f"{now - (t_fb or self.t0):.2f} s")
-        return fb["LeftWheelPosition"], fb["RightWheelPosition"], fb["PanAngle"]
+        for fid in USED_FEEDBACK:
+            _, t = f.frame(fid)
+            limit = f.stale_after(fid)
+            age = now - (self.t0 if t is None else t)
+            if t is None or age > limit:
+                raise DriverTimeoutError(f"{self.name}: stale feedback on {self.channel_name}: "
+                                         f"{self._age_line(fid, now)} (limit {limit:.2f} s)"
+                                         f"{self._stale_hint(fid, now)}")
+        return f.positions()
+
+    def _age_line(self, fid: int, now: float) -> str:
+        fr = self.feedback.fb[fid]
+        if fr.time is None:
+            return f"no {fr.name} (0x{fid:03X}) for {now - self.t0:.2f} s"
+        return f"{fr.name} (0x{fid:03X}) is {now - fr.time:.2f} s old"
+
+    def _stale_hint(self, fid: int, now: float) -> str:
+        """What else the bus says: the other feedback frames' ages, the receiving
+        thread's lag."""
+        f = self.feedback
+        others = [f"{f.fb[o].name} {now - f.fb[o].time:.2f} s" for o in FEEDBACK_IDS
+                  if o != fid and f.fb[o].time is not None]
+        out = f"; others: {', '.join(others)}" if others else ""
+        if f.lag > f.stale_after(fid):
+            out += f"; the receiving thread is {f.lag:.1f} s behind the bus"
+        return out
 
     def _counters(self) -> dict[int, int]:
         """Each identifier's counter for the next payload: one past the last that went
@@ -257,10 +428,18 @@ class CanLink:
         runs behind (a loaded machine: seconds in the emulated VM), a stale echo would
         hand out one counter for many periods, and the motor node would refuse all
         but the first as repeats. Then the sender decides (``latest_sent``); when
-        unsure, the counter again: a repeat rather than a jump."""
+        unsure, the counter again: a repeat rather than a jump.
+
+        The echo is current when it shows what the sender, on its own (monotonic)
+        clock, knows to be on the bus half a lead ago (``on_bus``): no wall clock, no
+        assumption about how often the bus carries frames."""
         echo = self.feedback.next_counters()
-        behind = self.feedback.behind()
-        if self.sender is None or not behind > self.ECHO_CURRENT_S:     # NaN: not comparable, keep the echo
+        if self.sender is None:
+            return echo
+        on_bus = self.sender.on_bus()
+        with self.feedback.lock:
+            seen = dict(self.feedback.tx_last)
+        if on_bus is None or all(seen.get(fid) == on_bus.get(fid) for fid in COMMAND_IDS):
             return echo
         out, sent = {}, self.sender.latest_sent()
         for fid in COMMAND_IDS:
@@ -281,8 +460,8 @@ class CanLink:
             raise DriverOperationError(f"{self.name}: {exc}") from None
         if self.sender is None:
             return Command(*sent)
-        if self.sender.error is not None and self.sender.errors > 0:
-            err, self.sender.error = self.sender.error, None
+        err = self.sender.take_error()
+        if err is not None:
             raise DriverOperationError(f"{self.name}: CAN send failed on {self.channel_name}: {err}")
         self.sender.update({COMMAND_IDS[0]: wheel, COMMAND_IDS[1]: pan})
         return Command(*sent)
@@ -372,6 +551,10 @@ class CanLink:
         return {"tx_periods": s.sent_periods if s else 0, "tx_updates": s.updates if s else 0,
                 "tx_errors": s.errors if s else 0, "feedback_frames": f.frames,
                 "feedback_bad": f.bad, "feedback_counter_gaps": f.counter_gaps,
+                "feedback_repeats": f.repeats, "feedback_jumps": f.jumps,
+                "feedback_period_ms": {fr.name: None if (p := f.period(fid)) is None else round(1e3 * p, 2)
+                                       for fid, fr in f.fb.items()},
+                "stamp_clock_steps": f.clock_steps,
                 "sonar_frames": f.sonar_frames,
                 "watchdog_seen": f.watchdog_seen, "stop_frames_error": self.stop_frames_error,
                 "tx_lead_ms": 1e3 * s.lead if s else None,

@@ -20,10 +20,23 @@ import sys
 import threading
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 from drivers.can.codec import (COMMAND_IDS, MODE_RUN, MODE_STOP, PAN_COMMAND, PAN_FEEDBACK, STATUS_STOPPED,
                                STATUS_WATCHDOG, WHEEL_COMMAND, WHEEL_POSITION, WHEEL_SPEED, Codec, FrameError,
-                               counter_step)
+                               MotorLimits, counter_step)
+
+# the robot description that ships with the harness: the motors' limits where no scenario is at hand
+SHIPPED_URDF = Path(__file__).resolve().parents[2] / "urdf" / "scout.urdf"
+
+
+def shipped_motor_limits() -> MotorLimits:
+    """The wheel and pan velocity limits of the shipped URDF's joints, the one place
+    these numbers are written (``harness.urdf`` caches the parsed file)."""
+    from harness.urdf import load_robot_description
+
+    d = load_robot_description(SHIPPED_URDF)
+    return MotorLimits(d.wheel_limits.velocity, d.pan_limits.velocity)
 
 
 @dataclass(frozen=True)
@@ -32,8 +45,9 @@ class MotorNodeCfg:
     wheel_accel_max: float = 25.0        # rad/s²
     pan_accel_max: float = 12.0          # rad/s²
     emergency_decel: float = 80.0        # rad/s², watchdog stop
-    wheel_speed_max: float = 12.0        # rad/s: a command beyond is refused (range)
-    pan_speed_max: float = 3.0
+    # rad/s: a command beyond is refused (range); default: the shipped URDF's joint limits
+    wheel_speed_max: float = field(default_factory=lambda: shipped_motor_limits().wheel)
+    pan_speed_max: float = field(default_factory=lambda: shipped_motor_limits().pan)
     feedback_period_s: float = 0.01
     watchdog_s: float = 0.45
 
@@ -60,11 +74,11 @@ class NodeStats:
 class MotorNode:
     """Three motors (left wheel, right wheel, pan) behind the E2E check."""
 
-    def __init__(self, bus, codec: Codec | None = None, cfg: MotorNodeCfg = MotorNodeCfg(), verbose: bool = False,
+    def __init__(self, bus, codec: Codec | None = None, cfg: MotorNodeCfg | None = None, verbose: bool = False,
                  clock=time.monotonic):
         self.bus = bus
         self.codec = codec or Codec()
-        self.cfg = cfg
+        self.cfg = cfg if cfg is not None else MotorNodeCfg()      # built here: the URDF is read when needed
         self.verbose = verbose
         self.clock = clock
         self.ref = [0.0, 0.0, 0.0]

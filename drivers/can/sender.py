@@ -13,10 +13,18 @@ lead_s/4 before the next transmission, or in the half period after the one it wa
 meant for (the loop ran late), the schedule is moved to ``lead_s`` after that
 update instead of repeating counters or adding a period of delay. A period without any update re-sends the same payload: the receiver sees
 a repeated counter, which is what the E2E rule is for.
+
+Re-phasing on the broadcast manager stops the tasks and creates new ones at the new
+phase, in a thread of its own; an update that comes meanwhile is kept as the payload
+and the new tasks start with the latest one (never lost, never an error). Failures
+of any of the three threads that send (the loop's, the deadline thread, the task
+creation) are recorded under the lock and stay recorded until the loop takes them
+(``take_error``); a later success does not erase them.
 """
 
 from __future__ import annotations
 
+import collections
 import threading
 import time
 
@@ -54,6 +62,11 @@ class PeriodicSender:
         self._t_update: float | None = None      # time of the latest update
         self._read_at: float | None = None       # thread mode: when it last read the payload to send
         self._bcm_gen = 0
+        # what went out, for on_bus(): (time, payloads) of each transmission (deadline thread,
+        # warm-up) or, on the broadcast manager, of each payload change; its schedule does the rest
+        self._log: collections.deque = collections.deque(maxlen=16)
+        self._origin: float | None = None        # broadcast manager: when the current tasks were created
+        self._prev_fire: float | None = None     # its latest transmission before them
 
     def _msg(self, fid: int, data: bytes) -> can.Message:
         return can.Message(arbitration_id=fid, data=data, is_extended_id=False)
@@ -75,6 +88,38 @@ class PeriodicSender:
         margin = 0.5 * self.lead
         return self._next_fire(t + margin) < self.clock() - margin
 
+    def on_bus(self) -> dict[int, bytes] | None:
+        """The payloads of the latest transmission at least half a lead ago, as this side
+        knows it on its own clock (no bus echo): the deadline thread's and the warm-up's
+        own sends; on the broadcast manager, its schedule from the tasks' creation and
+        the payload set at that time. None before any."""
+        a = self.clock() - 0.5 * self.lead
+        with self._lock:
+            if self.use_bcm:
+                fire = self._last_fire(a)
+                if fire is None:
+                    return None
+                a = fire
+            out = None
+            for t, payload in self._log:
+                if t <= a:
+                    out = payload
+            return out
+
+    def _last_fire(self, a: float) -> float | None:
+        """Broadcast manager (under ``_lock``): the time of its latest transmission at or
+        before ``a`` (a task sends once when created, then every period)."""
+        o = self._origin
+        if o is not None and o <= a:
+            return o + ((a - o) // self.period) * self.period
+        return self._prev_fire
+
+    def take_error(self) -> Exception | None:
+        """The first failure recorded since the last call (by any thread), cleared."""
+        with self._lock:
+            err, self.error = self.error, None
+            return err
+
     WARMUP = 2    # the loop's first ticks are slow (first frames, first detections): sent as they come
 
     def update(self, payload: dict[int, bytes]) -> None:
@@ -86,13 +131,19 @@ class PeriodicSender:
                 self.updates += 1
             try:
                 self.send_now(payload, timeout=0.02)
-                self.sent_periods += 1
             except (can.CanError, OSError) as exc:
                 self._fail(exc)
+                return
+            with self._lock:
+                self.sent_periods += 1
+                self._log.append((now, dict(payload)))
+                self._prev_fire = now
             return
         with self._lock:
             self.payload = dict(payload)
             self.updates += 1
+            if self.use_bcm:
+                self._log.append((now, dict(payload)))
             first = self.t0 is None
             ahead = None if first else self._next_fire(now) - now
             # too close to its transmission (it could miss it), or just after the one it
@@ -109,10 +160,14 @@ class PeriodicSender:
                 with self._bcm_lock:
                     if self._stop.is_set():
                         return
+                    if not self.tasks:
+                        # the tasks are being created again (a re-phase): they start with the
+                        # latest payload, this one (read under this lock, after it was set)
+                        return
                     for fid, data in payload.items():
                         try:
                             self.tasks[fid].modify_data(self._msg(fid, data))
-                        except (can.CanError, OSError, KeyError) as exc:
+                        except Exception as exc:          # any: recorded for the loop, never raised here
                             self._fail(exc)
         elif first:
             self._thread = threading.Thread(target=self._run, daemon=True, name="can-tx")
@@ -121,8 +176,12 @@ class PeriodicSender:
             self._wake.set()
 
     def _fail(self, exc: Exception) -> None:
-        self.error = exc
-        self.errors += 1
+        """Record a failure (any thread; never while holding ``_lock``). The first one
+        not yet taken is kept: a later failure or success does not replace it."""
+        with self._lock:
+            if self.error is None:
+                self.error = exc
+            self.errors += 1
 
     # -- kernel broadcast manager --------------------------------------------------------
     def _stop_tasks(self) -> None:
@@ -138,9 +197,18 @@ class PeriodicSender:
         with self._bcm_lock:
             self._stop_tasks()
             self._bcm_gen += 1
+            with self._lock:
+                self._prev_fire = self._last_fire(self.clock())
+                self._origin = None
         threading.Thread(target=self._start_bcm, args=(self._bcm_gen,), daemon=True, name="can-bcm-start").start()
 
     def _start_bcm(self, gen: int) -> None:
+        try:
+            self._create_tasks(gen)
+        except Exception as exc:                  # this thread's end is recorded, never silent
+            self._fail(exc)
+
+    def _create_tasks(self, gen: int) -> None:
         delay = self.t0 - self.clock()
         if delay > 0:
             time.sleep(delay)
@@ -152,20 +220,38 @@ class PeriodicSender:
                 return
             with self._lock:
                 payload = dict(self.payload)
+                origin = self.clock()
+            tasks = {}
             try:
-                tasks = {fid: self.bus.send_periodic(self._msg(fid, payload[fid]), self.period) for fid in self.ids}
-            except (can.CanError, OSError) as exc:
+                for fid in self.ids:
+                    tasks[fid] = self.bus.send_periodic(self._msg(fid, payload[fid]), self.period)
+            except Exception as exc:
+                for t in tasks.values():          # none half-started
+                    try:
+                        t.stop()
+                    except Exception:
+                        pass
                 self._fail(exc)
                 return
             self.tasks = tasks
-            with self._lock:                      # an update that came while starting
-                latest = dict(self.payload)
+            with self._lock:
+                self._origin = origin
+                latest = dict(self.payload)       # an update that came while they were created
             if latest != payload:
                 for fid, data in latest.items():
-                    tasks[fid].modify_data(self._msg(fid, data))
+                    try:
+                        tasks[fid].modify_data(self._msg(fid, data))
+                    except Exception as exc:
+                        self._fail(exc)
 
     # -- absolute deadlines ----------------------------------------------------------------------
     def _run(self) -> None:
+        try:
+            self._deadlines()
+        except Exception as exc:                  # this thread's end is recorded, never silent
+            self._fail(exc)
+
+    def _deadlines(self) -> None:
         k = 0
         t0 = self.t0
         while not self._stop.is_set():
@@ -186,9 +272,11 @@ class PeriodicSender:
             try:
                 for fid in self.ids:
                     self.bus.send(self._msg(fid, payload[fid]), timeout=0.02)
-                self.error = None
             except (can.CanError, OSError) as exc:
-                self._fail(exc)
+                self._fail(exc)              # kept until the loop takes it: a later success does not erase it
+            else:
+                with self._lock:
+                    self._log.append((sent_at, payload))
             self.deviations.append(sent_at - ideal)
             self.sent_periods += 1
             k += 1
