@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from drivers.can.codec import (COMMAND_IDS, MODE_RUN, MODE_STOP, PAN_COMMAND, VELOCITY_LSB, WHEEL_COMMAND, Codec,
+from drivers.can.codec import (COMMAND_IDS, MODE_RUN, MODE_STOP, VELOCITY_LSB, WHEEL_COMMAND, Codec,
                                FrameError, counter_step, wheel_speeds)
 from harness.config import ConfigError
 
@@ -157,14 +157,24 @@ def _stats_ms(x: np.ndarray) -> dict:
             "max": round(float(a.max()), 3)}
 
 
-def check_frames(log: str | Path, trace: str | Path | None = None, Ts: float = 0.15,
+def command_period_s(codec: Codec | None = None) -> float:
+    """The command frames' period from the DBC (GenMsgCycleTime of WheelCommand)."""
+    codec = codec or Codec()
+    ms = codec.message(WHEEL_COMMAND).cycle_time
+    if not ms:
+        raise ConfigError(codec.path, "WheelCommand", "no GenMsgCycleTime: the command period is not stated")
+    return ms / 1e3
+
+
+def check_frames(log: str | Path, trace: str | Path | None = None, Ts: float | None = None,
                  wheel_radius: float | None = None, wheel_separation: float | None = None,
                  wheel_max: float | None = None, pan_max: float | None = None,
                  period_tolerance: float | None = None) -> dict:
     """Validate the command frames of a log (and, with ``trace``, their values against
     the commands of trace.csv). ``violations`` lists what makes the check fail; an
     unreadable log or trace is a ``ConfigError``. The velocity limits default to the
-    shipped URDF's joint limits."""
+    shipped URDF's joint limits; the period ``Ts``, to the DBC's GenMsgCycleTime of the
+    command frames."""
     log = Path(log)
     if wheel_max is None or pan_max is None:
         from drivers.can.motor_node import shipped_motor_limits
@@ -172,6 +182,8 @@ def check_frames(log: str | Path, trace: str | Path | None = None, Ts: float = 0
         wheel_max = lim.wheel if wheel_max is None else wheel_max
         pan_max = lim.pan if pan_max is None else pan_max
     codec = Codec()
+    if Ts is None:
+        Ts = command_period_s(codec)
     frames = _read(log)
     if trace is not None:                       # every input checked before any work
         cmds = _read_trace(Path(trace))

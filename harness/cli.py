@@ -242,11 +242,10 @@ def _cmd_replay(args) -> int:
 def _cmd_check_frames(args) -> int:
     from harness.canlog import check_frames, format_report
 
-    if not (args.period_ms > 0 and math.isfinite(args.period_ms)):
+    if args.period_ms is not None and not (args.period_ms > 0 and math.isfinite(args.period_ms)):
         print(f"harness check-frames: error: --period-ms must be > 0, got {args.period_ms:g}", file=sys.stderr)
         return 2
-
-    rep = check_frames(args.log, args.trace, Ts=args.period_ms / 1e3)
+    rep = check_frames(args.log, args.trace, Ts=args.period_ms / 1e3 if args.period_ms is not None else None)
     print(json.dumps(rep, indent=2) if args.json else format_report(rep))
     return 0 if rep["ok"] else 1
 
@@ -343,7 +342,8 @@ def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     cf = sub.add_parser("check-frames", help="validate the command frames of a candump -L log")
     cf.add_argument("log")
     cf.add_argument("--trace", default=None, help="trace.csv of the run: compare the decoded velocities")
-    cf.add_argument("--period-ms", type=float, default=150.0)
+    cf.add_argument("--period-ms", type=float, default=None,
+                    help="the command period (default: the DBC's GenMsgCycleTime, 150 ms)")
     cf.add_argument("--json", action="store_true")
     cf.set_defaults(func=_cmd_check_frames)
     return ap

@@ -416,8 +416,10 @@ def timing_warnings(summary: dict, Ts: float) -> list[str]:
                    "feedback that old")
     if can.get("watchdog_seen"):
         out.append("the motor node's watchdog tripped (commands arrived too late or were refused)")
-    if can.get("feedback_counter_gaps"):
-        out.append(f"{can['feedback_counter_gaps']} gaps in the feedback frames' counters")
+    lost = {k: can.get(f"feedback_{k}") for k in ("counter_gaps", "repeats", "jumps")}
+    if any(lost.values()):
+        out.append("feedback frames out of sequence: " + ", ".join(f"{v} {k.replace('_', ' ')}" for k, v in lost.items()
+                                                                   if v) + " (repeats and jumps not applied)")
     if can.get("tx_errors"):
         out.append(f"{can['tx_errors']} command frames the bus refused")
     return out

@@ -410,7 +410,9 @@ def _robot_video(tmp: Path, sc_file: Path) -> Path:
 
     sc = load_scenario(sc_file)
     sc = replace(sc, camera=CameraCfg(250.0, 250.0, 160.0, 120.0, 320, 240))
-    still = record_camera_video(sc, tmp / "still.avi", frames=1, fps=4.0)
+    # TinyRenderer in the emulated guest: it has no GPU device, and Mesa's EGL there once
+    # crashed the process (a segfault in PyBullet's loadPlugin); the board is the same
+    still = record_camera_video(sc, tmp / "still.avi", frames=1, fps=4.0, renderer="tiny" if INSIDE else "auto")
     frame = cv2.VideoCapture(str(still)).read()[1]
     path = tmp / "camera.avi"
     # 4 frames a second: decoding is about 50x slower in the VM too

@@ -20,14 +20,14 @@ import sys
 import threading
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 
-from drivers.can.codec import (COMMAND_IDS, MODE_RUN, MODE_STOP, PAN_COMMAND, PAN_FEEDBACK, STATUS_STOPPED,
+from drivers.can.codec import (COMMAND_IDS, MODE_RUN, MODE_STOP, PAN_FEEDBACK, STATUS_STOPPED,
                                STATUS_WATCHDOG, WHEEL_COMMAND, WHEEL_POSITION, WHEEL_SPEED, Codec, FrameError,
                                MotorLimits, counter_step)
+from harness import resources
 
 # the robot description that ships with the harness: the motors' limits where no scenario is at hand
-SHIPPED_URDF = Path(__file__).resolve().parents[2] / "urdf" / "scout.urdf"
+SHIPPED_URDF = resources.path("urdf/scout.urdf")
 
 
 def shipped_motor_limits() -> MotorLimits:

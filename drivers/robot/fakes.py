@@ -15,10 +15,12 @@ from pathlib import Path
 import numpy as np
 
 
-def record_camera_video(sc, path: str | Path, frames: int = 60, fps: float = 30.0) -> Path:
-    """Render the start view once and write it ``frames`` times (MJPG in AVI: every
-    frame decodes to the same image, so runs on it are repeatable). Also writes
-    ``<path>.calib.yaml`` with the scenario's intrinsics. Returns the video path."""
+def record_camera_video(sc, path: str | Path, frames: int = 60, fps: float = 30.0,
+                        renderer: str = "auto") -> Path:
+    """Render the start view once (PyBullet's ``renderer``) and write it ``frames``
+    times (MJPG in AVI: every frame decodes to the same image, so runs on it are
+    repeatable). Also writes ``<path>.calib.yaml`` with the scenario's intrinsics.
+    Returns the video path."""
     import cv2
 
     import drivers
@@ -26,7 +28,7 @@ def record_camera_video(sc, path: str | Path, frames: int = 60, fps: float = 30.
     from harness.perception import camera_matrix
 
     path = Path(path)
-    with drivers.create("pybullet", sc, sensors="rendered") as d:
+    with drivers.create("pybullet", sc, sensors="rendered", renderer=renderer) as d:
         rgb = d.read().image
     bgr = cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2BGR)
     h, w = bgr.shape[:2]
