@@ -261,6 +261,7 @@ OPTIONS = {
     "--can-lead-ms -5": (["--driver", "hil", "--can-lead-ms", "-5"], ["--can-lead-ms", ">= 0"]),
     "--can-lead-ms nan": (["--driver", "hil", "--can-lead-ms", "nan"], ["--can-lead-ms"]),
     "--bitrate 0": (["--driver", "hil", "--bitrate", "0"], ["--bitrate"]),
+    "--feedback-timeout-ms 0": (["--driver", "hil", "--feedback-timeout-ms", "0"], ["--feedback-timeout-ms"]),
     "--gui with the kinematic backend": (["--driver", "kinematic", "--gui"], ["--gui", "pybullet"]),
     "--driver nosuch": (["--driver", "nosuch"], ["nosuch"]),
     "--control bogus=1": (["--driver", "kinematic", "--control", "bogus=1"], ["bogus"]),

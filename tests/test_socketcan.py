@@ -25,6 +25,12 @@ HARNESS = [PY, "-m", "harness"]
 CH = ["--channel", "vcan0", "--interface", "socketcan"]
 # inside the emulated VM a tick's Python work varies by tens of ms: a wider lead
 LEAD = ["--can-lead-ms", "75"] if os.environ.get("HARNESS_SOCKETCAN") == "vm" else []
+# and its receiving thread runs 0.9-1.4 s behind the bus (measured: Python there is about
+# 50x slower, no KVM), beyond the shipped 600 ms limit on feedback age, which then stops
+# every run (exit 3), as it must on a robot. The rule itself, with the shipped limit, is
+# tested on the in-process bus (tests/test_can_feedback.py); here the limit is widened
+# to what the emulation needs, and the figures record the lag
+LEAD += ["--feedback-timeout-ms", "4000"] if os.environ.get("HARNESS_SOCKETCAN") == "vm" else []
 
 # a mission that converges in about 12 s from near the goal (kinematic world, exact sensors)
 SHORT = """\

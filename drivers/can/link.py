@@ -39,6 +39,9 @@ CAN_OPTIONS = (
     Option("--bitrate", "bitrate", "bitrate where the interface sets it", type=int, minimum=0),
     Option("--can-lead-ms", "lead_ms", "how long before each transmission the loop's update must land "
            "(default 30)", type=float, minimum=0.0, inclusive=True),
+    Option("--feedback-timeout-ms", "feedback_timeout_s", "the oldest wheel-position or pan-angle feedback a "
+           "period accepts before the run stops (default 600, at least 3 feedback periods)", type=float,
+           minimum=0.0, to_options=lambda ms: {"feedback_timeout_s": ms / 1e3}),
 )
 
 
