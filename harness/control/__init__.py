@@ -7,11 +7,11 @@ left and x_C pointing down, so the image ordinate Y is the horizontal one.
 
 from harness.control.errors import ParameterError
 from harness.control.params import ControlParams, Limits, RobotGeometry, Intrinsics
-from harness.control.geometry import J_red, L_red, L_red_point, dY_dq
+from harness.control.geometry import J_red, L_red, dY_dq
 from harness.control.controller import Controller, ControlInput, ControlOutput, Occluder, ObstacleModel
 
 __all__ = [
     "ParameterError", "ControlParams", "Limits", "RobotGeometry", "Intrinsics",
-    "J_red", "L_red", "L_red_point", "dY_dq",
+    "J_red", "L_red", "dY_dq",
     "Controller", "ControlInput", "ControlOutput", "Occluder", "ObstacleModel",
 ]

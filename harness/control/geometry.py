@@ -31,14 +31,6 @@ def J_red_inv(phi: float, geom: RobotGeometry) -> np.ndarray:
     ]) / Dx
 
 
-def L_red_point(X: float, Y: float, z: float) -> np.ndarray:
-    """Rows of eq. 4 for one point: d(X, Y)/dt = L_red_point · (V_yc, V_zc, Ω_xc)."""
-    return np.array([
-        [0.0, X / z, X * Y],
-        [-1.0 / z, Y / z, 1.0 + Y * Y],
-    ])
-
-
 def L_red(X: np.ndarray, Y: np.ndarray, z: np.ndarray) -> np.ndarray:
     """Stacked interaction matrix of eq. 4 for N points, shape (2N, 3), rows X0, Y0, X1, ..."""
     X = np.asarray(X, float)
