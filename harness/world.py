@@ -52,6 +52,18 @@ def integrate(st: RobotState, v: float, omega: float, varpi: float, dt: float) -
     return RobotState(st.x + dx, st.y + dy, th + dth, st.phi + varpi * dt, st.l + v * dt)
 
 
+def wheel_speeds(v: float, omega: float, r: float, s: float) -> tuple[float, float]:
+    """(v, ω) → (left, right) wheel angular velocities (positive drives forward):
+    the differential drive of eq. 1, wheels of radius r, s apart."""
+    return (v - 0.5 * s * omega) / r, (v + 0.5 * s * omega) / r
+
+
+def body_velocity(left: float, right: float, r: float, s: float) -> tuple[float, float]:
+    """(left, right) wheel angular velocities → (v, ω); on wheel angles turned, the
+    distance driven and the heading turned (odometry)."""
+    return 0.5 * r * (left + right), r * (right - left) / s
+
+
 def camera_pose(st: RobotState, Dx: float, a: float, b: float, height: float):
     """Optical centre C (world) and R whose rows are x_C (down), y_C (left), z_C (pan direction)."""
     tp = st.theta_pl

@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from harness import resources
+from harness.world import body_velocity, wheel_speeds  # noqa: F401 (the codec's names for them)
 
 DBC = resources.path("configs/robot.dbc")
 
@@ -118,17 +119,6 @@ class Codec:
         if data[7] != want:
             raise FrameError("crc", f"0x{frame_id:03X} CRC 0x{data[7]:02X}, expected 0x{want:02X}")
         return m.decode(bytes(data), decode_choices=False, scaling=True)
-
-
-def wheel_speeds(v: float, omega: float, r: float, s: float) -> tuple[float, float]:
-    """(v, ω) → (left, right) wheel angular velocities (positive drives forward)."""
-    return (v - 0.5 * s * omega) / r, (v + 0.5 * s * omega) / r
-
-
-def body_velocity(left: float, right: float, r: float, s: float) -> tuple[float, float]:
-    """(left, right) wheel angular velocities → (v, ω); on wheel angles turned, the
-    distance driven and the heading turned (odometry)."""
-    return 0.5 * r * (left + right), r * (right - left) / s
 
 
 class CommandEncoder:

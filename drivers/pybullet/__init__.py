@@ -317,9 +317,9 @@ class PyBulletDriver(Driver):
         self.stages.add("pb_state", time.perf_counter() - t0)
         yaw = _yaw(orn)
         self._theta += (yaw - self._theta + math.pi) % (2 * math.pi) - math.pi     # unwrapped heading
-        r = self.desc.wheel_radius
-        st = world.RobotState(pos[0], pos[1], self._theta, js[2][0], r * 0.5 * (js[0][0] + js[1][0]))
-        self._odo_heading = r * (js[1][0] - js[0][0]) / self.desc.wheel_separation
+        l, self._odo_heading = world.body_velocity(js[0][0], js[1][0], self.desc.wheel_radius,
+                                                   self.desc.wheel_separation)       # odometry: angles turned
+        st = world.RobotState(pos[0], pos[1], self._theta, js[2][0], l)
         Rp = _matrix(pan[5])
         T = self.desc.pan_to_camera
         C = np.asarray(pan[4]) + Rp @ T[:3, 3]
@@ -375,8 +375,8 @@ class PyBulletDriver(Driver):
                            heading=self._odo_heading)
 
     def _write(self, cmd: Command) -> None:
-        r, s = self.desc.wheel_radius, self.desc.wheel_separation
-        target = np.array([(cmd.v - 0.5 * s * cmd.omega) / r, (cmd.v + 0.5 * s * cmd.omega) / r, cmd.varpi])
+        left, right = world.wheel_speeds(cmd.v, cmd.omega, self.desc.wheel_radius, self.desc.wheel_separation)
+        target = np.array([left, right, cmd.varpi])
         if not np.all(np.isfinite(target)):
             raise DriverOperationError(f"pybullet: non-finite command {cmd}")
         self._target = np.clip(target, -self._vmax, self._vmax).tolist()
