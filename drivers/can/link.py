@@ -298,6 +298,8 @@ def motor_limits(sc) -> MotorLimits:
 class CanLink:
     """Bus, recording, feedback and the command schedule of one run."""
 
+    ECHO_CURRENT_S = 0.05     # receiving thread at most this far behind: the echo says what went out
+
     RCVBUF = 4 << 20          # bytes: several seconds of the bus, if the receiving thread is starved
     STOP_TRIES = 10           # stop-frame attempts, 20 ms apart on failure
     DRAIN_IDLE_S = 2.0        # the receiving thread handled no frame for this long: it will not reach them
@@ -433,16 +435,11 @@ class CanLink:
         but the first as repeats. Then the sender decides (``latest_sent``); when
         unsure, the counter again: a repeat rather than a jump.
 
-        The echo is current when it shows what the sender, on its own (monotonic)
-        clock, knows to be on the bus half a lead ago (``on_bus``): no wall clock, no
-        assumption about how often the bus carries frames."""
+        The echo is current while the thread handles frames at most ECHO_CURRENT_S
+        after the bus carried them (``behind``: on the monotonic clock, at each frame,
+        so a quiet bus, 20 Hz feedback or none, is not taken for a thread behind it)."""
         echo = self.feedback.next_counters()
-        if self.sender is None:
-            return echo
-        on_bus = self.sender.on_bus()
-        with self.feedback.lock:
-            seen = dict(self.feedback.tx_last)
-        if on_bus is None or all(seen.get(fid) == on_bus.get(fid) for fid in COMMAND_IDS):
+        if self.sender is None or not self.feedback.behind() > self.ECHO_CURRENT_S:
             return echo
         out, sent = {}, self.sender.latest_sent()
         for fid in COMMAND_IDS:
@@ -451,7 +448,7 @@ class CanLink:
                 out[fid] = echo[fid]
             else:
                 out[fid] = (last + 1) % 16 if sent else last
-        self.stale_echo_updates += 1
+        self.stale_echo_updates += out != echo
         return out
 
     def command(self, cmd: Command) -> Command:
