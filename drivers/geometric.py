@@ -12,6 +12,7 @@ import numpy as np
 from drivers.base import OccluderPx, TargetFeatures
 from harness import world
 from harness.control import ObstacleModel
+from harness.control.laws import wrap
 
 
 def exact_sensors(sc, st: world.RobotState, C, R, view: world.View, rng: np.random.Generator,
@@ -42,6 +43,6 @@ def exact_obstacles(st: world.RobotState, cylinders, within: float) -> tuple:
         dx, dy = st.x - c.x, st.y - c.y
         d_av = math.hypot(dx, dy) - c.radius
         if d_av <= within:
-            normal = (math.atan2(dy, dx) - st.theta + math.pi) % (2 * math.pi) - math.pi
+            normal = wrap(math.atan2(dy, dx) - st.theta)
             out.append(ObstacleModel(d_av, normal, c.radius))
     return tuple(sorted(out, key=lambda o: o.d_av))

@@ -288,10 +288,7 @@ class Scenario:
         left = np.array([n[1], -n[0], 0.0])
         C = np.array(t.position, float) + self.desired.distance * n + self.desired.lateral * left
         C[2] = self.robot.camera_height
-        yaw = t.yaw + math.pi
-        cp, sp = math.cos(yaw), math.sin(yaw)
-        R = np.array([[0.0, 0.0, -1.0], [-sp, cp, 0.0], [cp, sp, 0.0]])
-        return C, R
+        return C, world.camera_rotation(t.yaw + math.pi)     # looking back at the board
 
     def s_star(self):
         """Desired features (X*, Y*) and depths z* from the desired camera pose."""

@@ -12,6 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from harness.control.laws import wrap
+
 
 @dataclass
 class RobotState:
@@ -73,8 +75,14 @@ def camera_pose(st: RobotState, Dx: float, a: float, b: float, height: float):
         st.y + Dx * math.sin(st.theta) + a * sp + b * cp,
         height,
     ])
-    R = np.array([[0.0, 0.0, -1.0], [-sp, cp, 0.0], [cp, sp, 0.0]])
-    return C, R
+    return C, camera_rotation(tp)
+
+
+def camera_rotation(theta_pl: float) -> np.ndarray:
+    """R whose rows are the camera axes in the world: x_C down, y_C to the left of the
+    pan direction θ_pl, z_C along it (horizontal optical axis, fig. 1)."""
+    cp, sp = math.cos(theta_pl), math.sin(theta_pl)
+    return np.array([[0.0, 0.0, -1.0], [-sp, cp, 0.0], [cp, sp, 0.0]])
 
 
 def target_points(center, yaw: float, size: float) -> np.ndarray:
@@ -182,7 +190,7 @@ def nearest_obstacle(st: RobotState, cylinders: list[Cylinder]):
         d_av = rho - c.radius
         if best is None or d_av < best[0]:
             normal = math.atan2(dy, dx) - st.theta
-            best = (d_av, (normal + math.pi) % (2 * math.pi) - math.pi, c.radius, i)
+            best = (d_av, wrap(normal), c.radius, i)
     return best
 
 

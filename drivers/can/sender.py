@@ -24,7 +24,6 @@ creation) are recorded under the lock and stay recorded until the loop takes the
 
 from __future__ import annotations
 
-import collections
 import threading
 import time
 
@@ -62,11 +61,6 @@ class PeriodicSender:
         self._t_update: float | None = None      # time of the latest update
         self._read_at: float | None = None       # thread mode: when it last read the payload to send
         self._bcm_gen = 0
-        # what went out, for on_bus(): (time, payloads) of each transmission (deadline thread,
-        # warm-up) or, on the broadcast manager, of each payload change; its schedule does the rest
-        self._log: collections.deque = collections.deque(maxlen=16)
-        self._origin: float | None = None        # broadcast manager: when the current tasks were created
-        self._prev_fire: float | None = None     # its latest transmission before them
 
     def _msg(self, fid: int, data: bytes) -> can.Message:
         return can.Message(arbitration_id=fid, data=data, is_extended_id=False)
@@ -87,32 +81,6 @@ class PeriodicSender:
             return self._read_at is not None and self._read_at > t
         margin = 0.5 * self.lead
         return self._next_fire(t + margin) < self.clock() - margin
-
-    def on_bus(self) -> dict[int, bytes] | None:
-        """The payloads of the latest transmission at least half a lead ago, as this side
-        knows it on its own clock (no bus echo): the deadline thread's and the warm-up's
-        own sends; on the broadcast manager, its schedule from the tasks' creation and
-        the payload set at that time. None before any."""
-        a = self.clock() - 0.5 * self.lead
-        with self._lock:
-            if self.use_bcm:
-                fire = self._last_fire(a)
-                if fire is None:
-                    return None
-                a = fire
-            out = None
-            for t, payload in self._log:
-                if t <= a:
-                    out = payload
-            return out
-
-    def _last_fire(self, a: float) -> float | None:
-        """Broadcast manager (under ``_lock``): the time of its latest transmission at or
-        before ``a`` (a task sends once when created, then every period)."""
-        o = self._origin
-        if o is not None and o <= a:
-            return o + ((a - o) // self.period) * self.period
-        return self._prev_fire
 
     def take_error(self) -> Exception | None:
         """The first failure recorded since the last call (by any thread), cleared."""
@@ -136,14 +104,10 @@ class PeriodicSender:
                 return
             with self._lock:
                 self.sent_periods += 1
-                self._log.append((now, dict(payload)))
-                self._prev_fire = now
             return
         with self._lock:
             self.payload = dict(payload)
             self.updates += 1
-            if self.use_bcm:
-                self._log.append((now, dict(payload)))
             first = self.t0 is None
             ahead = None if first else self._next_fire(now) - now
             # too close to its transmission (it could miss it), or just after the one it
@@ -197,9 +161,6 @@ class PeriodicSender:
         with self._bcm_lock:
             self._stop_tasks()
             self._bcm_gen += 1
-            with self._lock:
-                self._prev_fire = self._last_fire(self.clock())
-                self._origin = None
         threading.Thread(target=self._start_bcm, args=(self._bcm_gen,), daemon=True, name="can-bcm-start").start()
 
     def _start_bcm(self, gen: int) -> None:
@@ -220,7 +181,6 @@ class PeriodicSender:
                 return
             with self._lock:
                 payload = dict(self.payload)
-                origin = self.clock()
             tasks = {}
             try:
                 for fid in self.ids:
@@ -235,7 +195,6 @@ class PeriodicSender:
                 return
             self.tasks = tasks
             with self._lock:
-                self._origin = origin
                 latest = dict(self.payload)       # an update that came while they were created
             if latest != payload:
                 for fid, data in latest.items():
@@ -274,9 +233,6 @@ class PeriodicSender:
                     self.bus.send(self._msg(fid, payload[fid]), timeout=0.02)
             except (can.CanError, OSError) as exc:
                 self._fail(exc)              # kept until the loop takes it: a later success does not erase it
-            else:
-                with self._lock:
-                    self._log.append((sent_at, payload))
             self.deviations.append(sent_at - ideal)
             self.sent_periods += 1
             k += 1

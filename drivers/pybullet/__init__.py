@@ -22,6 +22,7 @@ from drivers.errors import DriverConfigurationError, DriverOperationError
 from drivers.geometric import exact_obstacles, exact_sensors
 from drivers.pybullet.camera import quiet_stdout
 from harness import board, resources, world
+from harness.control.laws import wrap
 from harness.perception import SonarLayout
 
 ASSETS = resources.path("urdf")
@@ -45,20 +46,6 @@ MOTOR_I_MAX = 0.05
 # ground truth: a point is occluded (or out of view) when any of a PROBES × PROBES
 # grid over its marker is hidden from the camera (or outside the image)
 PROBES = 7
-
-
-def _yaw(q) -> float:
-    x, y, z, w = q
-    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-
-
-def _matrix(q) -> np.ndarray:
-    x, y, z, w = q
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ])
 
 
 class PyBulletClient:
@@ -315,16 +302,16 @@ class PyBulletDriver(Driver):
         js = p.getJointStates(self.robot, self._joints, physicsClientId=cid)
         pan = p.getLinkState(self.robot, self.l_pan, computeForwardKinematics=1, physicsClientId=cid)
         self.stages.add("pb_state", time.perf_counter() - t0)
-        yaw = _yaw(orn)
-        self._theta += (yaw - self._theta + math.pi) % (2 * math.pi) - math.pi     # unwrapped heading
+        yaw = p.getEulerFromQuaternion(orn)[2]
+        self._theta += wrap(yaw - self._theta)     # unwrapped heading
         l, self._odo_heading = world.body_velocity(js[0][0], js[1][0], self.desc.wheel_radius,
                                                    self.desc.wheel_separation)       # odometry: angles turned
         st = world.RobotState(pos[0], pos[1], self._theta, js[2][0], l)
-        Rp = _matrix(pan[5])
+        Rp = np.reshape(p.getMatrixFromQuaternion(pan[5]), (3, 3))
         T = self.desc.pan_to_camera
         C = np.asarray(pan[4]) + Rp @ T[:3, 3]
         R = (Rp @ T[:3, :3]).T          # rows: x_C, y_C, z_C in the world
-        self._state_cache = (st, C, R, np.asarray(pos), _matrix(orn))
+        self._state_cache = (st, C, R, np.asarray(pos), np.reshape(p.getMatrixFromQuaternion(orn), (3, 3)))
         return self._state_cache
 
     def _sonar(self, base_pos, base_R) -> np.ndarray:

@@ -20,6 +20,7 @@ import numpy as np
 
 from harness import resources
 from harness.config import ConfigError, from_dict, load_yaml, resolve_shipped, to_dict
+from harness.control.laws import wrap
 from harness.scenario import (CylinderCfg, Scenario, StartCfg, TargetCfg, check_scope,
                               load_scenario, resolve_scenario)
 
@@ -261,8 +262,8 @@ def draw_scenario(fam: Family, base: Scenario, seed: int, index: int) -> Drawn:
     sc_seed = int(rng.integers(2 ** 31))
     sc = replace(base, name=f"{fam.name}-s{seed}-{index:05d}", seed=sc_seed,
                  duration=fam.duration if fam.duration is not None else base.duration,
-                 target=TargetCfg((tx, ty, tz), _wrap(yaw), size),
-                 start=StartCfg(sx, sy, _wrap(theta), _wrap(theta_pl - theta)),
+                 target=TargetCfg((tx, ty, tz), wrap(yaw), size),
+                 start=StartCfg(sx, sy, wrap(theta), wrap(theta_pl - theta)),
                  obstacles=obstacles, sensors=sensors, path=f"<{fam.name} seed {seed} #{index}>")
     if why is not None:
         return Drawn(index, None, why)
@@ -271,10 +272,6 @@ def draw_scenario(fam: Family, base: Scenario, seed: int, index: int) -> Drawn:
     except ConfigError as exc:
         return Drawn(index, None, f"{exc.key}: {exc.reason}")
     return Drawn(index, sc)
-
-
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2 * math.pi) - math.pi
 
 
 def nearest_spacing(sc: Scenario) -> float:

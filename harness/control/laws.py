@@ -180,6 +180,7 @@ class AvoidanceGeometry:
 
 
 def wrap(a: float) -> float:
+    """An angle in [−π, π): the one wrap every module uses."""
     return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
