@@ -422,7 +422,7 @@ def check_scope(sc: Scenario) -> None:
     if np.any(zs <= 0):
         raise ConfigError(path, "desired", "the target is behind the desired camera pose")
     us, vs = intr.to_pixels(Xs, Ys)
-    if np.any((us < 0) | (us > intr.width) | (vs < 0) | (vs > intr.height)):
+    if not np.all(world.in_image(us, vs, zs, intr)):
         raise ConfigError(path, "desired", "the target does not fit in the image at the desired pose")
     C, R = world.camera_pose(st, sc.robot.Dx, sc.robot.a, sc.robot.b, sc.robot.camera_height)
     view = world.observe_target(pts, C, R, cyl, intr)

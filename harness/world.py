@@ -294,12 +294,18 @@ class View:
     occluded: np.ndarray      # bool per point (ground truth, ray against cylinders)
 
 
+def in_image(u, v, z, intr) -> np.ndarray:
+    """Points in front of the camera and inside the image (edges included), per point."""
+    u, v, z = np.asarray(u), np.asarray(v), np.asarray(z)
+    return (z > 0) & (u >= 0) & (u <= intr.width) & (v >= 0) & (v <= intr.height)
+
+
 def observe_target(points: np.ndarray, C, R, cylinders: list[Cylinder], intr) -> View:
     X, Y, z = project(points, C, R)
     u, v = intr.to_pixels(X, Y)
-    in_image = (z > 0) & (u >= 0) & (u <= intr.width) & (v >= 0) & (v <= intr.height)
+    in_image_ = in_image(u, v, z, intr)
     occluded = np.array([any(segment_hits_cylinder(C, p, c) for c in cylinders) for p in points])
-    return View(X, Y, z, u, v, in_image, occluded)
+    return View(X, Y, z, u, v, in_image_, occluded)
 
 
 def select_occluder(view: View, C, R, cylinders: list[Cylinder], intr, min_height: float) -> Silhouette | None:

@@ -425,8 +425,7 @@ class PyBulletDriver(Driver):
         # in view: the whole marker, as the detector needs it
         Xp, Yp, zp = world.project(probes, C, R)
         up, vp = self.intr.to_pixels(Xp, Yp)
-        in_image = ((zp > 0) & (up >= 0) & (up <= self.intr.width) & (vp >= 0)
-                    & (vp <= self.intr.height)).reshape(4, -1).all(axis=1)
+        in_image = world.in_image(up, vp, zp, self.intr).reshape(4, -1).all(axis=1)
         return GroundTruth(st.x, st.y, st.theta, st.theta_pl, clearance, collision or clearance < 0,
                            int(np.count_nonzero(occluded & in_image)), int(np.count_nonzero(~in_image)),
                            np.column_stack([u, v]))
