@@ -471,9 +471,8 @@ def check_out_folder(out: Path) -> None:
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise ConfigError("--out", str(out), "is a file, not a folder")
-    p = out
-    while not p.exists():
-        p = p.parent
+    missing = _missing_dirs(out)
+    p = missing[-1].parent if missing else out          # the nearest folder that exists
     if not p.is_dir():
         raise ConfigError("--out", str(out), f"{p} is a file, not a folder")
     if not os.access(p, os.W_OK | os.X_OK):

@@ -315,28 +315,25 @@ def trace_missing_columns(tmp_path):
     return write_lines(tmp_path / "trace.csv", lines), ["columns omega, varpi", "missing"]
 
 
-def trace_not_numeric(tmp_path):
+def _trace_with_cell(tmp_path, row: int, col: int, value: str) -> Path:
+    """The good trace with one cell (0-based row of the file, column) replaced."""
     lines = _trace_text(tmp_path)
-    cells = lines[2].split(",")
-    cells[2] = "fast"
-    lines[2] = ",".join(cells)
-    return write_lines(tmp_path / "trace.csv", lines), ["line 3, column omega", "'fast' is not a number"]
+    cells = lines[row].split(",")
+    cells[col] = value
+    lines[row] = ",".join(cells)
+    return write_lines(tmp_path / "trace.csv", lines)
+
+
+def trace_not_numeric(tmp_path):
+    return _trace_with_cell(tmp_path, 2, 2, "fast"), ["line 3, column omega", "'fast' is not a number"]
 
 
 def trace_empty_cell(tmp_path):
-    lines = _trace_text(tmp_path)
-    cells = lines[4].split(",")
-    cells[1] = ""
-    lines[4] = ",".join(cells)
-    return write_lines(tmp_path / "trace.csv", lines), ["line 5, column v", "empty cell"]
+    return _trace_with_cell(tmp_path, 4, 1, ""), ["line 5, column v", "empty cell"]
 
 
 def trace_nan(tmp_path):
-    lines = _trace_text(tmp_path)
-    cells = lines[1].split(",")
-    cells[3] = "nan"
-    lines[1] = ",".join(cells)
-    return write_lines(tmp_path / "trace.csv", lines), ["line 2, column varpi", "finite"]
+    return _trace_with_cell(tmp_path, 1, 3, "nan"), ["line 2, column varpi", "finite"]
 
 
 def trace_truncated_row(tmp_path):
