@@ -233,15 +233,19 @@ def test_out_below_a_file(ws, capsys):
                "--driver", "kinematic"], ws, capsys, "--out", "afile")
 
 
-def test_out_not_writable(ws, capsys):
+def test_out_not_writable(ws, capsys, monkeypatch):
     import os
 
     locked = ws / "locked"
     locked.mkdir()
     locked.chmod(0o500)
+    if os.access(locked, os.W_OK):
+        # root may write anywhere: answer as the folder's mode bits answer the robot's
+        # unprivileged user (the harness asks os.access)
+        real = os.access
+        monkeypatch.setattr(os, "access", lambda path, mode: (real(path, mode) and not (
+            Path(path) == locked and mode & os.W_OK and not locked.stat().st_mode & stat.S_IWUSR)))
     try:
-        if os.access(locked, os.W_OK):
-            pytest.skip("running as a user who may write anywhere (root)")
         _rejected(["run", str(ws / "configs/scenarios/paper.yaml"), "--out", str(locked / "run"),
                    "--driver", "kinematic"], ws, capsys, "--out", "not writable")
     finally:
