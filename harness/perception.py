@@ -66,8 +66,11 @@ def _rgba_parent(image: np.ndarray) -> np.ndarray | None:
     r0 = root.__array_interface__["data"][0]
     if image.strides[0] < 4 * w or lo < r0 or end > r0 + root.nbytes:
         return None
-    return np.lib.stride_tricks.as_strided(image, shape=(h, w, 4), strides=(image.strides[0], 4, 1),
-                                           writeable=False)
+    # the view itself, on the root's buffer (as_strided builds the same through a
+    # Python-level wrapper: most of this function's cost)
+    view = np.ndarray((h, w, 4), np.uint8, root, lo - r0, (image.strides[0], 4, 1))
+    view.flags.writeable = False
+    return view
 
 
 def _gray(cv2, image: np.ndarray) -> np.ndarray:
@@ -488,6 +491,7 @@ class CirclePrior:
 
     mean: np.ndarray
     S: np.ndarray
+    P: np.ndarray | None = None       # (SᵀS)⁻¹ where the maker has it: the covariance
 
     @staticmethod
     def radius_only() -> "CirclePrior":
@@ -584,6 +588,38 @@ def _solve3_py(M: list, b: list) -> list:
         if math.isfinite(x0) and math.isfinite(x1) and math.isfinite(x2):
             return [x0, x1, x2]
     return np.linalg.solve(np.array(M, float), np.array(b, float)).tolist()
+
+
+def _inv3_spd(M: list) -> list | None:
+    """The inverse of a symmetric 3×3 matrix (nested lists) by its cofactors, or None
+    unless it is clearly positive definite (leading minors above 1e-12 of the scale
+    of their products: the cofactors lose nothing numpy's LU would keep there)."""
+    (a, b, c), (_, d, e), (_, _, f) = M
+    c00, c01, c02 = d * f - e * e, c * e - b * f, b * e - c * d
+    det = a * c00 + b * c01 + c * c02
+    if not (a > 0.0 and a * d - b * b > 1e-12 * a * d and det > 1e-12 * a * d * f and math.isfinite(det)):
+        return None
+    c11, c12, c22 = a * f - c * c, b * c - a * e, a * d - b * b
+    return [[c00 / det, c01 / det, c02 / det], [c01 / det, c11 / det, c12 / det], [c02 / det, c12 / det, c22 / det]]
+
+
+def _cholesky3(M: list) -> list | None:
+    """The lower Cholesky factor of a symmetric 3×3 matrix, None where a pivot is not
+    positive (numpy's cholesky would raise)."""
+    (a, b, c), (_, d, e), (_, _, f) = M
+    if not a > 0.0:
+        return None
+    l00 = math.sqrt(a)
+    l10, l20 = b / l00, c / l00
+    t = d - l10 * l10
+    if not t > 0.0:
+        return None
+    l11 = math.sqrt(t)
+    l21 = (e - l20 * l10) / l11
+    t = f - l20 * l20 - l21 * l21
+    if not (t > 0.0 and math.isfinite(t)):
+        return None
+    return [[l00, 0.0, 0.0], [l10, l11, 0.0], [l20, l21, math.sqrt(t)]]
 
 
 def _fit_circle(layout: SonarLayout, idx: np.ndarray, r: np.ndarray, noise: float = 0.01,
@@ -856,17 +892,31 @@ def _object_model(layout: SonarLayout, g: list[int], r: np.ndarray, pxy: np.ndar
     if model is None:
         # flat: the plane through the echoes (one echo: normal along its sensor axis)
         if len(g) >= 2:
-            mean = pts.mean(axis=0)
-            _, _, vt = np.linalg.svd(pts - mean)
-            nrm = vt[-1]
-            if nrm @ mean > 0:
-                nrm = -nrm                      # point from the wall towards M
-            d_av = float(-(nrm @ mean))
+            nx, ny, d_av = _flat_fit(pts.tolist())
         else:
-            nrm = -np.array([math.cos(layout.yaw[g[0]]), math.sin(layout.yaw[g[0]])])
-            d_av = float(-(nrm @ pts[0]))
-        model = ObstacleModel(d_av, math.atan2(nrm[1], nrm[0]), math.inf, 1)
+            nx, ny = -math.cos(layout.yaw[g[0]]), -math.sin(layout.yaw[g[0]])
+            d_av = -(nx * float(pts[0, 0]) + ny * float(pts[0, 1]))
+        model = ObstacleModel(d_av, math.atan2(ny, nx), math.inf, 1)
     return SonarObject(model, tuple(g), centre, fit, tracked, t, coasted, rejected)
+
+
+def _flat_fit(pts: list) -> tuple[float, float, float]:
+    """The total-least-squares line through echo points ``pts`` [(x, y), …]: its unit
+    normal (nx, ny), pointing from the line towards M (the origin), and M's distance
+    to it. The normal is the scatter matrix's eigenvector of the smaller eigenvalue,
+    in closed form (the last right singular vector of the centred points, without
+    an SVD call)."""
+    n = len(pts)
+    mx = math.fsum(p[0] for p in pts) / n
+    my = math.fsum(p[1] for p in pts) / n
+    sxx = math.fsum((p[0] - mx) ** 2 for p in pts)
+    syy = math.fsum((p[1] - my) ** 2 for p in pts)
+    sxy = math.fsum((p[0] - mx) * (p[1] - my) for p in pts)
+    phi = 0.5 * math.atan2(2.0 * sxy, sxx - syy)        # the line's direction
+    nx, ny = -math.sin(phi), math.cos(phi)
+    if nx * mx + ny * my > 0:
+        nx, ny = -nx, -ny                              # point from the wall towards M
+    return nx, ny, -(nx * mx + ny * my)
 
 
 def _split_by_tracks(layout: SonarLayout, groups: list[list[int]], r: np.ndarray, priors,
@@ -915,23 +965,26 @@ def _scores(layout: SonarLayout, groups: list[list[int]], r: np.ndarray, prior: 
     a single far echo of another cylinder over its own cylinder's three."""
     eps = _EPS
     X = prior.mean[None, :] + _PROBE
-    P = np.linalg.inv(prior.S.T @ prior.S)
-    out = []
-    # every group's sensors in one evaluation (element by element, the same numbers)
+    P = np.linalg.inv(prior.S.T @ prior.S) if prior.P is None else prior.P
+    # every group's sensors in one evaluation (element by element, the same numbers),
+    # the gate and the normalised innovations too; the groups then in plain floats
     every = np.array([i for g in groups for i in g], dtype=np.intp)
     pred_all = _predicted_ranges(layout, every, X[:, :2], np.exp(X[:, 2]))
+    H = (pred_all[1:] - pred_all[0]).T / eps
+    spread = np.sqrt(np.einsum("ij,jk,ik->i", H, P, H) + noise * noise)
+    innov = np.abs(pred_all[0] - r[every])
+    ok_all = (innov <= np.maximum(gate_m, n_sigma * spread)).tolist()
+    z_all = ((innov / spread) ** 2).tolist()
+    out = []
     k0 = 0
     for g in groups:
-        idx = every[k0:k0 + len(g)]
-        pred = pred_all[:, k0:k0 + len(g)]
-        k0 += len(g)
-        H = (pred[1:] - pred[0]).T / eps
-        spread = np.sqrt(np.einsum("ij,jk,ik->i", H, P, H) + noise * noise)
-        innov = np.abs(pred[0] - r[idx])
-        ok = np.all(innov <= np.maximum(gate_m, n_sigma * spread))
+        k1 = k0 + len(g)
+        ok = all(ok_all[k0:k1])
         if ok and need_echo:
-            ok = bool(np.isfinite(_predicted_ranges(layout, idx, X[0, :2], math.exp(X[0, 2]), no_echo=np.inf)).any())
-        out.append(float(np.mean((innov / spread) ** 2)) if ok else math.inf)
+            ok = bool(np.isfinite(_predicted_ranges(layout, every[k0:k1], X[0, :2], math.exp(X[0, 2]),
+                                                    no_echo=np.inf)).any())
+        out.append(math.fsum(z_all[k0:k1]) / len(g) if ok else math.inf)
+        k0 = k1
     return out
 
 
@@ -1088,9 +1141,41 @@ class ObstacleTracker:
         return self._moved(self.x, self.info, self.odo, l, heading)
 
     def _moved(self, x: np.ndarray, info: np.ndarray, odo: tuple, l: float, heading: float) -> CirclePrior:
-        """A track's circle (x, info at odometry ``odo``) in the current robot frame."""
+        """A track's circle (x, info at odometry ``odo``) in the current robot frame:
+        the mean moved by the base's rigid motion, the covariance A P Aᵀ grown by the
+        odometry's error. In plain floats (3 × 3: numpy's per-call cost was 0.17 ms
+        of the rendered tick's 0.5 ms sonar fit); ``_moved_np``, numpy's LAPACK, where
+        a matrix is not safely positive definite, for its exact outcome."""
         dl, dth = l - odo[0], heading - odo[1]
         # an arc of length Δl turning by Δθ: its chord lies along the mean heading
+        chord = dl * (math.sin(0.5 * dth) / (0.5 * dth) if abs(dth) > 1e-9 else 1.0)
+        dx, dy = chord * math.cos(0.5 * dth), chord * math.sin(0.5 * dth)
+        c, s = math.cos(dth), math.sin(dth)
+        x0, x1 = float(x[0]) - dx, float(x[1]) - dy
+        m0, m1 = c * x0 + s * x1, -s * x0 + c * x1          # Rt (x − d), Rt: previous frame → current
+        J = info.tolist()
+        P0 = _inv3_spd([[J[0][0] + 1e-9, J[0][1], J[0][2]], [J[1][0], J[1][1] + 1e-9, J[1][2]],
+                        [J[2][0], J[2][1], J[2][2] + 1e-9]])
+        if P0 is None:
+            return self._moved_np(x, info, odo, l, heading)
+        (p00, p01, p02), (_, p11, p12), (_, _, p22) = P0
+        # A P Aᵀ, A = diag(Rt, 1)
+        q00 = c * c * p00 + 2 * c * s * p01 + s * s * p11
+        q01 = -c * s * p00 + (c * c - s * s) * p01 + c * s * p11
+        q11 = s * s * p00 - 2 * c * s * p01 + c * c * p11
+        q02, q12 = c * p02 + s * p12, -s * p02 + c * p12
+        sp = self.SIGMA_FIXED + self.SIGMA_PER_M * abs(dl) + self.SIGMA_PER_RAD * abs(dth) * math.hypot(m0, m1)
+        P = [[q00 + sp * sp, q01, q02], [q01, q11 + sp * sp, q12], [q02, q12, p22 + self.SIGMA_LOG_RADIUS ** 2]]
+        Jn = _inv3_spd(P)
+        L = _cholesky3(Jn) if Jn is not None else None
+        if L is None:
+            return self._moved_np(x, info, odo, l, heading)
+        S = [[L[0][0], L[1][0], L[2][0]], [0.0, L[1][1], L[2][1]], [0.0, 0.0, L[2][2]]]
+        return CirclePrior(np.array([m0, m1, float(x[2])]), np.array(S), np.array(P))
+
+    def _moved_np(self, x: np.ndarray, info: np.ndarray, odo: tuple, l: float, heading: float) -> CirclePrior:
+        """``_moved`` through numpy's LAPACK (its LinAlgError where P is singular)."""
+        dl, dth = l - odo[0], heading - odo[1]
         chord = dl * (math.sin(0.5 * dth) / (0.5 * dth) if abs(dth) > 1e-9 else 1.0)
         d = chord * np.array([math.cos(0.5 * dth), math.sin(0.5 * dth)])
         c, s = math.cos(dth), math.sin(dth)
@@ -1103,7 +1188,7 @@ class ObstacleTracker:
         rc = float(np.hypot(*mean[:2]))
         sp = self.SIGMA_FIXED + self.SIGMA_PER_M * abs(dl) + self.SIGMA_PER_RAD * abs(dth) * rc
         P = P + np.diag([sp * sp, sp * sp, self.SIGMA_LOG_RADIUS ** 2])
-        return CirclePrior(mean, np.linalg.cholesky(np.linalg.inv(P)).T)
+        return CirclePrior(mean, np.linalg.cholesky(np.linalg.inv(P)).T, P)
 
     def __call__(self, ranges: np.ndarray, l: float, heading: float | None) -> SonarEstimate:
         if heading is None:

@@ -645,3 +645,136 @@ def test_segment_cylinder_test_is_unchanged_near_tangency():
         c = p0[:2] + t * d + off * nrm
         cyl = world.Cylinder(float(c[0]), float(c[1]), rho, 3.0)
         assert world.segment_hits_cylinder(p0, p1, cyl) == ref_segment_hits_cylinder(p0, p1, cyl)
+
+
+# ---- the tracker's 3 × 3 algebra and the flat model in plain floats (issue 11) -------
+
+def _random_info(rng, cond: float) -> np.ndarray:
+    """A symmetric positive definite 3 × 3 information matrix of condition ``cond``,
+    scaled like the fit's (echo rows over a 1 cm noise)."""
+    Q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    ev = 1e4 * np.geomspace(1.0, 1.0 / cond, 3)
+    return Q @ np.diag(ev) @ Q.T
+
+
+def test_moved_in_plain_floats_is_numpys():
+    """``_moved`` (cofactors and a 3 × 3 Cholesky in floats) against ``_moved_np``
+    (LAPACK), on random tracks and motions, conditions up to 1e8: the mean to 1e-12 m,
+    the covariance and the information's square root to 1e-13 × the condition of
+    their scale (a backward-stable inverse is off by about cond × 2.2e-16: both
+    paths are, differently)."""
+    rng = np.random.default_rng(5)
+    tr = ObstacleTracker(None)
+    for k in range(500):
+        cond = 10.0 ** rng.uniform(0, 8)
+        info = _random_info(rng, cond)
+        x = np.array([rng.uniform(-2, 2), rng.uniform(-2, 2), math.log(rng.uniform(0.05, 1.5))])
+        odo = (rng.uniform(-5, 5), rng.uniform(-3, 3))
+        l, heading = odo[0] + rng.uniform(-0.3, 0.3), odo[1] + rng.uniform(-0.5, 0.5) * (k % 3 > 0)
+        new, ref = tr._moved(x, info, odo, l, heading), tr._moved_np(x, info, odo, l, heading)
+        assert np.allclose(new.mean, ref.mean, rtol=0, atol=1e-12)
+        for a, b in ((new.P, ref.P), (new.S, ref.S)):
+            assert np.abs(a - b).max() <= 1e-13 * cond * np.abs(b).max(), (k, cond, a, b)
+
+
+def test_moved_falls_back_to_numpy_where_not_positive_definite():
+    """An indefinite information matrix: the float path declines (None), and the
+    outcome is numpy's, its LinAlgError included."""
+    info = np.diag([1e4, -1e2, 1e2])
+    assert P._inv3_spd(info.tolist()) is None
+    assert P._cholesky3([[1.0, 2.0, 0.0], [2.0, 1.0, 0.0], [0.0, 0.0, 1.0]]) is None
+    tr = ObstacleTracker(None)
+    args = (np.array([1.0, 0.5, -1.0]), info, (0.0, 0.0), 0.1, 0.05)
+    with pytest.raises(np.linalg.LinAlgError):
+        tr._moved_np(*args)
+    with pytest.raises(np.linalg.LinAlgError):
+        tr._moved(*args)
+
+
+def test_inverse_and_cholesky_are_numpys():
+    rng = np.random.default_rng(6)
+    for _ in range(300):
+        cond = 10.0 ** rng.uniform(0, 6)
+        M = _random_info(rng, cond)
+        inv, L = P._inv3_spd(M.tolist()), P._cholesky3(M.tolist())
+        assert np.abs(np.array(inv) - np.linalg.inv(M)).max() <= 1e-13 * cond * np.abs(np.linalg.inv(M)).max()
+        assert np.abs(np.array(L) - np.linalg.cholesky(M)).max() <= 1e-12 * np.abs(M).max() ** 0.5
+
+
+def ref_flat(pts: np.ndarray) -> tuple[float, float, float]:
+    """The flat model before issue 11's last speed-up: the SVD of the centred points."""
+    mean = pts.mean(axis=0)
+    _, _, vt = np.linalg.svd(pts - mean)
+    nrm = vt[-1]
+    if nrm @ mean > 0:
+        nrm = -nrm
+    return float(nrm[0]), float(nrm[1]), float(-(nrm @ mean))
+
+
+def test_flat_fit_is_the_svd_line():
+    """2–8 echo points along a noisy line (a wall) at any angle and distance: the same
+    normal (1e-9 rad) and distance (1e-12 m) as the SVD."""
+    rng = np.random.default_rng(7)
+    for k in range(1000):
+        n, a, d = int(rng.integers(2, 9)), rng.uniform(-math.pi, math.pi), rng.uniform(0.2, 4.0)
+        t = rng.uniform(-1.0, 1.0, n)
+        nrm = np.array([math.cos(a), math.sin(a)])
+        pts = -d * nrm + np.outer(t, [-nrm[1], nrm[0]]) + rng.normal(0, 0.01 * (k % 2), (n, 2))
+        nx, ny, dist = P._flat_fit(pts.tolist())
+        rx, ry, rdist = ref_flat(pts)
+        assert abs(math.atan2(ny, nx) - math.atan2(ry, rx)) <= 1e-9 and abs(dist - rdist) <= 1e-12, (k, pts)
+
+
+def ref_scores(layout, groups, r, prior, noise, gate_m=0.2, n_sigma=3.0, need_echo=False):
+    """``_scores`` before issue 11's last speed-up: one group at a time."""
+    eps = P._EPS
+    X = prior.mean[None, :] + P._PROBE
+    Pm = np.linalg.inv(prior.S.T @ prior.S)
+    out = []
+    every = np.array([i for g in groups for i in g], dtype=np.intp)
+    pred_all = P._predicted_ranges(layout, every, X[:, :2], np.exp(X[:, 2]))
+    k0 = 0
+    for g in groups:
+        idx = every[k0:k0 + len(g)]
+        pred = pred_all[:, k0:k0 + len(g)]
+        k0 += len(g)
+        H = (pred[1:] - pred[0]).T / eps
+        spread = np.sqrt(np.einsum("ij,jk,ik->i", H, Pm, H) + noise * noise)
+        innov = np.abs(pred[0] - r[idx])
+        ok = np.all(innov <= np.maximum(gate_m, n_sigma * spread))
+        if ok and need_echo:
+            ok = bool(np.isfinite(P._predicted_ranges(layout, idx, X[0, :2], math.exp(X[0, 2]),
+                                                      no_echo=np.inf)).any())
+        out.append(float(np.mean((innov / spread) ** 2)) if ok else math.inf)
+    return out
+
+
+def test_scores_agree_with_the_group_by_group_evaluation(layout):
+    """The association's scores, all groups in one evaluation and the tracker's own
+    covariance, against the group-by-group reference: the same gate decisions and
+    the scores to 1e-9 of their size, on scans of 1–3 cylinders and priors near them."""
+    rng = np.random.default_rng(8)
+    tr = ObstacleTracker(layout)
+    finite = 0
+    for _ in range(400):
+        circles = []
+        for _ in range(rng.integers(1, 4)):
+            a, d, rho = rng.uniform(-math.pi, math.pi), rng.uniform(0.2, 1.2), rng.uniform(0.05, 0.6)
+            circles.append(((0.2 + d + rho) * math.cos(a), (0.2 + d + rho) * math.sin(a), rho))
+        r = _scan(layout, rng, circles)
+        ids = np.flatnonzero(np.isfinite(r)).tolist()
+        if not ids:
+            continue
+        groups = [ids[i:i + 3] for i in range(0, len(ids), 3)]
+        cx, cy, rho = circles[0]
+        x = np.array([cx + rng.normal(0, 0.05), cy + rng.normal(0, 0.05), math.log(rho)])
+        prior = tr._moved(x, _random_info(rng, 1e3), (0.0, 0.0), 0.0, 0.0)
+        for need in (False, True):
+            new = P._scores(layout, groups, r, prior, 0.01, need_echo=need)
+            ref = ref_scores(layout, groups, r, prior, 0.01, need_echo=need)
+            assert [math.isinf(v) for v in new] == [math.isinf(v) for v in ref]
+            for a, b in zip(new, ref):
+                if math.isfinite(b):
+                    finite += 1
+                    assert abs(a - b) <= 1e-9 * max(1.0, abs(b))
+    assert finite > 200

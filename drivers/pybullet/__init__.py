@@ -132,6 +132,7 @@ class PyBulletDriver(Driver):
         a, b = (x.reshape(1, -1, 1) for x in np.meshgrid(g, g))
         tl, tr, bl = lay.corners[:, :1], lay.corners[:, 1:2], lay.corners[:, 3:4]
         self._marker_probes = lay.to_world(tl + a * (tr - tl) + b * (bl - tl), t.position, t.yaw, t.size)
+        self._truth_points = np.vstack([np.asarray(self.points, float), self._marker_probes.reshape(-1, 3)])
         from harness.scenario import min_target_height
         self.min_height = min_target_height(sc)
         gui = bool(self.options.get("gui", False))
@@ -420,11 +421,11 @@ class PyBulletDriver(Driver):
                 clearance = min(clearance, cp[8])
         self.stages.add("pb_ground_truth", time.perf_counter() - t0)
         occluded = np.array([h[0] >= 0 for h in hits]).reshape(4, -1).any(axis=1)
-        X, Y, z = world.project(self.points, C, R)
+        # the target points and (in view: the whole marker, as the detector needs it)
+        # the probes, in one projection
+        X, Y, z = world.project(self._truth_points, C, R)
         u, v = self.intr.to_pixels(X, Y)
-        # in view: the whole marker, as the detector needs it
-        Xp, Yp, zp = world.project(probes, C, R)
-        up, vp = self.intr.to_pixels(Xp, Yp)
+        up, vp, zp, u, v = u[4:], v[4:], z[4:], u[:4], v[:4]
         in_image = world.in_image(up, vp, zp, self.intr).reshape(4, -1).all(axis=1)
         return GroundTruth(st.x, st.y, st.theta, st.theta_pl, clearance, collision or clearance < 0,
                            int(np.count_nonzero(occluded & in_image)), int(np.count_nonzero(~in_image)),
