@@ -422,6 +422,11 @@ def timing_warnings(summary: dict, Ts: float) -> list[str]:
                                                                    if v) + " (repeats and jumps not applied)")
     if can.get("tx_errors"):
         out.append(f"{can['tx_errors']} command frames the bus refused")
+    expected = can.get("feedback_expected_period_ms") or {}
+    for name, ms in (can.get("feedback_period_ms") or {}).items():
+        want = expected.get(name)
+        if ms is not None and want and ms > 1.5 * want:
+            out.append(f"{name} arrived every {ms:g} ms, not every {want:g} ms as the DBC says")
     return out
 
 

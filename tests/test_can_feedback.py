@@ -501,3 +501,42 @@ def test_motor_limits_come_from_the_urdf(tmp_path, monkeypatch, sc):
     rep = check_frames(log)
     assert rep["commands"]["WheelCommand"]["range"] == 3
     assert check_frames(log, wheel_max=12.0)["commands"]["WheelCommand"]["range"] == 0
+
+
+# -- the feedback period: the DBC's, and a timeout that fits it -----------------------------
+def test_a_feedback_timeout_shorter_than_three_dbc_periods_is_a_configuration_error(codec, sc):
+    """The DBC sends the wheel positions every 10 ms (GenMsgCycleTime): a 20 ms limit
+    would stop a healthy bus between two frames. Before, it was widened to three
+    measured periods without a word."""
+    from drivers.can.link import CanLink
+    from drivers.errors import DriverConfigurationError
+
+    assert codec.message(WHEEL_POSITION).cycle_time == 10
+    with pytest.raises(DriverConfigurationError, match=r"--feedback-timeout-ms 20 .*3 periods of "
+                                                       r"WheelPositionFeedback \(every 10 ms, the DBC's "
+                                                       r"GenMsgCycleTime\): use at least 30"):
+        CanLink("hil", sc, channel="x", interface="virtual", feedback_timeout_s=0.02)
+    with pytest.raises(DriverConfigurationError, match=r"every 100 ms, configured\): use at least 300"):
+        CanLink("hil", sc, channel="x", interface="virtual", feedback_timeout_s=0.2, feedback_period_s=0.1)
+    CanLink("hil", sc, channel="x", interface="virtual", feedback_timeout_s=0.03)      # 3 periods: accepted
+
+
+def test_the_stale_limit_is_the_timeout_whatever_the_measured_period(bus_pair):
+    """Feedback every 60 ms on a bus whose DBC says 10 ms: the limit stays the 150 ms
+    asked for (it was max(timeout, 3 measured periods) = 180 ms), the report gives
+    the measured and the DBC's periods, and the run's warnings say they differ."""
+    from harness.run import timing_warnings
+
+    link, board = _started(bus_pair, periods=6, dt=0.06, feedback_timeout_s=0.15)
+    for fid in (WHEEL_POSITION, PAN_FEEDBACK):
+        assert link.feedback.stale_after(fid) == 0.15
+        assert link.feedback.expected_period(fid) == 0.01
+        assert 0.05 < link.feedback.measured_period(fid) < 0.1
+    rep = link.report()
+    assert rep["feedback_expected_period_ms"]["WheelPositionFeedback"] == 10.0
+    assert rep["feedback_period_ms"]["WheelPositionFeedback"] > 50.0
+    warnings = timing_warnings({"steps": 10, "can": rep}, 0.15)
+    assert any(w.startswith("WheelPositionFeedback arrived every") and "not every 10 ms as the DBC says" in w
+               for w in warnings), warnings
+    healthy = dict(rep, feedback_period_ms={k: 10.2 for k in rep["feedback_period_ms"]})
+    assert not any("as the DBC says" in w for w in timing_warnings({"steps": 10, "can": healthy}, 0.15))

@@ -49,6 +49,15 @@ FEEDBACK_IDS = (WHEEL_SPEED, PAN_FEEDBACK, WHEEL_POSITION)
 USED_FEEDBACK = (WHEEL_POSITION, PAN_FEEDBACK)      # the controller's l and heading, and φ
 
 
+def expected_period(codec: Codec, fid: int, configured: float | None = None) -> float | None:
+    """The period feedback ``fid`` is sent with: ``configured``, else the DBC's cycle
+    time (``GenMsgCycleTime``), else None."""
+    if configured is not None:
+        return configured
+    ms = codec.message(fid).cycle_time
+    return ms / 1e3 if ms else None
+
+
 class FrameFeedback:
     """One feedback identifier: its latest applied signals, their bus time on the
     monotonic clock, and the intervals between its applied frames."""
@@ -171,19 +180,24 @@ class FeedbackListener(can.Listener):
         self._prev = (stamp, t, now)
         return t
 
-    def period(self, fid: int) -> float | None:
-        """The feedback period of ``fid``: configured, else measured."""
-        if self.period_s is not None:
-            return self.period_s
+    def expected_period(self, fid: int) -> float | None:
+        return expected_period(self.codec, fid, self.period_s)
+
+    def measured_period(self, fid: int) -> float | None:
+        """The median interval of ``fid``'s recent applied frames (None before two)."""
         f = self.fb.get(fid)
         return f.period() if f is not None else None
 
+    def period(self, fid: int) -> float | None:
+        """The feedback period of ``fid``: the expected one, else measured."""
+        p = self.expected_period(fid)
+        return p if p is not None else self.measured_period(fid)
+
     def stale_after(self, fid: int) -> float:
         """Seconds after which the latest applied frame of ``fid`` is stale: the
-        timeout, and never less than STALE_PERIODS of its periods (a controller that
-        sends at 20 Hz is not stale between two frames)."""
-        p = self.period(fid)
-        return self.timeout_s if p is None else max(self.timeout_s, self.STALE_PERIODS * p)
+        timeout, which the link checks is at least STALE_PERIODS of the expected
+        period (``CanLink``), so it is never widened behind the user's back."""
+        return self.timeout_s
 
     def _e2e(self, fid: int, c: int, t: float) -> bool:
         """The counter rule (see the class); ``t``: the frame's bus time."""
@@ -326,6 +340,7 @@ class CanLink:
             raise DriverConfigurationError(f"{name}: feedback_timeout_s must be > 0, got {feedback_timeout_s}")
         if self.fb_period is not None and not (math.isfinite(self.fb_period) and self.fb_period > 0):
             raise DriverConfigurationError(f"{name}: feedback_period_s must be > 0, got {feedback_period_s}")
+        self._check_feedback_timeout()
         self.bus = None
         self.notifier = None
         self.logger = None
@@ -383,6 +398,20 @@ class CanLink:
             pos = self.feedback.positions()
         self.sender = PeriodicSender(self.bus, self.Ts, COMMAND_IDS, lead_s=self.lead_s)
         return pos
+
+    def _check_feedback_timeout(self) -> None:
+        """A feedback the controller uses is stale after ``feedback_timeout_s``; shorter
+        than STALE_PERIODS of its period (the DBC's cycle time, or the configured
+        one), a healthy bus would stop the run between two frames."""
+        for fid in USED_FEEDBACK:
+            p = expected_period(self.codec, fid, self.fb_period)
+            need = FeedbackListener.STALE_PERIODS * p if p is not None else 0.0
+            if self.fb_timeout < need:
+                where = "configured" if self.fb_period is not None else "the DBC's GenMsgCycleTime"
+                raise DriverConfigurationError(
+                    f"{self.name}: --feedback-timeout-ms {1e3 * self.fb_timeout:g} is shorter than "
+                    f"{FeedbackListener.STALE_PERIODS} periods of {self.codec.message(fid).name} (every "
+                    f"{1e3 * p:g} ms, {where}): use at least {1e3 * need:g}")
 
     def raise_receive_error(self) -> None:
         if self.feedback.error is not None:
@@ -552,8 +581,10 @@ class CanLink:
                 "tx_errors": s.errors if s else 0, "feedback_frames": f.frames,
                 "feedback_bad": f.bad, "feedback_counter_gaps": f.counter_gaps,
                 "feedback_repeats": f.repeats, "feedback_jumps": f.jumps,
-                "feedback_period_ms": {fr.name: None if (p := f.period(fid)) is None else round(1e3 * p, 2)
+                "feedback_period_ms": {fr.name: None if (p := f.measured_period(fid)) is None else round(1e3 * p, 2)
                                        for fid, fr in f.fb.items()},
+                "feedback_expected_period_ms": {fr.name: None if (p := f.expected_period(fid)) is None
+                                                else round(1e3 * p, 2) for fid, fr in f.fb.items()},
                 "stamp_clock_steps": f.clock_steps,
                 "sonar_frames": f.sonar_frames,
                 "watchdog_seen": f.watchdog_seen, "stop_frames_error": self.stop_frames_error,
