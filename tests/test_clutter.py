@@ -9,6 +9,7 @@ import dataclasses
 import math
 
 import numpy as np
+import pytest
 from hypothesis import given, settings, strategies as st
 
 from harness import world
@@ -162,6 +163,48 @@ def test_supervisor_holds_mu_ob_at_one_inside_xi_minus():
     for d in (0.53, 0.31, 0.20, 0.44):
         assert sup.mu_ob(d, True) == (1.0 if d < 0.45 else (d - 0.70) / (0.45 - 0.70)), d
     assert sup.mu_ob(0.60, True) == (0.60 - 0.70) / (0.45 - 0.70)
+
+
+def test_leaving_latched_on_xi0_still_vanishes_on_xi_plus():
+    """LEAVE latched with the base on ξ0 itself (d_av = d0 = 0.55 m, the case of a robot
+    that follows a group's envelope when its camera lines up with its heading): the
+    paper's ramp would start at d_s = d0, μ_ob = 1 there, and q̇_ob, holding the base on
+    ξ0, would keep it there for ever. The foot lies 0.02 m below ξ0 (a fifth of d0 − d−),
+    so μ_ob on ξ0 is below 1 and falls to 0 on ξ+; a latch lower down keeps its own foot
+    (the paper mission latches at 0.446 m: d_s = d− = 0.45 m, as before)."""
+    sup = Supervisor(40, 60, 75, 0.45, 0.55, 0.70)
+    sup.mu_ob(0.44, False)                            # AVOID
+    assert sup.mu_ob(0.55, True) == 1.0 and sup.state.LEAVE
+    assert sup.state.d_s == pytest.approx(0.53)
+    assert sup.mu_ob(0.55, True) == pytest.approx((0.55 - 0.70) / (0.53 - 0.70))      # 0.88 < 1
+    assert sup.mu_ob(0.62, True) == pytest.approx((0.62 - 0.70) / (0.53 - 0.70))
+    assert sup.mu_ob(0.70, True) == 0.0 and not sup.state.LEAVE
+    sup.reset()
+    sup.mu_ob(0.44, False)
+    sup.mu_ob(0.446, True)
+    assert sup.state.d_s == 0.45
+
+
+def test_a_robot_following_a_pair_of_obstacles_leaves_them_for_the_target():
+    """Campaign ``clutter`` seed 0 #1383 (kinematic, ``occlusion: both``): two cylinders
+    with a 0.67 m gap, narrower than the barrier allows M (2 × 0.36 m). The robot turns
+    back from the gap, goes round the lower one, and its leaving condition holds while
+    it is on ξ0 (d_av = 0.550 m at t = 36 s). With the ramp's foot at d0 it followed
+    the pair's envelope until the full-circle rule ended it as ``blocked`` at 74 s;
+    now it leaves and converges, with the body clear."""
+    base = load_scenario(SCENARIO_DIR / "nominal.yaml")
+    sc = dataclasses.replace(
+        base, name="clutter-s0-01383", seed=1581529934, duration=120.0,
+        control=dataclasses.replace(base.control, clutter="barrier", occlusion="both"),
+        target=dataclasses.replace(base.target, position=(6.97245577739125, 0.6038282166211548, 0.7),
+                                   yaw=-2.8953851410963267),
+        start=dataclasses.replace(base.start, x=0.0, y=0.5351071911773311, theta=0.4144209283646849,
+                                  pan=-0.45047531755201886),
+        obstacles=[CylinderCfg(4.515739734199891, -0.4099989124440855, 0.23572544414429544, 1.5),
+                   CylinderCfg(4.666805571902862, 0.8428275627479069, 0.3544813838514875, 0.4)])
+    s = simulate(sc, "kinematic").summary
+    assert s["success"] and s["stopped_by"] == "converged", s
+    assert not s["collision"] and s["min_clearance_m"] > 0.05
 
 
 def _paper_like(name: str, clutter: str):

@@ -36,7 +36,9 @@ def test_an_unavoidable_occlusion_fails_with_avoid_and_succeeds_with_both(driver
     # avoid loses the target for good at t ≈ 13 s (rendered) to 24 s (kinematic): 40 s show it
     avoid = simulate(dataclasses.replace(_mode("posts", "avoid"), duration=40.0), driver, opts)
     assert not avoid.success and outcome(avoid.summary) in ("lost", "occluded")
-    assert avoid.summary["out_of_view_steps"] > 60             # the target left the image and never came back
+    # the target hidden behind the post or out of the image for good (which of the two
+    # depends on the last bits of the sonar fit on the rendered backend)
+    assert avoid.summary["occluded_steps"] + avoid.summary["out_of_view_steps"] > 60
     both = simulate(_mode("posts", "both"), driver, opts, trace=True)
     s = both.summary
     assert both.success and both.stopped_by == "converged" and not both.collision, s

@@ -29,6 +29,9 @@ class Supervisor:
       obstacle is detected within d+ the flags are cleared and μ_ob = 0.
     """
 
+    #: the leaving ramp's foot d_s lies at least this fraction of (d0 − d−) below ξ0
+    LEAVE_FOOT = 0.2
+
     def __init__(self, D_minus: float, D_0: float, D_plus: float,
                  d_minus: float, d_0: float, d_plus: float):
         self.D_minus, self.D_0, self.D_plus = D_minus, D_0, D_plus
@@ -80,8 +83,10 @@ class Supervisor:
                 st.LEAVE = True
                 # leaving starts at d_s; one reading inside ξ− (a sonar outlier, even
                 # a negative one) would otherwise set the ramp's foot below d− and hold
-                # μ_ob < 1 at distances where only obstacle avoidance is safe
-                st.d_s = max(d_av, d_m)
+                # μ_ob < 1 at distances where only obstacle avoidance is safe. And the
+                # foot stays below ξ0: latched on ξ0 itself (d_s = d0), μ_ob = 1 there,
+                # and q̇_ob, which holds the base on ξ0, would never let it vanish on ξ+
+                st.d_s = min(max(d_av, d_m), d_0 - self.LEAVE_FOOT * (d_0 - d_m))
             return 1.0
         if d_av >= d_p:
             st.AVOID = st.LEAVE = False
