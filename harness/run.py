@@ -10,6 +10,7 @@ observer of the loop and each backend names the files it writes itself
 
 from __future__ import annotations
 
+import collections
 import json
 import math
 import os
@@ -46,9 +47,14 @@ class Recorder:
     """What the summary needs from each period; rows go to ``sink`` (a TraceWriter)
     when there is one, and are not kept in memory."""
 
-    def __init__(self, u_star: np.ndarray, v_star: np.ndarray, sink: TraceWriter | None = None):
+    #: the final error success is judged on is that of the points' mean over this long
+    SETTLE_S = 1.0
+
+    def __init__(self, u_star: np.ndarray, v_star: np.ndarray, sink: TraceWriter | None = None,
+                 Ts: float = 0.15):
         self.u_star, self.v_star = u_star, v_star
         self.sink = sink
+        self.last_px: collections.deque = collections.deque(maxlen=max(1, round(self.SETTLE_S / Ts)))
         self.steps = 0
         self.t: list[float] = []
         self.mu_oa: list[float] = []
@@ -92,9 +98,20 @@ class Recorder:
     def feature_error_px(self, u, v) -> float:
         return float(np.max(np.hypot(u - self.u_star, v - self.v_star)))
 
+    def settled_error_px(self) -> float:
+        """The feature error of the measured points' mean over the last SETTLE_S (NaN
+        where a point went unmeasured in one of those periods): one period's pixel
+        noise no longer decides a run that holds the desired pose (0.5 px of noise
+        put a single frame's error above 1.5 px in 4 % of the frames)."""
+        if not self.last_px:
+            return math.nan
+        m = np.mean(np.stack(self.last_px), axis=0)
+        return self.feature_error_px(m[:, 0], m[:, 1])
+
     def __call__(self, obs, inp, out, gt) -> None:
         px = obs.features.points_px if obs.features is not None else np.full((4, 2), np.nan)
         self.last_error_px = self.feature_error_px(px[:, 0], px[:, 1])
+        self.last_px.append(px)
         if gt is not None:
             self.truth = True
             self.last_true_error_px = self.feature_error_px(gt.pixels[:, 0], gt.pixels[:, 1])
@@ -249,7 +266,7 @@ def build(sc: Scenario, driver_name: str | None = None, driver_options: dict | N
             options.setdefault(key, str(Path(out) / name))
     controller = make_controller(sc)
     u_star, v_star = sc.intrinsics.to_pixels(controller.X_star, controller.Y_star)
-    rec = Recorder(u_star, v_star, TraceWriter(Path(out) / "trace.csv") if out is not None else sink)
+    rec = Recorder(u_star, v_star, TraceWriter(Path(out) / "trace.csv") if out is not None else sink, sc.Ts)
     rec.intrinsics = sc.intrinsics
     run = Run(sc, driver_name, drivers.create(driver_name, sc, **options), controller, rec)
     if video and out is not None:
@@ -324,6 +341,7 @@ def summarise(run: Run, stats: LoopStats | None, info: dict, wall: float, loop_w
     stages = driver.stages
     sim_time = rec.t[-1] if rec.t else 0.0
     final_err = rec.last_error_px
+    settled = rec.settled_error_px()
     p = sc.params
     truth = rec.truth
     # with `avoid` (the paper) an occlusion is a failure; with accept/both it is accepted.
@@ -331,8 +349,8 @@ def summarise(run: Run, stats: LoopStats | None, info: dict, wall: float, loop_w
     # is then the measured image error alone (README, "Outputs")
     seen_throughout = (p.occlusion != "avoid" or not truth
                        or (rec.occluded_steps == 0 and rec.out_of_view_steps == 0))
-    success = (interrupted is None and math.isfinite(final_err) and final_err <= sc.success_px
-               and not rec.collision and seen_throughout)
+    success = (interrupted is None and math.isfinite(final_err) and math.isfinite(settled)
+               and settled <= sc.success_px and not rec.collision and seen_throughout)
     measured = (lambda v: v) if truth else (lambda v: None)
     steps_run = max(rec.steps, 1)
     overrun = stats is not None and realtime_overrun(stats, steps_run, sc.Ts)
@@ -356,6 +374,7 @@ def summarise(run: Run, stats: LoopStats | None, info: dict, wall: float, loop_w
         "lost_steps": int(rec.lost_steps),
         "numerical_faults": int(rec.faults),
         "final_feature_error_px": _finite_or_none(final_err),
+        "settled_feature_error_px": _finite_or_none(settled),
         "final_feature_error_true_px": _finite_or_none(rec.last_true_error_px),
         "steps": rec.steps,
         "Ts": sc.Ts,

@@ -3,8 +3,12 @@ as the run goes, plots independent of the runner, and backend-declared options."
 
 from __future__ import annotations
 
+import math
 import subprocess
 import sys
+
+import numpy as np
+import pytest
 
 import drivers.registry
 from harness import run as R
@@ -65,3 +69,42 @@ def test_a_plugin_backend_declares_its_own_flag(tmp_path, monkeypatch, capsys):
     assert main(["run", "nominal", "--fake-gain", "1", "--out", str(tmp_path / "k")]) == 2
     assert "--fake-gain: need --driver fakeopt" in capsys.readouterr().err
     assert not (tmp_path / "k").exists()
+
+
+def test_success_is_judged_on_the_settled_error_not_one_noisy_frame():
+    """Campaign ``isolated`` seed 0 #37 (pixel noise 0.48 px, PyBullet geometric): the
+    robot holds the desired pose (true final error 0.93 px) but never meets
+    converged_px through that noise, so the run goes to the duration, and its last
+    period's measured error is 1.547 px. Judged on that one frame it failed (it did,
+    in the campaign before); judged on the points' mean over the last second it
+    succeeds, and that settled error is nearer the true one."""
+    import dataclasses
+
+    from harness.campaign import draw_scenario, load_family, resolve_family
+
+    fam, base = load_family(resolve_family("isolated"))
+    sc = draw_scenario(fam, base, 0, 37).scenario
+    sc = dataclasses.replace(sc, control=dataclasses.replace(sc.control, occlusion="both"))
+    s = R.simulate(sc, "pybullet", {"sensors": "geometric"}).summary
+    assert s["stopped_by"] == "duration"
+    assert s["final_feature_error_px"] > sc.success_px           # the one frame
+    assert s["settled_feature_error_px"] <= sc.success_px and s["success"]
+    true = s["final_feature_error_true_px"]
+    assert abs(s["settled_feature_error_px"] - true) < abs(s["final_feature_error_px"] - true)
+
+
+def test_the_settled_error_is_the_mean_points_error_and_nan_when_a_point_went_unmeasured():
+    from harness.run import Recorder
+
+    rec = Recorder(np.zeros(4), np.zeros(4), Ts=0.25)              # 1 s: the last 4 periods
+    assert rec.last_px.maxlen == 4
+    rng = np.random.default_rng(1)
+    frames = [rng.normal(0.0, 1.0, (4, 2)) for _ in range(6)]
+    for px in frames:
+        rec.last_px.append(px)
+    m = np.mean(frames[-4:], axis=0)
+    assert rec.settled_error_px() == pytest.approx(float(np.max(np.hypot(m[:, 0], m[:, 1]))), abs=1e-12)
+    hidden = frames[-1].copy()
+    hidden[2] = np.nan
+    rec.last_px.append(hidden)
+    assert math.isnan(rec.settled_error_px())

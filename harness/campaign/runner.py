@@ -78,7 +78,7 @@ def run_task(task: Task) -> dict:
         res.update(outcome="error", error=traceback.format_exc(), wall_time_s=time.perf_counter() - t0)
         return res
     s = r.summary
-    res.update(outcome=outcome(s), final_error_px=s["final_feature_error_px"],
+    res.update(outcome=outcome(s), final_error_px=s["settled_feature_error_px"],   # the one success is judged on
                min_clearance_m=s["min_clearance_m"], mu_oa_max=s["mu_oa_max"], mu_ob_max=s["mu_ob_max"],
                episodes=len(s["episodes"]), steps=s["steps"], sim_time_s=s["sim_time_s"],
                stopped_by=s["stopped_by"], wall_time_s=time.perf_counter() - t0)
