@@ -134,7 +134,8 @@ def _cmd_run(args) -> int:
     timing = (f", {s['deadline_misses']} deadline misses (worst {s['max_overrun_ms']:.0f} ms late)"
               if s.get("deadline_misses") else "")
     print(f"{'SUCCESS' if s['success'] else 'FAILURE'}: {sc.name} on {driver}: "
-          f"final error {fmt(s['final_feature_error_px'], '.3f')} px, {truth}, "
+          f"final error {fmt(s['final_feature_error_px'], '.3f')} px (settled {fmt(s['settled_feature_error_px'], '.3f')} "
+          f"px), {truth}, "
           f"{s['steps']} steps, {s['sim_time_s']:.1f} s, x{fmt(s['realtime_factor'], '.1f')} real time{timing}"
           + (f", stopped by {s['stopped_by']}" if s["stopped_by"] not in ("converged", "duration") else ""))
     if "renderer" in s["driver_info"]:

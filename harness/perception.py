@@ -592,12 +592,14 @@ def _solve3_py(M: list, b: list) -> list:
 
 def _inv3_spd(M: list) -> list | None:
     """The inverse of a symmetric 3×3 matrix (nested lists) by its cofactors, or None
-    unless it is clearly positive definite (leading minors above 1e-12 of the scale
-    of their products: the cofactors lose nothing numpy's LU would keep there)."""
+    unless it is positive definite and well conditioned: leading minors above 1e-6 of
+    the products of their diagonals. Cofactors lose accuracy faster than LU as the
+    condition grows (about 40 × cond × 2.2e-16 at cond 1e6, against numpy's 0.2 ×);
+    beyond that the caller goes to LAPACK."""
     (a, b, c), (_, d, e), (_, _, f) = M
     c00, c01, c02 = d * f - e * e, c * e - b * f, b * e - c * d
     det = a * c00 + b * c01 + c * c02
-    if not (a > 0.0 and a * d - b * b > 1e-12 * a * d and det > 1e-12 * a * d * f and math.isfinite(det)):
+    if not (a > 0.0 and a * d - b * b > 1e-6 * a * d and det > 1e-6 * a * d * f and math.isfinite(det)):
         return None
     c11, c12, c22 = a * f - c * c, b * c - a * e, a * d - b * b
     return [[c00 / det, c01 / det, c02 / det], [c01 / det, c11 / det, c12 / det], [c02 / det, c12 / det, c22 / det]]
@@ -1043,13 +1045,19 @@ class _Track:
     misses: int = 0                    # periods since, without a fit
 
 
+def _motion(odo: tuple, l: float, heading: float) -> tuple:
+    """(Δl, Δθ, (dx, dy)) since odometry ``odo``: an arc of length Δl turning by Δθ,
+    whose chord (dx, dy) lies along the mean heading (in the frame of then)."""
+    dl, dth = l - odo[0], heading - odo[1]
+    chord = dl * (math.sin(0.5 * dth) / (0.5 * dth) if abs(dth) > 1e-9 else 1.0)
+    return dl, dth, (chord * math.cos(0.5 * dth), chord * math.sin(0.5 * dth))
+
+
 def _carried(t: _Track, l: float, heading: float) -> tuple:
     """A track's circle (cx, cy, ρ) carried to the current odometry by the base's rigid
     motion (``ObstacleTracker._moved``'s mean, in plain floats)."""
-    dl, dth = l - t.odo[0], heading - t.odo[1]
-    chord = dl * (math.sin(0.5 * dth) / (0.5 * dth) if abs(dth) > 1e-9 else 1.0)
-    x = float(t.x[0]) - chord * math.cos(0.5 * dth)
-    y = float(t.x[1]) - chord * math.sin(0.5 * dth)
+    _, dth, (dx, dy) = _motion(t.odo, l, heading)
+    x, y = float(t.x[0]) - dx, float(t.x[1]) - dy
     c, s = math.cos(dth), math.sin(dth)
     return c * x + s * y, -s * x + c * y, math.exp(float(t.x[2]))
 
@@ -1146,10 +1154,7 @@ class ObstacleTracker:
         odometry's error. In plain floats (3 × 3: numpy's per-call cost was 0.17 ms
         of the rendered tick's 0.5 ms sonar fit); ``_moved_np``, numpy's LAPACK, where
         a matrix is not safely positive definite, for its exact outcome."""
-        dl, dth = l - odo[0], heading - odo[1]
-        # an arc of length Δl turning by Δθ: its chord lies along the mean heading
-        chord = dl * (math.sin(0.5 * dth) / (0.5 * dth) if abs(dth) > 1e-9 else 1.0)
-        dx, dy = chord * math.cos(0.5 * dth), chord * math.sin(0.5 * dth)
+        dl, dth, (dx, dy) = _motion(odo, l, heading)
         c, s = math.cos(dth), math.sin(dth)
         x0, x1 = float(x[0]) - dx, float(x[1]) - dy
         m0, m1 = c * x0 + s * x1, -s * x0 + c * x1          # Rt (x − d), Rt: previous frame → current
@@ -1164,7 +1169,7 @@ class ObstacleTracker:
         q01 = -c * s * p00 + (c * c - s * s) * p01 + c * s * p11
         q11 = s * s * p00 - 2 * c * s * p01 + c * c * p11
         q02, q12 = c * p02 + s * p12, -s * p02 + c * p12
-        sp = self.SIGMA_FIXED + self.SIGMA_PER_M * abs(dl) + self.SIGMA_PER_RAD * abs(dth) * math.hypot(m0, m1)
+        sp = self._odometry_sigma(dl, dth, math.hypot(m0, m1))
         P = [[q00 + sp * sp, q01, q02], [q01, q11 + sp * sp, q12], [q02, q12, p22 + self.SIGMA_LOG_RADIUS ** 2]]
         Jn = _inv3_spd(P)
         L = _cholesky3(Jn) if Jn is not None else None
@@ -1175,9 +1180,8 @@ class ObstacleTracker:
 
     def _moved_np(self, x: np.ndarray, info: np.ndarray, odo: tuple, l: float, heading: float) -> CirclePrior:
         """``_moved`` through numpy's LAPACK (its LinAlgError where P is singular)."""
-        dl, dth = l - odo[0], heading - odo[1]
-        chord = dl * (math.sin(0.5 * dth) / (0.5 * dth) if abs(dth) > 1e-9 else 1.0)
-        d = chord * np.array([math.cos(0.5 * dth), math.sin(0.5 * dth)])
+        dl, dth, d = _motion(odo, l, heading)
+        d = np.array(d)
         c, s = math.cos(dth), math.sin(dth)
         Rt = np.array([[c, s], [-s, c]])            # previous robot frame → current one
         m = Rt @ (x[:2] - d)
@@ -1185,10 +1189,13 @@ class ObstacleTracker:
         A = np.eye(3)
         A[:2, :2] = Rt
         P = A @ np.linalg.inv(info + 1e-9 * np.eye(3)) @ A.T
-        rc = float(np.hypot(*mean[:2]))
-        sp = self.SIGMA_FIXED + self.SIGMA_PER_M * abs(dl) + self.SIGMA_PER_RAD * abs(dth) * rc
+        sp = self._odometry_sigma(dl, dth, float(np.hypot(*mean[:2])))
         P = P + np.diag([sp * sp, sp * sp, self.SIGMA_LOG_RADIUS ** 2])
         return CirclePrior(mean, np.linalg.cholesky(np.linalg.inv(P)).T, P)
+
+    def _odometry_sigma(self, dl: float, dth: float, rc: float) -> float:
+        """The odometry's position error over a motion (Δl, Δθ), at a centre rc from M."""
+        return self.SIGMA_FIXED + self.SIGMA_PER_M * abs(dl) + self.SIGMA_PER_RAD * abs(dth) * rc
 
     def __call__(self, ranges: np.ndarray, l: float, heading: float | None) -> SonarEstimate:
         if heading is None:

@@ -54,7 +54,8 @@ class Recorder:
                  Ts: float = 0.15):
         self.u_star, self.v_star = u_star, v_star
         self.sink = sink
-        self.last_px: collections.deque = collections.deque(maxlen=max(1, round(self.SETTLE_S / Ts)))
+        # at least one period: a period of 0.4 s averages 3 (1.2 s), not round()'s 2
+        self.last_px: collections.deque = collections.deque(maxlen=max(1, math.ceil(self.SETTLE_S / Ts - 1e-9)))
         self.steps = 0
         self.t: list[float] = []
         self.mu_oa: list[float] = []
@@ -99,13 +100,14 @@ class Recorder:
         return float(np.max(np.hypot(u - self.u_star, v - self.v_star)))
 
     def settled_error_px(self) -> float:
-        """The feature error of the measured points' mean over the last SETTLE_S (NaN
-        where a point went unmeasured in one of those periods): one period's pixel
-        noise no longer decides a run that holds the desired pose (0.5 px of noise
-        put a single frame's error above 1.5 px in 4 % of the frames)."""
-        if not self.last_px:
+        """The feature error of each point's mean over the periods of the last
+        SETTLE_S it was measured in, NaN unless every point was measured in the last
+        period: one period's pixel noise no longer decides a run that holds the
+        desired pose (0.5 px of noise put a single frame's error above 1.5 px in 4 %
+        of the frames), and one dropout before the end does not either."""
+        if not self.last_px or not np.isfinite(self.last_px[-1]).all():
             return math.nan
-        m = np.mean(np.stack(self.last_px), axis=0)
+        m = np.nanmean(np.stack(self.last_px), axis=0)
         return self.feature_error_px(m[:, 0], m[:, 1])
 
     def __call__(self, obs, inp, out, gt) -> None:
@@ -157,6 +159,11 @@ class RunResult:
     @property
     def final_error_px(self) -> float | None:
         return self.summary["final_feature_error_px"]
+
+    @property
+    def settled_error_px(self) -> float | None:
+        """The error ``success`` is judged on (``Recorder.settled_error_px``)."""
+        return self.summary["settled_feature_error_px"]
 
     @property
     def min_clearance_m(self) -> float | None:
@@ -445,7 +452,8 @@ def timing_warnings(summary: dict, Ts: float) -> list[str]:
     for name, ms in (can.get("feedback_period_ms") or {}).items():
         want = expected.get(name)
         if ms is not None and want and ms > 1.5 * want:
-            out.append(f"{name} arrived every {ms:g} ms, not every {want:g} ms as the DBC says")
+            out.append(f"{name} arrived every {ms:g} ms, not every {want:g} ms as expected (the DBC's "
+                       "GenMsgCycleTime, or the configured period)")
     return out
 
 

@@ -519,6 +519,7 @@ def test_a_feedback_timeout_shorter_than_three_dbc_periods_is_a_configuration_er
     with pytest.raises(DriverConfigurationError, match=r"every 100 ms, configured\): use at least 300"):
         CanLink("hil", sc, channel="x", interface="virtual", feedback_timeout_s=0.2, feedback_period_s=0.1)
     CanLink("hil", sc, channel="x", interface="virtual", feedback_timeout_s=0.03)      # 3 periods: accepted
+    CanLink("hil", sc, channel="x", interface="virtual", feedback_timeout_s=0.3, feedback_period_s=0.1)
 
 
 def test_the_stale_limit_is_the_timeout_whatever_the_measured_period(bus_pair):
@@ -536,7 +537,9 @@ def test_the_stale_limit_is_the_timeout_whatever_the_measured_period(bus_pair):
     assert rep["feedback_expected_period_ms"]["WheelPositionFeedback"] == 10.0
     assert rep["feedback_period_ms"]["WheelPositionFeedback"] > 50.0
     warnings = timing_warnings({"steps": 10, "can": rep}, 0.15)
-    assert any(w.startswith("WheelPositionFeedback arrived every") and "not every 10 ms as the DBC says" in w
+    assert any(w.startswith("WheelPositionFeedback arrived every") and "not every 10 ms as expected" in w
                for w in warnings), warnings
     healthy = dict(rep, feedback_period_ms={k: 10.2 for k in rep["feedback_period_ms"]})
-    assert not any("as the DBC says" in w for w in timing_warnings({"steps": 10, "can": healthy}, 0.15))
+    assert not any("as expected" in w for w in timing_warnings({"steps": 10, "can": healthy}, 0.15))
+    # the counters' re-synchronisation waits for the slower, measured period
+    assert link.feedback.period(WHEEL_POSITION) == link.feedback.measured_period(WHEEL_POSITION)

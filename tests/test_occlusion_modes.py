@@ -34,11 +34,12 @@ def test_an_unavoidable_occlusion_fails_with_avoid_and_succeeds_with_both(driver
     the detector's points are what the estimate starts from."""
     opts = {"sensors": sensors} if sensors else {}
     # avoid loses the target for good at t ≈ 13 s (rendered) to 24 s (kinematic): 40 s show it
-    avoid = simulate(dataclasses.replace(_mode("posts", "avoid"), duration=40.0), driver, opts)
+    avoid = simulate(dataclasses.replace(_mode("posts", "avoid"), duration=40.0), driver, opts, trace=True)
     assert not avoid.success and outcome(avoid.summary) in ("lost", "occluded")
     # the target hidden behind the post or out of the image for good (which of the two
-    # depends on the last bits of the sonar fit on the rendered backend)
-    assert avoid.summary["occluded_steps"] + avoid.summary["out_of_view_steps"] > 60
+    # depends on the last bits of the sonar fit on the rendered backend): never wholly
+    # seen again in the last 60 periods
+    assert all(int(r[COL["visible"]]) < 4 for r in avoid.trace.rows()[-60:])
     both = simulate(_mode("posts", "both"), driver, opts, trace=True)
     s = both.summary
     assert both.success and both.stopped_by == "converged" and not both.collision, s

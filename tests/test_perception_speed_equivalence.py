@@ -659,19 +659,25 @@ def _random_info(rng, cond: float) -> np.ndarray:
 
 def test_moved_in_plain_floats_is_numpys():
     """``_moved`` (cofactors and a 3 × 3 Cholesky in floats) against ``_moved_np``
-    (LAPACK), on random tracks and motions, conditions up to 1e8: the mean to 1e-12 m,
+    (LAPACK), on random tracks and motions, conditions up to 1e12: the mean to 1e-12 m,
     the covariance and the information's square root to 1e-13 × the condition of
-    their scale (a backward-stable inverse is off by about cond × 2.2e-16: both
-    paths are, differently)."""
+    their scale (cofactors are off by up to about 40 × cond × 2.2e-16 at cond 1e6,
+    where the float path still runs; beyond, it hands over to LAPACK)."""
     rng = np.random.default_rng(5)
     tr = ObstacleTracker(None)
     for k in range(500):
-        cond = 10.0 ** rng.uniform(0, 8)
+        cond = 10.0 ** rng.uniform(0, 12)
         info = _random_info(rng, cond)
         x = np.array([rng.uniform(-2, 2), rng.uniform(-2, 2), math.log(rng.uniform(0.05, 1.5))])
         odo = (rng.uniform(-5, 5), rng.uniform(-3, 3))
         l, heading = odo[0] + rng.uniform(-0.3, 0.3), odo[1] + rng.uniform(-0.5, 0.5) * (k % 3 > 0)
-        new, ref = tr._moved(x, info, odo, l, heading), tr._moved_np(x, info, odo, l, heading)
+        try:
+            ref = tr._moved_np(x, info, odo, l, heading)
+        except np.linalg.LinAlgError:            # beyond 1e10 LAPACK itself may fail: so must we
+            with pytest.raises(np.linalg.LinAlgError):
+                tr._moved(x, info, odo, l, heading)
+            continue
+        new = tr._moved(x, info, odo, l, heading)
         assert np.allclose(new.mean, ref.mean, rtol=0, atol=1e-12)
         for a, b in ((new.P, ref.P), (new.S, ref.S)):
             assert np.abs(a - b).max() <= 1e-13 * cond * np.abs(b).max(), (k, cond, a, b)
@@ -692,11 +698,17 @@ def test_moved_falls_back_to_numpy_where_not_positive_definite():
 
 
 def test_inverse_and_cholesky_are_numpys():
+    """Where the cofactor inverse runs (condition below about 1e6), it is numpy's to
+    1e-13 × cond of its scale; beyond 1e7 it declines, for LAPACK."""
     rng = np.random.default_rng(6)
+    for _ in range(100):
+        assert P._inv3_spd(_random_info(rng, 10.0 ** rng.uniform(7, 12)).tolist()) is None
     for _ in range(300):
         cond = 10.0 ** rng.uniform(0, 6)
         M = _random_info(rng, cond)
         inv, L = P._inv3_spd(M.tolist()), P._cholesky3(M.tolist())
+        if inv is None:
+            continue                   # near 1e6 the float path may already decline
         assert np.abs(np.array(inv) - np.linalg.inv(M)).max() <= 1e-13 * cond * np.abs(np.linalg.inv(M)).max()
         assert np.abs(np.array(L) - np.linalg.cholesky(M)).max() <= 1e-12 * np.abs(M).max() ** 0.5
 
@@ -722,7 +734,8 @@ def test_flat_fit_is_the_svd_line():
         pts = -d * nrm + np.outer(t, [-nrm[1], nrm[0]]) + rng.normal(0, 0.01 * (k % 2), (n, 2))
         nx, ny, dist = P._flat_fit(pts.tolist())
         rx, ry, rdist = ref_flat(pts)
-        assert abs(math.atan2(ny, nx) - math.atan2(ry, rx)) <= 1e-9 and abs(dist - rdist) <= 1e-12, (k, pts)
+        turn = math.remainder(math.atan2(ny, nx) - math.atan2(ry, rx), 2 * math.pi)
+        assert abs(turn) <= 1e-9 and abs(dist - rdist) <= 1e-12, (k, pts)
 
 
 def ref_scores(layout, groups, r, prior, noise, gate_m=0.2, n_sigma=3.0, need_echo=False):

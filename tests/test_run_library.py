@@ -96,6 +96,9 @@ def test_success_is_judged_on_the_settled_error_not_one_noisy_frame():
 def test_the_settled_error_is_the_mean_points_error_and_nan_when_a_point_went_unmeasured():
     from harness.run import Recorder
 
+    assert Recorder(np.zeros(4), np.zeros(4), Ts=0.15).last_px.maxlen == 7       # 1.05 s
+    assert Recorder(np.zeros(4), np.zeros(4), Ts=0.4).last_px.maxlen == 3        # at least 1 s
+    assert Recorder(np.zeros(4), np.zeros(4), Ts=2.0).last_px.maxlen == 1        # at least one period
     rec = Recorder(np.zeros(4), np.zeros(4), Ts=0.25)              # 1 s: the last 4 periods
     assert rec.last_px.maxlen == 4
     rng = np.random.default_rng(1)
@@ -107,4 +110,8 @@ def test_the_settled_error_is_the_mean_points_error_and_nan_when_a_point_went_un
     hidden = frames[-1].copy()
     hidden[2] = np.nan
     rec.last_px.append(hidden)
-    assert math.isnan(rec.settled_error_px())
+    assert math.isnan(rec.settled_error_px())              # a point unmeasured in the last period
+    rec.last_px.append(frames[0])                          # measured again: point 2 over its 3 periods
+    m = np.nanmean(np.stack(rec.last_px), axis=0)
+    assert np.isfinite(m).all()
+    assert rec.settled_error_px() == pytest.approx(float(np.max(np.hypot(m[:, 0], m[:, 1]))), abs=1e-12)

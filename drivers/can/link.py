@@ -8,8 +8,8 @@ counter (no jump), and a period without a new command repeats one (the E2E rule
 refuses it). On every end it sends stop frames (mode 0), outside the schedule.
 
 Feedback is kept per frame: a wheel-position or pan-angle frame older than the
-feedback timeout (and than three of its periods) fails the run with an error naming
-it, however many wheel-speed frames still arrive; ages are bus times on the
+feedback timeout (at least three of its periods, checked before the run) fails the
+run with an error naming it, however many wheel-speed frames still arrive; ages are bus times on the
 monotonic clock, so a receiving thread that runs behind makes feedback old.
 """
 
@@ -109,7 +109,7 @@ class FeedbackListener(can.Listener):
 
     STAMP_TOLERANCE_S = 0.002  # timestamps of frames queued by two senders may be this far out of order
     DRIFT = 1e-3               # s/s a frame stamping clock may lose against ours (a device clock)
-    STALE_PERIODS = 3          # a frame is stale after max(timeout_s, this many of its periods)
+    STALE_PERIODS = 3          # the feedback timeout must span at least this many expected periods
     RESYNC_PERIODS = 3         # counters re-synchronised after this many periods without an applied frame
 
     def __init__(self, codec: Codec, timeout_s: float = 0.6, period_s: float | None = None):
@@ -189,9 +189,11 @@ class FeedbackListener(can.Listener):
         return f.period() if f is not None else None
 
     def period(self, fid: int) -> float | None:
-        """The feedback period of ``fid``: the expected one, else measured."""
-        p = self.expected_period(fid)
-        return p if p is not None else self.measured_period(fid)
+        """The feedback period of ``fid`` for the counters' re-synchronisation: the
+        longer of the expected and the measured one (a controller slower than its DBC
+        must not have its counter jumps re-synchronised at once)."""
+        known = [p for p in (self.expected_period(fid), self.measured_period(fid)) if p is not None]
+        return max(known) if known else None
 
     def stale_after(self, fid: int) -> float:
         """Seconds after which the latest applied frame of ``fid`` is stale: the
@@ -406,7 +408,7 @@ class CanLink:
         for fid in USED_FEEDBACK:
             p = expected_period(self.codec, fid, self.fb_period)
             need = FeedbackListener.STALE_PERIODS * p if p is not None else 0.0
-            if self.fb_timeout < need:
+            if self.fb_timeout < need - 1e-9:          # 0.3 s is 3 periods of 0.1 s
                 where = "configured" if self.fb_period is not None else "the DBC's GenMsgCycleTime"
                 raise DriverConfigurationError(
                     f"{self.name}: --feedback-timeout-ms {1e3 * self.fb_timeout:g} is shorter than "
@@ -421,9 +423,9 @@ class CanLink:
     def positions(self) -> tuple[float, float, float]:
         """The latest encoder positions (left, right wheel, unwrapped; pan angle), or a
         clear error when the bus failed or a feedback frame they come from is stale:
-        older (bus time, monotonic clock) than ``feedback_timeout_s`` and than
-        STALE_PERIODS of its feedback period. Another frame still arriving (the wheel
-        speeds) does not make them fresh."""
+        older (bus time, monotonic clock) than ``feedback_timeout_s`` (at least
+        STALE_PERIODS of its expected period: ``_check_feedback_timeout``). Another frame
+        still arriving (the wheel speeds) does not make them fresh."""
         self.raise_receive_error()
         f = self.feedback
         now = time.monotonic()

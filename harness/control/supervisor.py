@@ -18,10 +18,13 @@ class SupervisorState:
 
 
 class Supervisor:
-    """μ_oa and μ_ob exactly as the two piecewise definitions of section III-D.
+    """μ_oa and μ_ob as the two piecewise definitions of section III-D.
 
     Distances are in one unit per family (normalized image units for d_occ, D±,
-    metres for d_av, d±). Two readings the paper leaves implicit:
+    metres for d_av, d±). The leaving ramp's foot d_s is the paper's d_av at LEAVE,
+    kept within [d−, d0 − LEAVE_FOOT (d0 − d−)] (``mu_ob``): a latch beyond that
+    bound (between 0.53 m and d+) steps μ_ob down at once instead of starting the
+    ramp at 1. Two further readings the paper leaves implicit:
     - OCCLU is cleared (and D_leave forgotten) once μ_oa has vanished on Ξ+
       (d_occ ≥ D+ under the leaving condition), else "otherwise μ_oa = 1" would
       hold forever; likewise AVOID and LEAVE are cleared once d_av ≥ d+ after LEAVE.
