@@ -215,8 +215,9 @@ def test_mu_ob_hysteresis_enter_cross_latch_leave():
     assert s.mu_ob(0.50, False) == pytest.approx(0.5)
     assert s.mu_ob(0.44, False) == 1.0 and s.state.AVOID               # crosses ξ−
     assert s.mu_ob(0.60, False) == 1.0                                  # latched
-    assert s.mu_ob(0.55, True) == 1.0 and s.state.LEAVE                 # θ = θ_pl: d_s = 0.55
-    assert s.mu_ob(0.625, False) == pytest.approx(0.5)                  # (d − d+)/(d_s − d+)
+    assert s.mu_ob(0.52, True) == 1.0 and s.state.LEAVE                 # θ = θ_pl: d_s = 0.52
+    assert s.state.d_s == 0.52                  # (below ξ0's bound, 0.53 m: tests/test_clutter.py)
+    assert s.mu_ob(0.61, False) == pytest.approx(0.5)                   # (d − d+)/(d_s − d+)
     assert s.mu_ob(0.50, False) == 1.0                                  # comes back: rises again
     assert s.mu_ob(0.70, False) == 0.0 and not (s.state.AVOID or s.state.LEAVE)
     assert s.mu_ob(0.60, False) == 0.0
