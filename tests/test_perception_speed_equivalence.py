@@ -403,6 +403,16 @@ def _close(a, b, tol: float) -> bool:
 FIT_TOL = (1e-4, 5e-3)
 
 
+def _random_circles(rng, d_max: float, rho_max: float, d_min: float = 0.3) -> list:
+    """1–3 circles (x, y, ρ) around the robot, any bearing, their surfaces d_min–d_max
+    beyond 0.2 m from M, radii 0.05–rho_max."""
+    circles = []
+    for _ in range(rng.integers(1, 4)):
+        a, d, rho = rng.uniform(-math.pi, math.pi), rng.uniform(d_min, d_max), rng.uniform(0.05, rho_max)
+        circles.append(((0.2 + d + rho) * math.cos(a), (0.2 + d + rho) * math.sin(a), rho))
+    return circles
+
+
 def _scan(layout, rng, circles, noise=0.01):
     r = beam_ranges(layout, circles)
     r = r + rng.normal(0.0, noise, r.shape)
@@ -437,10 +447,7 @@ def test_one_scan_obstacle_model_agrees(layout):
     rng = np.random.default_rng(11)
     fitted = rejected = 0
     for _ in range(600):
-        circles = []
-        for _ in range(rng.integers(1, 4)):
-            a, d, rho = rng.uniform(-math.pi, math.pi), rng.uniform(0.3, 2.5), rng.uniform(0.05, 1.5)
-            circles.append(((0.2 + d + rho) * math.cos(a), (0.2 + d + rho) * math.sin(a), rho))
+        circles = _random_circles(rng, 2.5, 1.5)
         r = _scan(layout, rng, circles)
         e_new, e_ref = P.obstacle_from_sonar(r, layout), ref_obstacle_from_sonar(r, layout)
         if any(o.rejected for o in e_new.objects) and not _same_estimate(e_new, e_ref, FIT_TOL):
@@ -770,10 +777,7 @@ def test_scores_agree_with_the_group_by_group_evaluation(layout):
     tr = ObstacleTracker(layout)
     finite = 0
     for _ in range(400):
-        circles = []
-        for _ in range(rng.integers(1, 4)):
-            a, d, rho = rng.uniform(-math.pi, math.pi), rng.uniform(0.2, 1.2), rng.uniform(0.05, 0.6)
-            circles.append(((0.2 + d + rho) * math.cos(a), (0.2 + d + rho) * math.sin(a), rho))
+        circles = _random_circles(rng, 1.2, 0.6, d_min=0.2)
         r = _scan(layout, rng, circles)
         ids = np.flatnonzero(np.isfinite(r)).tolist()
         if not ids:
