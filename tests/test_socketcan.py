@@ -18,6 +18,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from drivers.can.codec import VELOCITY_LSB
+from harness.canlog import TRACE_ROUNDING
 from tests.socketcan_vm import ENABLE, INSIDE, REPO, host_has_vcan0, run_in_vm, vm_tools
 
 PY = sys.executable
@@ -276,21 +278,15 @@ def test_hil_mission_on_vcan0(tmp_path, motor_node):
     wc, pc = rep["commands"]["WheelCommand"], rep["commands"]["PanCommand"]
     for c in (wc, pc):
         assert c["crc"] == c["dlc"] == c["range"] == c["jumps"] == 0
+    # what the frames carry is data, not timing: every frame that went out is one of
+    # trace.csv's commands to half a bit, on a host and in the emulated VM alike
     t = rep["trace"]
+    assert t["compared"] > 0 and t["mismatched"] == 0, t
+    assert t["max_abs_diff_rad_s"] <= 0.5 * VELOCITY_LSB + TRACE_ROUNDING, t
     if INSIDE:
-        # emulated VM (no KVM): a tick's Python work varies by tens of ms and the
-        # broadcast manager's phase lock repeats counters there (6 to 86 in 120 frames
-        # across runs: open work, see README "Status"); the repeats and the commands that
-        # never went out are measured and reported, not bounded, and so are the frames
-        # the order-matching against trace.csv could not place (up to 16 in one run:
-        # open work). What must hold here: every frame valid (no CRC, DLC, range or
-        # jump) and candump -L seeing exactly what the harness logged; the half-bit
-        # agreement with trace.csv is checked over the in-process bus
-        # (tests/test_can.py::test_hil_closes_the_loop_through_the_bus).
-        assert t["compared"] > 0
+        _phase_lock_under_emulation(rep, rc.returncode)
     else:
         assert rc.returncode == 0, rep["violations"]
-        assert t["max_abs_diff_rad_s"] <= 0.0005 + 1e-7             # every command that went out, exactly
     dev = rep["commands"]["WheelCommand"]["period_deviation_ms"]
     _figures({"bcm_period_deviation_ms_wheel": dev, "hil_deadline_misses": s["deadline_misses"],
               "bcm_repeats_wheel": wc["repeats"], "bcm_frames_wheel": wc["frames"],
@@ -299,6 +295,35 @@ def test_hil_mission_on_vcan0(tmp_path, motor_node):
     # candump -L saw exactly the command frames the harness logged
     assert _streams(tmp_path / "candump.log") == _streams(out / "can.log")
     _no_run_frame_after_stop(tmp_path / "candump.log")
+
+
+# The phase lock in the emulated VM (no KVM): a tick's Python work there varies by tens
+# of ms, more than a host's lead allows, so some updates land after the transmission
+# meant for them (a repeat, then a command that never went out), and the kernel's own
+# timer fires up to ~120 ms late at times. So check-frames fails there on timing alone,
+# and the timing is bounded instead. Measured with the VM's 75 ms lead: 5-26 repeats
+# and 9-17 commands never sent in 135 frames (at most a fifth), period deviation p50
+# 0.3-0.5 ms. A lock lost for good (the sender before its lag rule: 86 repeats in 120
+# frames) is far above these bounds; a schedule that does not keep 150 ms moves the
+# median.
+EMULATED_MAX_LATE_FRACTION = 1 / 3
+EMULATED_MAX_P50_DEVIATION_MS = 5.0
+PERIOD_TOLERANCE_S = 0.5 * 0.15                 # check-frames' default: half a period
+
+
+def _phase_lock_under_emulation(rep: dict, returncode: int) -> None:
+    """check-frames' verdict in the VM: its only violations are the timing kinds the
+    emulation causes (repeats, periods off, commands never sent), each bounded."""
+    wc, pc = rep["commands"]["WheelCommand"], rep["commands"]["PanCommand"]
+    t = rep["trace"]
+    late = [c for c in (wc, pc) if c["period_deviation_ms"]["max"] > 1e3 * PERIOD_TOLERANCE_S]
+    expected = sum(1 for c in (wc, pc) if c["repeats"]) + len(late) + (1 if t["skipped"] else 0)
+    assert len(rep["violations"]) == expected, rep["violations"]
+    assert returncode == (1 if expected else 0), rep["violations"]
+    for c in (wc, pc):
+        assert c["repeats"] <= EMULATED_MAX_LATE_FRACTION * c["run_frames"], c
+        assert c["period_deviation_ms"]["p50"] <= EMULATED_MAX_P50_DEVIATION_MS, c
+    assert t["skipped"] <= EMULATED_MAX_LATE_FRACTION * t["rows"], t
 
 
 @socketcan
@@ -404,6 +429,35 @@ SENSOR_TIMEOUT = ["--sensor-timeout-ms", "2000"] if os.environ.get("HARNESS_SOCK
 ROBOT = SHORT.replace("name: vcan_short", "name: vcan_robot").replace("driver: hil", "driver: robot")
 
 
+SONAR_PERIOD_S = 0.1
+
+
+def _d_av_follows_the_sonar_truth(rows: list[dict], summary: dict, truth: list) -> None:
+    """Each period's d_av against the sonar node's true distance (the fake obstacle
+    stays fixed in the world; the robot moves by the motor node's odometry), on the one
+    monotonic clock both processes read: trace.csv's t is measured from the run's
+    ``t0_monotonic``. A period's sonar frames are at most the receiving thread's worst
+    lag plus two sonar periods old, so d_av must lie within 2 cm of the truth at some
+    instant of that window; a period whose whole window is inside d+ must have one."""
+    t0, d_plus = summary["driver_info"]["t0_monotonic"], summary["control"]["d_plus"]
+    window = 1e-3 * summary["can"]["rx_lag_max_ms"] + 2 * SONAR_PERIOD_S
+    ts, d = np.array(truth).T
+    compared = 0
+    for r in rows:
+        if int(r["visible"]) < 4:
+            continue                                   # the lost target: no obstacle model driven
+        tk = t0 + float(r["t"])
+        near = d[(ts >= tk - window) & (ts <= tk)]
+        assert near.size, f"no sonar truth within {window:.2f} s before t = {r['t']}"
+        if not r["d_av_m"]:
+            assert near.max() > d_plus - 0.02, f"no d_av at t = {r['t']}, truth {near.min():.3f}-{near.max():.3f} m"
+            continue
+        err = np.abs(near - float(r["d_av_m"])).min()
+        assert err <= 0.02, f"d_av {r['d_av_m']} at t = {r['t']}: {err:.3f} m from the truth of the last {window:.2f} s"
+        compared += 1
+    assert compared >= 5, compared
+
+
 def _robot_video(tmp: Path, sc_file: Path) -> Path:
     """The camera fake at 320x240 (the emulated VM decodes and detects ~50x slower):
     2 s of target, 1.25 s of nothing (the target lost), then the target again."""
@@ -454,8 +508,14 @@ def test_robot_driver_on_vcan0_with_its_fakes(tmp_path, motor_node):
     finally:
         sonar.send_signal(signal.SIGTERM)
         sonar.wait(timeout=60)
-    assert proc.returncode in (0, 1) and "Traceback" not in proc.stderr, proc.stderr
+    assert "Traceback" not in proc.stderr, proc.stderr
     s = json.loads((out / "summary.json").read_text())
+    # the camera is a still of the start pose: the error never falls, the run cannot
+    # succeed (exit 1). It ends on its duration, or, where the loop could not keep its
+    # period (the emulated VM's first ticks), as an overrun, never as anything else
+    assert proc.returncode == 1 and not s["success"], proc.stderr
+    late = s["max_overrun_ms"] > 1e3 * s["Ts"] or s["deadline_misses"] > max(1, 0.05 * s["steps"])
+    assert s["stopped_by"] == ("overrun" if late else "duration"), (s["stopped_by"], s["deadline_misses"])
     assert s["driver"] == "robot" and s["driver_info"]["schedule"] == "kernel broadcast manager"
     assert s["camera"]["width"] == 320 and s["can"]["sonar_frames"] > 0 and s["can"]["camera_frames"] > 0
     assert s["can"]["log_complete"] is True, s["can"]
@@ -466,13 +526,7 @@ def test_robot_driver_on_vcan0_with_its_fakes(tmp_path, motor_node):
     assert lost and s["lost_steps"] == len(lost)
     assert all(float(r[k]) == 0.0 for r in lost for k in ("v", "omega", "varpi"))
     assert any(float(r["t"]) > float(lost[-1]["t"]) for r in seen)          # found again
-    # the fake obstacle stays fixed in the world (wheel odometry from the motor node's
-    # frames); the emulated guest's lags leave only its range of exact d_av to compare
-    # (beyond d+ = 0.70 m the trace has no d_av)
-    truth = np.array(json.loads((tmp_path / "sonar.json").read_text())["truth"])[:, 1]
-    d_av = [float(r["d_av_m"]) for r in seen if r["d_av_m"]]
-    assert d_av and all(truth.min() - 0.02 < d < truth.max() + 0.02 for d in d_av), (truth.min(), truth.max(), d_av)
-    assert len(d_av) == len(seen) or truth.max() > 0.68
+    _d_av_follows_the_sonar_truth(rows, s, json.loads((tmp_path / "sonar.json").read_text())["truth"])
     rc = subprocess.run(HARNESS + ["check-frames", str(out / "can.log"), "--json"], capture_output=True, text=True)
     rep = json.loads(rc.stdout)
     for c in rep["commands"].values():
