@@ -339,15 +339,47 @@ def _median(a: np.ndarray) -> float:
     return float(part[-1]) if np.isnan(part[-1]) else float(m)
 
 
+BOARD_BEYOND_POINTS = 1.0     # the board's edges lie within this fraction of its points' spread beyond them
+
+
+def _candidate_depth(u_t: np.ndarray, z_t: np.ndarray | None, target_depth: float, W: int):
+    """Per image column, the depth an occluder must be nearer than (before the margin):
+    the target's, and over the board's columns also the board's own there. The board
+    is a vertical plane, so 1/z is affine in u; it is fitted to the points found (two
+    columns of them at least), over the points' columns widened on each side by
+    ``BOARD_BEYOND_POINTS`` of their spread (the markers' outer halves and the grey
+    border reach 0.5-0.65 of it, the near side of a board seen at an angle the most)."""
+    if z_t is None:
+        return target_depth
+    ok = np.isfinite(z_t) & (z_t > 0)
+    u, inv = u_t[ok], 1.0 / z_t[ok]
+    spread = float(u.max() - u.min()) if u.size else 0.0
+    if spread < 2.0:
+        return target_depth
+    b = float(np.polyfit(u, inv, 1)[0])
+    a = float(inv.mean() - b * u.mean())
+    lo = max(int(math.floor(u.min() - BOARD_BEYOND_POINTS * spread)), 0)
+    hi = min(int(math.ceil(u.max() + BOARD_BEYOND_POINTS * spread)) + 1, W)
+    thr = np.full(W, target_depth)
+    if hi > lo:
+        inv_b = a + b * np.arange(lo, hi, dtype=float)
+        board = np.where(inv_b > 0, 1.0 / np.maximum(inv_b, 1e-9), np.inf)
+        thr[lo:hi] = np.minimum(target_depth, board)
+    return thr
+
+
 def occluder_from_depth(depth: np.ndarray, intr: Intrinsics, target_px: np.ndarray, target_depth: float,
                         camera_height: float, margin: float = 0.25, min_height: float = 0.05,
-                        split_jump: float = 0.30) -> OccluderPx | None:
+                        split_jump: float = 0.30, point_depths: np.ndarray | None = None) -> OccluderPx | None:
     """Borders of the object most likely to occlude the target, from a linear depth
     image (distance along the optical axis, m).
 
     Candidate pixels lie in the image rows the target spans, nearer than the target
     (``target_depth``) by ``margin`` and higher than ``min_height`` above the floor
     (back-projected with the camera's known height; the camera axis is horizontal).
+    Over the board's own columns they must also be nearer by ``margin`` than the
+    board there (``point_depths``, the points' depths, give its plane): a board seen
+    at an angle has an edge nearer than its median depth, and it is no occluder.
     Columns holding candidates form objects, split where the depth jumps by
     ``split_jump``; the object closest in the image to the target points is
     returned, its borders on pixel edges and its depth at each border column.
@@ -355,8 +387,12 @@ def occluder_from_depth(depth: np.ndarray, intr: Intrinsics, target_px: np.ndarr
     """
     if not math.isfinite(target_depth):
         return None
+    if point_depths is not None:
+        point_depths = np.where(np.isfinite(target_px).all(axis=1), point_depths, np.nan)
     if not np.isfinite(target_px).all():
-        target_px = target_px[np.isfinite(target_px).all(axis=1)]
+        keep = np.isfinite(target_px).all(axis=1)
+        target_px = target_px[keep]
+        point_depths = None if point_depths is None else point_depths[keep]
         if len(target_px) == 0:
             return None
     H, W = depth.shape
@@ -368,7 +404,7 @@ def occluder_from_depth(depth: np.ndarray, intr: Intrinsics, target_px: np.ndarr
     stride = max(1, (v1 - v0) // 24)        # columns matter; two dozen rows of the band suffice
     band = depth[v0:v1:stride]
     rows = (np.arange(v0, v1, stride, dtype=float) - intr.cy) / intr.fy
-    near = band < target_depth - margin
+    near = band < _candidate_depth(target_px[:, 0], point_depths, target_depth, W) - margin
     # the height above the floor (X = (v − cy)/fy points down), only in the columns
     # holding a near pixel: the same numbers as over the whole band, a fraction of the work
     cand = np.zeros_like(near)
@@ -1316,7 +1352,7 @@ class Perception:
                 if not math.isfinite(z_t):
                     z_t = float(np.nanmin(feats.depths))     # a detection has a finite depth
                 changes["occluder"] = occluder_from_depth(obs.depth_image, self.intr, feats.points_px, z_t,
-                                                          self.camera_height)
+                                                          self.camera_height, point_depths=feats.depths)
             t0 = self._t("occluder", t0)
         if obs.sonar is not None and obs.obstacle is None and self.sonar_layout is not None:
             est = self.tracker(obs.sonar, obs.l, obs.heading)

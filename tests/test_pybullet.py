@@ -98,6 +98,85 @@ def test_occluder_from_depth_matches_the_exact_silhouette(paper):
     assert occ.z_right == pytest.approx(exact.z_right, rel=0.05)
 
 
+def _rendered_extents(d, row: int = 100) -> list[tuple[float, float]]:
+    """The column runs (pixel edges) of one depth-image row nearer than 10 m."""
+    near = np.asarray(d.read().depth_image)[row] < 10.0
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], near.astype(int), [0]])))
+    return [(a - 0.5, b - 0.5) for a, b in zip(edges[::2], edges[1::2])]
+
+
+def test_rendered_cylinders_have_the_exact_silhouette(paper):
+    """Two cylinders of other radii near the camera, in two worlds on one client (as
+    a campaign worker runs them): each rendered extent, one image row above the
+    board, against the exact tangent lines from the camera, to a pixel. PyBullet's
+    own cylinder visual fell short of them by up to 12 px at 0.45 m, and a mesh file
+    reused under one name was drawn at its first size."""
+    from drivers.pybullet import PyBulletClient
+    client = PyBulletClient()
+    try:
+        for cyls in ([CylinderCfg(1.0, 0.45, 0.33, 1.5), CylinderCfg(1.6, -0.55, 0.16, 1.5)],
+                     [CylinderCfg(1.0, 0.45, 0.21, 1.5), CylinderCfg(1.6, -0.55, 0.38, 1.5)]):
+            sc = _at(paper, 0.0, 0.0, 0.0, 0.0, cyls)
+            with drivers.create("pybullet", sc, client=client) as d:
+                runs = _rendered_extents(d)
+                _, C, R, _, _ = d._state()
+            exact = []
+            for i, c in enumerate(sc.cylinders):
+                sil = world.silhouette(C, R, c, i, sc.intrinsics.Y_min, sc.intrinsics.Y_max)
+                exact.append((sc.intrinsics.cx - sc.intrinsics.fx * sil.Y_plus,
+                              sc.intrinsics.cx - sc.intrinsics.fx * sil.Y_minus))
+            assert len(runs) == 2, runs
+            for (a, b), (ea, eb) in zip(runs, sorted(exact)):
+                assert a == pytest.approx(ea, abs=1.0) and b == pytest.approx(eb, abs=1.0), (runs, exact)
+        # cylinders of one size, as a family draws them: the board is still textured
+        # (the EGL renderer drew it plain grey once a mesh file served two shapes)
+        sc = _at(paper, 0.0, 0.0, 0.0, 0.0, [CylinderCfg(2.0, y, 0.2, 1.5) for y in (1.2, -1.2, 2.0)])
+        with drivers.create("pybullet", sc, client=client) as d:
+            obs, _ = Perception.for_run(sc, d)(d.read())
+        assert obs.features is not None and np.isfinite(obs.features.points_px).all()
+    finally:
+        client.close()
+
+
+def _oblique(paper, obstacles):
+    """The board seen at an angle, 2.8-3.1 m away: the pose of campaign clutter #383
+    where the board's near edge, more than 0.25 m nearer than its median depth, was
+    taken for an occluder 20 px from the points and OCCLU latched on the target
+    itself; the board turned 0.2 rad further, so that the edge clears the margin by
+    2.7 cm rather than by rounding."""
+    sc = replace(paper, target=replace(paper.target, position=(5.04, 0.05, 0.7), yaw=2.5))
+    return _at(sc, 2.277, -1.164, -0.651, 1.103, obstacles)
+
+
+def test_a_board_seen_at_an_angle_is_not_its_own_occluder(paper):
+    from harness.perception import occluder_from_depth, target_depth_from_image
+    sc = _oblique(paper, [])
+    with drivers.create("pybullet", sc) as d:
+        raw = d.read()
+        obs, _ = Perception.for_run(sc, d)(raw)
+    feats = obs.features
+    assert np.isfinite(feats.points_px).all() and np.ptp(feats.depths) > 0.2     # oblique indeed
+    assert obs.occluder is None                  # nothing stands in the world but the board
+    # the rule without the board's own depth (the median alone) takes its edge for one
+    z_t = target_depth_from_image(raw.depth_image, feats.points_px)
+    assert occluder_from_depth(raw.depth_image, sc.intrinsics, feats.points_px, z_t, sc.robot.camera_height) \
+        is not None
+
+
+def test_an_occluder_before_a_board_seen_at_an_angle_is_still_found(paper):
+    """A cylinder beside the line of sight, 1.6 m from the camera: the depth image's
+    borders against the exact tangents (geometric sensors), as for the frontal board."""
+    cyl = CylinderCfg(3.05, -0.15, 0.15, 1.5)
+    sc = _oblique(paper, [cyl])
+    with drivers.create("pybullet", sc, sensors="geometric") as dg:
+        exact = dg.read().occluder
+    with drivers.create("pybullet", sc) as dr:
+        obs, _ = Perception.for_run(sc, dr)(dr.read())
+    assert exact is not None and obs.occluder is not None
+    assert obs.occluder.u_left == pytest.approx(exact.u_left, abs=1.5)
+    assert obs.occluder.u_right == pytest.approx(exact.u_right, abs=1.5)
+
+
 @pytest.mark.parametrize("bearing,d_av", [(0.0, 0.45), (1.2, 0.6), (-2.4, 0.5), (3.0, 0.7)])
 def test_sonar_estimates_the_local_obstacle_model(paper, bearing, d_av):
     """Ring returns → (d_av, normal, radius) against the exact cylinder geometry."""

@@ -10,10 +10,15 @@ radius and separation, camera and sonar frames) is read from the URDF.
 
 from __future__ import annotations
 
+import contextlib
+import itertools
 import math
 import os
 import sys
+import tempfile
 import time
+from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 
@@ -47,6 +52,45 @@ MOTOR_I_MAX = 0.05
 # grid over its marker is hidden from the camera (or outside the image)
 PROBES = 7
 
+
+
+
+_MESHES = itertools.count()
+
+
+@contextlib.contextmanager
+def cylinder_mesh(radius: float, height: float):
+    """The OBJ file of a cylinder of this size for one visual shape, removed once the
+    shape is made (PyBullet has read it). Each shape gets a name never used before
+    in the process: PyBullet's renderers cache a mesh by its file name (a second size
+    under one name was drawn at the first one's), and the EGL renderer drew the
+    target board untextured once a mesh file had been used twice."""
+    path = Path(tempfile.gettempdir()) / f"harness-cylinder-{os.getpid()}-{next(_MESHES)}.obj"
+    try:
+        path.write_text(cylinder_obj(radius, height))
+        yield path
+    finally:
+        path.unlink(missing_ok=True)
+
+
+CYLINDER_SIDES = 128     # the silhouette within r (1 − cos(π/128)) = 3e-4 r of the true circle's
+
+
+def cylinder_obj(radius: float, height: float, n: int = CYLINDER_SIDES) -> str:
+    """Wavefront OBJ text of a closed cylinder centred on the origin, axis z: ``n`` side
+    quads with radial normals and two capping fans, counter-clockwise seen from
+    outside, every vertex on the true circle."""
+    a = 2.0 * math.pi * np.arange(n) / n
+    x, y, h = radius * np.cos(a), radius * np.sin(a), 0.5 * height
+    v = [f"v {x[k]:.9f} {y[k]:.9f} {z:.9f}" for z in (-h, h) for k in range(n)]
+    v += [f"v 0 0 {-h:.9f}", f"v 0 0 {h:.9f}"]
+    vn = [f"vn {math.cos(t):.9f} {math.sin(t):.9f} 0" for t in a] + ["vn 0 0 -1", "vn 0 0 1"]
+    f = []
+    for k in range(n):                     # OBJ indices from 1: bottom ring 1..n, top n+1..2n
+        b0, b1, t0, t1 = k + 1, (k + 1) % n + 1, n + k + 1, n + (k + 1) % n + 1
+        f += [f"f {b0}//{k + 1} {b1}//{b1} {t1}//{b1}", f"f {b0}//{k + 1} {t1}//{b1} {t0}//{k + 1}"]
+        f += [f"f {2 * n + 1}//{n + 1} {b1}//{n + 1} {b0}//{n + 1}", f"f {2 * n + 2}//{n + 2} {t0}//{n + 2} {t1}//{n + 2}"]
+    return "\n".join(v + vn + f) + "\n"
 
 class PyBulletClient:
     """A DIRECT connection kept across runs (a campaign worker holds one): each run
@@ -179,9 +223,15 @@ class PyBulletDriver(Driver):
         self.obstacle_ids = []
         for c in self.cyl:
             cs = p.createCollisionShape(p.GEOM_CYLINDER, radius=c.radius, height=c.height, physicsClientId=cid)
-            vs = p.createVisualShape(p.GEOM_CYLINDER, radius=c.radius, length=c.height,
-                                     rgbaColor=[0.75, 0.45, 0.2, 1], physicsClientId=cid)
-            self.obstacle_ids.append(p.createMultiBody(0, cs, vs, [c.x, c.y, 0.5 * c.height], physicsClientId=cid))
+            # the camera sees a fine mesh of the true cylinder (128 sides, vertices on the
+            # circle): PyBullet's own cylinder visual is a coarse polygon whose silhouette,
+            # near the camera, fell short of the collision cylinder's tangents by up to
+            # 12 px (0.33 m radius, 0.43 m away), and the occluder with it
+            with cylinder_mesh(c.radius, c.height) as mesh:
+                vs = p.createVisualShape(p.GEOM_MESH, fileName=str(mesh), rgbaColor=[0.75, 0.45, 0.2, 1],
+                                         physicsClientId=cid)
+                self.obstacle_ids.append(p.createMultiBody(0, cs, vs, [c.x, c.y, 0.5 * c.height],
+                                                           physicsClientId=cid))
         t = sc.target
         side = self.board_side
         q = p.getQuaternionFromEuler([0, 0, t.yaw])
@@ -269,6 +319,7 @@ class PyBulletDriver(Driver):
             p.resetJointState(self.robot, j, v, 0.0, physicsClientId=cid)
         self._theta = st.theta
         self._state_cache = None
+        self._marker_cache = None
 
     def sonar_at(self, st: world.RobotState) -> np.ndarray:
         """The ring's ranges with the robot put at ``st`` (a sweep over recorded poses,
@@ -338,8 +389,13 @@ class PyBulletDriver(Driver):
     def _read(self) -> Observation:
         st, C, R, bpos, bR = self._state()
         if self.mode == "geometric":
+            occluded, in_image, _, _ = self._markers()
             t0 = time.perf_counter()
-            view = world.observe_target(self.points, C, R, self.cyl, self.intr)
+            # each point seen as the rendered camera's detector sees it: with its whole
+            # marker in view and unhidden (a point whose marker is cut by an occluder's
+            # edge is lost with it, though the point itself is still in sight)
+            view = replace(world.observe_target(self.points, C, R, self.cyl, self.intr), in_image=in_image,
+                           occluded=occluded)
             feats, occ, obstacle = exact_sensors(self.scenario, st, C, R, view, self.rng,
                                                  float(self.scenario.sensors.pixel_noise_px), self.min_height)
             self.stages.add("geometric_sensors", time.perf_counter() - t0)
@@ -395,20 +451,39 @@ class PyBulletDriver(Driver):
         self.stages.add("pb_physics", t1 - t0)
         self.stages.add("motor_pi", perf() - t1)
         self._state_cache = None
+        self._marker_cache = None
         self.t += dt
 
     # -- truth ----------------------------------------------------------------------------
-    def ground_truth(self) -> GroundTruth:
-        p, cid = self.p, self.cid
-        st, C, R, _, _ = self._state()
+    def _markers(self):
+        """(occluded, in view, u, v of the points) per target point, once per physics
+        state. A point is hidden when anything stands between the camera and any part
+        of its marker (the probes' rays end 1 cm before the board), and in view only
+        with its whole marker: the detector needs the marker whole, and the point is
+        lost with it. The ground truth, and what the geometric sensors see."""
+        if self._marker_cache is not None:
+            return self._marker_cache
+        _, C, R, _, _ = self._state()
         t0 = time.perf_counter()
-        # a point is hidden when anything stands between the camera and its marker
-        # (the probes' rays end 1 cm before the board): the marker is then not found,
-        # and the point is lost with it
         probes = self._marker_probes.reshape(-1, 3)
         to_cam = C - probes
         ends = probes + to_cam * (0.01 / np.linalg.norm(to_cam, axis=1))[:, None]
-        hits = p.rayTestBatch([C.tolist()] * len(probes), ends.tolist(), physicsClientId=cid)
+        hits = self.p.rayTestBatch([C.tolist()] * len(probes), ends.tolist(), physicsClientId=self.cid)
+        self.stages.add("pb_ground_truth", time.perf_counter() - t0)
+        occluded = np.array([h[0] >= 0 for h in hits]).reshape(4, -1).any(axis=1)
+        # the target points and the probes in one projection
+        X, Y, z = world.project(self._truth_points, C, R)
+        u, v = self.intr.to_pixels(X, Y)
+        up, vp, zp, u, v = u[4:], v[4:], z[4:], u[:4], v[:4]
+        in_image = world.in_image(up, vp, zp, self.intr).reshape(4, -1).all(axis=1)
+        self._marker_cache = (occluded, in_image, u, v)
+        return self._marker_cache
+
+    def ground_truth(self) -> GroundTruth:
+        p, cid = self.p, self.cid
+        st, C, R, _, _ = self._state()
+        occluded, in_image, u, v = self._markers()
+        t0 = time.perf_counter()
         collision = False
         clearance = math.inf
         for ob in self.obstacle_ids:
@@ -420,13 +495,6 @@ class PyBulletDriver(Driver):
             for cp in p.getClosestPoints(self.robot, ob, 5.0, physicsClientId=cid):
                 clearance = min(clearance, cp[8])
         self.stages.add("pb_ground_truth", time.perf_counter() - t0)
-        occluded = np.array([h[0] >= 0 for h in hits]).reshape(4, -1).any(axis=1)
-        # the target points and (in view: the whole marker, as the detector needs it)
-        # the probes, in one projection
-        X, Y, z = world.project(self._truth_points, C, R)
-        u, v = self.intr.to_pixels(X, Y)
-        up, vp, zp, u, v = u[4:], v[4:], z[4:], u[:4], v[:4]
-        in_image = world.in_image(up, vp, zp, self.intr).reshape(4, -1).all(axis=1)
         return GroundTruth(st.x, st.y, st.theta, st.theta_pl, clearance, collision or clearance < 0,
                            int(np.count_nonzero(occluded & in_image)), int(np.count_nonzero(~in_image)),
                            np.column_stack([u, v]))
