@@ -356,7 +356,8 @@ def _candidate_depth(u_t: np.ndarray, z_t: np.ndarray | None, target_depth: floa
     spread = float(u.max() - u.min()) if u.size else 0.0
     if spread < 2.0:
         return target_depth
-    b = float(np.polyfit(u, inv, 1)[0])
+    du = u - u.mean()                     # the least-squares line, without np.polyfit's 50 µs
+    b = float(du @ (inv - inv.mean()) / (du @ du))
     a = float(inv.mean() - b * u.mean())
     lo = max(int(math.floor(u.min() - BOARD_BEYOND_POINTS * spread)), 0)
     hi = min(int(math.ceil(u.max() + BOARD_BEYOND_POINTS * spread)) + 1, W)
