@@ -129,11 +129,13 @@ def test_rendered_cylinders_have_the_exact_silhouette(paper):
             for (a, b), (ea, eb) in zip(runs, sorted(exact)):
                 assert a == pytest.approx(ea, abs=1.0) and b == pytest.approx(eb, abs=1.0), (runs, exact)
         # cylinders of one size, as a family draws them: the board is still textured
-        # (the EGL renderer drew it plain grey once a mesh file served two shapes)
+        # (the EGL renderer drew it plain grey once a mesh file served two shapes), in
+        # the client's later worlds too, and with either renderer
         sc = _at(paper, 0.0, 0.0, 0.0, 0.0, [CylinderCfg(2.0, y, 0.2, 1.5) for y in (1.2, -1.2, 2.0)])
-        with drivers.create("pybullet", sc, client=client) as d:
-            obs, _ = Perception.for_run(sc, d)(d.read())
-        assert obs.features is not None and np.isfinite(obs.features.points_px).all()
+        for renderer in ("auto", "auto", "tiny", "auto"):
+            with drivers.create("pybullet", sc, client=client, renderer=renderer) as d:
+                obs, _ = Perception.for_run(sc, d)(d.read())
+            assert obs.features is not None and np.isfinite(obs.features.points_px).all(), renderer
     finally:
         client.close()
 
