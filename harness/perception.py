@@ -327,6 +327,21 @@ def target_depth_from_image(depth: np.ndarray, target_px: np.ndarray) -> float:
     return _median(depth[v0:v1, u0:u1])
 
 
+def depths_at(depth: np.ndarray, px: np.ndarray) -> np.ndarray:
+    """The depth image at each point's pixel (NaN for points not found or outside
+    the image). A point found has its marker in sight, so this is the board itself,
+    as the depth camera measures it (PnP's depths of far, small markers are off by
+    decimetres)."""
+    H, W = depth.shape
+    out = np.full(len(px), np.nan)
+    for i, (u, v) in enumerate(px.tolist()):
+        if math.isfinite(u) and math.isfinite(v):
+            c, r = int(round(u)), int(round(v))
+            if 0 <= c < W and 0 <= r < H:
+                out[i] = float(depth[r, c])
+    return out
+
+
 def _median(a: np.ndarray) -> float:
     """``float(np.median(a))`` of a non-empty float array by np.median's own steps (a
     partition that also puts the largest value, or a NaN, last, then the mean of
@@ -379,8 +394,9 @@ def occluder_from_depth(depth: np.ndarray, intr: Intrinsics, target_px: np.ndarr
     (``target_depth``) by ``margin`` and higher than ``min_height`` above the floor
     (back-projected with the camera's known height; the camera axis is horizontal).
     Over the board's own columns they must also be nearer by ``margin`` than the
-    board there (``point_depths``, the points' depths, give its plane): a board seen
-    at an angle has an edge nearer than its median depth, and it is no occluder.
+    board there (``point_depths``, the depth image at the points, give its plane): a
+    board seen at an angle has an edge nearer than its median depth, and it is no
+    occluder.
     Columns holding candidates form objects, split where the depth jumps by
     ``split_jump``; the object closest in the image to the target points is
     returned, its borders on pixel edges and its depth at each border column.
@@ -1353,7 +1369,8 @@ class Perception:
                 if not math.isfinite(z_t):
                     z_t = float(np.nanmin(feats.depths))     # a detection has a finite depth
                 changes["occluder"] = occluder_from_depth(obs.depth_image, self.intr, feats.points_px, z_t,
-                                                          self.camera_height, point_depths=feats.depths)
+                                                          self.camera_height,
+                                                          point_depths=depths_at(obs.depth_image, feats.points_px))
             t0 = self._t("occluder", t0)
         if obs.sonar is not None and obs.obstacle is None and self.sonar_layout is not None:
             est = self.tracker(obs.sonar, obs.l, obs.heading)

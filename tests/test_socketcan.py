@@ -7,7 +7,9 @@ the group as a failure."""
 from __future__ import annotations
 
 import json
+import math
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -282,6 +284,7 @@ def test_hil_mission_on_vcan0(tmp_path, motor_node):
     # trace.csv's commands to half a bit, on a host and in the emulated VM alike
     t = rep["trace"]
     assert t["compared"] > 0 and t["mismatched"] == 0, t
+    assert all(x["compared"] == x["frames"] for x in t["per_id"].values()), t      # every frame placed
     assert t["max_abs_diff_rad_s"] <= 0.5 * VELOCITY_LSB + TRACE_ROUNDING, t
     if INSIDE:
         _phase_lock_under_emulation(rep, rc.returncode)
@@ -308,21 +311,26 @@ def test_hil_mission_on_vcan0(tmp_path, motor_node):
 # median.
 EMULATED_MAX_LATE_FRACTION = 1 / 3
 EMULATED_MAX_P50_DEVIATION_MS = 5.0
-PERIOD_TOLERANCE_S = 0.5 * 0.15                 # check-frames' default: half a period
+EMULATED_MAX_DEVIATION_MS = 300.0        # two periods: measured 85-124 ms at worst
+# the violations check-frames may report in the VM, and nothing else
+EMULATED_TIMING = (re.compile(r"^(WheelCommand|PanCommand): \d+ repeats$"),
+                   re.compile(r"^(WheelCommand|PanCommand): a period deviates by [\d.]+ ms from \d+ ms "
+                              r"\(tolerance \d+ ms\)$"),
+                   re.compile(r"^trace: \d+ commands never went out \(replaced before their transmission: "
+                              r"the loop ran late\)$"))
 
 
 def _phase_lock_under_emulation(rep: dict, returncode: int) -> None:
     """check-frames' verdict in the VM: its only violations are the timing kinds the
     emulation causes (repeats, periods off, commands never sent), each bounded."""
-    wc, pc = rep["commands"]["WheelCommand"], rep["commands"]["PanCommand"]
     t = rep["trace"]
-    late = [c for c in (wc, pc) if c["period_deviation_ms"]["max"] > 1e3 * PERIOD_TOLERANCE_S]
-    expected = sum(1 for c in (wc, pc) if c["repeats"]) + len(late) + (1 if t["skipped"] else 0)
-    assert len(rep["violations"]) == expected, rep["violations"]
-    assert returncode == (1 if expected else 0), rep["violations"]
-    for c in (wc, pc):
+    others = [v for v in rep["violations"] if not any(r.match(v) for r in EMULATED_TIMING)]
+    assert not others, rep["violations"]
+    assert returncode == (1 if rep["violations"] else 0), rep["violations"]
+    for c in rep["commands"].values():
         assert c["repeats"] <= EMULATED_MAX_LATE_FRACTION * c["run_frames"], c
         assert c["period_deviation_ms"]["p50"] <= EMULATED_MAX_P50_DEVIATION_MS, c
+        assert c["period_deviation_ms"]["max"] <= EMULATED_MAX_DEVIATION_MS, c
     assert t["skipped"] <= EMULATED_MAX_LATE_FRACTION * t["rows"], t
 
 
@@ -447,7 +455,8 @@ def _d_av_follows_the_sonar_truth(rows: list[dict], summary: dict, truth: list) 
         if int(r["visible"]) < 4:
             continue                                   # the lost target: no obstacle model driven
         tk = t0 + float(r["t"])
-        near = d[(ts >= tk - window) & (ts <= tk)]
+        # (the frames' truth may be stamped up to a sonar period after the read began)
+        near = d[(ts >= tk - window) & (ts <= tk + SONAR_PERIOD_S)]
         assert near.size, f"no sonar truth within {window:.2f} s before t = {r['t']}"
         if not r["d_av_m"]:
             assert near.max() > d_plus - 0.02, f"no d_av at t = {r['t']}, truth {near.min():.3f}-{near.max():.3f} m"
@@ -516,6 +525,7 @@ def test_robot_driver_on_vcan0_with_its_fakes(tmp_path, motor_node):
     assert proc.returncode == 1 and not s["success"], proc.stderr
     late = s["max_overrun_ms"] > 1e3 * s["Ts"] or s["deadline_misses"] > max(1, 0.05 * s["steps"])
     assert s["stopped_by"] == ("overrun" if late else "duration"), (s["stopped_by"], s["deadline_misses"])
+    assert s["steps"] == int(math.floor(6.0 / s["Ts"] + 1e-9)) + 1, s["steps"]      # it ran its whole duration
     assert s["driver"] == "robot" and s["driver_info"]["schedule"] == "kernel broadcast manager"
     assert s["camera"]["width"] == 320 and s["can"]["sonar_frames"] > 0 and s["can"]["camera_frames"] > 0
     assert s["can"]["log_complete"] is True, s["can"]

@@ -10,10 +10,12 @@ radius and separation, camera and sonar frames) is read from the URDF.
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import itertools
 import math
 import os
+import shutil
 import sys
 import tempfile
 import time
@@ -56,21 +58,28 @@ PROBES = 7
 
 
 _MESHES = itertools.count()
+_MESH_DIR: Path | None = None
 
 
 @contextlib.contextmanager
 def cylinder_mesh(radius: float, height: float):
     """The OBJ file of a cylinder of this size for one visual shape, removed once the
-    shape is made (PyBullet has read it). Each shape gets a name never used before
-    in the process: PyBullet's renderers cache a mesh by its file name (a second size
-    under one name was drawn at the first one's), and the EGL renderer drew the
-    target board untextured once a mesh file had been used twice."""
-    path = Path(tempfile.gettempdir()) / f"harness-cylinder-{os.getpid()}-{next(_MESHES)}.obj"
+    shape is made (PyBullet has read it), in a directory of this process's own that
+    goes at exit. Each shape gets a name never used before in the process: PyBullet's
+    renderers cache a mesh by its file name (a second size under one name was drawn
+    at the first one's), and the EGL renderer drew the target board untextured once a
+    mesh file had served two shapes."""
+    global _MESH_DIR
+    if _MESH_DIR is None:
+        _MESH_DIR = Path(tempfile.mkdtemp(prefix="harness-meshes-"))
+        atexit.register(shutil.rmtree, _MESH_DIR, True)
+    path = _MESH_DIR / f"cylinder-{next(_MESHES)}.obj"
     try:
         path.write_text(cylinder_obj(radius, height))
         yield path
     finally:
-        path.unlink(missing_ok=True)
+        with contextlib.suppress(OSError):
+            path.unlink()
 
 
 CYLINDER_SIDES = 128     # the silhouette within r (1 − cos(π/128)) = 3e-4 r of the true circle's
@@ -227,6 +236,11 @@ class PyBulletDriver(Driver):
             # circle): PyBullet's own cylinder visual is a coarse polygon whose silhouette,
             # near the camera, fell short of the collision cylinder's tangents by up to
             # 12 px (0.33 m radius, 0.43 m away), and the occluder with it
+            if self.renderer is None and not self.options.get("gui"):     # nothing draws it: geometric sensors
+                vs = p.createVisualShape(p.GEOM_CYLINDER, radius=c.radius, length=c.height, physicsClientId=cid)
+                self.obstacle_ids.append(p.createMultiBody(0, cs, vs, [c.x, c.y, 0.5 * c.height],
+                                                           physicsClientId=cid))
+                continue
             with cylinder_mesh(c.radius, c.height) as mesh:
                 vs = p.createVisualShape(p.GEOM_MESH, fileName=str(mesh), rgbaColor=[0.75, 0.45, 0.2, 1],
                                          physicsClientId=cid)
