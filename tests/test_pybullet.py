@@ -140,6 +140,33 @@ def test_rendered_cylinders_have_the_exact_silhouette(paper):
         client.close()
 
 
+def test_geometric_sensors_lose_a_point_with_part_of_its_marker(paper):
+    """A thin post in front of marker 0's outer corner, clear of point 0 itself (and of
+    the other points): the rendered detector cannot decode the markers it cuts, and
+    the geometric sensors lose exactly those points, while the kinematic backend (the
+    paper's four points) still sees all four."""
+    sc = _at(paper, 0.0, 0.0, 0.0, 0.0, [])
+    with drivers.create("pybullet", sc, sensors="geometric") as d:
+        _, C, _, _, _ = d._state()
+        corner = d._marker_probes[0, 0]                 # the marker's own top-left probe
+    along = C + 1.5 * (corner - C) / np.linalg.norm(corner - C)
+    sc = _at(paper, 0.0, 0.0, 0.0, 0.0, [CylinderCfg(float(along[0]), float(along[1]), 0.03, 1.5)])
+    cyl = sc.cylinders[0]
+    assert world.segment_hits_cylinder(C, corner, cyl)
+    assert not any(world.segment_hits_cylinder(C, q, cyl) for q in sc.points)      # every point in sight
+    with drivers.create("pybullet", sc, sensors="geometric") as d:
+        geo = d.read().features.points_px
+        cut = d._markers()[0]                           # the ground truth's rays over each marker
+    with drivers.create("pybullet", sc) as d:
+        obs, _ = Perception.for_run(sc, d)(d.read())
+    with drivers.create("kinematic", sc) as d:
+        kin = d.read().features.points_px
+    assert cut[0] and not cut.all()
+    np.testing.assert_array_equal(np.isnan(geo).all(axis=1), cut)
+    np.testing.assert_array_equal(np.isnan(obs.features.points_px).all(axis=1), cut)    # as the detector
+    assert np.isfinite(kin).all()
+
+
 def _oblique(paper, obstacles):
     """The board seen at an angle, 2.8-3.1 m away: the pose of campaign clutter #383
     where the board's near edge, more than 0.25 m nearer than its median depth, was
@@ -170,6 +197,32 @@ def test_an_occluder_before_a_board_seen_at_an_angle_is_still_found(paper):
     borders against the exact tangents (geometric sensors), as for the frontal board."""
     cyl = CylinderCfg(3.05, -0.15, 0.15, 1.5)
     sc = _oblique(paper, [cyl])
+    with drivers.create("pybullet", sc, sensors="geometric") as dg:
+        exact = dg.read().occluder
+    with drivers.create("pybullet", sc) as dr:
+        obs, _ = Perception.for_run(sc, dr)(dr.read())
+    assert exact is not None and obs.occluder is not None
+    assert obs.occluder.u_left == pytest.approx(exact.u_left, abs=1.5)
+    assert obs.occluder.u_right == pytest.approx(exact.u_right, abs=1.5)
+
+
+def test_an_occluder_just_before_the_near_edge_of_a_board_seen_at_an_angle_is_found(paper):
+    """A thin post 0.45 m nearer than the board's near edge and just past it, beside
+    the board in the image, partly within the columns where the board's plane sets
+    the threshold (0.3 m nearer than the median there): found, with the exact
+    tangents' borders."""
+    sc = _oblique(paper, [])
+    with drivers.create("pybullet", sc, sensors="geometric") as d:
+        _, C, _, _, _ = d._state()
+        side = d.board_side
+    t = sc.target
+    n = np.array([math.cos(t.yaw), math.sin(t.yaw), 0.0])
+    edges = [np.asarray(t.position) + k * 0.5 * side * np.array([-n[1], n[0], 0.0]) for k in (-1, 1)]
+    near = min(edges, key=lambda e: np.linalg.norm(e - C))
+    ray = (near - C) / np.linalg.norm(near - C)
+    beyond = (near - np.asarray(t.position)) / np.linalg.norm(near - np.asarray(t.position))
+    spot = near - 0.45 * ray + 0.10 * beyond          # nearer than the edge, past it
+    sc = _oblique(paper, [CylinderCfg(float(spot[0]), float(spot[1]), 0.04, 1.5)])
     with drivers.create("pybullet", sc, sensors="geometric") as dg:
         exact = dg.read().occluder
     with drivers.create("pybullet", sc) as dr:
