@@ -167,6 +167,18 @@ def test_geometric_sensors_lose_a_point_with_part_of_its_marker(paper):
     assert np.isfinite(kin).all()
 
 
+def _assert_occluder_borders_exact(sc):
+    """The depth image's occluder borders against the exact tangents (geometric
+    sensors), to 1.5 px."""
+    with drivers.create("pybullet", sc, sensors="geometric") as dg:
+        exact = dg.read().occluder
+    with drivers.create("pybullet", sc) as dr:
+        obs, _ = Perception.for_run(sc, dr)(dr.read())
+    assert exact is not None and obs.occluder is not None
+    assert obs.occluder.u_left == pytest.approx(exact.u_left, abs=1.5)
+    assert obs.occluder.u_right == pytest.approx(exact.u_right, abs=1.5)
+
+
 def _oblique(paper, obstacles):
     """The board seen at an angle, 2.8-3.1 m away: the pose of campaign clutter #383
     where the board's near edge, more than 0.25 m nearer than its median depth, was
@@ -197,13 +209,7 @@ def test_an_occluder_before_a_board_seen_at_an_angle_is_still_found(paper):
     borders against the exact tangents (geometric sensors), as for the frontal board."""
     cyl = CylinderCfg(3.05, -0.15, 0.15, 1.5)
     sc = _oblique(paper, [cyl])
-    with drivers.create("pybullet", sc, sensors="geometric") as dg:
-        exact = dg.read().occluder
-    with drivers.create("pybullet", sc) as dr:
-        obs, _ = Perception.for_run(sc, dr)(dr.read())
-    assert exact is not None and obs.occluder is not None
-    assert obs.occluder.u_left == pytest.approx(exact.u_left, abs=1.5)
-    assert obs.occluder.u_right == pytest.approx(exact.u_right, abs=1.5)
+    _assert_occluder_borders_exact(sc)
 
 
 def test_an_occluder_just_before_the_near_edge_of_a_board_seen_at_an_angle_is_found(paper):
@@ -223,13 +229,7 @@ def test_an_occluder_just_before_the_near_edge_of_a_board_seen_at_an_angle_is_fo
     beyond = (near - np.asarray(t.position)) / np.linalg.norm(near - np.asarray(t.position))
     spot = near - 0.45 * ray + 0.10 * beyond          # nearer than the edge, past it
     sc = _oblique(paper, [CylinderCfg(float(spot[0]), float(spot[1]), 0.04, 1.5)])
-    with drivers.create("pybullet", sc, sensors="geometric") as dg:
-        exact = dg.read().occluder
-    with drivers.create("pybullet", sc) as dr:
-        obs, _ = Perception.for_run(sc, dr)(dr.read())
-    assert exact is not None and obs.occluder is not None
-    assert obs.occluder.u_left == pytest.approx(exact.u_left, abs=1.5)
-    assert obs.occluder.u_right == pytest.approx(exact.u_right, abs=1.5)
+    _assert_occluder_borders_exact(sc)
 
 
 @pytest.mark.parametrize("bearing,d_av", [(0.0, 0.45), (1.2, 0.6), (-2.4, 0.5), (3.0, 0.7)])

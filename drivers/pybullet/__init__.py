@@ -19,7 +19,6 @@ import shutil
 import sys
 import tempfile
 import time
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -53,8 +52,6 @@ MOTOR_I_MAX = 0.05
 # ground truth: a point is occluded (or out of view) when any of a PROBES × PROBES
 # grid over its marker is hidden from the camera (or outside the image)
 PROBES = 7
-
-
 
 
 _MESHES = itertools.count()
@@ -100,6 +97,7 @@ def cylinder_obj(radius: float, height: float, n: int = CYLINDER_SIDES) -> str:
         f += [f"f {b0}//{k + 1} {b1}//{b1} {t1}//{b1}", f"f {b0}//{k + 1} {t1}//{b1} {t0}//{k + 1}"]
         f += [f"f {2 * n + 1}//{n + 1} {b1}//{n + 1} {b0}//{n + 1}", f"f {2 * n + 2}//{n + 2} {t0}//{n + 2} {t1}//{n + 2}"]
     return "\n".join(v + vn + f) + "\n"
+
 
 class PyBulletClient:
     """A DIRECT connection kept across runs (a campaign worker holds one): each run
@@ -236,14 +234,12 @@ class PyBulletDriver(Driver):
             # circle): PyBullet's own cylinder visual is a coarse polygon whose silhouette,
             # near the camera, fell short of the collision cylinder's tangents by up to
             # 12 px (0.33 m radius, 0.43 m away), and the occluder with it
-            if self.renderer is None and not self.options.get("gui"):     # nothing draws it: geometric sensors
-                vs = p.createVisualShape(p.GEOM_CYLINDER, radius=c.radius, length=c.height, physicsClientId=cid)
-                self.obstacle_ids.append(p.createMultiBody(0, cs, vs, [c.x, c.y, 0.5 * c.height],
-                                                           physicsClientId=cid))
-                continue
-            with cylinder_mesh(c.radius, c.height) as mesh:
-                vs = p.createVisualShape(p.GEOM_MESH, fileName=str(mesh), rgbaColor=[0.75, 0.45, 0.2, 1],
-                                         physicsClientId=cid)
+            drawn = self.renderer is not None or self.options.get("gui")      # else geometric sensors only
+            with cylinder_mesh(c.radius, c.height) if drawn else contextlib.nullcontext() as mesh:
+                vs = (p.createVisualShape(p.GEOM_MESH, fileName=str(mesh), rgbaColor=[0.75, 0.45, 0.2, 1],
+                                          physicsClientId=cid) if mesh is not None else
+                      p.createVisualShape(p.GEOM_CYLINDER, radius=c.radius, length=c.height, physicsClientId=cid))
+                # made while the mesh file exists: the renderer reads it with the body
                 self.obstacle_ids.append(p.createMultiBody(0, cs, vs, [c.x, c.y, 0.5 * c.height],
                                                            physicsClientId=cid))
         t = sc.target
@@ -408,8 +404,11 @@ class PyBulletDriver(Driver):
             # each point seen as the rendered camera's detector sees it: with its whole
             # marker in view and unhidden (a point whose marker is cut by an occluder's
             # edge is lost with it, though the point itself is still in sight)
-            view = replace(world.observe_target(self.points, C, R, self.cyl, self.intr), in_image=in_image,
-                           occluded=occluded)
+            # (the View built here, not by world.observe_target, whose per-point occlusion
+            # by the cylinders would be computed only to be replaced)
+            X, Y, z = world.project(self.points, C, R)
+            u, v = self.intr.to_pixels(X, Y)
+            view = world.View(X, Y, z, u, v, in_image, occluded)
             feats, occ, obstacle = exact_sensors(self.scenario, st, C, R, view, self.rng,
                                                  float(self.scenario.sensors.pixel_noise_px), self.min_height)
             self.stages.add("geometric_sensors", time.perf_counter() - t0)
