@@ -206,7 +206,9 @@ def check_frames(log: str | Path, trace: str | Path | None = None, Ts: float | N
         decoded[m.arbitration_id].append((m.timestamp, sig, None))
     for fid, rows in decoded.items():
         name = "WheelCommand" if fid == WHEEL_COMMAND else "PanCommand"
-        errs = {"crc": 0, "dlc": 0, "range": 0, "repeats": 0, "jumps": 0}
+        # skips: a counter 2 past the last (one frame lost, inside the E2E window the
+        # node accepts); jumps: 3 or more (the node refuses them)
+        errs = {"crc": 0, "dlc": 0, "range": 0, "repeats": 0, "skips": 0, "jumps": 0}
         ts, prev = [], None
         for t, sig, err in rows:
             if err is not None:
@@ -221,7 +223,9 @@ def check_frames(log: str | Path, trace: str | Path | None = None, Ts: float | N
                 # stop frames leave at once, outside the schedule: the E2E window (1-2) applies
                 if step == 0:
                     errs["repeats"] += 1
-                elif step != 1 and not (stop and step == 2):
+                elif step == 2 and not stop:
+                    errs["skips"] += 1
+                elif step > 2:
                     errs["jumps"] += 1
             prev = c
             vals = ([sig["LeftWheelVelocity"], sig["RightWheelVelocity"]] if fid == WHEEL_COMMAND
@@ -399,7 +403,7 @@ def format_report(rep: dict) -> str:
     for name, c in rep["commands"].items():
         d = c["period_deviation_ms"]
         out.append(f"  {name}: {c['frames']} frames, period deviation p50 {d['p50']} ms, p99 {d['p99']} ms, "
-                   f"max {d['max']} ms; repeats {c['repeats']}, jumps {c['jumps']}, CRC {c['crc']}, "
+                   f"max {d['max']} ms; repeats {c['repeats']}, skips {c['skips']}, jumps {c['jumps']}, CRC {c['crc']}, "
                    f"DLC {c['dlc']}, range {c['range']}, stop frames {c['stop_frames']}")
     if "trace" in rep:
         t = rep["trace"]

@@ -270,7 +270,7 @@ def test_check_frames_reports_violations(tmp_path, codec, capsys):
     log = tmp_path / "bad.log"
     w = codec.encode(WHEEL_COMMAND, {"LeftWheelVelocity": 0.1, "RightWheelVelocity": 0.1, "Mode": 1}, 0)
     lines = []
-    for k, c in enumerate([0, 1, 1, 4]):             # a repeat and a jump
+    for k, c in enumerate([0, 1, 1, 3, 7]):          # a repeat, a skip (2: one frame lost) and a jump
         d = codec.encode(WHEEL_COMMAND, {"LeftWheelVelocity": 0.1, "RightWheelVelocity": 0.1, "Mode": 1}, c)
         lines.append(f"({1000 + 0.15 * k:.6f}) vcan0 110#{d.hex().upper()}")
         p = codec.encode(PAN_COMMAND, {"PanVelocity": 0.0, "Mode": 1}, k)
@@ -282,7 +282,7 @@ def test_check_frames_reports_violations(tmp_path, codec, capsys):
     assert main(["check-frames", str(log), "--json"]) == 1
     rep = json.loads(capsys.readouterr().out)
     wc = rep["commands"]["WheelCommand"]
-    assert (wc["repeats"], wc["jumps"], wc["crc"]) == (1, 1, 1)
+    assert (wc["repeats"], wc["skips"], wc["jumps"], wc["crc"]) == (1, 1, 1, 1)
     assert rep["commands"]["PanCommand"]["repeats"] == 0 and not rep["ok"]
     assert main(["check-frames", str(tmp_path / "missing.log")]) == 2
 

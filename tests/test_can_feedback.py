@@ -379,6 +379,100 @@ def test_updates_while_the_tasks_are_recreated_are_kept(codec, monkeypatch):
         assert len(sent) >= 3 and set(sent[2:]) == {latest[fid]}                   # the tasks: the latest only
 
 
+class KernelTask:
+    """A broadcast-manager task as the kernel runs it (net/can/bcm.c): the frame goes
+    out as the task starts (STARTTIMER implies TX_ANNOUNCE), then one period after each
+    transmission, from when it actually fired; ``modify_data`` only replaces the data."""
+
+    def __init__(self, clock, data, period):
+        self.clock, self.period = clock, period
+        self.sent = [(clock(), data)]
+        self.data = data
+
+    def modify_data(self, msg):
+        self.data = bytes(msg.data)
+
+    def fire(self, late: float = 0.0) -> float:
+        """The next transmission, ``late`` after its due time; returns that time."""
+        t = self.sent[-1][0] + self.period + late
+        self.sent.append((t, self.data))
+        return t
+
+    def stop(self):
+        pass
+
+
+def test_without_an_echo_the_schedule_never_claims_a_frame_the_kernel_did_not_send(codec, monkeypatch):
+    """What ``latest_sent`` says against what a kernel task sent. Claiming a payload went
+    out that did not hands its counter on with none of its frames on the bus: the next
+    frame steps by 2 (the CI run in the VM showed one). Three ways that happened: the
+    tasks created late (the creating thread woke 0.5 s after its phase), the phase taken
+    from the request rather than the start, and a kernel timer firing late, which moves
+    every later transmission."""
+    from drivers.can.sender import PeriodicSender
+
+    clock = FakeClock()
+    release, held = threading.Event(), threading.Event()
+    real = PeriodicSender._start_bcm
+
+    def slow_start(self, gen):
+        held.set()
+        assert release.wait(5.0)
+        real(self, gen)
+
+    class Bus:
+        def __init__(self):
+            self.tasks = []
+
+        def send(self, msg, timeout=None):
+            pass
+
+        def send_periodic(self, msg, period):
+            self.tasks.append(KernelTask(clock, bytes(msg.data), period))
+            return self.tasks[-1]
+
+    def out(k):                                 # the wheel task sent payload k
+        return any(d == _payload(codec, k)[WHEEL_COMMAND] for _, d in bus.tasks[0].sent)
+
+    monkeypatch.setattr(PeriodicSender, "_start_bcm", slow_start)
+    bus = Bus()
+    P = 0.15
+    s = PeriodicSender(bus, P, (WHEEL_COMMAND, PAN_COMMAND), use_bcm=True, lead_s=0.03, clock=clock)
+    try:
+        for k in range(3):                      # two warm-up updates, then the phase is asked for
+            s.update(_payload(codec, k))
+            clock.t += P
+        assert held.wait(2.0)
+        clock.t = s.t0 + 0.5                    # the creating thread has not run: nothing sent
+        assert not bus.tasks and s.latest_sent() is False
+        release.set()
+        deadline = time.monotonic() + 2.0
+        while not s.tasks and time.monotonic() < deadline:
+            time.sleep(0.005)
+        start = bus.tasks[0].sent[0][0]
+        assert out(2) and s.latest_sent() is True         # sent as the task started
+        clock.t = start + 0.10                  # in time for the next transmission (modify_data)
+        s.update(_payload(codec, 3))
+        assert s.rephased == 0
+        clock.t = start + 0.13
+        assert not out(3) and s.latest_sent() is False
+        fired = bus.tasks[0].fire(late=0.08)    # 80 ms late: every later one is due 150 ms after it
+        clock.t = fired + 0.02
+        assert out(3) and s.latest_sent(seen=fired) is True
+        clock.t = fired + 0.03                  # in time for the requested phase's next (start + 0.30)
+        s.update(_payload(codec, 4))
+        assert s.rephased == 0
+        clock.t = start + 0.33                  # past that one; the kernel's is at start + 0.38
+        assert not out(4) and s.latest_sent(seen=fired) is False      # the echo's anchor knows
+        fired = bus.tasks[0].fire(late=0.0)
+        clock.t = fired + 0.02
+        assert out(4) and s.latest_sent(seen=fired) is True
+    finally:
+        release.set()
+        s.stop()
+    assert s.errors == 0
+
+
 def test_a_failed_modify_data_while_the_tasks_start_is_recorded(codec, monkeypatch):
     """An update that lands while the tasks are being created is handed on to them by
     the creating thread; a failure there is recorded, not the thread's silent end."""

@@ -280,6 +280,7 @@ def test_hil_mission_on_vcan0(tmp_path, motor_node):
     wc, pc = rep["commands"]["WheelCommand"], rep["commands"]["PanCommand"]
     for c in (wc, pc):
         assert c["crc"] == c["dlc"] == c["range"] == c["jumps"] == 0
+    _skips_come_from_the_schedule(rep, s)
     # what the frames carry is data, not timing: every frame that went out is one of
     # trace.csv's commands to half a bit, on a host and in the emulated VM alike
     t = rep["trace"]
@@ -292,7 +293,8 @@ def test_hil_mission_on_vcan0(tmp_path, motor_node):
         assert rc.returncode == 0, rep["violations"]
     dev = rep["commands"]["WheelCommand"]["period_deviation_ms"]
     _figures({"bcm_period_deviation_ms_wheel": dev, "hil_deadline_misses": s["deadline_misses"],
-              "bcm_repeats_wheel": wc["repeats"], "bcm_frames_wheel": wc["frames"],
+              "bcm_repeats_wheel": wc["repeats"], "bcm_skips": wc["skips"] + pc["skips"],
+              "schedule_advanced": s["can"]["schedule_advanced"], "bcm_frames_wheel": wc["frames"],
               "commands_never_sent": rep["trace"]["skipped"], "frames_mismatched": rep["trace"]["mismatched"],
               "hil_realtime_factor": s["realtime_factor"], "hil_steps": s["steps"]})
     # candump -L saw exactly the command frames the harness logged
@@ -313,11 +315,21 @@ EMULATED_MAX_LATE_FRACTION = 1 / 3
 EMULATED_MAX_P50_DEVIATION_MS = 5.0
 EMULATED_MAX_DEVIATION_MS = 300.0        # two periods: measured 85-124 ms at worst
 # the violations check-frames may report in the VM, and nothing else
-EMULATED_TIMING = (re.compile(r"^(WheelCommand|PanCommand): \d+ repeats$"),
+EMULATED_TIMING = (re.compile(r"^(WheelCommand|PanCommand): \d+ (repeats|skips)$"),
                    re.compile(r"^(WheelCommand|PanCommand): a period deviates by [\d.]+ ms from \d+ ms "
                               r"\(tolerance \d+ ms\)$"),
                    re.compile(r"^trace: \d+ commands never went out \(replaced before their transmission: "
                               r"the loop ran late\)$"))
+
+
+def _skips_come_from_the_schedule(rep: dict, s: dict) -> None:
+    """A counter 2 past the last (a skip: one frame lost, inside the node's E2E window)
+    happens only where the echo ran late and the sender advanced the counter on its
+    schedule's word for a payload a late kernel timer had not sent yet: never more
+    skips than such advances (on a host with a current echo, none). Jumps of 3 or
+    more, which the node refuses, never."""
+    skips = sum(c["skips"] for c in rep["commands"].values())
+    assert skips <= s["can"]["schedule_advanced"], (skips, s["can"])
 
 
 def _phase_lock_under_emulation(rep: dict, returncode: int) -> None:
@@ -328,7 +340,7 @@ def _phase_lock_under_emulation(rep: dict, returncode: int) -> None:
     assert not others, rep["violations"]
     assert returncode == (1 if rep["violations"] else 0), rep["violations"]
     for c in rep["commands"].values():
-        assert c["repeats"] <= EMULATED_MAX_LATE_FRACTION * c["run_frames"], c
+        assert c["repeats"] + c["skips"] <= EMULATED_MAX_LATE_FRACTION * c["run_frames"], c
         assert c["period_deviation_ms"]["p50"] <= EMULATED_MAX_P50_DEVIATION_MS, c
         assert c["period_deviation_ms"]["max"] <= EMULATED_MAX_DEVIATION_MS, c
     assert t["skipped"] <= EMULATED_MAX_LATE_FRACTION * t["rows"], t
@@ -541,6 +553,7 @@ def test_robot_driver_on_vcan0_with_its_fakes(tmp_path, motor_node):
     rep = json.loads(rc.stdout)
     for c in rep["commands"].values():
         assert c["crc"] == c["dlc"] == c["range"] == c["jumps"] == 0
+    _skips_come_from_the_schedule(rep, s)
     _no_run_frame_after_stop(tmp_path / "candump.log")
     assert _streams(tmp_path / "candump.log") == _streams(out / "can.log")
     _figures({"robot_steps": s["steps"], "robot_lost_steps": s["lost_steps"],

@@ -136,6 +136,7 @@ class FeedbackListener(can.Listener):
         self.watchdog_seen = False
         self.tx_counter: dict[int, int] = {}
         self.tx_last: dict[int, bytes] = {}
+        self.tx_time: dict[int, float] = {}      # bus time (monotonic) of our latest frame per identifier
         self.error: Exception | None = None
         self.received = 0
         self._prev: tuple[float, float, float] | None = None     # the latest frame's (stamp, bus time, handled)
@@ -236,6 +237,7 @@ class FeedbackListener(can.Listener):
             with self.lock:                       # our own frames as they went out
                 self.tx_counter[fid] = msg.data[6] & 0x0F
                 self.tx_last[fid] = bytes(msg.data)
+                self.tx_time[fid] = t
             return
         if fid not in FEEDBACK_IDS and fid not in SONAR:
             return
@@ -352,6 +354,7 @@ class CanLink:
         self._last_stop: dict[int, bytes] = {}
         self.log_complete: bool | None = None
         self.stale_echo_updates = 0               # counters the schedule decided (the echo ran late)
+        self.schedule_advanced = 0                # of those, counters advanced on the schedule's word
 
     def open(self) -> None:
         self.bus = open_bus(self.channel, self.interface, self.bitrate, receive_own_messages=True)
@@ -472,13 +475,17 @@ class CanLink:
         echo = self.feedback.next_counters()
         if self.sender is None or not self.feedback.behind() > self.ECHO_CURRENT_S:
             return echo
-        out, sent = {}, self.sender.latest_sent()
+        with self.feedback.lock:
+            seen = min(self.feedback.tx_time.values(), default=None) if len(self.feedback.tx_time) == len(
+                COMMAND_IDS) else None
+        out, sent = {}, self.sender.latest_sent(seen)
         for fid in COMMAND_IDS:
             last = self.encoder.counter[fid]
             if last < 0 or echo[fid] == (last + 1) % 16:                 # none yet, or the echo shows it out
                 out[fid] = echo[fid]
             else:
                 out[fid] = (last + 1) % 16 if sent else last
+                self.schedule_advanced += sent
         self.stale_echo_updates += out != echo
         return out
 
@@ -593,4 +600,4 @@ class CanLink:
                 "tx_lead_ms": 1e3 * s.lead if s else None,
                 "logged_frames": self.logger.frames if self.logger else 0,
                 "log_complete": self.log_complete, "rx_lag_max_ms": round(1e3 * f.lag_max, 1),
-                "stale_echo_updates": self.stale_echo_updates}
+                "stale_echo_updates": self.stale_echo_updates, "schedule_advanced": self.schedule_advanced}

@@ -59,7 +59,7 @@ class PeriodicSender:
         self._thread: threading.Thread | None = None
         self.t0: float | None = None             # time of transmission 0 of the current phase
         self._t_update: float | None = None      # time of the latest update
-        self._read_at: float | None = None       # thread mode: when it last read the payload to send
+        self._read_at: float | None = None       # when the schedule last read the payload to send
         self._bcm_gen = 0
 
     def _msg(self, fid: int, data: bytes) -> can.Message:
@@ -69,18 +69,32 @@ class PeriodicSender:
         k = max(0, -int(-(now - self.t0) // self.period))          # ceil
         return self.t0 + k * self.period
 
-    def latest_sent(self) -> bool:
-        """Whether the latest update's payload has gone out, without the bus echo.
-        Warm-up updates went out at once; the thread knows when it read the payload;
-        the broadcast manager's transmissions are not seen, so one of its schedule must
-        lie between the update and now, half a lead clear of both (unsure: False)."""
+    def latest_sent(self, seen: float | None = None) -> bool:
+        """Whether the latest update's payload has gone out, without a current bus echo
+        (unsure: False, so the caller repeats a counter rather than skip one).
+
+        Warm-up updates went out at once. The schedule's own reading of the payload
+        sends it: the thread's at each deadline, the broadcast manager's when its tasks
+        are created (the kernel sends at once, STARTTIMER implying TX_ANNOUNCE). While
+        the tasks are being created nothing of the new phase is out. Otherwise data
+        handed to the kernel (``modify_data``) goes out at the schedule's next
+        transmission, which must lie between the hand-over and now, half a lead clear
+        of both. The kernel re-arms each period from when it fired, so a late timer
+        shifts every later transmission: the phase is anchored on ``seen``, the bus
+        time of the latest frame of the schedule the echo showed, when that is later
+        than the tasks' start. A timer late since then can still make this wrong; the
+        receiver then sees a step of 2 (one frame lost, inside the E2E window)."""
         t = self._t_update
         if t is None or self.t0 is None:
             return True
-        if not self.use_bcm:
-            return self._read_at is not None and self._read_at > t
+        if self._read_at is not None and self._read_at > t:
+            return True
+        if not self.use_bcm or not self.tasks:
+            return False
+        anchor = self.t0 if seen is None else max(self.t0, seen)
         margin = 0.5 * self.lead
-        return self._next_fire(t + margin) < self.clock() - margin
+        k = max(0, -int(-(t + margin - anchor) // self.period))          # ceil
+        return anchor + k * self.period < self.clock() - margin
 
     def take_error(self) -> Exception | None:
         """The first failure recorded since the last call (by any thread), cleared."""
@@ -92,10 +106,10 @@ class PeriodicSender:
 
     def update(self, payload: dict[int, bytes]) -> None:
         now = self.clock()
-        self._t_update = now
         if self.t0 is None and self.updates < self.WARMUP:
             with self._lock:
                 self.payload = dict(payload)
+                self._t_update = self.clock()
                 self.updates += 1
             try:
                 self.send_now(payload, timeout=0.02)
@@ -106,7 +120,10 @@ class PeriodicSender:
                 self.sent_periods += 1
             return
         with self._lock:
+            # the time of the hand-over, under the lock the schedule reads the payload
+            # with: a read stamped later read this payload
             self.payload = dict(payload)
+            self._t_update = self.clock()
             self.updates += 1
             first = self.t0 is None
             ahead = None if first else self._next_fire(now) - now
@@ -133,6 +150,8 @@ class PeriodicSender:
                             self.tasks[fid].modify_data(self._msg(fid, data))
                         except Exception as exc:          # any: recorded for the loop, never raised here
                             self._fail(exc)
+                    with self._lock:
+                        self._t_update = self.clock()     # in the kernel from now on
         elif first:
             self._thread = threading.Thread(target=self._run, daemon=True, name="can-tx")
             self._thread.start()
@@ -181,6 +200,7 @@ class PeriodicSender:
                 return
             with self._lock:
                 payload = dict(self.payload)
+                start = self.clock()
             tasks = {}
             try:
                 for fid in self.ids:
@@ -193,8 +213,11 @@ class PeriodicSender:
                         pass
                 self._fail(exc)
                 return
-            self.tasks = tasks
             with self._lock:
+                # the phase is where the kernel put it (each task sends as it starts), not
+                # where it was asked for: the thread can wake late
+                self.t0 = max(self.t0, start)
+                self._read_at = start             # the payload read above went out at once
                 latest = dict(self.payload)       # an update that came while they were created
             if latest != payload:
                 for fid, data in latest.items():
@@ -202,6 +225,9 @@ class PeriodicSender:
                         tasks[fid].modify_data(self._msg(fid, data))
                     except Exception as exc:
                         self._fail(exc)
+                with self._lock:
+                    self._t_update = self.clock()
+            self.tasks = tasks
 
     # -- absolute deadlines ----------------------------------------------------------------------
     def _run(self) -> None:
