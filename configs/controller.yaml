@@ -22,11 +22,12 @@ clutter: barrier
 d_safe: 0.36           # m from M: the footprint reaches 0.26 m
 barrier_gamma: 2.0     # 1/s (γ·Ts < 1)
 blocked_after_s: 5.0   # s the barrier may hold the base still before the run ends blocked
-# Occlusion (README, "Occlusions"): `avoid` is the paper (eq. 8-13, μ_oa; a hidden
-# point stops the robot); `accept` drops the occlusion avoidance and servoes on
-# estimated points while they are hidden; `both` avoids while every point is seen and
-# estimates when the avoidance fails.
-occlusion: avoid
+# Occlusion (README, "Occlusions"): `avoid` is the paper alone (eq. 8-13, μ_oa; a
+# hidden point stops the robot); `accept` drops the occlusion avoidance and servoes on
+# estimated points while they are hidden; `both` (shipped) is the paper's law while
+# every point is seen, the same trace as `avoid` on the missions where the paper's
+# assumption holds, and estimates the points the avoidance could not keep in sight.
+occlusion: both
 estimator: rk4             # euler | rk4 | abm | bdf (harness.control.estimation)
 max_estimate_age_s: 10.0   # s: an older estimate stops the robot (stopped_by: target_lost)
 reanchor_warn_px: 10.0     # px: a larger estimate-to-measurement jump is listed in summary.json

@@ -108,7 +108,7 @@ class ControlCfg:
     d_safe: float = 0.36
     barrier_gamma: float = 2.0
     blocked_after_s: float = 5.0
-    occlusion: Literal["avoid", "accept", "both"] = "avoid"
+    occlusion: Literal["avoid", "accept", "both"] = "both"
     estimator: Literal["euler", "rk4", "abm", "bdf"] = "rk4"
     max_estimate_age_s: float = 10.0
     reanchor_warn_px: float = 10.0

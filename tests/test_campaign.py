@@ -33,8 +33,9 @@ def _rows(folder: Path) -> dict[int, dict]:
         return {int(r["index"]): {k: v for k, v in r.items() if k not in VARIES} for r in csv.DictReader(fh)}
 
 
-def _campaign(tmp, family="clutter", n=60, workers=2, backend="local", driver=None, seed=0, sensors=None):
-    camp = Campaign(Spec(str(resolve_family(family)), seed, n, None, driver, sensors), tmp)
+def _campaign(tmp, family="clutter", n=60, workers=2, backend="local", driver=None, seed=0, sensors=None,
+              control=()):
+    camp = Campaign(Spec(str(resolve_family(family)), seed, n, None, driver, sensors, control=control), tmp)
     return camp.run(workers, backend, quiet=True)
 
 
@@ -303,7 +304,9 @@ def test_compare_lists_changes_and_fails_on_a_new_collision(tmp_path, capsys):
 
 
 def test_summary_splits_and_plots(tmp_path):
-    s = _campaign(tmp_path, n=40)
+    # the paper's occlusion avoidance alone: failures to draw (the shipped `both` fails
+    # none of these 40 draws, and a gallery of no failures is not drawn)
+    s = _campaign(tmp_path, n=40, control=("occlusion=avoid",))
     assert s["drawn"] == 40 and s["in_scope"] + s["counts"]["rejected"] == 40
     n = s["rated_runs"]
     assert sum(g["runs"] for g in s["by_obstacle_count"].values()) == n

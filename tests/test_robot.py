@@ -155,8 +155,11 @@ def test_target_lost_commands_zero_and_is_counted(nominal, tmp_path):
     calibration_path(src).rename(calibration_path(path))
     ch = f"rob-{uuid.uuid4().hex[:6]}"
     with FakeNodes(ch, "virtual", nominal.robot.urdf, []):
-        s = run_scenario(_short(nominal, 3.6), "robot", tmp_path / "run", plots=False,
-                         driver_options=_options(ch, path))
+        # the paper's stop on a lost target (`occlusion: avoid`); the shipped `both`
+        # drives on the estimates instead (tests/test_occlusion_modes.py)
+        sc = _short(nominal, 3.6)
+        sc = replace(sc, control=replace(sc.control, occlusion="avoid"))
+        s = run_scenario(sc, "robot", tmp_path / "run", plots=False, driver_options=_options(ch, path))
     rows = list(csv.DictReader(open(tmp_path / "run" / "trace.csv")))
     lost = [r for r in rows if int(r["visible"]) < 4]
     assert 4 <= len(lost) <= 9 and s["lost_steps"] == len(lost)

@@ -524,7 +524,9 @@ def test_robot_driver_on_vcan0_with_its_fakes(tmp_path, motor_node):
         with Candump(tmp_path / "candump.log"):
             proc = subprocess.run(HARNESS + ["run", str(sc_file), "--driver", "robot", *CH, "--camera", str(video),
                                              "--calibration", str(calibration_path(video)), "--out", str(out),
-                                             "--quiet", "--no-plots", *LEAD, *SENSOR_TIMEOUT],
+                                             "--quiet", "--no-plots", *LEAD, *SENSOR_TIMEOUT,
+                                             # the paper's stop on a lost target, which this checks
+                                             "--control", "occlusion=avoid"],
                                   capture_output=True, text=True, timeout=300)
     finally:
         sonar.send_signal(signal.SIGTERM)

@@ -129,7 +129,7 @@ class ControlParams:
     d_safe: float = 0.36
     barrier_gamma: float = 2.0
     blocked_after_s: float = 5.0
-    occlusion: str = "avoid"
+    occlusion: str = "both"
     estimator: str = "rk4"
     max_estimate_age_s: float = 10.0
     reanchor_warn_px: float = 10.0
