@@ -140,6 +140,34 @@ def test_rendered_cylinders_have_the_exact_silhouette(paper):
         client.close()
 
 
+def test_a_recycled_client_runs_the_same_world(paper):
+    """The shared client reconnects every ``recycle_after`` runs (the EGL plugin keeps
+    every run's board texture otherwise): the run on the fresh connection renders,
+    detects and moves exactly as the runs before it, trace row for trace row."""
+    import dataclasses
+
+    from drivers.pybullet import PyBulletClient
+    from harness.run import simulate
+    from harness.trace import TRACE_COLUMNS
+
+    visible = TRACE_COLUMNS.index("visible")
+    sc = dataclasses.replace(paper, duration=0.9)
+    client = PyBulletClient(recycle_after=2)
+    try:
+        conns, rows = [], []
+        for _ in range(3):
+            r = simulate(sc, "pybullet", {"sensors": "rendered", "client": client}, trace=True)
+            conns.append(client.connections)
+            rows.append(r.trace.rows())
+        assert conns == [1, 1, 2]               # the third run on a fresh connection
+        assert len(rows[0]) == 7 and rows[0] == rows[1] == rows[2]
+        assert all(int(row[visible]) == 4 for row in rows[2])
+    finally:
+        client.close()
+    with pytest.raises(ValueError, match="recycle_after"):
+        PyBulletClient(recycle_after=0)
+
+
 def test_geometric_sensors_lose_a_point_with_part_of_its_marker(paper):
     """A thin post in front of marker 0's outer corner, clear of point 0 itself (and of
     the other points): the rendered detector cannot decode the markers it cuts, and

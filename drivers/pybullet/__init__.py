@@ -102,21 +102,40 @@ def cylinder_obj(radius: float, height: float, n: int = CYLINDER_SIDES) -> str:
 class PyBulletClient:
     """A DIRECT connection kept across runs (a campaign worker holds one): each run
     resets the simulation instead of reconnecting, and the renderer (the EGL plugin)
-    is loaded once. Pass it as the ``client`` option; the driver leaves it open."""
+    is loaded once. Pass it as the ``client`` option; the driver leaves it open.
 
-    def __init__(self):
+    Every ``recycle_after`` runs the connection is closed and opened afresh: the EGL
+    plugin keeps each run's decoded board texture (``loadTexture``) after
+    ``resetSimulation``, about 1.3 MB a run, which a fresh connection frees (a
+    rendered worker grew 1.5 MB a run without it, 0.15-0.27 MB with it; BENCHMARKS.md).
+    A run sees the same world either way: each starts from ``resetSimulation``."""
+
+    RECYCLE_AFTER = 10        # runs; a reconnect costs about 0.4 s with the EGL plugin
+
+    def __init__(self, recycle_after: int = RECYCLE_AFTER):
+        if recycle_after < 1:
+            raise ValueError(f"recycle_after must be >= 1, got {recycle_after}")
         self.p = None
         self.cid = None
         self.renderers: dict[str, object] = {}
+        self.recycle_after = recycle_after
+        self.runs = 0             # on the current connection
+        self.connections = 0
 
     def connect(self) -> int:
+        """The connection for the next run (a fresh one every ``recycle_after`` runs)."""
+        if self.cid is not None and self.runs >= self.recycle_after:
+            self.close()
         if self.cid is None:
+            self.runs = 0
+            self.connections += 1
             with quiet_stdout():
                 import pybullet as p
             self.p = p
             self.cid = p.connect(p.DIRECT)
             if self.cid < 0:
                 raise DriverConfigurationError("pybullet: could not connect")
+        self.runs += 1
         return self.cid
 
     def renderer(self, want: str):
