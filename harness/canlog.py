@@ -337,15 +337,22 @@ def _robot_dims(trace: Path, r, s) -> tuple[float, float]:
     return out[0], out[1]
 
 
+def _same_frame(a: dict, b: dict) -> bool:
+    """The same counter and the same command: the schedule sending its payload again."""
+    return all(a[k] == b[k] for k in a)
+
+
 def _against_trace(trace: Path, cmds, decoded, r, s) -> dict:
     run = {}
     for fid in COMMAND_IDS:
         seq = []
-        for _, sig, err in decoded[fid]:
+        for t, sig, err in decoded[fid]:
             if err is None and int(sig["Mode"]) == MODE_RUN:
-                if seq and int(seq[-1]["AliveCounter"]) == int(sig["AliveCounter"]):
+                if seq and _same_frame(seq[-1][1], sig):
                     continue                      # a repeat carries the previous command again
-                seq.append(sig)
+                # (a counter kept for new data, the sender unsure whether the last went
+                # out, carries a new command: compared, and counted as a repeat above)
+                seq.append((t, sig))
         run[fid] = seq
     half = 0.5 * VELOCITY_LSB + TRACE_ROUNDING
     wheels = [wheel_speeds(v, w, r, s) for v, w, _ in cmds]
@@ -363,29 +370,33 @@ def _against_trace(trace: Path, cmds, decoded, r, s) -> dict:
     per_id = {}
     for fid in COMMAND_IDS:
         seq = run[fid]
-        k = j = compared = skipped = mismatched = 0
+        k = j = compared = skipped = 0
         worst = 0.0
+        mismatches = []
         while k < len(cmds) and j < len(seq):
-            d = diff(fid, k, seq[j])
+            d = diff(fid, k, seq[j][1])
             if d <= half:
                 worst = max(worst, d)
                 compared += 1
                 k += 1
                 j += 1
                 continue
-            ahead = next((q for q in range(k + 1, min(k + 11, len(cmds))) if diff(fid, q, seq[j]) <= half), None)
+            # the first later row that carries it (rows replaced before their transmission:
+            # as many as the loop produced while the schedule sent nothing)
+            ahead = next((q for q in range(k + 1, len(cmds)) if diff(fid, q, seq[j][1]) <= half), None)
             if ahead is None:                     # no row carries this frame: a real difference
                 worst = max(worst, d)
                 compared += 1
-                mismatched += 1
-                k += 1
-                j += 1
+                mismatches.append({"frame": j, "time": seq[j][0], "row": k, "diff_rad_s": round(d, 6),
+                                   "counter": int(seq[j][1]["AliveCounter"])})
+                j += 1                            # it carried no row's command: the row waits for the next
             else:
                 skipped += ahead - k
                 k = ahead
         # the last row's command may be replaced by the final zero before its frame goes out
         per_id[f"0x{fid:03X}"] = {"frames": len(seq), "compared": compared, "skipped": skipped,
-                                  "mismatched": mismatched, "unsent_at_end": len(cmds) - k,
+                                  "mismatched": len(mismatches), "mismatches": mismatches[:10],
+                                  "unsent_at_end": len(cmds) - k,
                                   "max_abs_diff_rad_s": round(worst, 9) if compared else None}
     ids = list(per_id.values())
     diffs = [x["max_abs_diff_rad_s"] for x in ids if x["max_abs_diff_rad_s"] is not None]

@@ -319,6 +319,37 @@ def test_check_frames_aligns_each_identifier_on_its_own(tmp_path, codec):
     assert t["per_id"]["0x111"]["compared"] == 2 and t["per_id"]["0x111"]["skipped"] == 1
 
 
+def test_check_frames_places_reused_counters_and_long_gaps_and_finds_a_foreign_command(tmp_path, codec):
+    """Against a trace of 30 distinct commands (pan stream): a counter kept for new data
+    (the sender unsure the last went out) still carries a trace command; 14 commands
+    replaced before their transmission (a schedule that sent nothing for two seconds)
+    are skipped, not mismatched (the matching looked 10 rows ahead at most, and a CI
+    run in the VM reported 2 mismatches); a frame carrying a command the loop never
+    computed is a mismatch, reported with its place."""
+    from harness.canlog import check_frames
+
+    cmds = [(0.0, 0.0, 0.01 * (k + 1)) for k in range(30)]
+    (tmp_path / "trace.csv").write_text("v,omega,varpi\n" + "".join(f"{v},{w},{p}\n" for v, w, p in cmds))
+    (tmp_path / "summary.json").write_text(json.dumps({"robot": {"wheel_radius": 0.08, "wheel_separation": 0.36}}))
+    pan = [(0, 0), (1, 1), (2, 1), (2, 1), (17, 2), (18, 3), (None, 4), (19, 5)]     # (row, counter)
+    lines = []
+    for i, (k, c) in enumerate(pan):
+        w = codec.encode(WHEEL_COMMAND, {"LeftWheelVelocity": 0.0, "RightWheelVelocity": 0.0, "Mode": 1}, c)
+        p = codec.encode(PAN_COMMAND, {"PanVelocity": 0.777 if k is None else cmds[k][2], "Mode": 1}, c)
+        lines.append(f"({1000 + 0.15 * i:.6f}) vcan0 110#{w.hex().upper()}")
+        lines.append(f"({1000 + 0.15 * i + 0.0001:.6f}) vcan0 111#{p.hex().upper()}")
+    (tmp_path / "can.log").write_text("\n".join(lines) + "\n")
+    rep = check_frames(tmp_path / "can.log", tmp_path / "trace.csv")
+    t = rep["trace"]["per_id"]["0x111"]
+    # frames 0, 1, 2 (counter 1 kept, new data), 17, 18, the foreign one, 19; the exact
+    # repeat of frame 2 is the schedule sending its payload again
+    assert t["frames"] == 7 and t["compared"] == 7
+    assert t["skipped"] == 14 and t["mismatched"] == 1
+    assert t["mismatches"][0]["frame"] == 5 and t["mismatches"][0]["row"] == 19
+    assert t["mismatches"][0]["diff_rad_s"] == pytest.approx(0.777 - 0.20, abs=1e-3)
+    assert rep["commands"]["PanCommand"]["repeats"] == 2 and not rep["ok"]
+
+
 def test_rendered_hil_paper_mission_matches_direct_pybullet(tmp_path):
     """The full rendered mission with the commands going through the bus and the motor
     node (in-process bus): it succeeds, and the camera ends within 2 cm and 0.01 rad

@@ -284,7 +284,8 @@ def test_hil_mission_on_vcan0(tmp_path, motor_node):
     # what the frames carry is data, not timing: every frame that went out is one of
     # trace.csv's commands to half a bit, on a host and in the emulated VM alike
     t = rep["trace"]
-    assert t["compared"] > 0 and t["mismatched"] == 0, t
+    assert t["compared"] > 0 and t["mismatched"] == 0, (t["mismatched"], {k: x["mismatches"] for k, x in
+                                                                         t["per_id"].items()})
     assert all(x["compared"] == x["frames"] for x in t["per_id"].values()), t      # every frame placed
     assert t["max_abs_diff_rad_s"] <= 0.5 * VELOCITY_LSB + TRACE_ROUNDING, t
     if INSIDE:
