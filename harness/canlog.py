@@ -337,19 +337,14 @@ def _robot_dims(trace: Path, r, s) -> tuple[float, float]:
     return out[0], out[1]
 
 
-def _same_frame(a: dict, b: dict) -> bool:
-    """The same counter and the same command: the schedule sending its payload again."""
-    return all(a[k] == b[k] for k in a)
-
-
 def _against_trace(trace: Path, cmds, decoded, r, s) -> dict:
     run = {}
     for fid in COMMAND_IDS:
         seq = []
         for t, sig, err in decoded[fid]:
             if err is None and int(sig["Mode"]) == MODE_RUN:
-                if seq and _same_frame(seq[-1][1], sig):
-                    continue                      # a repeat carries the previous command again
+                if seq and seq[-1][1] == sig:
+                    continue                      # the same counter and command: the payload sent again
                 # (a counter kept for new data, the sender unsure whether the last went
                 # out, carries a new command: compared, and counted as a repeat above)
                 seq.append((t, sig))

@@ -327,6 +327,23 @@ def _payload(codec, k: int) -> dict:
             PAN_COMMAND: codec.encode(PAN_COMMAND, {"PanVelocity": 0.01 * k, "Mode": 1}, k)}
 
 
+def _hold_task_creation(monkeypatch):
+    """(release, held): the broadcast-manager tasks' creating thread signals ``held``
+    and waits for ``release`` before it creates them."""
+    from drivers.can.sender import PeriodicSender
+
+    release, held = threading.Event(), threading.Event()
+    real = PeriodicSender._start_bcm
+
+    def slow_start(self, gen):
+        held.set()
+        assert release.wait(5.0)
+        real(self, gen)
+
+    monkeypatch.setattr(PeriodicSender, "_start_bcm", slow_start)
+    return release, held
+
+
 def test_updates_while_the_tasks_are_recreated_are_kept(codec, monkeypatch):
     """A re-phase stops the broadcast-manager tasks and creates new ones in a thread;
     here that creation is held until two more updates have come (each for the next
@@ -338,15 +355,7 @@ def test_updates_while_the_tasks_are_recreated_are_kept(codec, monkeypatch):
     bus = can.Bus(interface="virtual", channel=ch)
     monitor = can.Bus(interface="virtual", channel=ch)
     clock = FakeClock()
-    release, held = threading.Event(), threading.Event()
-    real = PeriodicSender._start_bcm
-
-    def slow_start(self, gen):
-        held.set()
-        assert release.wait(5.0)
-        real(self, gen)
-
-    monkeypatch.setattr(PeriodicSender, "_start_bcm", slow_start)
+    release, held = _hold_task_creation(monkeypatch)
     s = PeriodicSender(bus, 0.15, (WHEEL_COMMAND, PAN_COMMAND), use_bcm=True, lead_s=0.03, clock=clock)
     try:
         for k in range(3):                      # two warm-up updates, then the first phase
@@ -412,13 +421,7 @@ def test_without_an_echo_the_schedule_never_claims_a_frame_the_kernel_did_not_se
     from drivers.can.sender import PeriodicSender
 
     clock = FakeClock()
-    release, held = threading.Event(), threading.Event()
-    real = PeriodicSender._start_bcm
-
-    def slow_start(self, gen):
-        held.set()
-        assert release.wait(5.0)
-        real(self, gen)
+    release, held = _hold_task_creation(monkeypatch)
 
     class Bus:
         def __init__(self):
@@ -434,7 +437,6 @@ def test_without_an_echo_the_schedule_never_claims_a_frame_the_kernel_did_not_se
     def out(k):                                 # the wheel task sent payload k
         return any(d == _payload(codec, k)[WHEEL_COMMAND] for _, d in bus.tasks[0].sent)
 
-    monkeypatch.setattr(PeriodicSender, "_start_bcm", slow_start)
     bus = Bus()
     P = 0.15
     s = PeriodicSender(bus, P, (WHEEL_COMMAND, PAN_COMMAND), use_bcm=True, lead_s=0.03, clock=clock)

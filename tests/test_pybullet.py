@@ -144,14 +144,12 @@ def test_a_recycled_client_runs_the_same_world(paper):
     """The shared client reconnects every ``recycle_after`` runs (the EGL plugin keeps
     every run's board texture otherwise): the run on the fresh connection renders,
     detects and moves exactly as the runs before it, trace row for trace row."""
-    import dataclasses
-
     from drivers.pybullet import PyBulletClient
     from harness.run import simulate
     from harness.trace import TRACE_COLUMNS
 
     visible = TRACE_COLUMNS.index("visible")
-    sc = dataclasses.replace(paper, duration=0.9)
+    sc = replace(paper, duration=0.9)
     client = PyBulletClient(recycle_after=2)
     try:
         conns, rows = [], []

@@ -65,9 +65,12 @@ class PeriodicSender:
     def _msg(self, fid: int, data: bytes) -> can.Message:
         return can.Message(arbitration_id=fid, data=data, is_extended_id=False)
 
-    def _next_fire(self, now: float) -> float:
-        k = max(0, -int(-(now - self.t0) // self.period))          # ceil
-        return self.t0 + k * self.period
+    def _next_fire(self, now: float, t0: float | None = None) -> float:
+        """The schedule's first transmission at or after ``now``, its phase at ``t0``
+        (the current phase's start unless given)."""
+        t0 = self.t0 if t0 is None else t0
+        k = max(0, -int(-(now - t0) // self.period))          # ceil
+        return t0 + k * self.period
 
     def latest_sent(self, seen: float | None = None) -> bool:
         """Whether the latest update's payload has gone out, without a current bus echo
@@ -93,8 +96,7 @@ class PeriodicSender:
             return False
         anchor = self.t0 if seen is None else max(self.t0, seen)
         margin = 0.5 * self.lead
-        k = max(0, -int(-(t + margin - anchor) // self.period))          # ceil
-        return anchor + k * self.period < self.clock() - margin
+        return self._next_fire(t + margin, anchor) < self.clock() - margin
 
     def take_error(self) -> Exception | None:
         """The first failure recorded since the last call (by any thread), cleared."""
