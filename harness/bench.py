@@ -295,13 +295,63 @@ def estimation_accuracy(pybullet: bool = True) -> dict:
     return res
 
 
+WORKER_MEMORY_WARMUP = 5     # runs before the growth is counted (the first runs fill caches)
+
+
+def _rss_mb() -> float | None:
+    """This process's resident set (MB) from /proc (None where there is none)."""
+    try:
+        with open("/proc/self/status") as fh:
+            return next(int(line.split()[1]) / 1024 for line in fh if line.startswith("VmRSS:"))
+    except (OSError, StopIteration, ValueError):
+        return None
+
+
+def worker_memory(sc, n: int) -> dict:
+    """A rendered campaign worker's memory: ``n`` short runs (0.6 s) of ``sc`` on one
+    shared ``PyBulletClient``, as a worker calls ``simulate``, once reconnecting every
+    ``RECYCLE_AFTER`` runs (the shipped client) and then keeping the connection for
+    every run (in that order: memory the first loop frees is not there to flatter the
+    second): RSS growth per run after the first WORKER_MEMORY_WARMUP, and the time
+    per run."""
+    from dataclasses import replace
+
+    from drivers.pybullet import PyBulletClient
+
+    short = replace(sc, duration=0.6)
+    out = {"worker_memory_runs": n}
+    for label, every in (("recycled", PyBulletClient.RECYCLE_AFTER), ("kept", n + 1)):
+        client = PyBulletClient(recycle_after=every)
+        rss = []
+        t0 = time.perf_counter()
+        try:
+            for _ in range(n):
+                simulate(short, "pybullet", {"sensors": "rendered", "client": client})
+                rss.append(_rss_mb())
+        finally:
+            client.close()
+        wall = time.perf_counter() - t0
+        if rss[-1] is None:
+            out[f"worker_memory_{label}"] = "no /proc/self/status here: RSS not measured"
+            continue
+        w = WORKER_MEMORY_WARMUP - 1
+        out[f"worker_memory_{label}_reconnect_every"] = every if every <= n else None
+        out[f"worker_memory_{label}_rss_mb"] = [round(rss[w], 1), round(rss[-1], 1)]
+        out[f"worker_memory_{label}_growth_mb_per_run"] = round((rss[-1] - rss[w]) / (n - 1 - w), 3)
+        out[f"worker_memory_{label}_s_per_run"] = round(wall / n, 4)
+    return out
+
+
 def run_bench(quick: bool = False, pybullet: bool = True, hil_runs: int | None = None, seeds: int = 0,
-              campaign: int = 0, estimation: bool = False) -> dict:
+              campaign: int = 0, estimation: bool = False, worker_memory_runs: int = 0) -> dict:
     sc = load_scenario(SCENARIO_DIR / "paper.yaml")
     res = {"machine": f"{platform.machine()} {platform.processor() or ''}".strip(),
            "python": platform.python_version()}
     if estimation:                     # its own figures: the rest of the bench is not re-run
         res.update(estimation_accuracy(pybullet))
+        return res
+    if worker_memory_runs:             # likewise
+        res.update(worker_memory(sc, worker_memory_runs))
         return res
     res.update(control_tick_cost(sc, 2 if quick else 10))
     rtf = []

@@ -191,8 +191,14 @@ def _cmd_campaign(args) -> int:
 def _cmd_bench(args) -> int:
     from harness.bench import run_bench
 
+    from harness.bench import WORKER_MEMORY_WARMUP
+    if args.worker_memory and args.worker_memory <= WORKER_MEMORY_WARMUP + 1:
+        print(f"harness bench: error: --worker-memory {args.worker_memory}: must be more than "
+              f"{WORKER_MEMORY_WARMUP + 1} (runs after the first {WORKER_MEMORY_WARMUP} give the growth)",
+              file=sys.stderr)
+        return 2
     res = run_bench(quick=args.quick, pybullet=not args.no_pybullet, hil_runs=args.hil_runs, seeds=args.seeds,
-                    campaign=args.campaign, estimation=args.estimation)
+                    campaign=args.campaign, estimation=args.estimation, worker_memory_runs=args.worker_memory)
     if args.json:
         print(json.dumps(res, indent=2))
     else:
@@ -314,6 +320,9 @@ def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     b.add_argument("--estimation", action="store_true",
                    help="only the hidden-target estimate's error after 0.5/1/2/5 s per scheme (paper mission, "
                         "avoidance manoeuvres; kinematic and pybullet)")
+    b.add_argument("--worker-memory", type=int, default=0, metavar="N",
+                   help="only a rendered campaign worker's memory: N short rendered runs on one PyBullet client, "
+                        "kept and reconnected every 10 runs (RSS growth per run)")
     b.set_defaults(func=_cmd_bench)
     m = sub.add_parser("motor-node", help="play the robot's motor controllers on a CAN bus")
     m.add_argument("--channel", required=True)

@@ -476,3 +476,12 @@ def test_a_perception_fault_stops_the_robot_for_that_period_and_the_run_goes_on(
     assert np.array_equal(out.command, np.zeros(3))
     _, inp2 = perception(obs)
     assert inp2.fault is None and controller.step(inp2).fault is None
+
+
+def test_bench_worker_memory_needs_runs_past_the_warm_up(capsys):
+    from harness.bench import WORKER_MEMORY_WARMUP
+    from harness.cli import main
+
+    assert main(["bench", "--worker-memory", str(WORKER_MEMORY_WARMUP + 1)]) == 2
+    err = capsys.readouterr().err
+    assert f"--worker-memory {WORKER_MEMORY_WARMUP + 1}" in err and f"more than {WORKER_MEMORY_WARMUP + 1}" in err
