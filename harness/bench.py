@@ -19,9 +19,8 @@ def _record_inputs(sc):
     """The control inputs of a whole kinematic mission, to replay into the core."""
     ctrl = make_controller(sc)
     inputs = []
-    n = int(sc.duration / sc.Ts)
     with drivers.create("kinematic", sc) as d:
-        for _ in range(n):
+        for _ in range(sc.n_steps):
             inp = perceive(d.read(), sc.intrinsics)
             inputs.append(inp)
             out = ctrl.step(inp)

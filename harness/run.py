@@ -290,7 +290,6 @@ def _execute(run: Run):
     before any period ran propagates: there is nothing to summarise."""
     sc, rec, driver = run.sc, run.recorder, run.driver
     stages = driver.stages
-    n_steps = int(math.floor(sc.duration / sc.Ts + 1e-9)) + 1
     observers = [rec] + run.observers
 
     def tick(obs, inp, o, gt):
@@ -321,7 +320,7 @@ def _execute(run: Run):
             if run.video is not None:
                 run.video.perception = perception
             t0 = time.perf_counter()
-            stats = run_loop(driver, run.controller, perception, sc.Ts, n_steps, on_tick=tick,
+            stats = run_loop(driver, run.controller, perception, sc.Ts, sc.n_steps, on_tick=tick,
                              should_stop=converged, stages=stages)
             loop_wall = time.perf_counter() - t0
     except KeyboardInterrupt as e:

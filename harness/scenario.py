@@ -275,6 +275,12 @@ class Scenario:
         return [world.Cylinder(o.x, o.y, o.radius, o.height) for o in self.obstacles]
 
     @property
+    def n_steps(self) -> int:
+        """The periods a run of ``duration`` holds: t = 0, Ts, …, up to ``duration``
+        (the float division's rounding forgiven)."""
+        return int(math.floor(self.duration / self.Ts + 1e-9)) + 1
+
+    @property
     def points(self) -> np.ndarray:
         return world.target_points(self.target.position, self.target.yaw, self.target.size)
 

@@ -115,3 +115,17 @@ def test_the_settled_error_is_the_mean_points_error_and_nan_when_a_point_went_un
     m = np.nanmean(np.stack(rec.last_px), axis=0)
     assert np.isfinite(m).all()
     assert rec.settled_error_px() == pytest.approx(float(np.max(np.hypot(m[:, 0], m[:, 1]))), abs=1e-12)
+
+
+@pytest.mark.parametrize("duration, periods", [(0.9, 7), (31 * 0.15, 32), (0.2, 2)])
+def test_a_run_that_does_not_converge_runs_every_period_of_its_duration(duration, periods):
+    """t = 0, Ts, …, up to duration: 31 × 0.15 / 0.15 is 30.999999999999996 in floats,
+    and its last period still counts; 0.2 s holds t = 0 and 0.15 only."""
+    from dataclasses import replace
+
+    sc = replace(load_scenario(SCENARIO_DIR / "paper.yaml"), duration=duration)
+    assert sc.n_steps == periods
+    res = R.simulate(sc, "kinematic", trace=True)
+    assert not res.success and res.summary["stopped_by"] == "duration"
+    ts = [float(r[0]) for r in res.trace.rows()]
+    assert ts == pytest.approx([0.15 * k for k in range(periods)])
