@@ -10,6 +10,7 @@ PIP_INSTALL := $(BIN)/pip install --quiet -c constraints.txt
 .PHONY: run test bench setup setup-robot clean
 
 $(STAMP): pyproject.toml constraints.txt
+	@$(PY) -m venv --help >/dev/null 2>&1 || { echo "harness: $(PY) has no venv module; run: sudo apt-get install -y python3-venv" >&2; exit 1; }
 	$(PY) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
 	$(PIP_INSTALL) -e '.[test,cluster]'
@@ -29,8 +30,9 @@ run: $(STAMP)
 # the whole suite, the SocketCAN group included: the system packages it needs are
 # installed where this can (root), else the one command to run is printed; a skip of
 # the group is then a failure
-test: $(STAMP)
+test:
 	.ci/system-packages
+	$(MAKE) --no-print-directory setup
 	HARNESS_CI=1 $(BIN)/python -m pytest -q
 
 bench: $(STAMP)

@@ -188,6 +188,7 @@ def sonar_tracking(sc, seeds: int) -> dict:
     from dataclasses import replace as _replace
 
     from harness import world
+    from harness.control.laws import wrap
     from harness.perception import ObstacleTracker, obstacle_from_sonar
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -207,7 +208,7 @@ def sonar_tracking(sc, seeds: int) -> dict:
                 if d_av > sc.params.d_plus:
                     continue
                 for k, m in ests.items():
-                    err[k][0].append(abs(math.remainder(m.normal_angle - normal, math.tau)) if m else math.pi)
+                    err[k][0].append(abs(wrap(m.normal_angle - normal)) if m else math.pi)
                     err[k][1].append(abs(m.d_av - d_av) if m else math.inf)
     out = {"sonar_path_periods_in_xi_plus": len(err["one"][0]), "sonar_path_seeds": seeds}
     for k, (en, ed) in err.items():

@@ -154,12 +154,11 @@ class TargetDetector:
         params.cornerRefinementMinAccuracy = 0.01
         dic = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, self.layout.dictionary))
         self.detector = cv2.aruco.ArucoDetector(dic, params)
-        # Tried first: one adaptive-threshold window (3 px) instead of ArUco's three
-        # (3, 13, 23). It costs a third less, and on the shipped rendered missions it
-        # is also more accurate: where a cylinder's edge meets the marker's border, the
-        # wider windows merge the two into one contour and bend a corner by 6-7 px
-        # (BENCHMARKS.md). The three-window detector stays the fallback, for images
-        # (a real camera's lighting) where one window finds no marker of the board.
+        # One adaptive-threshold window (3 px) first, ArUco's three (3, 13, 23) only
+        # where it finds nothing: one window costs a third less, and it keeps a
+        # cylinder's edge apart from the marker's border, which the wider windows merge
+        # into one contour, bending a corner by 6-7 px (BENCHMARKS.md). The three
+        # windows are for images (a real camera's lighting) that one window misses.
         self.detectors = (self._one_window(dic, params, 3), self.detector)
         self._one = self.detectors[0]
         self._one_params = self._one.getDetectorParameters()
@@ -1048,9 +1047,9 @@ def _assign(layout: SonarLayout, groups: list[list[int]], r: np.ndarray, priors,
     """({group index: prior index}, {group index: [further group indices]}): each prior to
     at most one group and each group to at most one prior, the best-agreeing pairs
     first (greedy on ``_scores``; ties in ring order), so with one prior it is the
-    best-agreeing gated group, the association before issue 12. Greedy rather than optimal: two tracks that both gate
-    one group are two circles within 0.2 m of the same echoes, and the better
-    explanation should win it. The second map: groups left over that an assigned
+    best-agreeing gated group (section III-C's single obstacle). Greedy rather than
+    optimal: two tracks that both gate one group are two circles within 0.2 m of the
+    same echoes, and the better explanation should win it. The second map: groups left over that an assigned
     prior also explains, candidates for the same object (``obstacle_from_sonar``'s
     ``merge``)."""
     scores = [_scores(layout, groups, r, p, noise, need_echo=need_echo) for p in priors]
@@ -1165,7 +1164,7 @@ class ObstacleTracker:
     a twelfth of the issue's outlier jump (0.64 → −0.58 m).
 
     ``within=None``: only the closest object's track, dropped as soon as that object
-    gets no fit (the tracker before issue 12; section III-C's one obstacle).
+    gets no fit (section III-C's one obstacle).
     Without odometry heading (a backend that gives none) nothing is carried.
     ``x``, ``info``, ``odo``: the closest object's track (None when it has none),
     what ``predicted`` moves.

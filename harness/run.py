@@ -426,6 +426,24 @@ def realtime_overrun(stats: LoopStats, steps: int, Ts: float) -> bool:
     return stats.max_overrun_s > Ts or stats.deadline_misses > max(1, 0.05 * steps)
 
 
+def bus_brief(summary: dict, Ts: float) -> str:
+    """The final line's part on the bus (empty without trouble): the receiving
+    thread's worst lag past a period, the node's watchdog trips and refused frames,
+    feedback out of sequence."""
+    can = summary.get("can") or {}
+    parts = []
+    lag = can.get("rx_lag_max_ms") or 0.0
+    if lag > 1e3 * Ts:
+        parts.append(f"feedback up to {lag / 1e3:.1f} s behind the bus")
+    if can.get("watchdog_seen"):
+        parts.append(f"watchdog tripped {can.get('watchdog_trips') or 1}x")
+    if can.get("node_rejected_frames"):
+        parts.append(f"{can['node_rejected_frames']} frames refused by the node")
+    if can.get("feedback_counter_gaps"):
+        parts.append(f"{can['feedback_counter_gaps']} feedback counter gaps")
+    return "".join(", " + p for p in parts)
+
+
 def timing_warnings(summary: dict, Ts: float) -> list[str]:
     """What a run on a bus says about its own timing: deadline misses, the receiving
     thread's lag, the motor node's watchdog, frames the bus refused."""
@@ -440,7 +458,12 @@ def timing_warnings(summary: dict, Ts: float) -> list[str]:
         out.append(f"the CAN receiving thread fell {lag / 1e3:.1f} s behind the bus: the controller ran on "
                    "feedback that old")
     if can.get("watchdog_seen"):
-        out.append("the motor node's watchdog tripped (commands arrived too late or were refused)")
+        trips = can.get("watchdog_trips") or 1
+        out.append(f"the motor node's watchdog tripped {trips} time{'s' * (trips != 1)} (commands arrived too late "
+                   "or were refused)")
+    if can.get("node_rejected_frames"):
+        out.append(f"the motor node refused {can['node_rejected_frames']} command frames (their counter or CRC "
+                   "failed its E2E check)")
     lost = {k: can.get(f"feedback_{k}") for k in ("counter_gaps", "repeats", "jumps")}
     if any(lost.values()):
         out.append("feedback frames out of sequence: " + ", ".join(f"{v} {k.replace('_', ' ')}" for k, v in lost.items()

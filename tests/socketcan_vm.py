@@ -46,10 +46,12 @@ def vm_tools() -> tuple[list[str] | None, str]:
     return [vng, "--disable-kvm", "--run", kernels[-1], "--user", "root", "--memory", "2G"], ""
 
 
-def run_in_vm(pytest_args: list[str], timeout: float, results: Path, rwdir: Path) -> subprocess.CompletedProcess:
+def run_in_vm(pytest_args: list[str], timeout: float, results: Path, rwdir: Path,
+              verbose: bool = False) -> subprocess.CompletedProcess:
     """Boot the VM, bring up vcan0 and run pytest there; the junit report lands in
     ``results`` (shared filesystem), pytest's output in ``results``.out, and
-    ``results``.started says that the guest ran the script at all."""
+    ``results``.started says that the guest ran the script at all. ``verbose``: the
+    guest's kernel and boot console on stdout (quiet otherwise)."""
     prefix, why = vm_tools()
     if prefix is None:
         raise RuntimeError(why)
@@ -70,5 +72,6 @@ def run_in_vm(pytest_args: list[str], timeout: float, results: Path, rwdir: Path
         """))
     script.chmod(0o755)
     env = dict(os.environ, PATH=f"{py.parent}:{os.environ.get('PATH', '')}")
-    return subprocess.run(prefix + ["--rwdir", str(rwdir), "--exec", str(script)], capture_output=True, text=True,
+    return subprocess.run(prefix + (["--verbose"] if verbose else []) + ["--rwdir", str(rwdir), "--exec", str(script)],
+                          capture_output=True, text=True,
                           timeout=timeout, env=env)

@@ -259,6 +259,8 @@ def test_hil_closes_the_loop_through_the_bus(tmp_path):
     assert rep["trace"]["compared"] >= s["steps"] - 1
     assert rep["trace"]["max_abs_diff_rad_s"] <= 0.0005 + 1e-7
     assert rep["commands"]["WheelCommand"]["stop_frames"] >= 1
+    # the node's own word (its feedback) agrees: it refused nothing, its watchdog never tripped
+    assert s["can"]["node_rejected_frames"] == 0 and s["can"]["watchdog_trips"] == 0, s["can"]
     # the robot moved as the encoders say: l from the wheel positions
     rows = list(csv.DictReader(open(tmp_path / "trace.csv")))
     assert float(rows[-1]["l"]) > 0.3

@@ -292,6 +292,34 @@ def test_the_24_bit_wheel_position_wraps_into_continuous_odometry(bus_pair, sc):
     assert max(ls) == pytest.approx(1.1 * r, abs=1e-6) and ls[-1] == pytest.approx(0.0, abs=1e-6)
 
 
+# -- the node's own state: its watchdog and the command frames it refused -----------------------
+def test_the_nodes_watchdog_trips_and_refused_frames_are_counted_and_reported(bus_pair):
+    """The node's Status bit 0 rising twice is two trips; its wrapping 8-bit count of
+    refused command frames, 0 in the start-up frames, then 250, …, 255, 1, …, 4
+    across the wrap, is 260 refused. Both reach the warnings and the final line's
+    bus part."""
+    from harness.run import bus_brief, timing_warnings
+
+    link, board = _started(bus_pair)
+    # (status, refused count) per period: the count from 250 across the 8-bit wrap
+    for status, rej in ((0, 250), (0, 250), (1, 253), (1, 255), (0, 255), (0, 1), (1, 2), (1, 4)):
+        for fid, sig in ((WHEEL_SPEED, {"LeftWheelSpeed": 0.5, "RightWheelSpeed": 0.5, "Mode": 1}),
+                         (PAN_FEEDBACK, {"PanAngle": 0.0, "Mode": 1})):
+            board.frame(fid, Status=status, RejectedFrames=rej, **sig)
+        board.frame(WHEEL_POSITION)
+        time.sleep(0.005)
+    _settle(link, board)
+    rep = link.report()
+    assert rep["watchdog_seen"] and rep["watchdog_trips"] == 2
+    assert rep["node_rejected_frames"] == 250 + 10, rep
+    summary = {"steps": 10, "can": rep}
+    warnings = timing_warnings(summary, 0.15)
+    assert any("tripped 2 times" in w for w in warnings), warnings
+    assert any("refused 260 command frames" in w for w in warnings), warnings
+    assert "watchdog tripped 2x" in bus_brief(summary, 0.15) and "260 frames refused" in bus_brief(summary, 0.15)
+    assert bus_brief({"steps": 10, "can": {}}, 0.15) == ""
+
+
 # -- where the counters come from -------------------------------------------------------------
 def test_a_quiet_bus_is_not_taken_for_a_receiving_thread_behind_it(bus_pair):
     """No feedback on the bus at all (a controller at 20 Hz or slower leaves 50 ms and

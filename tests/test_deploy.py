@@ -63,12 +63,6 @@ def test_can0_unit_sets_the_bitrate():
     assert int(up[up.index("bitrate") + 1]) == 500000
 
 
-@pytest.mark.parametrize("name", ["harness-robot.service", "harness-can0.service"])
-def test_units_have_the_sections_systemd_needs(name):
-    text = (SYSTEMD / name).read_text()
-    assert "[Unit]" in text and "[Service]" in text and "[Install]" in text
-
-
 def _verify(folder: Path) -> tuple[int, str]:
     import subprocess
 
@@ -78,12 +72,20 @@ def _verify(folder: Path) -> tuple[int, str]:
     return proc.returncode, (proc.stdout + proc.stderr).strip()
 
 
-@pytest.mark.skipif(__import__("shutil").which("systemd-analyze") is None, reason="no systemd-analyze here")
 def test_units_pass_systemd_analyze_verify(tmp_path):
     """systemd's own checker on the shipped units, installed where the README puts them
     (/opt/harness → this checkout, whose .venv/bin/harness exists): no warning at all.
-    A unit with a mistyped key or value fails the same check."""
+    A unit with a mistyped key or value fails the same check. Without systemd-analyze
+    a skip, except under `make test` and CI (.ci/system-packages installs it), where it fails."""
+    import os
+    import shutil
     import sys
+
+    if shutil.which("systemd-analyze") is None:
+        msg = "no systemd-analyze here: install the systemd package (.ci/system-packages does)"
+        if os.environ.get("HARNESS_CI"):
+            pytest.fail(msg)
+        pytest.skip(msg)
 
     repo = SYSTEMD.parents[1]
     harness_bin = Path(sys.executable).parent / "harness"

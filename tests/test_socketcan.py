@@ -14,6 +14,7 @@ import signal
 import subprocess
 import sys
 import time
+import warnings
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -71,29 +72,43 @@ def test_socketcan_suite(tmp_path):
         if os.environ.get("HARNESS_CI"):
             pytest.fail(msg)
         pytest.skip(msg)
+    expected = _group_ids()
     results = tmp_path / "junit.xml"
     started = Path(f"{results}.started")
     for attempt in (1, 2):
         proc = run_in_vm(["-m", "socketcan", "tests/test_socketcan.py", "-o", "addopts=-ra"], timeout=900,
-                         results=results, rwdir=tmp_path)
+                         results=results, rwdir=tmp_path, verbose=attempt == 2)
         if started.exists() or attempt == 2:
             break
         # the guest never ran the script (seen once: rc 0, no output): a start-up failure of
-        # the VM, not of a test; one retry, reported
-        print(f"the VM did not start the guest script (rc {proc.returncode}); retrying once. Console:\n"
-              f"{proc.stdout[-2000:]}\n{proc.stderr[-2000:]}")
+        # the VM, not of a test; one retry, with the guest's boot console shown, and reported
+        warnings.warn(f"the VM did not start the guest script (rc {proc.returncode}); retried once with its "
+                      f"boot console. Console:\n{proc.stdout[-2000:]}\n{proc.stderr[-2000:]}")
     out = (tmp_path / "junit.xml.out").read_text() if (tmp_path / "junit.xml.out").exists() else ""
     console = f"console (rc {proc.returncode}):\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}"
     assert started.exists(), f"the VM never started the guest script, twice; {console}"
     assert results.exists(), f"the guest started but wrote no test report; pytest said:\n{out[-3000:]}\n{console}"
     suite = ET.parse(results).getroot()
     suite = suite.find("testsuite") if suite.tag == "testsuites" else suite
-    n, fails, errs, skips = (int(suite.get(k, 0)) for k in ("tests", "failures", "errors", "skipped"))
+    fails, errs, skips = (int(suite.get(k, 0)) for k in ("failures", "errors", "skipped"))
+    ran = sorted(f"{c.get('classname').replace('.', '/')}.py::{c.get('name')}" for c in suite.iter("testcase"))
     print(out[-4000:])
     figures = tmp_path / "figures.json"
     if figures.exists():
         print("figures measured in the VM (emulated, no KVM):", figures.read_text())
-    assert n >= 6 and fails == 0 and errs == 0 and skips == 0, out[-6000:]
+    # every test of the group ran there, and passed: none lost, skipped or deselected
+    assert ran == expected, (sorted(set(expected) - set(ran)), sorted(set(ran) - set(expected)), out[-3000:])
+    assert fails == 0 and errs == 0 and skips == 0, out[-6000:]
+
+
+def _group_ids() -> list[str]:
+    """The ids of the socketcan group, as pytest collects them where vcan0 exists."""
+    proc = subprocess.run([PY, "-m", "pytest", "--collect-only", "-q", "-p", "no:cacheprovider", "-m", "socketcan",
+                           "tests/test_socketcan.py"], cwd=REPO, capture_output=True, text=True,
+                          env=dict(os.environ, HARNESS_SOCKETCAN="vm"))
+    ids = sorted(line for line in proc.stdout.splitlines() if line.startswith("tests/test_socketcan.py::"))
+    assert proc.returncode == 0 and ids, proc.stdout + proc.stderr
+    return ids
 
 
 # -- the group ---------------------------------------------------------------------------
@@ -281,6 +296,9 @@ def test_hil_mission_on_vcan0(tmp_path, motor_node):
     for c in (wc, pc):
         assert c["crc"] == c["dlc"] == c["range"] == c["jumps"] == 0
     _skips_come_from_the_schedule(rep, s)
+    # the node refuses a repeat (and a jump); what it reported refusing, in its feedback
+    # until the link closed, cannot exceed the repeats candump's log shows
+    assert s["can"]["node_rejected_frames"] <= wc["repeats"] + pc["repeats"], (s["can"], wc, pc)
     # what the frames carry is data, not timing: every frame that went out is one of
     # trace.csv's commands to half a bit, on a host and in the emulated VM alike
     t = rep["trace"]
@@ -296,6 +314,7 @@ def test_hil_mission_on_vcan0(tmp_path, motor_node):
     _figures({"bcm_period_deviation_ms_wheel": dev, "hil_deadline_misses": s["deadline_misses"],
               "bcm_repeats_wheel": wc["repeats"], "bcm_skips": wc["skips"] + pc["skips"],
               "schedule_advanced": s["can"]["schedule_advanced"], "bcm_frames_wheel": wc["frames"],
+              "node_rejected_frames": s["can"]["node_rejected_frames"], "watchdog_trips": s["can"]["watchdog_trips"],
               "commands_never_sent": rep["trace"]["skipped"], "frames_mismatched": rep["trace"]["mismatched"],
               "hil_realtime_factor": s["realtime_factor"], "hil_steps": s["steps"]})
     # candump -L saw exactly the command frames the harness logged
@@ -333,13 +352,19 @@ def _skips_come_from_the_schedule(rep: dict, s: dict) -> None:
     assert skips <= s["can"]["schedule_advanced"], (skips, s["can"])
 
 
-def _phase_lock_under_emulation(rep: dict, returncode: int) -> None:
+def _only_emulation_timing(rep: dict, returncode: int) -> None:
     """check-frames' verdict in the VM: its only violations are the timing kinds the
-    emulation causes (repeats, periods off, commands never sent), each bounded."""
-    t = rep["trace"]
+    emulation causes (repeats, skips, periods off, commands never sent), and its exit
+    status says whether there were any."""
     others = [v for v in rep["violations"] if not any(r.match(v) for r in EMULATED_TIMING)]
     assert not others, rep["violations"]
     assert returncode == (1 if rep["violations"] else 0), rep["violations"]
+
+
+def _phase_lock_under_emulation(rep: dict, returncode: int) -> None:
+    """``_only_emulation_timing``, and each kind bounded."""
+    t = rep["trace"]
+    _only_emulation_timing(rep, returncode)
     for c in rep["commands"].values():
         assert c["repeats"] + c["skips"] <= EMULATED_MAX_LATE_FRACTION * c["run_frames"], c
         assert c["period_deviation_ms"]["p50"] <= EMULATED_MAX_P50_DEVIATION_MS, c
@@ -370,6 +395,57 @@ def _feedback(path: Path):
             if m.arbitration_id == WHEEL_SPEED]
 
 
+def _watchdog_as_specified(log: Path) -> None:
+    """The node's watchdog in a candump log of a controller that died: it trips 3
+    periods (450 ms) after the last valid command, plus one 10 ms node tick; in the
+    emulated VM the node's Python ticks late by up to ~20 ms more (measured 456-470 ms
+    there). A node whose watchdog is 100 ms late fails this (HARNESS_TEST_WATCHDOG_MS=550
+    in the VM; test_the_watchdog_check_fails_a_late_watchdog on synthetic logs). Then the wheels are
+    at rest soon after (80 rad/s² from at most 12 rad/s: 150 ms)."""
+    from drivers.can.motor_node import MotorNodeCfg
+
+    # every time from candump's one clock: the last valid command of the dead
+    # controller's broadcast manager, then the node's feedback (the kill's time.time() is
+    # another clock: once 130 ms apart in the VM)
+    t_last = _last_valid_command(log)
+    fb = [(t, s) for t, s in _feedback(log) if t > t_last]
+    t_wd = next((t for t, s in fb if int(s["Status"]) & 0x01), None)
+    assert t_wd is not None, f"{log}: the watchdog never tripped after the last valid command"
+    t_still = next((t for t, s in fb if int(s["Status"]) & 0x01 and s["LeftWheelSpeed"] == 0
+                    and s["RightWheelSpeed"] == 0), None)
+    assert t_still is not None, f"{log}: the wheels never came to rest after the watchdog"
+    late = (t_wd - t_last) - MotorNodeCfg().watchdog_s
+    _figures({"sigkill_watchdog_after_last_command_ms": round((t_wd - t_last) * 1e3, 1),
+              "sigkill_standstill_after_last_command_ms": round((t_still - t_last) * 1e3, 1),
+              "watchdog_ms": WATCHDOG_MS})
+    assert -0.02 <= late <= WATCHDOG_SLACK_S, f"watchdog {1e3 * (t_wd - t_last):.0f} ms after the last command"
+    assert t_still - t_wd <= 0.15 + WATCHDOG_SLACK_S, f"at rest {1e3 * (t_still - t_wd):.0f} ms after the trip"
+
+
+def _last_valid_command(log: Path) -> float:
+    """Where the node's watchdog starts counting, from a candump log: the earlier of the
+    two command identifiers' last frame that the node's E2E rule accepts (DLC and CRC
+    valid, the alive counter 1 or 2 past the last accepted one; a repeat or a jump is
+    refused and does not feed the watchdog)."""
+    import can
+
+    from drivers.can.codec import PAN_COMMAND, WHEEL_COMMAND, Codec, FrameError, counter_step
+
+    codec, counter, valid = Codec(), {}, {}
+    for m in can.LogReader(str(log)):
+        fid = m.arbitration_id
+        if fid not in (WHEEL_COMMAND, PAN_COMMAND):
+            continue
+        try:
+            c = int(codec.decode(fid, bytes(m.data), m.dlc)["AliveCounter"])
+        except FrameError:
+            continue
+        if 1 <= counter_step(counter.get(fid), c) <= 2:
+            counter[fid], valid[fid] = c, m.timestamp
+    assert len(valid) == 2, f"{log}: no valid command of {'both ids' if valid else 'either id'}"
+    return min(valid.values())
+
+
 @socketcan
 def test_controller_killed_motor_node_stops_within_450_ms(tmp_path, motor_node):
     log = tmp_path / "candump.log"
@@ -380,30 +456,7 @@ def test_controller_killed_motor_node_stops_within_450_ms(tmp_path, motor_node):
         proc.send_signal(signal.SIGKILL)
         proc.wait(timeout=30)
         time.sleep(1.5)
-    import can
-
-    from drivers.can.motor_node import MotorNodeCfg
-
-    # every time from candump's one clock: the last command the dead controller's
-    # broadcast manager sent, then the node's feedback (the kill's time.time() is another
-    # clock: once 130 ms apart in the VM)
-    cmds = [m.timestamp for m in can.LogReader(str(log)) if m.arbitration_id == 0x110]
-    t_last = max(cmds)
-    fb = [(t, s) for t, s in _feedback(log) if t > t_last]
-    t_wd = next(t for t, s in fb if int(s["Status"]) & 0x01)
-    t_still = next(t for t, s in fb if int(s["Status"]) & 0x01 and s["LeftWheelSpeed"] == 0
-                   and s["RightWheelSpeed"] == 0)
-    late = (t_wd - t_last) - MotorNodeCfg().watchdog_s
-    _figures({"sigkill_watchdog_after_last_command_ms": round((t_wd - t_last) * 1e3, 1),
-              "sigkill_standstill_after_last_command_ms": round((t_still - t_last) * 1e3, 1),
-              "watchdog_ms": WATCHDOG_MS})
-    # the specified quantity: the watchdog trips 3 periods (450 ms) after the last valid
-    # command, plus one 10 ms node tick; in the emulated VM the node's Python ticks late
-    # by up to ~20 ms more (measured 456-470 ms there). A node whose watchdog is 100 ms
-    # late fails this (HARNESS_TEST_WATCHDOG_MS=550 checks that it does)
-    assert -0.02 <= late <= WATCHDOG_SLACK_S, f"watchdog {1e3 * (t_wd - t_last):.0f} ms after the last command"
-    # and the wheels at rest soon after (80 rad/s² from at most 12 rad/s: 150 ms)
-    assert t_still - t_wd <= 0.15 + WATCHDOG_SLACK_S
+    _watchdog_as_specified(log)
 
 
 @socketcan
@@ -552,13 +605,83 @@ def test_robot_driver_on_vcan0_with_its_fakes(tmp_path, motor_node):
     assert all(float(r[k]) == 0.0 for r in lost for k in ("v", "omega", "varpi"))
     assert any(float(r["t"]) > float(lost[-1]["t"]) for r in seen)          # found again
     _d_av_follows_the_sonar_truth(rows, s, json.loads((tmp_path / "sonar.json").read_text())["truth"])
-    rc = subprocess.run(HARNESS + ["check-frames", str(out / "can.log"), "--json"], capture_output=True, text=True)
+    rc = subprocess.run(HARNESS + ["check-frames", str(out / "can.log"), "--trace", str(out / "trace.csv"),
+                                   "--json"], capture_output=True, text=True)
     rep = json.loads(rc.stdout)
     for c in rep["commands"].values():
         assert c["crc"] == c["dlc"] == c["range"] == c["jumps"] == 0
     _skips_come_from_the_schedule(rep, s)
+    # the frames carry trace.csv's commands to half a bit, every frame placed
+    t = rep["trace"]
+    assert t["compared"] > 0 and t["mismatched"] == 0, {k: x["mismatches"] for k, x in t["per_id"].items()}
+    assert all(x["compared"] == x["frames"] for x in t["per_id"].values()), t
+    assert t["max_abs_diff_rad_s"] <= 0.5 * VELOCITY_LSB + TRACE_ROUNDING, t
+    # the timing: as specified on a host; in the VM only the emulation's kinds, not
+    # bounded here (the robot loop decodes a video in emulation: up to 37 of its 41
+    # periods late, measured), the HIL mission bounds them
+    if INSIDE:
+        _only_emulation_timing(rep, rc.returncode)
+    else:
+        assert rc.returncode == 0, rep["violations"]
     _no_run_frame_after_stop(tmp_path / "candump.log")
     assert _streams(tmp_path / "candump.log") == _streams(out / "can.log")
     _figures({"robot_steps": s["steps"], "robot_lost_steps": s["lost_steps"],
               "robot_deadline_misses": s["deadline_misses"], "robot_rx_lag_max_ms": s["can"]["rx_lag_max_ms"],
-              "robot_period_deviation_ms_wheel": rep["commands"]["WheelCommand"]["period_deviation_ms"]})
+              "robot_period_deviation_ms_wheel": rep["commands"]["WheelCommand"]["period_deviation_ms"],
+              "robot_frames_compared": t["compared"], "robot_commands_never_sent": t["skipped"],
+              "robot_check_frames_violations": rep["violations"]})
+
+
+# -- the checks themselves, on synthetic candump logs (no bus needed) ---------------------------
+
+def _death_log(path: Path, trip_ms: float, last_repeats: bool = False, rest_ms: float = 60.0) -> Path:
+    """A candump -L log of a controller that dies at t = 1 s: commands every 150 ms
+    (the wheel's last one a refused repeat when ``last_repeats``), then the node's
+    feedback every 10 ms with its watchdog bit from ``trip_ms`` after the last valid
+    command and the wheels at rest ``rest_ms`` after the trip."""
+    import can
+
+    from drivers.can.codec import PAN_COMMAND, WHEEL_COMMAND, WHEEL_SPEED, Codec
+
+    codec, msgs = Codec(), []
+    times = [0.1 + 0.15 * k for k in range(7)]          # the last at 1.0 s
+    for k, t in enumerate(times):
+        c = (k - 1 if last_repeats and k == len(times) - 1 else k) % 16
+        for fid, sig in ((WHEEL_COMMAND, {"LeftWheelVelocity": 1.0, "RightWheelVelocity": 1.0, "Mode": 1}),
+                         (PAN_COMMAND, {"PanVelocity": 0.1, "Mode": 1})):
+            msgs.append(can.Message(timestamp=100.0 + t, arbitration_id=fid, is_extended_id=False,
+                                    data=codec.encode(fid, sig, c)))
+    t_valid = times[-2] if last_repeats else times[-1]       # the pan's last frame is valid either way
+    for k in range(250):
+        t = 0.005 + 0.01 * k
+        tripped = t >= t_valid + trip_ms / 1e3
+        still = t >= t_valid + (trip_ms + rest_ms) / 1e3
+        sig = {"LeftWheelSpeed": 0.0 if still else 1.0, "RightWheelSpeed": 0.0 if still else 1.0,
+               "Status": int(tripped), "RejectedFrames": 0, "Mode": 0 if tripped else 1}
+        msgs.append(can.Message(timestamp=100.0 + t, arbitration_id=WHEEL_SPEED, is_extended_id=False,
+                                data=codec.encode(WHEEL_SPEED, sig, k % 16)))
+    with can.CanutilsLogWriter(str(path), channel="vcan0") as w:
+        for m in sorted(msgs, key=lambda m: m.timestamp):
+            w.on_message_received(m)
+    return path
+
+
+@pytest.mark.parametrize("trip_ms, last_repeats, rest_ms, ok", [
+    (460.0, False, 60.0, True),
+    (460.0, True, 60.0, True),     # timed from the valid frame before the repeat, not the repeat
+    (560.0, False, 60.0, False),   # a watchdog 100 ms late
+    (400.0, False, 60.0, False),   # one that trips early
+    (460.0, False, 300.0, False),  # wheels still turning 300 ms after the trip
+])
+def test_the_watchdog_check_fails_a_late_watchdog(tmp_path, monkeypatch, trip_ms, last_repeats, rest_ms, ok):
+    """What the VM group asserts about the watchdog, on logs whose answer is known: it
+    passes a node that trips 460 ms after the last valid command, and fails one 100 ms
+    late (what HARNESS_TEST_WATCHDOG_MS=550 makes the real node do), one 50 ms early,
+    and wheels that do not stop."""
+    monkeypatch.setenv("HARNESS_FIGURES", str(tmp_path / "figures.json"))
+    log = _death_log(tmp_path / "candump.log", trip_ms, last_repeats, rest_ms)
+    if ok:
+        _watchdog_as_specified(log)
+    else:
+        with pytest.raises(AssertionError):
+            _watchdog_as_specified(log)

@@ -68,6 +68,20 @@ class FrameFeedback:
         self.time: float | None = None
         self.frames = 0
         self.intervals: collections.deque = collections.deque(maxlen=16)
+        self.tripped = False            # the node's watchdog bit in the latest frame
+        self.trips = 0                  # its rises: the watchdog stopped the motors
+        self._rejected: int | None = None
+        self.rejected = 0               # command frames the node refused since our first frame
+
+    def node_status(self, status: int, rejected: int) -> None:
+        """The node's Status (bit 0: its watchdog stopped the motors) and its wrapping
+        8-bit count of refused command frames, as one applied frame carries them."""
+        tripped = bool(status & 0x01)
+        self.trips += tripped and not self.tripped
+        self.tripped = tripped
+        if self._rejected is not None:
+            self.rejected += (rejected - self._rejected) % 256
+        self._rejected = rejected
 
     def period(self) -> float | None:
         """The median interval of its recent frames (None before two)."""
@@ -267,8 +281,9 @@ class FeedbackListener(can.Listener):
             self.frames += 1
             if fid == WHEEL_POSITION:
                 self._unwrap(sig["LeftWheelPosition"], sig["RightWheelPosition"])
-            if "Status" in sig and int(sig["Status"]) & 0x01:
-                self.watchdog_seen = True
+            if "Status" in sig:
+                f.node_status(int(sig["Status"]), int(sig["RejectedFrames"]))
+                self.watchdog_seen = self.watchdog_seen or f.tripped
 
     def _unwrap(self, left: float, right: float) -> None:
         counts = (round(left / self._pos_lsb), round(right / self._pos_lsb))
@@ -596,7 +611,11 @@ class CanLink:
                                                 else round(1e3 * p, 2) for fid, fr in f.fb.items()},
                 "stamp_clock_steps": f.clock_steps,
                 "sonar_frames": f.sonar_frames,
-                "watchdog_seen": f.watchdog_seen, "stop_frames_error": self.stop_frames_error,
+                "watchdog_seen": f.watchdog_seen,
+                # both status frames carry the node's state: the one that saw the most of it
+                "watchdog_trips": max(fr.trips for fr in f.fb.values()),
+                "node_rejected_frames": max(fr.rejected for fr in f.fb.values()),
+                "stop_frames_error": self.stop_frames_error,
                 "tx_lead_ms": 1e3 * s.lead if s else None,
                 "logged_frames": self.logger.frames if self.logger else 0,
                 "log_complete": self.log_complete, "rx_lag_max_ms": round(1e3 * f.lag_max, 1),
