@@ -15,13 +15,13 @@ from __future__ import annotations
 
 import argparse
 import functools
-import math
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from harness import resources
+from harness.world import board_axes
 
 TEXTURE = resources.path("urdf/target_aruco.png")
 DICTIONARY = "DICT_4X4_50"
@@ -92,8 +92,7 @@ class BoardLayout:
         """Board-frame points (..., 2), in units of the spacing, to world coordinates,
         for a board centred at ``center`` facing ``yaw`` (``harness.world``'s
         convention: the viewer looks along −n)."""
-        n = np.array([math.cos(yaw), math.sin(yaw), 0.0])
-        right = np.array([-n[1], n[0], 0.0])   # the viewer's right
+        right = -board_axes(yaw)[1]            # the viewer's right
         up = np.array([0.0, 0.0, 1.0])
         xy = np.asarray(xy, float) * size
         return np.asarray(center, float) + xy[..., :1] * right + xy[..., 1:2] * up

@@ -290,8 +290,7 @@ class Scenario:
     def desired_camera(self):
         """(C*, R*) of the desired camera pose."""
         t = self.target
-        n = np.array([math.cos(t.yaw), math.sin(t.yaw), 0.0])
-        left = np.array([n[1], -n[0], 0.0])
+        n, left = world.board_axes(t.yaw)
         C = np.array(t.position, float) + self.desired.distance * n + self.desired.lateral * left
         C[2] = self.robot.camera_height
         return C, world.camera_rotation(t.yaw + math.pi)     # looking back at the board

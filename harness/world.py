@@ -85,13 +85,19 @@ def camera_rotation(theta_pl: float) -> np.ndarray:
     return np.array([[0.0, 0.0, -1.0], [-sp, cp, 0.0], [cp, sp, 0.0]])
 
 
+def board_axes(yaw: float) -> tuple[np.ndarray, np.ndarray]:
+    """(n, left) of a vertical board facing direction ``yaw``: its horizontal unit
+    normal, towards the viewer, and the viewer's left (the viewer looks along −n)."""
+    n = np.array([math.cos(yaw), math.sin(yaw), 0.0])
+    return n, np.array([n[1], -n[0], 0.0])
+
+
 def target_points(center, yaw: float, size: float) -> np.ndarray:
     """The 4 corners of a square board of side ``size`` facing direction ``yaw``,
     ordered as seen by a viewer in front of it: top-left, top-right, bottom-right,
     bottom-left (the order of an ArUco marker's corners)."""
     c = np.asarray(center, float)
-    n = np.array([math.cos(yaw), math.sin(yaw), 0.0])
-    left = np.array([n[1], -n[0], 0.0])       # viewer's left, viewer looking along −n
+    _, left = board_axes(yaw)
     up = np.array([0.0, 0.0, 1.0])
     h = 0.5 * size
     return np.array([c + h * left + h * up, c - h * left + h * up, c - h * left - h * up, c + h * left - h * up])
