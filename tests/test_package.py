@@ -171,3 +171,45 @@ def test_robot_path_runs_on_the_core_dependencies_alone(venv, nominal, tmp_path)
     s = json.loads((out / "summary.json").read_text())
     assert s["driver"] == "robot" and s["ground_truth"] is False
     assert s["steps"] >= 15 and s["lost_steps"] == 0 and s["can"]["log_complete"] is True
+
+
+CORE = {"numpy", "pyyaml", "opencv-python-headless", "python-can", "cantools", "crccheck"}
+
+
+def _pins() -> dict[str, str]:
+    from packaging.utils import canonicalize_name
+
+    pins = {}
+    for line in (REPO / "constraints.txt").read_text().splitlines():
+        line = line.split("#")[0].strip()
+        if line:
+            name, _, version = line.partition("==")
+            assert version, f"constraints.txt: {line!r} is not pinned with =="
+            pins[canonicalize_name(name)] = version
+    return pins
+
+
+def test_the_wheels_requirements_are_the_core_and_resolve_to_the_tested_pins(wheel):
+    """The robot's install (`pip install -c constraints.txt .`) gets the core only, each
+    at a pinned version its requirement allows; every extra's requirement is pinned
+    too; and the pins are the versions this suite runs with."""
+    import importlib.metadata as md
+    from email.parser import Parser
+
+    from packaging.requirements import Requirement
+    from packaging.utils import canonicalize_name
+
+    meta = next(n for n in zipfile.ZipFile(wheel).namelist() if n.endswith(".dist-info/METADATA"))
+    reqs = [Requirement(r) for r in Parser().parsestr(zipfile.ZipFile(wheel).read(meta).decode())
+            .get_all("Requires-Dist")]
+    core = {canonicalize_name(r.name) for r in reqs if r.marker is None}
+    assert core == CORE, core
+    pins = _pins()
+    for r in reqs:
+        name = canonicalize_name(r.name)
+        here = r.marker is None or any(r.marker.evaluate({"extra": e}) for e in ("sim", "test", "cluster"))
+        if name == "harness" or not here:       # an extra naming another, or not for this platform
+            continue
+        assert name in pins, f"constraints.txt pins no version of {r.name}"
+        assert r.specifier.contains(pins[name], prereleases=True), (str(r), pins[name])
+        assert md.version(r.name) == pins[name], (r.name, md.version(r.name), pins[name])
