@@ -323,7 +323,11 @@ def target_depth_from_image(depth: np.ndarray, target_px: np.ndarray) -> float:
     v0, v1 = int(max(c[1] - half[1], 0)), int(min(c[1] + half[1], H - 1)) + 1
     if u1 <= u0 or v1 <= v0:
         return math.nan
-    return _median(depth[v0:v1, u0:u1])
+    box = (slice(v0, v1), slice(u0, u1))
+    # a depth image that computes its own median (a linearised depth buffer) is asked
+    # for it: the same number, without linearising the whole box first
+    fast = getattr(depth, "median", None)
+    return fast(box) if fast is not None else _median(depth[box])
 
 
 def depths_at(depth: np.ndarray, px: np.ndarray) -> np.ndarray:

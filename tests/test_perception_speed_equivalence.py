@@ -611,6 +611,28 @@ def test_median_is_numpys():
             assert x == y or (math.isnan(x) and math.isnan(y))
 
 
+def test_a_depth_buffers_median_is_that_of_its_linearised_slice():
+    """LinearDepth.median selects the middle values in the raw depth buffer and
+    linearises only them: the median of the linearised slice, bit for bit (odd and
+    even sizes, ties, a far plane of 1.0, nearly constant patches)."""
+    from drivers.pybullet.camera import LinearDepth
+
+    rng = np.random.default_rng(11)
+    for k in range(3000):
+        h, w = (int(x) for x in rng.integers(1, 60, 2))
+        base = rng.choice([0.0, 0.9, 0.99, 0.999])
+        buf = (base + rng.random((h, w)) * (1 - base) * rng.choice([1.0, 0.01, 1e-4])).astype(np.float32)
+        buf = np.minimum(buf, np.float32(1.0))
+        if k % 7 == 0:
+            buf = np.round(buf, 3).astype(np.float32)
+        if k % 11 == 0:
+            buf[rng.integers(h), :] = np.float32(1.0)
+        d = LinearDepth(buf)
+        v0, u0 = int(rng.integers(0, h)), int(rng.integers(0, w))
+        box = (slice(v0, h), slice(u0, w))
+        assert d.median(box) == P._median(d[box])
+
+
 def test_occluder_and_target_depth_are_bit_identical(paper):
     """Depth images of a floor, a board and 0–3 boxes standing before it."""
     intr = paper.intrinsics

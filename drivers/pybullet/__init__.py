@@ -407,9 +407,9 @@ class PyBulletDriver(Driver):
         hits = self.p.rayTestBatch(start.tolist(), end.tolist(), numThreads=0, physicsClientId=self.cid)
         self.stages.add("pb_sonar_rays", time.perf_counter() - t0)
         frac = np.array([h[2] if h[0] >= 0 and h[0] != self.robot else 1.0 for h in hits]).reshape(S, n)
-        dist = self._ray_start + frac * (cfg.range_max - self._ray_start)
-        r = dist.min(axis=1)
-        echo = frac.min(axis=1) < 1.0
+        near = frac.min(axis=1)     # the affine map to metres is increasing: its min is the nearest's
+        r = self._ray_start + near * (cfg.range_max - self._ray_start)
+        echo = near < 1.0
         if cfg.noise_m > 0:
             r = r + self.rng.normal(0.0, cfg.noise_m, S)
         r = np.maximum(r, cfg.range_min)

@@ -68,6 +68,19 @@ class LinearDepth:
             return linear_depth(np.array([part], np.float32), self.near, self.far)[0]
         return linear_depth(part, self.near, self.far)
 
+    def median(self, idx) -> float:
+        """``harness.perception._median(self[idx])`` without linearising the slice: the
+        linearisation is monotone (non-decreasing, in float32 too, as rounding is), so
+        the slice's middle values are the raw buffer's middle values linearised, and a
+        partition of the raw values selects them."""
+        a = self.buf[idx]
+        sz = a.size
+        kth = [sz // 2 - 1, sz // 2, -1] if sz % 2 == 0 else [(sz - 1) // 2, -1]
+        part = linear_depth(np.partition(a, kth, axis=None)[kth], self.near, self.far)
+        if np.isnan(part[-1]):
+            return float(part[-1])
+        return float(np.mean(part[:2] if sz % 2 == 0 else part[:1]))
+
     def __array__(self, dtype=None, copy=None):
         out = linear_depth(self.buf, self.near, self.far)
         return out if dtype is None else out.astype(dtype)
