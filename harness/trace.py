@@ -39,28 +39,35 @@ def num(x) -> str:
     return "" if not math.isfinite(x) else repr(round(x, 9))
 
 
+def nums(values) -> list[str]:
+    """``num`` of each of an array's (or a sequence's) values, as floats: one
+    conversion for the lot (the run path formats a row each period)."""
+    # v - v is 0 for a finite v, NaN for ±inf and NaN
+    return [repr(round(v, 9)) if v - v == 0.0 else "" for v in np.asarray(values, float).ravel().tolist()]
+
+
 def trace_row(t: float, l: float, inp, out, gt, px: np.ndarray, ctl_px: np.ndarray | None = None) -> list[str]:
     """The row of one period: time and odometry, controller input and output, the
     detected pixels, truth; ``ctl_px``: the pixels the control law ran on, when some
     were estimated."""
     def three(q):
-        return [""] * 3 if q is None else [num(c) for c in q]
+        return [""] * 3 if q is None else nums(q)
 
     row = [num(t)]
-    row += [num(c) for c in (gt.x, gt.y, gt.theta, gt.theta_pl)] if gt is not None else [""] * 4
+    row += nums((gt.x, gt.y, gt.theta, gt.theta_pl)) if gt is not None else [""] * 4
     row += [num(l)]
     row += three(out.qdot_vs) + three(out.qdot_oa) + three(out.qdot_ob) + three(out.command)
     row += [num(out.mu_oa), num(out.mu_ob), str(int(out.occlu)), str(int(out.avoid)), str(int(out.leave)),
             num(out.d_occ_px), num(out.d_bord_px), num(out.d_av), num(out.alpha)]
-    row += [num(c) for c in inp.X] + [num(c) for c in inp.Y] + [num(c) for c in inp.z]
-    row += [num(c) for c in px[:, 0]] + [num(c) for c in px[:, 1]]
+    row += nums(inp.X) + nums(inp.Y) + nums(inp.z)
+    row += nums(px.T)
     row += [str(out.visible)]
     row += [num(gt.clearance_m), str(gt.occluded)] if gt is not None else ["", ""]
     row += [str(out.n_obstacles), num(out.d_av2), str(int(out.barrier))]
     row += [str(int(e)) for e in out.estimated] if out.estimated is not None else [""] * 4
-    row += [num(a) for a in out.age_s] if out.age_s is not None else [""] * 4
-    row += [num(c) for c in ctl_px[:, 0]] + [num(c) for c in ctl_px[:, 1]] if ctl_px is not None else [""] * 8
-    row += [num(c) for c in gt.pixels[:, 0]] + [num(c) for c in gt.pixels[:, 1]] if gt is not None else [""] * 8
+    row += nums(out.age_s) if out.age_s is not None else [""] * 4
+    row += nums(ctl_px.T) if ctl_px is not None else [""] * 8
+    row += nums(gt.pixels.T) if gt is not None else [""] * 8
     row += [num(out.reanchor_px)]
     return row
 
