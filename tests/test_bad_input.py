@@ -383,6 +383,35 @@ def test_a_crash_mid_run_is_exit_4_with_its_traceback_and_the_periods_kept(ws, c
     assert len((out / "trace.csv").read_text().splitlines()) == 1 + 19
 
 
+def test_a_pybullet_failure_mid_run_is_a_driver_error_not_a_crash(ws, capsys, monkeypatch):
+    """PyBullet refusing a call inside a period (here the render, as when the GUI
+    window is closed or the connection lost) ends the run as a driver error naming
+    the call: exit 3, the periods that ran kept, no traceback file."""
+    import pybullet
+
+    from drivers.pybullet.camera import Renderer
+
+    real, calls = Renderer.render, []
+
+    def render(self, *a, **k):
+        calls.append(1)
+        if len(calls) == 7:      # the first render sets the renderer up at activation
+            raise pybullet.error("Not connected to physics server.")
+        return real(self, *a, **k)
+
+    monkeypatch.setattr(Renderer, "render", render)
+    out = ws / "lost"
+    rc = cli.main(["run", str(ws / "configs/scenarios/paper.yaml"), "--out", str(out), "--quiet", "--no-video",
+                   "--no-plots", "--driver", "pybullet"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 3, err
+    assert err[-1] == "harness: driver error: pybullet: read failed: Not connected to physics server.", err
+    assert not (out / "traceback.txt").exists()
+    s = json.loads((out / "summary.json").read_text())
+    assert s["steps"] == 5 and not s["success"], s["steps"]
+    assert len((out / "trace.csv").read_text().splitlines()) == 1 + 5
+
+
 def test_a_crash_before_the_run_writes_its_traceback_elsewhere(ws, capsys, monkeypatch, tmp_path):
     import tempfile
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import atexit
 import contextlib
+import functools
 import itertools
 import math
 import os
@@ -97,6 +98,19 @@ def cylinder_obj(radius: float, height: float, n: int = CYLINDER_SIDES) -> str:
         f += [f"f {b0}//{k + 1} {b1}//{b1} {t1}//{b1}", f"f {b0}//{k + 1} {t1}//{b1} {t0}//{k + 1}"]
         f += [f"f {2 * n + 1}//{n + 1} {b1}//{n + 1} {b0}//{n + 1}", f"f {2 * n + 2}//{n + 2} {t0}//{n + 2} {t1}//{n + 2}"]
     return "\n".join(v + vn + f) + "\n"
+
+
+def _bullet_errors(method):
+    """PyBullet's own failures inside a period (``pybullet.error``: the connection
+    lost, the GUI window closed, a render or ray cast refused) as driver errors, exit
+    3 with the call named, not as faults of the harness (exit 4)."""
+    @functools.wraps(method)
+    def wrapped(self, *args, **kwargs):
+        try:
+            return method(self, *args, **kwargs)
+        except self.p.error as exc:
+            raise DriverOperationError(f"pybullet: {method.__name__.strip('_')} failed: {exc}") from exc
+    return wrapped
 
 
 class PyBulletClient:
@@ -416,6 +430,7 @@ class PyBulletDriver(Driver):
         return np.where(echo & (r < cfg.range_max), r, np.inf)
 
     # -- I/O --------------------------------------------------------------------------
+    @_bullet_errors
     def _read(self) -> Observation:
         st, C, R, bpos, bR = self._state()
         if self.mode == "geometric":
@@ -458,6 +473,7 @@ class PyBulletDriver(Driver):
             raise DriverOperationError(f"pybullet: non-finite command {cmd}")
         self._target = np.clip(target, -self._vmax, self._vmax).tolist()
 
+    @_bullet_errors
     def _advance(self, dt: float) -> None:
         """``dt`` of physics under Bullet's velocity motors (implicit, so stiff at any
         wheel inertia). Bullet's solver leaves their targets short by up to ~2e-3 rad/s
@@ -512,6 +528,7 @@ class PyBulletDriver(Driver):
         self._marker_cache = (occluded, in_image, u, v)
         return self._marker_cache
 
+    @_bullet_errors
     def ground_truth(self) -> GroundTruth:
         p, cid = self.p, self.cid
         st, C, R, _, _ = self._state()
