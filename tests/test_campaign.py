@@ -137,6 +137,29 @@ def test_pybullet_workers_reuse_their_client_without_changing_outcomes(tmp_path)
     assert a == b and sum(r["outcome"] != "rejected" for r in a.values()) >= 3
 
 
+def test_workers_replaced_after_their_quota_give_the_same_outcomes(tmp_path, monkeypatch):
+    """A worker process is replaced after WORKER_MAX_RUNS runs (PyBullet's mesh cache
+    grows for the life of a process): with a quota of 3, one worker's 8 scenarios run
+    in fresh processes, and the rows are those of one long-lived worker."""
+    from harness.campaign import runner
+
+    _campaign(tmp_path / "kept", family="isolated", n=8, workers=1, driver="pybullet", sensors="geometric")
+    started = []
+    real = runner._Worker.__init__
+
+    def counting(self, ctx):
+        started.append(1)
+        real(self, ctx)
+
+    monkeypatch.setattr(runner._Worker, "__init__", counting)
+    monkeypatch.setattr(runner, "WORKER_MAX_RUNS", 3)
+    _campaign(tmp_path / "fresh", family="isolated", n=8, workers=1, driver="pybullet", sensors="geometric")
+    a, b = _rows(tmp_path / "kept"), _rows(tmp_path / "fresh")
+    ran = sum(r["outcome"] != "rejected" for r in a.values())
+    assert a == b and ran >= 4
+    assert len(started) == math.ceil(ran / 3), (len(started), ran)
+
+
 def test_a_campaign_refuses_wall_clock_backends(tmp_path, capsys):
     for driver in ("hil", "robot"):
         assert main(["campaign", "isolated", "--driver", driver, "--out", str(tmp_path / driver), "--quiet"]) == 2

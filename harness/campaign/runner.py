@@ -20,6 +20,12 @@ from multiprocessing.connection import wait
 
 OUTCOMES = ("success", "collision", "blocked", "occluded", "lost", "not_converged", "error", "rejected")
 _CLIENT = None                 # this worker's PyBullet connection
+# A worker process is replaced after this many runs: PyBullet keeps every obstacle
+# mesh it has loaded (one file a shape) for the life of the process, reconnects or
+# not, so a rendered worker still grows about 0.4 MB a run (BENCHMARKS.md); a fresh
+# process every 200 runs bounds that at some 80 MB for a few seconds of start-up.
+# Scenario i is a pure function of its inputs, so which process runs it changes nothing.
+WORKER_MAX_RUNS = 200
 
 
 @dataclass
@@ -135,6 +141,7 @@ class _Worker:
         child.close()
         self.task: Task | None = None
         self.since = 0.0
+        self.runs = 0
 
     def give(self, task: Task) -> bool:
         """Hand over ``task``; False when the worker is gone."""
@@ -164,11 +171,14 @@ class _Worker:
         self.conn.close()
 
 
-def local_results(tasks, workers: int, retries: int = 1, timeout_s: float | None = None):
+def local_results(tasks, workers: int, retries: int = 1, timeout_s: float | None = None,
+                  max_runs: int | None = None):
     """Yield each task's result as it finishes, on ``workers`` processes. A worker
     that dies, or runs one task longer than ``timeout_s``, is replaced and its task
-    tried again, ``retries`` times, then recorded as an error."""
+    tried again, ``retries`` times, then recorded as an error. A worker that has run
+    ``max_runs`` tasks is replaced by a fresh process (``WORKER_MAX_RUNS``)."""
     ctx = mp.get_context("spawn")
+    max_runs = WORKER_MAX_RUNS if max_runs is None else max_runs
     pending = deque(tasks)
     pool = [_Worker(ctx) for _ in range(max(1, min(workers, len(pending))))] if pending else []
 
@@ -202,6 +212,10 @@ def local_results(tasks, workers: int, retries: int = 1, timeout_s: float | None
                     res = w.result()
                     if res is not None:
                         w.task = None
+                        w.runs += 1
+                        if w.runs >= max_runs and pending:
+                            w.stop(grace_s=5.0)
+                            pool[i] = _Worker(ctx)
                         yield res
                         continue
                     if not w.proc.is_alive():
@@ -238,7 +252,9 @@ def ray_results(tasks, address: str | None, workers: int, retries: int = 1):
     started = not ray.is_initialized()
     if started:
         ray.init(address=address, **kwargs)
-    remote = ray.remote(num_cpus=1, max_retries=retries, retry_exceptions=False)(run_task)
+    # max_calls: Ray's own fresh worker process every WORKER_MAX_RUNS tasks (see there)
+    remote = ray.remote(num_cpus=1, max_retries=retries, retry_exceptions=False,
+                        max_calls=WORKER_MAX_RUNS)(run_task)
     refs = {}
     try:
         refs = {remote.remote(t): t for t in tasks}
