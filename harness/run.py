@@ -426,48 +426,47 @@ def realtime_overrun(stats: LoopStats, steps: int, Ts: float) -> bool:
     return stats.max_overrun_s > Ts or stats.deadline_misses > max(1, 0.05 * steps)
 
 
-def bus_brief(summary: dict, Ts: float) -> str:
-    """The final line's part on the bus (empty without trouble): the receiving
-    thread's worst lag past a period, the node's watchdog trips and refused frames,
-    feedback out of sequence."""
-    can = summary.get("can") or {}
-    parts = []
+def _bus_findings(can: dict, Ts: float) -> list[tuple[str, str]]:
+    """(the final line's words, the warning) for each kind of trouble a run's ``can``
+    section shows: the receiving thread's worst lag past a period, the node's
+    watchdog trips and refused frames, feedback out of sequence."""
+    out = []
     lag = can.get("rx_lag_max_ms") or 0.0
     if lag > 1e3 * Ts:
-        parts.append(f"feedback up to {lag / 1e3:.1f} s behind the bus")
-    if can.get("watchdog_seen"):
-        parts.append(f"watchdog tripped {can.get('watchdog_trips') or 1}x")
-    if can.get("node_rejected_frames"):
-        parts.append(f"{can['node_rejected_frames']} frames refused by the node")
-    if can.get("feedback_counter_gaps"):
-        parts.append(f"{can['feedback_counter_gaps']} feedback counter gaps")
-    return "".join(", " + p for p in parts)
+        out.append((f"feedback up to {lag / 1e3:.1f} s behind the bus",
+                    f"the CAN receiving thread fell {lag / 1e3:.1f} s behind the bus: the controller ran on "
+                    "feedback that old"))
+    trips = can.get("watchdog_trips") or 0
+    if trips:
+        out.append((f"watchdog tripped {trips}x", f"the motor node's watchdog tripped {trips} time"
+                    f"{'s' * (trips != 1)} (commands arrived too late or were refused)"))
+    refused = can.get("node_rejected_frames") or 0
+    if refused:
+        out.append((f"{refused} frames refused by the node", f"the motor node refused {refused} frames (its E2E "
+                    "check of counter, CRC and length, or the mode or range)"))
+    lost = {k: can.get(f"feedback_{k}") for k in ("counter_gaps", "repeats", "jumps")}
+    if any(lost.values()):
+        out.append((f"{lost['counter_gaps'] or 0} feedback counter gaps", "feedback frames out of sequence: "
+                    + ", ".join(f"{v} {k.replace('_', ' ')}" for k, v in lost.items() if v)
+                    + " (repeats and jumps not applied)"))
+    return out
+
+
+def bus_brief(summary: dict, Ts: float) -> str:
+    """The final line's part on the bus, empty without trouble (``_bus_findings``)."""
+    return "".join(", " + brief for brief, _ in _bus_findings(summary.get("can") or {}, Ts))
 
 
 def timing_warnings(summary: dict, Ts: float) -> list[str]:
     """What a run on a bus says about its own timing: deadline misses, the receiving
-    thread's lag, the motor node's watchdog, frames the bus refused."""
+    thread's lag, the motor node's watchdog and refusals, frames the bus refused."""
     out = []
     misses, steps = summary.get("deadline_misses") or 0, summary["steps"]
     if misses:
         out.append(f"the loop missed {misses} of {steps} deadlines (worst {summary['max_overrun_ms']:.0f} ms late, "
                    f"period {1e3 * Ts:.0f} ms)")
     can = summary.get("can") or {}
-    lag = can.get("rx_lag_max_ms") or 0.0
-    if lag > 1e3 * Ts:
-        out.append(f"the CAN receiving thread fell {lag / 1e3:.1f} s behind the bus: the controller ran on "
-                   "feedback that old")
-    if can.get("watchdog_seen"):
-        trips = can.get("watchdog_trips") or 1
-        out.append(f"the motor node's watchdog tripped {trips} time{'s' * (trips != 1)} (commands arrived too late "
-                   "or were refused)")
-    if can.get("node_rejected_frames"):
-        out.append(f"the motor node refused {can['node_rejected_frames']} command frames (their counter or CRC "
-                   "failed its E2E check)")
-    lost = {k: can.get(f"feedback_{k}") for k in ("counter_gaps", "repeats", "jumps")}
-    if any(lost.values()):
-        out.append("feedback frames out of sequence: " + ", ".join(f"{v} {k.replace('_', ' ')}" for k, v in lost.items()
-                                                                   if v) + " (repeats and jumps not applied)")
+    out += [warning for _, warning in _bus_findings(can, Ts)]
     if can.get("tx_errors"):
         out.append(f"{can['tx_errors']} command frames the bus refused")
     expected = can.get("feedback_expected_period_ms") or {}

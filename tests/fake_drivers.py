@@ -32,6 +32,17 @@ class DyingDriver(KinematicDriver):
         return super()._read()
 
 
+class FailingDriver(KinematicDriver):
+    """A driver error (a lost connection, say) at t = 0.3 s in every run of scenario
+    index 3 (mod 7): the process lives on, the run ends early."""
+
+    def _read(self):
+        if _index(self.scenario) % 7 == 3 and self.t >= 0.3:
+            from drivers.errors import DriverOperationError
+            raise DriverOperationError("fake: the connection to the world was lost")
+        return super()._read()
+
+
 class DiesOnceDriver(KinematicDriver):
     """Kills its worker in the first try of scenario index 3 (mod 7), then runs: the
     marker files in $HARNESS_TEST_MARKERS say which indices already died once."""

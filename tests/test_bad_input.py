@@ -395,7 +395,7 @@ def test_a_pybullet_failure_mid_run_is_a_driver_error_not_a_crash(ws, capsys, mo
 
     def render(self, *a, **k):
         calls.append(1)
-        if len(calls) == 7:      # the first render sets the renderer up at activation
+        if len(calls) == 7:      # one render a period, after one at activation: period 6's
             raise pybullet.error("Not connected to physics server.")
         return real(self, *a, **k)
 

@@ -223,6 +223,25 @@ def test_a_worker_that_dies_is_replaced_and_its_scenario_retried_once(tmp_path):
     assert not any(r["outcome"] == "collision" for r in others)
 
 
+def test_a_run_a_driver_error_cuts_short_is_an_error_not_a_control_failure(tmp_path):
+    """A driver error ends the run early, with the periods that ran kept: the
+    campaign records it as ``error`` naming the driver's message (it says nothing of
+    the controller), and the other scenarios run on in the same worker."""
+    _campaign(tmp_path, family="isolated", n=30, driver="tests.fake_drivers:FailingDriver")
+    with open(tmp_path / "runs.csv", newline="") as fh:
+        rows = {int(r["index"]): r for r in csv.DictReader(fh)}
+    ran = {i: r for i, r in rows.items() if r["outcome"] != "rejected"}
+    failed = {i for i in ran if i % 7 == 3}
+    assert failed, "the sample must hold a scenario whose driver fails"
+    for i in failed:
+        assert ran[i]["outcome"] == "error" and ran[i]["attempts"] == "1", ran[i]
+        assert ran[i]["reason"] == ("driver error after 2 periods: DriverOperationError: fake: the connection "
+                                    "to the world was lost"), ran[i]["reason"]
+        assert (tmp_path / "scenarios" / f"{i:05d}.error.txt").exists()
+    others = [r for i, r in ran.items() if i not in failed]
+    assert others and all(r["outcome"] not in ("error", "rejected") for r in others)
+
+
 def _stopped_midway(out: Path, sig: int, code: int, runs_first: int) -> list[str]:
     """Start the campaign, wait for its rejected rows and ``runs_first`` runs, stop it."""
     cmd = [sys.executable, "-m", "harness.cli", "campaign", "clutter", "--n", "70", "--workers", "1",

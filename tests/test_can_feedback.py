@@ -315,9 +315,25 @@ def test_the_nodes_watchdog_trips_and_refused_frames_are_counted_and_reported(bu
     summary = {"steps": 10, "can": rep}
     warnings = timing_warnings(summary, 0.15)
     assert any("tripped 2 times" in w for w in warnings), warnings
-    assert any("refused 260 command frames" in w for w in warnings), warnings
+    assert any("refused 260 frames" in w for w in warnings), warnings
     assert "watchdog tripped 2x" in bus_brief(summary, 0.15) and "260 frames refused" in bus_brief(summary, 0.15)
     assert bus_brief({"steps": 10, "can": {}}, 0.15) == ""
+
+
+def test_a_node_still_stopped_by_its_watchdog_at_the_start_is_no_trip_of_this_run(bus_pair):
+    """The node's watchdog stays tripped after the last run's stop frames until
+    commands come back, and its refusal count holds the last run's refusals: this
+    run's first frames are the baseline, not a trip and not refusals."""
+    link, board = bus_pair()
+    for status in (1, 1, 1, 0, 0, 0):          # tripped at the start, cleared by our commands
+        for fid, sig in ((WHEEL_SPEED, {"LeftWheelSpeed": 0.0, "RightWheelSpeed": 0.0, "Mode": 0}),
+                         (PAN_FEEDBACK, {"PanAngle": 0.0, "Mode": 0})):
+            board.frame(fid, Status=status, RejectedFrames=17, **sig)
+        board.frame(WHEEL_POSITION)
+        time.sleep(0.01)
+    _settle(link, board)
+    rep = link.report()
+    assert rep["watchdog_trips"] == 0 and not rep["watchdog_seen"] and rep["node_rejected_frames"] == 0, rep
 
 
 # -- where the counters come from -------------------------------------------------------------

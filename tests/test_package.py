@@ -200,14 +200,16 @@ def test_the_wheels_requirements_are_the_core_and_resolve_to_the_tested_pins(whe
     from packaging.utils import canonicalize_name
 
     meta = next(n for n in zipfile.ZipFile(wheel).namelist() if n.endswith(".dist-info/METADATA"))
-    reqs = [Requirement(r) for r in Parser().parsestr(zipfile.ZipFile(wheel).read(meta).decode())
-            .get_all("Requires-Dist")]
+    headers = Parser().parsestr(zipfile.ZipFile(wheel).read(meta).decode())
+    reqs = [Requirement(r) for r in headers.get_all("Requires-Dist")]
+    extras = headers.get_all("Provides-Extra")
+    assert {"sim", "test", "cluster"} <= set(extras), extras
     core = {canonicalize_name(r.name) for r in reqs if r.marker is None}
     assert core == CORE, core
     pins = _pins()
     for r in reqs:
         name = canonicalize_name(r.name)
-        here = r.marker is None or any(r.marker.evaluate({"extra": e}) for e in ("sim", "test", "cluster"))
+        here = r.marker is None or any(r.marker.evaluate({"extra": e}) for e in extras)
         if name == "harness" or not here:       # an extra naming another, or not for this platform
             continue
         assert name in pins, f"constraints.txt pins no version of {r.name}"

@@ -97,8 +97,8 @@ def test_socketcan_suite(tmp_path):
     if figures.exists():
         print("figures measured in the VM (emulated, no KVM):", figures.read_text())
     # every test of the group ran there, and passed: none lost, skipped or deselected
-    assert ran == expected, (sorted(set(expected) - set(ran)), sorted(set(ran) - set(expected)), out[-3000:])
     assert fails == 0 and errs == 0 and skips == 0, out[-6000:]
+    assert ran == expected, (sorted(set(expected) - set(ran)), sorted(set(ran) - set(expected)), out[-3000:])
 
 
 def _group_ids() -> list[str]:
@@ -424,16 +424,27 @@ def _watchdog_as_specified(log: Path) -> None:
 
 def _last_valid_command(log: Path) -> float:
     """Where the node's watchdog starts counting, from a candump log: the earlier of the
-    two command identifiers' last frame that the node's E2E rule accepts (DLC and CRC
-    valid, the alive counter 1 or 2 past the last accepted one; a repeat or a jump is
-    refused and does not feed the watchdog)."""
+    two command identifiers' last frame that the node's E2E rule (the DBC's, as the
+    node applies it: the codec's CRC and counter step) accepts: DLC and CRC valid, the
+    alive counter 1 or 2 past the last accepted one, where a watchdog trip (its status
+    bit rising in the node's feedback) re-synchronises the counters, as on the node. A
+    repeat or a jump is refused and does not feed the watchdog."""
     import can
 
-    from drivers.can.codec import PAN_COMMAND, WHEEL_COMMAND, Codec, FrameError, counter_step
+    from drivers.can.codec import PAN_COMMAND, WHEEL_COMMAND, WHEEL_SPEED, Codec, FrameError, counter_step
 
-    codec, counter, valid = Codec(), {}, {}
+    codec, counter, valid, tripped = Codec(), {}, {}, False
     for m in can.LogReader(str(log)):
         fid = m.arbitration_id
+        if fid == WHEEL_SPEED:
+            try:
+                now = bool(int(codec.decode(fid, bytes(m.data), m.dlc)["Status"]) & 0x01)
+            except FrameError:
+                continue
+            if now and not tripped:
+                counter = {}
+            tripped = now
+            continue
         if fid not in (WHEEL_COMMAND, PAN_COMMAND):
             continue
         try:

@@ -69,18 +69,22 @@ class FrameFeedback:
         self.frames = 0
         self.intervals: collections.deque = collections.deque(maxlen=16)
         self.tripped = False            # the node's watchdog bit in the latest frame
-        self.trips = 0                  # its rises: the watchdog stopped the motors
+        self.trips = 0                  # its rises since our first frame: the watchdog stopped the motors
         self._rejected: int | None = None
-        self.rejected = 0               # command frames the node refused since our first frame
+        self.rejected = 0               # frames the node refused since our first frame
 
     def node_status(self, status: int, rejected: int) -> None:
         """The node's Status (bit 0: its watchdog stopped the motors) and its wrapping
-        8-bit count of refused command frames, as one applied frame carries them."""
+        8-bit count of refused frames, as one applied frame carries them. The first
+        frame is the baseline: a node still stopped by its watchdog after the last
+        run's stop frames (it stays so until commands come back), or one that refused
+        frames before this run, is not this run's doing. (A node restarting mid-run
+        resets its count, which this reads as refusals.)"""
         tripped = bool(status & 0x01)
-        self.trips += tripped and not self.tripped
-        self.tripped = tripped
         if self._rejected is not None:
+            self.trips += tripped and not self.tripped
             self.rejected += (rejected - self._rejected) % 256
+        self.tripped = tripped
         self._rejected = rejected
 
     def period(self) -> float | None:
@@ -283,7 +287,7 @@ class FeedbackListener(can.Listener):
                 self._unwrap(sig["LeftWheelPosition"], sig["RightWheelPosition"])
             if "Status" in sig:
                 f.node_status(int(sig["Status"]), int(sig["RejectedFrames"]))
-                self.watchdog_seen = self.watchdog_seen or f.tripped
+                self.watchdog_seen = self.watchdog_seen or f.trips > 0
 
     def _unwrap(self, left: float, right: float) -> None:
         counts = (round(left / self._pos_lsb), round(right / self._pos_lsb))

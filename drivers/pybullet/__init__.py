@@ -103,7 +103,8 @@ def cylinder_obj(radius: float, height: float, n: int = CYLINDER_SIDES) -> str:
 def _bullet_errors(method):
     """PyBullet's own failures inside a period (``pybullet.error``: the connection
     lost, the GUI window closed, a render or ray cast refused) as driver errors, exit
-    3 with the call named, not as faults of the harness (exit 4)."""
+    3 naming the step (read, advance, ground_truth) and PyBullet's message, not as
+    faults of the harness (exit 4)."""
     @functools.wraps(method)
     def wrapped(self, *args, **kwargs):
         try:

@@ -41,7 +41,10 @@ def outcome(summary: dict) -> str:
     """success; else the first of collision, blocked (stopped: the desired pose
     cannot be reached outside ξ−), occluded, lost (out of view, not detected, or,
     with occlusion accept/both, estimated for longer than max_estimate_age_s),
-    not_converged. With accept/both an occlusion alone is no failure."""
+    not_converged. With accept/both an occlusion alone is no failure. A run a driver
+    error cut short is an ``error``: it says nothing of the controller."""
+    if summary["stopped_by"] == "driver error":
+        return "error"
     if summary["success"]:
         return "success"
     if summary["collision"]:
@@ -88,6 +91,8 @@ def run_task(task: Task) -> dict:
                min_clearance_m=s["min_clearance_m"], mu_oa_max=s["mu_oa_max"], mu_ob_max=s["mu_ob_max"],
                episodes=len(s["episodes"]), steps=s["steps"], sim_time_s=s["sim_time_s"],
                stopped_by=s["stopped_by"], wall_time_s=time.perf_counter() - t0)
+    if res["outcome"] == "error":
+        res["error"] = f"driver error after {s['steps']} periods: {s.get('error', 'unknown')}\n"
     if res["outcome"] != "success":
         res["trace"] = r.trace.rows()
     return res
@@ -196,6 +201,9 @@ def local_results(tasks, workers: int, retries: int = 1, timeout_s: float | None
     try:
         while pending or any(w.task for w in pool):
             for i, w in enumerate(pool):
+                if w.task is None and pending and w.runs >= max_runs:
+                    w.stop(grace_s=5.0)                 # its quota: a fresh process for the next task
+                    w = pool[i] = _Worker(ctx)
                 if w.task is None and pending and not w.give(pending.popleft()):
                     pending.appendleft(w.task)
                     w.task = None
@@ -213,9 +221,6 @@ def local_results(tasks, workers: int, retries: int = 1, timeout_s: float | None
                     if res is not None:
                         w.task = None
                         w.runs += 1
-                        if w.runs >= max_runs and pending:
-                            w.stop(grace_s=5.0)
-                            pool[i] = _Worker(ctx)
                         yield res
                         continue
                     if not w.proc.is_alive():
