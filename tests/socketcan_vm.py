@@ -20,12 +20,16 @@ ENABLE = ("install the Debian packages qemu-system-x86 linux-image-amd64 kmod bu
 
 
 def host_has_vcan0() -> bool:
+    return has_can_interface("vcan0")
+
+
+def has_can_interface(name: str) -> bool:
     try:
         s = socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW)
     except (AttributeError, OSError):
         return False
     try:
-        s.bind(("vcan0",))
+        s.bind((name,))
         return True
     except OSError:
         return False
@@ -64,6 +68,8 @@ def run_in_vm(pytest_args: list[str], timeout: float, results: Path, rwdir: Path
         echo started > {results}.started
         modprobe vcan && modprobe can-raw && modprobe can-bcm
         ip link add dev vcan0 type vcan && ip link set up vcan0 || exit 90
+        # a second bus, for the node made late on purpose (the group's node holds vcan0)
+        ip link add dev vcan1 type vcan && ip link set up vcan1 || exit 91
         cd {REPO}
         export HARNESS_SOCKETCAN=vm PATH={py.parent}:$PATH PYTHONDONTWRITEBYTECODE=1 HARNESS_FIGURES={rwdir}/figures.json
         {knob}

@@ -23,7 +23,7 @@ import pytest
 
 from drivers.can.codec import VELOCITY_LSB
 from harness.canlog import TRACE_ROUNDING
-from tests.socketcan_vm import ENABLE, INSIDE, REPO, host_has_vcan0, run_in_vm, vm_tools
+from tests.socketcan_vm import ENABLE, INSIDE, REPO, has_can_interface, host_has_vcan0, run_in_vm, vm_tools
 
 PY = sys.executable
 HARNESS = [PY, "-m", "harness"]
@@ -125,14 +125,14 @@ def _figures(update: dict) -> None:
 
 
 class Candump:
-    """``candump -L vcan0`` into a file for the duration of a block."""
+    """``candump -L CHANNEL`` into a file for the duration of a block."""
 
-    def __init__(self, path: Path):
-        self.path = path
+    def __init__(self, path: Path, channel: str = "vcan0"):
+        self.path, self.channel = path, channel
 
     def __enter__(self):
         self.fh = open(self.path, "w")
-        self.proc = subprocess.Popen(["candump", "-L", "vcan0"], stdout=self.fh, stderr=subprocess.DEVNULL)
+        self.proc = subprocess.Popen(["candump", "-L", self.channel], stdout=self.fh, stderr=subprocess.DEVNULL)
         time.sleep(0.3)
         return self
 
@@ -187,8 +187,9 @@ def motor_node(tmp_path_factory):
     proc.wait(timeout=60)
 
 
-def _start_run(tmp: Path, duration: float, out: Path, extra=()):
-    return subprocess.Popen(HARNESS + ["run", str(_scenario(tmp, duration)), "--driver", "hil", *CH, "--world",
+def _start_run(tmp: Path, duration: float, out: Path, extra=(), channel: str = "vcan0"):
+    ch = ["--channel", channel, "--interface", "socketcan"]
+    return subprocess.Popen(HARNESS + ["run", str(_scenario(tmp, duration)), "--driver", "hil", *ch, "--world",
                                        "kinematic", "--out", str(out), "--quiet", "--no-plots", *LEAD, *extra],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
@@ -395,7 +396,7 @@ def _feedback(path: Path):
             if m.arbitration_id == WHEEL_SPEED]
 
 
-def _watchdog_as_specified(log: Path) -> None:
+def _watchdog_as_specified(log: Path, figures: str = "sigkill") -> None:
     """The node's watchdog in a candump log of a controller that died: it trips 3
     periods (450 ms) after the last valid command, plus one 10 ms node tick; in the
     emulated VM the node's Python ticks late by up to ~20 ms more (measured 456-470 ms
@@ -415,8 +416,8 @@ def _watchdog_as_specified(log: Path) -> None:
                     and s["RightWheelSpeed"] == 0), None)
     assert t_still is not None, f"{log}: the wheels never came to rest after the watchdog"
     late = (t_wd - t_last) - MotorNodeCfg().watchdog_s
-    _figures({"sigkill_watchdog_after_last_command_ms": round((t_wd - t_last) * 1e3, 1),
-              "sigkill_standstill_after_last_command_ms": round((t_still - t_last) * 1e3, 1),
+    _figures({f"{figures}_watchdog_after_last_command_ms": round((t_wd - t_last) * 1e3, 1),
+              f"{figures}_standstill_after_last_command_ms": round((t_still - t_last) * 1e3, 1),
               "watchdog_ms": WATCHDOG_MS})
     assert -0.02 <= late <= WATCHDOG_SLACK_S, f"watchdog {1e3 * (t_wd - t_last):.0f} ms after the last command"
     assert t_still - t_wd <= 0.15 + WATCHDOG_SLACK_S, f"at rest {1e3 * (t_still - t_wd):.0f} ms after the trip"
@@ -459,15 +460,41 @@ def _last_valid_command(log: Path) -> float:
 
 @socketcan
 def test_controller_killed_motor_node_stops_within_450_ms(tmp_path, motor_node):
+    _watchdog_as_specified(_killed_run(tmp_path, "vcan0"))
+
+
+@socketcan
+def test_a_node_whose_watchdog_is_late_fails_the_watchdog_check(tmp_path):
+    """The test-only knob on the real node: one on vcan1 whose watchdog is 100 ms late
+    (``--watchdog-ms 550``, what HARNESS_TEST_WATCHDOG_MS sets), the same kill and the
+    same check, which must fail on it."""
+    if not has_can_interface("vcan1"):
+        pytest.skip("no vcan1 here (the VM brings one up): the late node needs a bus of its own")
+    node = subprocess.Popen(HARNESS + ["motor-node", "--channel", "vcan1", "--interface", "socketcan",
+                                       "--watchdog-ms", "550"], stderr=subprocess.PIPE, text=True)
+    try:
+        assert "motor-node: on" in node.stderr.readline()
+        log = _killed_run(tmp_path, "vcan1")
+    finally:
+        node.send_signal(signal.SIGTERM)
+        node.wait(timeout=60)
+    with pytest.raises(AssertionError, match=r"watchdog \d+ ms after the last command") as late:
+        _watchdog_as_specified(log, figures="late_node")
+    _figures({"late_node_check": str(late.value).splitlines()[0]})
+
+
+def _killed_run(tmp_path: Path, channel: str) -> Path:
+    """A HIL run on ``channel`` whose controller is SIGKILLed after 3 s of commands; the
+    candump log of it, 1.5 s past the kill."""
     log = tmp_path / "candump.log"
-    with Candump(log):
-        proc = _start_run(tmp_path, 120.0, tmp_path / "run")
+    with Candump(log, channel):
+        proc = _start_run(tmp_path, 120.0, tmp_path / "run", channel=channel)
         _wait_for_commands(log)
         time.sleep(3.0)
         proc.send_signal(signal.SIGKILL)
         proc.wait(timeout=30)
         time.sleep(1.5)
-    _watchdog_as_specified(log)
+    return log
 
 
 @socketcan
