@@ -207,12 +207,18 @@ def test_a_run_that_raises_is_recorded_not_fatal(tmp_path):
     assert s["counts"]["error"] == len(errors)
 
 
-def test_a_worker_that_dies_is_replaced_and_its_scenario_retried_once(tmp_path):
-    _campaign(tmp_path, family="isolated", n=30, driver="tests.fake_drivers:DyingDriver")
+def _ran_with(tmp_path: Path, driver: str) -> tuple[dict[int, dict], set[int]]:
+    """An ``isolated`` campaign of 30 draws on a fake driver of tests/fake_drivers.py
+    that misbehaves in scenario index 3 (mod 7): the in-scope rows, whole, and the
+    indices it misbehaved in."""
+    _campaign(tmp_path, family="isolated", n=30, driver=f"tests.fake_drivers:{driver}")
     with open(tmp_path / "runs.csv", newline="") as fh:
-        rows = {int(r["index"]): r for r in csv.DictReader(fh)}
-    ran = {i: r for i, r in rows.items() if r["outcome"] != "rejected"}
-    died = {i for i in ran if i % 7 == 3}
+        ran = {int(r["index"]): r for r in csv.DictReader(fh) if r["outcome"] != "rejected"}
+    return ran, {i for i in ran if i % 7 == 3}
+
+
+def test_a_worker_that_dies_is_replaced_and_its_scenario_retried_once(tmp_path):
+    ran, died = _ran_with(tmp_path, "DyingDriver")
     assert died, "the sample must hold a scenario that kills its worker"
     for i in died:
         assert ran[i]["outcome"] == "error" and ran[i]["attempts"] == "2"
@@ -227,11 +233,7 @@ def test_a_run_a_driver_error_cuts_short_is_an_error_not_a_control_failure(tmp_p
     """A driver error ends the run early, with the periods that ran kept: the
     campaign records it as ``error`` naming the driver's message (it says nothing of
     the controller), and the other scenarios run on in the same worker."""
-    _campaign(tmp_path, family="isolated", n=30, driver="tests.fake_drivers:FailingDriver")
-    with open(tmp_path / "runs.csv", newline="") as fh:
-        rows = {int(r["index"]): r for r in csv.DictReader(fh)}
-    ran = {i: r for i, r in rows.items() if r["outcome"] != "rejected"}
-    failed = {i for i in ran if i % 7 == 3}
+    ran, failed = _ran_with(tmp_path, "FailingDriver")
     assert failed, "the sample must hold a scenario whose driver fails"
     for i in failed:
         assert ran[i]["outcome"] == "error" and ran[i]["attempts"] == "1", ran[i]
