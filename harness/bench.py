@@ -13,6 +13,7 @@ from drivers import Command
 from harness.perception import perceive
 from harness.run import make_controller, run_scenario, simulate
 from harness.scenario import SCENARIO_DIR, load_scenario
+from harness.timing import harness_ms, simulator_ms
 
 
 def _record_inputs(sc):
@@ -63,7 +64,7 @@ def pybullet_run(sc, sensors: str, repeats: int) -> dict:
     s = sorted(runs, key=lambda r: r["tick_ms"])[len(runs) // 2]       # the median run
     tick = s["tick_ms"]
     stages = s["timing_ms_per_tick"]
-    pb = sum(v for k, v in stages.items() if k.startswith("pb_"))
+    pb = simulator_ms(stages)
     pre = f"pybullet_{sensors}"
     out = {f"{pre}_success": s["success"], f"{pre}_steps": s["steps"], f"{pre}_sim_time_s": s["sim_time_s"],
            f"{pre}_realtime_factor_loop": round(s["Ts"] * 1e3 / tick, 1),
@@ -81,8 +82,7 @@ def pybullet_run(sc, sensors: str, repeats: int) -> dict:
     shares = []
     for _ in range(repeats):
         c = simulate(sc, "pybullet", {"sensors": sensors}).summary
-        pb = sum(v for k, v in c["timing_ms_per_tick"].items() if k.startswith("pb_"))
-        shares.append((c["tick_ms"], c["tick_ms"] - pb))
+        shares.append((c["tick_ms"], harness_ms(c["tick_ms"], c["timing_ms_per_tick"])))
     tick, own = sorted(shares)[len(shares) // 2]
     out[f"{pre}_campaign_harness_overhead_ms"] = round(own, 3)
     out[f"{pre}_campaign_harness_overhead_pct"] = round(100 * own / tick, 1)

@@ -1,6 +1,13 @@
-"""Per-stage wall time of the loop's ticks (for ``harness bench`` and the summary)."""
+"""Per-stage wall time of the loop's ticks (for ``harness bench``, the summary and a
+campaign's runs)."""
 
 from __future__ import annotations
+
+import math
+
+#: stages named so are the simulator's own calls (PyBullet's physics, render, rays,
+#: contacts): everything else in a tick is the harness's work
+SIMULATOR_PREFIX = "pb_"
 
 
 class Stages:
@@ -16,3 +23,17 @@ class Stages:
     def per_tick_ms(self) -> dict[str, float]:
         n = max(self.ticks, 1)
         return {k: round(1e3 * v / n, 4) for k, v in sorted(self.total.items())}
+
+
+def simulator_ms(per_tick: dict[str, float]) -> float:
+    """The simulator's calls in a tick (ms), from ``Stages.per_tick_ms``."""
+    return sum(v for k, v in per_tick.items() if k.startswith(SIMULATOR_PREFIX))
+
+
+def harness_ms(tick_ms: float | None, per_tick: dict[str, float]) -> float:
+    """The harness's own work in a tick (ms): the tick's wall time less the simulator's
+    calls (perception, control, the sensor models, ground truth, logging, the loop).
+    NaN without a tick time."""
+    if tick_ms is None or not math.isfinite(tick_ms):
+        return math.nan
+    return tick_ms - simulator_ms(per_tick)

@@ -25,7 +25,7 @@ from harness.config import ConfigError
 
 REPO = Path(__file__).resolve().parents[1]
 FAMILIES = REPO / "configs" / "campaigns"
-VARIES = {"wall_time_s", "attempts"}           # the only columns that may differ between two executions
+VARIES = {"wall_time_s", "tick_ms", "harness_ms", "attempts"}     # the only columns that may differ between two executions
 
 
 def _rows(folder: Path) -> dict[int, dict]:
@@ -135,6 +135,32 @@ def test_pybullet_workers_reuse_their_client_without_changing_outcomes(tmp_path)
     _campaign(tmp_path / "w2", family="isolated", n=8, workers=2, driver="pybullet", sensors="geometric")
     a, b = _rows(tmp_path / "w1"), _rows(tmp_path / "w2")
     assert a == b and sum(r["outcome"] != "rejected" for r in a.values()) >= 3
+    _check_timing(tmp_path / "w2", simulator=True)
+
+
+def _check_timing(folder: Path, simulator: bool) -> None:
+    """Each run's tick and harness time against the run's own wall time, and the
+    summary's timing recomputed from runs.csv."""
+    with open(folder / "runs.csv", newline="") as fh:
+        ran = [r for r in csv.DictReader(fh) if r["outcome"] not in ("rejected", "error")]
+    assert ran
+    for r in ran:
+        tick, own, steps, wall = (float(r[k]) for k in ("tick_ms", "harness_ms", "steps", "wall_time_s"))
+        assert 0 < tick * steps / 1e3 <= wall                     # the loop runs inside the run
+        if simulator:              # PyBullet's calls (physics at least) are not the harness's
+            assert 0 < own < tick
+        else:                      # a backend with no simulator calls: the whole tick is the harness's
+            assert own == tick
+    t = json.loads((folder / "summary.json").read_text())["timing"]
+    tick = [float(r["tick_ms"]) for r in ran]
+    own = [float(r["harness_ms"]) for r in ran]
+    steps = [int(r["steps"]) for r in ran]
+    assert t["runs"] == len(ran)
+    assert t["harness_share"] == pytest.approx(sum(h * n for h, n in zip(own, steps))
+                                               / sum(k * n for k, n in zip(tick, steps)), abs=1e-4)
+    share = sorted(h / k for h, k in zip(own, tick))
+    assert t["harness_share_per_run"]["min"] == pytest.approx(share[0], abs=1e-4)
+    assert t["harness_share_per_run"]["max"] == pytest.approx(share[-1], abs=1e-4)
 
 
 def test_workers_replaced_after_their_quota_give_the_same_outcomes(tmp_path, monkeypatch):
@@ -361,6 +387,7 @@ def test_summary_splits_and_plots(tmp_path):
     assert s["collisions"]["k"] == sum(r["outcome"] == "collision" for r in rows)
     for k, g in s["by_obstacle_count"].items():
         assert g["runs"] == sum(r["obstacles"] == k and r["outcome"] != "rejected" for r in rows)
+    _check_timing(tmp_path, simulator=False)
     for name in ("success_rate.png", "clearance.png", "failures.png"):
         data = (tmp_path / "plots" / name).read_bytes()
         assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 5_000

@@ -26,7 +26,7 @@ from harness.trace import TRACE_COLUMNS, atomic_write
 
 RUN_COLUMNS = ["index", "scenario", "scenario_seed", "outcome", "reason", "obstacles", "nearest_spacing_m",
                "spacing_over_2dplus", "final_error_px", "min_clearance_m", "mu_oa_max", "mu_ob_max", "episodes",
-               "steps", "sim_time_s", "wall_time_s", "attempts"]
+               "steps", "sim_time_s", "wall_time_s", "tick_ms", "harness_ms", "attempts"]
 MAX_DRAWS_PER_RUN = 50          # --in-scope N draws at most 50·N scenarios
 
 

@@ -8,6 +8,8 @@ import math
 import re
 from collections import Counter
 
+import numpy as np
+
 from harness.campaign.runner import OUTCOMES
 from harness.campaign.stats import rate, upper_bound
 from harness.trace import atomic_write
@@ -29,6 +31,24 @@ def _group(rows: list[dict]) -> dict:
     n = sum(c[k] for k in RATED)
     return {"runs": n, "success": rate(c["success"], n),
             "collisions": c["collision"], "collision_upper95": round(upper_bound(c["collision"], n), 4)}
+
+
+def timing(rows: list[dict]) -> dict:
+    """Where the runs' loop time went: the tick (ms) and the harness's own part of it
+    (``harness.timing.harness_ms``: all but the simulator's calls), medians over the
+    runs, and the harness's share of all their ticks together (each run weighted by
+    its periods) and per run."""
+    t = [(_f(r["tick_ms"]), _f(r["harness_ms"]), _f(r["steps"])) for r in rows]
+    t = [x for x in t if all(map(math.isfinite, x)) and x[0] > 0 and x[2] > 0]
+    if not t:
+        return {"runs": 0}
+    tick, own, steps = (np.array(c) for c in zip(*t))
+    share = own / tick
+    return {"runs": len(t), "tick_ms_median": round(float(np.median(tick)), 3),
+            "harness_ms_median": round(float(np.median(own)), 3),
+            "harness_share": round(float((own * steps).sum() / (tick * steps).sum()), 4),
+            "harness_share_per_run": {"median": round(float(np.median(share)), 4),
+                                      "min": round(float(share.min()), 4), "max": round(float(share.max()), 4)}}
 
 
 def summarise(rows: list[dict], d_plus: float) -> dict:
@@ -56,7 +76,8 @@ def summarise(rows: list[dict], d_plus: float) -> dict:
             "by_obstacle_count": by_count,
             "by_spacing": {k: _group(v) for k, v in spacing.items()},
             "sim_time_s": round(sum(_f(r["sim_time_s"]) for r in ran), 3),
-            "run_wall_time_s": round(sum(_f(r["wall_time_s"]) for r in ran), 3)}
+            "run_wall_time_s": round(sum(_f(r["wall_time_s"]) for r in ran), 3),
+            "timing": timing(ran)}
 
 
 def write_report(camp, draws: dict, wall: float, complete: bool, workers: int, backend: str,
@@ -95,6 +116,11 @@ def format_summary(s: dict) -> str:
              f"  collisions {col['k']} of {col['n']} (95 % upper bound {100 * col['upper95']:.2f} %)",
              f"  this time: {s['throughput']['runs_this_invocation']} runs in {s['throughput']['wall_time_s']:.1f} s "
              f"wall ({s['throughput']['runs_per_s']} runs/s)"]
+    tm = s["timing"]
+    if tm["runs"] and tm["harness_share"] < 1:          # a backend with simulator calls
+        lines.append(f"  harness {100 * tm['harness_share']:.1f} % of the loop time (the rest: the simulator's "
+                     f"calls); tick {tm['tick_ms_median']:.2f} ms, harness {tm['harness_ms_median']:.2f} ms "
+                     f"(medians of {tm['runs']} runs)")
     failed = s["rated_runs"] - s["counts"]["success"] + s["counts"]["error"]
     if failed:
         lines.append(f"  {failed} failed: their scenarios are in {s['out']}/scenarios/, look at "

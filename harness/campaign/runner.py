@@ -76,6 +76,7 @@ def run_task(task: Task) -> dict:
     traceback), never raised. Failures carry their trace rows and trajectory."""
     from harness.run import simulate
     from harness.scenario import REPO, scenario_from_dict
+    from harness.timing import harness_ms
 
     t0 = time.perf_counter()
     res = {"index": task.index, "attempts": task.attempts + 1, "pid": os.getpid()}
@@ -90,7 +91,8 @@ def run_task(task: Task) -> dict:
     res.update(outcome=outcome(s), final_error_px=s["settled_feature_error_px"],   # the one success is judged on
                min_clearance_m=s["min_clearance_m"], mu_oa_max=s["mu_oa_max"], mu_ob_max=s["mu_ob_max"],
                episodes=len(s["episodes"]), steps=s["steps"], sim_time_s=s["sim_time_s"],
-               stopped_by=s["stopped_by"], wall_time_s=time.perf_counter() - t0)
+               stopped_by=s["stopped_by"], wall_time_s=time.perf_counter() - t0,
+               tick_ms=s["tick_ms"], harness_ms=harness_ms(s["tick_ms"], s["timing_ms_per_tick"]))
     if res["outcome"] == "error":
         res["error"] = f"driver error after {s['steps']} periods: {s.get('error', 'unknown')}\n"
     if res["outcome"] != "success":
