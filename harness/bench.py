@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import platform
 import tempfile
 import time
@@ -87,6 +88,51 @@ def pybullet_run(sc, sensors: str, repeats: int) -> dict:
     out[f"{pre}_campaign_harness_overhead_ms"] = round(own, 3)
     out[f"{pre}_campaign_harness_overhead_pct"] = round(100 * own / tick, 1)
     return out
+
+
+@contextlib.contextmanager
+def _renderer(render):
+    """PyBullet's renderer replaced by ``render(real, renderer, *args)`` for the block."""
+    from drivers.pybullet.camera import Renderer
+
+    real = Renderer.render
+    Renderer.render = lambda self, *a: render(real, self, *a)
+    try:
+        yield
+    finally:
+        Renderer.render = real
+
+
+def replayed_frames(sc, repeats: int) -> dict:
+    """The harness's own work on a rendered mission with the render taken out: the
+    mission rendered once with its frames kept, then run again on those frames (the
+    same images, so the same trajectory: the traces must be equal, or this raises).
+    Against the rendered run's figure it shows what the render's 20 ms cost the
+    harness's work after them (its code and data gone cold: caches, the host's
+    neighbours) rather than what that work computes; and it is a figure that moves
+    little with the host, for comparing a change to the harness before and after."""
+    frames: list = []
+
+    def keep(real, self, *a):
+        frames.append(real(self, *a))
+        return frames[-1]
+
+    with _renderer(keep):
+        ref = simulate(sc, "pybullet", {"sensors": "rendered"}, trace=True)
+    own = []
+    for _ in range(repeats):
+        served = iter(frames)
+        with _renderer(lambda real, self, *a: next(served)):
+            r = simulate(sc, "pybullet", {"sensors": "rendered"}, trace=True)
+        if r.trace.rows() != ref.trace.rows():
+            raise RuntimeError("replayed frames gave another trajectory than the rendered run")
+        own.append(harness_ms(r.summary["tick_ms"], r.summary["timing_ms_per_tick"]))
+    rendered = harness_ms(ref.summary["tick_ms"], ref.summary["timing_ms_per_tick"])
+    return {"pybullet_rendered_replay_harness_ms": round(float(np.median(own)), 3),
+            "pybullet_rendered_replay_harness_pct_of_rendered_tick": round(100 * float(np.median(own))
+                                                                           / ref.summary["tick_ms"], 1),
+            "pybullet_rendered_replay_rendered_run_harness_ms": round(rendered, 3),
+            "pybullet_rendered_replay_rendered_run_tick_ms": round(ref.summary["tick_ms"], 3)}
 
 
 def codec_cost(n: int = 5000) -> dict:
@@ -368,6 +414,7 @@ def run_bench(quick: bool = False, pybullet: bool = True, hil_runs: int | None =
     if pybullet:
         res.update(pybullet_run(sc, "geometric", 1 if quick else 3))
         res.update(pybullet_run(sc, "rendered", 1 if quick else 3))
+        res.update(replayed_frames(sc, 1 if quick else 3))
         with tempfile.TemporaryDirectory() as tmp:       # the cost of camera.mp4, measured apart
             s = run_scenario(sc, "pybullet", tmp, plots=False, video=True)
         res["pybullet_rendered_video_stage_ms"] = round(s["timing_ms_per_tick"].get("video", 0.0), 3)

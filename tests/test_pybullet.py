@@ -449,3 +449,14 @@ def test_sonar_at_a_pose_is_the_ring_of_a_robot_started_there(paper):
         assert d.read().sonar == pytest.approx(moved)       # the state stays where it was put
     assert np.count_nonzero(np.isfinite(fresh)) >= 2        # the first cylinder echoes
     np.testing.assert_array_equal(moved, fresh)
+
+
+def test_the_bench_replays_a_rendered_mission_on_its_own_frames(paper):
+    """``harness bench``'s replayed-frames figure: the mission run again on the frames
+    it rendered follows the same trajectory (the bench compares the traces and raises
+    otherwise), and only the harness's work is left to time in it."""
+    from harness.bench import replayed_frames
+
+    r = replayed_frames(replace(paper, duration=1.5), 1)
+    assert 0 < r["pybullet_rendered_replay_harness_ms"] < r["pybullet_rendered_replay_rendered_run_tick_ms"]
+    assert r["pybullet_rendered_replay_rendered_run_harness_ms"] > 0
