@@ -92,47 +92,65 @@ def pybullet_run(sc, sensors: str, repeats: int) -> dict:
 
 @contextlib.contextmanager
 def _renderer(render):
-    """PyBullet's renderer replaced by ``render(real, renderer, *args)`` for the block."""
+    """PyBullet's renderer replaced by ``render(real, renderer, *args, **kwargs)`` for the block."""
     from drivers.pybullet.camera import Renderer
 
     real = Renderer.render
-    Renderer.render = lambda self, *a: render(real, self, *a)
+    Renderer.render = lambda self, *a, **kw: render(real, self, *a, **kw)
     try:
         yield
     finally:
         Renderer.render = real
 
 
-def replayed_frames(sc, repeats: int) -> dict:
-    """The harness's own work on a rendered mission with the render taken out: the
-    mission rendered once with its frames kept, then run again on those frames (the
-    same images, so the same trajectory: the traces must be equal, or this raises).
-    Against the rendered run's figure it shows what the render's 20 ms cost the
-    harness's work after them (its code and data gone cold: caches, the host's
-    neighbours) rather than what that work computes; and it is a figure that moves
-    little with the host, for comparing a change to the harness before and after."""
+def record_frames(sc):
+    """A rendered run of ``sc`` (its trace kept) and every frame it rendered, in order
+    (the renderer's own arrays: about 2.4 MB a frame, all held in memory)."""
     frames: list = []
 
-    def keep(real, self, *a):
-        frames.append(real(self, *a))
+    def keep(real, self, *a, **kw):
+        frames.append(real(self, *a, **kw))
         return frames[-1]
 
     with _renderer(keep):
-        ref = simulate(sc, "pybullet", {"sensors": "rendered"}, trace=True)
-    own = []
+        return simulate(sc, "pybullet", {"sensors": "rendered"}, trace=True), frames
+
+
+def replay_frames(sc, frames: list):
+    """A rendered run of ``sc`` that is served ``frames`` in order instead of rendering
+    (each period's frame is asked for at the pose the run reached, which is the
+    recorded one only if the run follows the recorded trajectory)."""
+    served = iter(frames)
+
+    def serve(real, self, *a, **kw):
+        frame = next(served, None)
+        if frame is None:
+            raise RuntimeError(f"the replay asked for more than the {len(frames)} recorded frames")
+        return frame
+
+    with _renderer(serve):
+        return simulate(sc, "pybullet", {"sensors": "rendered"}, trace=True)
+
+
+def replayed_frames(sc, repeats: int) -> dict:
+    """The harness's own work on the rendered mission ``sc`` with the render taken
+    out: the mission rendered once with its frames kept, then run ``repeats`` times on
+    those frames, which must give the same trace (else this raises): the same work,
+    without the render between periods (BENCHMARKS.md: what the render costs it)."""
+    ref, frames = record_frames(sc)
+    own, render = [], []
     for _ in range(repeats):
-        served = iter(frames)
-        with _renderer(lambda real, self, *a: next(served)):
-            r = simulate(sc, "pybullet", {"sensors": "rendered"}, trace=True)
+        r = replay_frames(sc, frames)
         if r.trace.rows() != ref.trace.rows():
             raise RuntimeError("replayed frames gave another trajectory than the rendered run")
         own.append(harness_ms(r.summary["tick_ms"], r.summary["timing_ms_per_tick"]))
-    rendered = harness_ms(ref.summary["tick_ms"], ref.summary["timing_ms_per_tick"])
-    return {"pybullet_rendered_replay_harness_ms": round(float(np.median(own)), 3),
-            "pybullet_rendered_replay_harness_pct_of_rendered_tick": round(100 * float(np.median(own))
-                                                                           / ref.summary["tick_ms"], 1),
-            "pybullet_rendered_replay_rendered_run_harness_ms": round(rendered, 3),
-            "pybullet_rendered_replay_rendered_run_tick_ms": round(ref.summary["tick_ms"], 3)}
+        render.append(r.summary["timing_ms_per_tick"]["pb_render"])
+    med, tick = float(np.median(own)), ref.summary["tick_ms"]
+    pre = "pybullet_rendered_replay"
+    return {f"{pre}_harness_ms": round(med, 3), f"{pre}_render_ms": round(float(np.median(render)), 3),
+            f"{pre}_rendered_run_tick_ms": round(tick, 3),
+            f"{pre}_rendered_run_harness_ms": round(harness_ms(tick, ref.summary["timing_ms_per_tick"]), 3),
+            f"{pre}_harness_pct_of_rendered_tick": round(100 * med / tick, 1)}
 
 
 def codec_cost(n: int = 5000) -> dict:

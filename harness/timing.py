@@ -33,7 +33,9 @@ def simulator_ms(per_tick: dict[str, float]) -> float:
 def harness_ms(tick_ms: float | None, per_tick: dict[str, float]) -> float:
     """The harness's own work in a tick (ms): the tick's wall time less the simulator's
     calls (perception, control, the sensor models, ground truth, logging, the loop).
-    NaN without a tick time."""
-    if tick_ms is None or not math.isfinite(tick_ms):
+    NaN without a tick time, and for a backend with no simulator stages (the
+    kinematic one integrates its plant inside the loop: there is no split to make)."""
+    sim = simulator_ms(per_tick)
+    if tick_ms is None or not math.isfinite(tick_ms) or not any(k.startswith(SIMULATOR_PREFIX) for k in per_tick):
         return math.nan
-    return tick_ms - simulator_ms(per_tick)
+    return tick_ms - sim

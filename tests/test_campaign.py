@@ -139,23 +139,27 @@ def test_pybullet_workers_reuse_their_client_without_changing_outcomes(tmp_path)
 
 
 def _check_timing(folder: Path, simulator: bool) -> None:
-    """Each run's tick and harness time against the run's own wall time, and the
-    summary's timing recomputed from runs.csv."""
+    """Each run's tick and harness time against the run's own wall time, the empty
+    cells of rejected draws, and the summary's timing recomputed from runs.csv."""
     with open(folder / "runs.csv", newline="") as fh:
-        ran = [r for r in csv.DictReader(fh) if r["outcome"] not in ("rejected", "error")]
-    assert ran
+        rows = list(csv.DictReader(fh))
+    ran = [r for r in rows if r["outcome"] not in ("rejected", "error")]
+    assert ran and all(r["tick_ms"] == r["harness_ms"] == "" for r in rows if r["outcome"] == "rejected")
     for r in ran:
-        tick, own, steps, wall = (float(r[k]) for k in ("tick_ms", "harness_ms", "steps", "wall_time_s"))
+        tick, steps, wall = (float(r[k]) for k in ("tick_ms", "steps", "wall_time_s"))
         assert 0 < tick * steps / 1e3 <= wall                     # the loop runs inside the run
         if simulator:              # PyBullet's calls (physics at least) are not the harness's
-            assert 0 < own < tick
-        else:                      # a backend with no simulator calls: the whole tick is the harness's
-            assert own == tick
+            assert 0 < float(r["harness_ms"]) < tick
+        else:                      # the kinematic plant runs inside the loop: no split to make
+            assert r["harness_ms"] == ""
     t = json.loads((folder / "summary.json").read_text())["timing"]
+    assert t["runs"] == len(ran)
+    if not simulator:
+        assert "harness_share" not in t
+        return
     tick = [float(r["tick_ms"]) for r in ran]
     own = [float(r["harness_ms"]) for r in ran]
     steps = [int(r["steps"]) for r in ran]
-    assert t["runs"] == len(ran)
     assert t["harness_share"] == pytest.approx(sum(h * n for h, n in zip(own, steps))
                                                / sum(k * n for k, n in zip(tick, steps)), abs=1e-4)
     share = sorted(h / k for h, k in zip(own, tick))
@@ -231,6 +235,9 @@ def test_a_run_that_raises_is_recorded_not_fatal(tmp_path):
         tb = (tmp_path / "scenarios" / f"{i:05d}.error.txt").read_text()
         assert "Traceback" in tb and "_advance" in tb
     assert s["counts"]["error"] == len(errors)
+    with open(tmp_path / "runs.csv", newline="") as fh:
+        timed = {int(r["index"]): (r["tick_ms"], r["harness_ms"]) for r in csv.DictReader(fh)}
+    assert all(timed[i] == ("", "") for i in errors)          # a run that raised has no tick to time
 
 
 def _ran_with(tmp_path: Path, driver: str) -> tuple[dict[int, dict], set[int]]:
@@ -360,8 +367,10 @@ def test_compare_lists_changes_and_fails_on_a_new_collision(tmp_path, capsys):
     rows = list(csv.DictReader(open(tmp_path / "b" / "runs.csv", newline="")))
     hit = next(r for r in rows if r["outcome"] == "success")
     hit["outcome"] = "collision"                      # B: one success became a collision
+    # B written as runs.csv was before its timing columns: a campaign of before a change compares
+    before = [k for k in rows[0] if k not in ("tick_ms", "harness_ms")]
     with open(tmp_path / "b" / "runs.csv", "w", newline="") as fh:
-        w = csv.DictWriter(fh, rows[0].keys())
+        w = csv.DictWriter(fh, before, extrasaction="ignore")
         w.writeheader()
         w.writerows(rows)
     assert main(["campaign", "compare", str(tmp_path / "a"), str(tmp_path / "a")]) == 0
@@ -477,15 +486,19 @@ def test_two_campaigns_cannot_share_a_folder(tmp_path):
 @pytest.mark.parametrize("damage, where", [
     ("campaign.json", "not a readable campaign.json"),
     ("runs.csv", "line 3"),
+    ("runs.csv header", "line 1: not a runs.csv of this version"),
 ])
 def test_a_damaged_folder_exits_2_and_is_left_as_it_was(tmp_path, capsys, damage, where):
     _campaign(tmp_path, n=6)
-    p = tmp_path / damage
+    p = tmp_path / damage.split()[0]
+    lines = p.read_text().splitlines(keepends=True)
     if damage == "campaign.json":
         p.write_text("{not json")
-    else:
-        lines = p.read_text().splitlines(keepends=True)
+    elif damage == "runs.csv":
         lines[2] = lines[2].replace(",", ";", 3)          # a row with too few fields
+        p.write_text("".join(lines))
+    else:
+        lines[0] = lines[0].replace(",harness_ms", "")     # neither this version's header nor the one before
         p.write_text("".join(lines))
     before = {q.name: q.read_bytes() for q in tmp_path.iterdir() if q.is_file()}
     assert main(["campaign", "clutter", "--n", "6", "--out", str(tmp_path), "--quiet"]) == 2

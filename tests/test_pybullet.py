@@ -453,10 +453,18 @@ def test_sonar_at_a_pose_is_the_ring_of_a_robot_started_there(paper):
 
 def test_the_bench_replays_a_rendered_mission_on_its_own_frames(paper):
     """``harness bench``'s replayed-frames figure: the mission run again on the frames
-    it rendered follows the same trajectory (the bench compares the traces and raises
-    otherwise), and only the harness's work is left to time in it."""
-    from harness.bench import replayed_frames
+    it rendered renders nothing and follows the same trajectory; served one period
+    late, the same frames give another (so the bench's comparison can fail)."""
+    from harness.bench import record_frames, replay_frames, replayed_frames
 
-    r = replayed_frames(replace(paper, duration=1.5), 1)
+    sc = replace(paper, duration=1.5)
+    ref, frames = record_frames(sc)
+    assert len(frames) >= len(ref.trace.rows()) > 5        # a period a frame (and one at start-up)
+    again = replay_frames(sc, frames)
+    assert again.trace.rows() == ref.trace.rows()
+    assert again.summary["timing_ms_per_tick"]["pb_render"] < 0.05 * ref.summary["timing_ms_per_tick"]["pb_render"]
+    late = replay_frames(sc, frames[:1] + frames[:-1])
+    assert late.trace.rows() != ref.trace.rows()
+    r = replayed_frames(sc, 1)
+    assert r["pybullet_rendered_replay_render_ms"] < 0.05 * r["pybullet_rendered_replay_rendered_run_tick_ms"]
     assert 0 < r["pybullet_rendered_replay_harness_ms"] < r["pybullet_rendered_replay_rendered_run_tick_ms"]
-    assert r["pybullet_rendered_replay_rendered_run_harness_ms"] > 0

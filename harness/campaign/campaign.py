@@ -27,6 +27,9 @@ from harness.trace import TRACE_COLUMNS, atomic_write
 RUN_COLUMNS = ["index", "scenario", "scenario_seed", "outcome", "reason", "obstacles", "nearest_spacing_m",
                "spacing_over_2dplus", "final_error_px", "min_clearance_m", "mu_oa_max", "mu_ob_max", "episodes",
                "steps", "sim_time_s", "wall_time_s", "tick_ms", "harness_ms", "attempts"]
+# runs.csv as written before the timing columns: still read (by compare, against a
+# campaign of this version), with those cells empty
+_BEFORE_TIMING = [c for c in RUN_COLUMNS if c not in ("tick_ms", "harness_ms")]
 MAX_DRAWS_PER_RUN = 50          # --in-scope N draws at most 50·N scenarios
 
 
@@ -316,13 +319,14 @@ def read_runs(path: Path) -> dict[int, dict]:
         raise CampaignError(path, "", f"not a runs.csv: {exc}") from None
     if not rows:
         return {}
-    if rows[0] != RUN_COLUMNS:
+    columns = rows[0]
+    if columns not in (RUN_COLUMNS, _BEFORE_TIMING):
         raise CampaignError(path, "line 1", "not a runs.csv of this version (its header differs)")
     out: dict[int, dict] = {}
     for n, row in enumerate(rows[1:], start=2):
-        if len(row) != len(RUN_COLUMNS):
-            raise CampaignError(path, f"line {n}", f"has {len(row)} fields, not {len(RUN_COLUMNS)}")
-        r = dict(zip(RUN_COLUMNS, row))
+        if len(row) != len(columns):
+            raise CampaignError(path, f"line {n}", f"has {len(row)} fields, not {len(columns)}")
+        r = {k: "" for k in RUN_COLUMNS} | dict(zip(columns, row))
         if r["outcome"] not in OUTCOMES or not r["index"].isdigit():
             raise CampaignError(path, f"line {n}", f"index {r['index']!r}, outcome {r['outcome']!r}: not a run row")
         if int(r["index"]) in out:

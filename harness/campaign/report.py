@@ -34,21 +34,22 @@ def _group(rows: list[dict]) -> dict:
 
 
 def timing(rows: list[dict]) -> dict:
-    """Where the runs' loop time went: the tick (ms) and the harness's own part of it
-    (``harness.timing.harness_ms``: all but the simulator's calls), medians over the
-    runs, and the harness's share of all their ticks together (each run weighted by
-    its periods) and per run."""
+    """Where the runs' loop time went: the median tick (ms) and, on a backend with
+    simulator calls, the harness's own part of it (``harness.timing.harness_ms``),
+    its median and its share of all the runs' ticks together (each run weighted by
+    its periods) and per run. Over every run in runs.csv, this invocation's or not."""
     t = [(_f(r["tick_ms"]), _f(r["harness_ms"]), _f(r["steps"])) for r in rows]
-    t = [x for x in t if all(map(math.isfinite, x)) and x[0] > 0 and x[2] > 0]
-    if not t:
-        return {"runs": 0}
-    tick, own, steps = (np.array(c) for c in zip(*t))
-    share = own / tick
-    return {"runs": len(t), "tick_ms_median": round(float(np.median(tick)), 3),
-            "harness_ms_median": round(float(np.median(own)), 3),
-            "harness_share": round(float((own * steps).sum() / (tick * steps).sum()), 4),
-            "harness_share_per_run": {"median": round(float(np.median(share)), 4),
-                                      "min": round(float(share.min()), 4), "max": round(float(share.max()), 4)}}
+    t = [x for x in t if math.isfinite(x[0]) and x[0] > 0 and math.isfinite(x[2]) and x[2] > 0]
+    out = {"runs": len(t), "tick_ms_median": round(float(np.median([x[0] for x in t])), 3) if t else None}
+    split = [x for x in t if math.isfinite(x[1])]
+    if split:
+        tick, own, steps = (np.array(c) for c in zip(*split))
+        share = own / tick
+        out.update(split_runs=len(split), harness_ms_median=round(float(np.median(own)), 3),
+                   harness_share=round(float((own * steps).sum() / (tick * steps).sum()), 4),
+                   harness_share_per_run={"median": round(float(np.median(share)), 4),
+                                          "min": round(float(share.min()), 4), "max": round(float(share.max()), 4)})
+    return out
 
 
 def summarise(rows: list[dict], d_plus: float) -> dict:
@@ -117,10 +118,10 @@ def format_summary(s: dict) -> str:
              f"  this time: {s['throughput']['runs_this_invocation']} runs in {s['throughput']['wall_time_s']:.1f} s "
              f"wall ({s['throughput']['runs_per_s']} runs/s)"]
     tm = s["timing"]
-    if tm["runs"] and tm["harness_share"] < 1:          # a backend with simulator calls
+    if "harness_share" in tm:                           # a backend with simulator calls
         lines.append(f"  harness {100 * tm['harness_share']:.1f} % of the loop time (the rest: the simulator's "
                      f"calls); tick {tm['tick_ms_median']:.2f} ms, harness {tm['harness_ms_median']:.2f} ms "
-                     f"(medians of {tm['runs']} runs)")
+                     f"(medians of {tm['split_runs']} runs)")
     failed = s["rated_runs"] - s["counts"]["success"] + s["counts"]["error"]
     if failed:
         lines.append(f"  {failed} failed: their scenarios are in {s['out']}/scenarios/, look at "
