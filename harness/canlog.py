@@ -252,6 +252,8 @@ def check_frames(log: str | Path, trace: str | Path | None = None, Ts: float | N
                 report["trace"]["max_abs_diff_rad_s"] > 0.5 * VELOCITY_LSB + TRACE_ROUNDING:
             viol.append(f"trace: decoded velocities differ from trace.csv by "
                         f"{report['trace']['max_abs_diff_rad_s']:.6f} rad/s (more than half a bit)")
+        if report["trace"]["mismatched"]:
+            viol.append(f"trace: {report['trace']['mismatched']} frames carry a command no row of trace.csv holds")
         if report["trace"]["compared"] == 0:
             viol.append("trace: no command to compare")
         if report["trace"]["skipped"]:
@@ -358,6 +360,14 @@ def _against_trace(trace: Path, cmds, decoded, r, s) -> dict:
             return max(abs(sig["LeftWheelVelocity"] - left), abs(sig["RightWheelVelocity"] - right))
         return abs(sig["PanVelocity"] - cmds[k][2])
 
+    def final_zeros(fid, seq, j) -> int:
+        """How many frames from ``j`` on are the loop's final zero (every one left
+        commands zero): written after the last row, it goes out as a run frame when
+        the schedule's next period comes before the stop frames."""
+        keys = ("LeftWheelVelocity", "RightWheelVelocity") if fid == WHEEL_COMMAND else ("PanVelocity",)
+        zero = all(abs(sig[k]) <= half for _, sig in seq[j:] for k in keys)
+        return len(seq) - j if zero else 0
+
     # each identifier's frames in order against trace rows in order (the two are
     # separate E2E streams: an update can land between their two transmissions); a row
     # whose command was replaced before its transmission (the loop ran late) is skipped
@@ -379,6 +389,8 @@ def _against_trace(trace: Path, cmds, decoded, r, s) -> dict:
             # the first later row that carries it (rows replaced before their transmission:
             # as many as the loop produced while the schedule sent nothing)
             ahead = next((q for q in range(k + 1, len(cmds)) if diff(fid, q, seq[j][1]) <= half), None)
+            if ahead is None and final_zeros(fid, seq, j):
+                break                             # the final zero replaced the last rows before they went out
             if ahead is None:                     # no row carries this frame: a real difference
                 worst = max(worst, d)
                 compared += 1
@@ -388,8 +400,14 @@ def _against_trace(trace: Path, cmds, decoded, r, s) -> dict:
             else:
                 skipped += ahead - k
                 k = ahead
+        # frames left: the final zero, or frames no row carries (every row was placed)
+        final = final_zeros(fid, seq, j)
+        for q in range(j, len(seq) - final):
+            mismatches.append({"frame": q, "time": seq[q][0], "row": None, "diff_rad_s": None,
+                               "counter": int(seq[q][1]["AliveCounter"])})
         # the last row's command may be replaced by the final zero before its frame goes out
         per_id[f"0x{fid:03X}"] = {"frames": len(seq), "compared": compared, "skipped": skipped,
+                                  "final_zero": final,
                                   "mismatched": len(mismatches), "mismatches": mismatches[:10],
                                   "unsent_at_end": len(cmds) - k,
                                   "max_abs_diff_rad_s": round(worst, 9) if compared else None}
@@ -398,6 +416,7 @@ def _against_trace(trace: Path, cmds, decoded, r, s) -> dict:
     return {"trace": str(trace), "rows": len(cmds), "run_frames": min(x["frames"] for x in ids),
             "compared": min(x["compared"] for x in ids), "skipped": max(x["skipped"] for x in ids),
             "mismatched": sum(x["mismatched"] for x in ids), "unsent_at_end": max(x["unsent_at_end"] for x in ids),
+            "final_zero": max(x["final_zero"] for x in ids),
             "max_abs_diff_rad_s": max(diffs) if diffs else None, "half_bit_rad_s": 0.5 * VELOCITY_LSB,
             "per_id": per_id}
 
@@ -413,7 +432,8 @@ def format_report(rep: dict) -> str:
                    f"DLC {c['dlc']}, range {c['range']}, stop frames {c['stop_frames']}")
     if "trace" in rep:
         t = rep["trace"]
-        out.append(f"  trace: {t['compared']} commands compared, {t['skipped']} never sent, largest difference "
+        out.append(f"  trace: {t['compared']} commands compared, {t['skipped']} never sent, "
+                   f"{t['final_zero']} final zero after them, {t['mismatched']} carrying no row's command, largest difference "
                    f"{t['max_abs_diff_rad_s']} rad/s (half a bit: {t['half_bit_rad_s']})")
     out.append("OK" if rep["ok"] else "VIOLATIONS:\n" + "\n".join(f"  - {v}" for v in rep["violations"]))
     return "\n".join(out)

@@ -321,6 +321,42 @@ def test_check_frames_aligns_each_identifier_on_its_own(tmp_path, codec):
     assert t["per_id"]["0x111"]["compared"] == 2 and t["per_id"]["0x111"]["skipped"] == 1
 
 
+def _pan_log(tmp_path, codec, cmds, sent) -> dict:
+    """check-frames' trace report of a pan stream carrying ``sent`` (velocities, a frame
+    each, counters 0, 1, …; the wheels at zero) against a trace of ``cmds``."""
+    from harness.canlog import check_frames
+
+    (tmp_path / "trace.csv").write_text("v,omega,varpi\n" + "".join(f"{v},{w},{p}\n" for v, w, p in cmds))
+    (tmp_path / "summary.json").write_text(json.dumps({"robot": {"wheel_radius": 0.08, "wheel_separation": 0.36}}))
+    lines = []
+    for i, pan in enumerate(sent):
+        w = codec.encode(WHEEL_COMMAND, {"LeftWheelVelocity": 0.0, "RightWheelVelocity": 0.0, "Mode": 1}, i)
+        p = codec.encode(PAN_COMMAND, {"PanVelocity": pan, "Mode": 1}, i)
+        lines.append(f"({1000 + 0.15 * i:.6f}) vcan0 110#{w.hex().upper()}")
+        lines.append(f"({1000 + 0.15 * i + 0.0001:.6f}) vcan0 111#{p.hex().upper()}")
+    (tmp_path / "can.log").write_text("\n".join(lines) + "\n")
+    rep = check_frames(tmp_path / "can.log", tmp_path / "trace.csv")
+    t = rep["trace"]["per_id"]["0x111"]
+    assert rep["ok"] == (t["mismatched"] == 0)            # a frame no row holds is a violation
+    return t
+
+
+def test_check_frames_takes_the_final_zero_for_what_it_is(tmp_path, codec):
+    """The loop writes zero after its last row; where the schedule's next period comes
+    before the stop frames it goes out as a run frame, in place of the last row's
+    command (a CI run in the VM reported it as a mismatch). Trailing zeros are the
+    final zero; a trailing frame that is not zero, or a zero before the end, is not."""
+    cmds = [(0.0, 0.0, 0.01 * (k + 1)) for k in range(5)]
+    t = _pan_log(tmp_path, codec, cmds, [0.01, 0.02, 0.03, 0.04, 0.0])        # row 4 replaced by the zero
+    assert (t["compared"], t["final_zero"], t["mismatched"], t["frames"]) == (4, 1, 0, 5)
+    t = _pan_log(tmp_path, codec, cmds, [0.01, 0.02, 0.03, 0.04, 0.05, 0.0])  # after every row
+    assert (t["compared"], t["final_zero"], t["mismatched"], t["frames"]) == (5, 1, 0, 6)
+    t = _pan_log(tmp_path, codec, cmds, [0.01, 0.02, 0.03, 0.04, 0.05, 0.7])  # a command no row holds
+    assert t["mismatched"] == 1 and t["mismatches"][0]["frame"] == 5 and t["final_zero"] == 0
+    t = _pan_log(tmp_path, codec, cmds, [0.01, 0.0, 0.03, 0.04, 0.05])        # a zero mid-run
+    assert t["mismatched"] == 1 and t["mismatches"][0]["frame"] == 1 and t["final_zero"] == 0
+
+
 def test_check_frames_places_reused_counters_and_long_gaps_and_finds_a_foreign_command(tmp_path, codec):
     """Against a trace of 30 distinct commands (pan stream): a counter kept for new data
     (the sender unsure the last went out) still carries a trace command; 14 commands

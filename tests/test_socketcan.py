@@ -305,7 +305,8 @@ def test_hil_mission_on_vcan0(tmp_path, motor_node):
     t = rep["trace"]
     assert t["compared"] > 0 and t["mismatched"] == 0, (t["mismatched"], {k: x["mismatches"] for k, x in
                                                                          t["per_id"].items()})
-    assert all(x["compared"] == x["frames"] for x in t["per_id"].values()), t      # every frame placed
+    # every frame placed (the loop's final zero may go out after the last row)
+    assert all(x["compared"] + x["final_zero"] == x["frames"] for x in t["per_id"].values()), t
     assert t["max_abs_diff_rad_s"] <= 0.5 * VELOCITY_LSB + TRACE_ROUNDING, t
     if INSIDE:
         _phase_lock_under_emulation(rep, rc.returncode)
@@ -652,7 +653,7 @@ def test_robot_driver_on_vcan0_with_its_fakes(tmp_path, motor_node):
     # the frames carry trace.csv's commands to half a bit, every frame placed
     t = rep["trace"]
     assert t["compared"] > 0 and t["mismatched"] == 0, {k: x["mismatches"] for k, x in t["per_id"].items()}
-    assert all(x["compared"] == x["frames"] for x in t["per_id"].values()), t
+    assert all(x["compared"] + x["final_zero"] == x["frames"] for x in t["per_id"].values()), t
     assert t["max_abs_diff_rad_s"] <= 0.5 * VELOCITY_LSB + TRACE_ROUNDING, t
     # the timing: as specified on a host; in the VM only the emulation's kinds, not
     # bounded here (the robot loop decodes a video in emulation: up to 37 of its 41
