@@ -300,14 +300,8 @@ def test_hil_mission_on_vcan0(tmp_path, motor_node):
     # the node refuses a repeat (and a jump); what it reported refusing, in its feedback
     # until the link closed, cannot exceed the repeats candump's log shows
     assert s["can"]["node_rejected_frames"] <= wc["repeats"] + pc["repeats"], (s["can"], wc, pc)
-    # what the frames carry is data, not timing: every frame that went out is one of
-    # trace.csv's commands to half a bit, on a host and in the emulated VM alike
-    t = rep["trace"]
-    assert t["compared"] > 0 and t["mismatched"] == 0, (t["mismatched"], {k: x["mismatches"] for k, x in
-                                                                         t["per_id"].items()})
-    # every frame placed (the loop's final zero may go out after the last row)
-    assert all(x["compared"] + x["final_zero"] == x["frames"] for x in t["per_id"].values()), t
-    assert t["max_abs_diff_rad_s"] <= 0.5 * VELOCITY_LSB + TRACE_ROUNDING, t
+    # what the frames carry is data, not timing: on a host and in the emulated VM alike
+    _frames_carry_the_trace(rep)
     if INSIDE:
         _phase_lock_under_emulation(rep, rc.returncode)
     else:
@@ -342,6 +336,17 @@ EMULATED_TIMING = (re.compile(r"^(WheelCommand|PanCommand): \d+ (repeats|skips)$
                               r"\(tolerance \d+ ms\)$"),
                    re.compile(r"^trace: \d+ commands never went out \(replaced before their transmission: "
                               r"the loop ran late\)$"))
+
+
+def _frames_carry_the_trace(rep: dict) -> None:
+    """check-frames' ``--trace`` report: every frame that went out is one of trace.csv's
+    commands to half a bit, and every frame is placed (the loop's final zero may go
+    out after the last row)."""
+    t = rep["trace"]
+    assert t["compared"] > 0 and t["mismatched"] == 0, (t["mismatched"], {k: x["mismatches"] for k, x in
+                                                                         t["per_id"].items()})
+    assert all(x["compared"] + x["final_zero"] == x["frames"] for x in t["per_id"].values()), t
+    assert t["max_abs_diff_rad_s"] <= 0.5 * VELOCITY_LSB + TRACE_ROUNDING, t
 
 
 def _skips_come_from_the_schedule(rep: dict, s: dict) -> None:
@@ -650,11 +655,8 @@ def test_robot_driver_on_vcan0_with_its_fakes(tmp_path, motor_node):
     for c in rep["commands"].values():
         assert c["crc"] == c["dlc"] == c["range"] == c["jumps"] == 0
     _skips_come_from_the_schedule(rep, s)
-    # the frames carry trace.csv's commands to half a bit, every frame placed
+    _frames_carry_the_trace(rep)
     t = rep["trace"]
-    assert t["compared"] > 0 and t["mismatched"] == 0, {k: x["mismatches"] for k, x in t["per_id"].items()}
-    assert all(x["compared"] + x["final_zero"] == x["frames"] for x in t["per_id"].values()), t
-    assert t["max_abs_diff_rad_s"] <= 0.5 * VELOCITY_LSB + TRACE_ROUNDING, t
     # the timing: as specified on a host; in the VM only the emulation's kinds, not
     # bounded here (the robot loop decodes a video in emulation: up to 37 of its 41
     # periods late, measured), the HIL mission bounds them
