@@ -116,13 +116,17 @@ def record_frames(sc):
         return simulate(sc, "pybullet", {"sensors": "rendered"}, trace=True), frames
 
 
-def replay_frames(sc, frames: list):
+def replay_frames(sc, frames: list, render: bool = False):
     """A rendered run of ``sc`` that is served ``frames`` in order instead of rendering
     (each period's frame is asked for at the pose the run reached, which is the
-    recorded one only if the run follows the recorded trajectory)."""
+    recorded one only if the run follows the recorded trajectory). ``render``: the
+    renderer still renders each period, and its image is thrown away (the harness's
+    inputs stay the recorded ones: the same work, after a real render)."""
     served = iter(frames)
 
     def serve(real, self, *a, **kw):
+        if render:
+            real(self, *a, **kw)
         frame = next(served, None)
         if frame is None:
             raise RuntimeError(f"the replay asked for more than the {len(frames)} recorded frames")
@@ -132,22 +136,33 @@ def replay_frames(sc, frames: list):
         return simulate(sc, "pybullet", {"sensors": "rendered"}, trace=True)
 
 
+def _replayed(sc, ref, frames, repeats: int, render: bool) -> tuple[float, float]:
+    """Median harness and render ms a tick over ``repeats`` replays of ``frames``,
+    each of which must give ``ref``'s trace (else this raises)."""
+    own, rendered = [], []
+    for _ in range(repeats):
+        r = replay_frames(sc, frames, render)
+        if r.trace.rows() != ref.trace.rows():
+            raise RuntimeError("replayed frames gave another trajectory than the rendered run")
+        own.append(harness_ms(r.summary["tick_ms"], r.summary["timing_ms_per_tick"]))
+        rendered.append(r.summary["timing_ms_per_tick"]["pb_render"])
+    return float(np.median(own)), float(np.median(rendered))
+
+
 def replayed_frames(sc, repeats: int) -> dict:
     """The harness's own work on the rendered mission ``sc`` with the render taken
     out: the mission rendered once with its frames kept, then run ``repeats`` times on
     those frames, which must give the same trace (else this raises): the same work,
-    without the render between periods (BENCHMARKS.md: what the render costs it)."""
+    without the render between periods. Then as many times again with a render
+    between periods whose image is thrown away: the same work after a render, which
+    is what the render costs it (BENCHMARKS.md)."""
     ref, frames = record_frames(sc)
-    own, render = [], []
-    for _ in range(repeats):
-        r = replay_frames(sc, frames)
-        if r.trace.rows() != ref.trace.rows():
-            raise RuntimeError("replayed frames gave another trajectory than the rendered run")
-        own.append(harness_ms(r.summary["tick_ms"], r.summary["timing_ms_per_tick"]))
-        render.append(r.summary["timing_ms_per_tick"]["pb_render"])
-    med, tick = float(np.median(own)), ref.summary["tick_ms"]
+    med, render = _replayed(sc, ref, frames, repeats, render=False)
+    after, again = _replayed(sc, ref, frames, repeats, render=True)
+    tick = ref.summary["tick_ms"]
     pre = "pybullet_rendered_replay"
-    return {f"{pre}_harness_ms": round(med, 3), f"{pre}_render_ms": round(float(np.median(render)), 3),
+    return {f"{pre}_harness_ms": round(med, 3), f"{pre}_render_ms": round(render, 3),
+            f"{pre}_with_render_harness_ms": round(after, 3), f"{pre}_with_render_render_ms": round(again, 3),
             f"{pre}_rendered_run_tick_ms": round(tick, 3),
             f"{pre}_rendered_run_harness_ms": round(harness_ms(tick, ref.summary["timing_ms_per_tick"]), 3),
             f"{pre}_harness_pct_of_rendered_tick": round(100 * med / tick, 1)}

@@ -452,9 +452,11 @@ def test_sonar_at_a_pose_is_the_ring_of_a_robot_started_there(paper):
 
 
 def test_the_bench_replays_a_rendered_mission_on_its_own_frames(paper):
-    """``harness bench``'s replayed-frames figure: the mission run again on the frames
+    """``harness bench``'s replayed-frames figures: the mission run again on the frames
     it rendered renders nothing and follows the same trajectory; served one period
-    late, the same frames give another (so the bench's comparison can fail)."""
+    late, the same frames give another (so the bench's comparison can fail); with a
+    render between periods whose image is thrown away, it renders and still follows
+    the recorded trajectory."""
     from harness.bench import record_frames, replay_frames, replayed_frames
 
     sc = replace(paper, duration=1.5)
@@ -465,6 +467,11 @@ def test_the_bench_replays_a_rendered_mission_on_its_own_frames(paper):
     assert again.summary["timing_ms_per_tick"]["pb_render"] < 0.05 * ref.summary["timing_ms_per_tick"]["pb_render"]
     late = replay_frames(sc, frames[:1] + frames[:-1])
     assert late.trace.rows() != ref.trace.rows()
+    # with a render between periods (its image thrown away): the same trajectory, rendered
+    after = replay_frames(sc, frames, render=True)
+    assert after.trace.rows() == ref.trace.rows()
+    assert after.summary["timing_ms_per_tick"]["pb_render"] > 0.5 * ref.summary["timing_ms_per_tick"]["pb_render"]
     r = replayed_frames(sc, 1)
+    assert r["pybullet_rendered_replay_with_render_render_ms"] > 0.5 * r["pybullet_rendered_replay_rendered_run_tick_ms"]
     assert r["pybullet_rendered_replay_render_ms"] < 0.05 * r["pybullet_rendered_replay_rendered_run_tick_ms"]
     assert 0 < r["pybullet_rendered_replay_harness_ms"] < r["pybullet_rendered_replay_rendered_run_tick_ms"]
