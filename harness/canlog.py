@@ -360,13 +360,16 @@ def _against_trace(trace: Path, cmds, decoded, r, s) -> dict:
             return max(abs(sig["LeftWheelVelocity"] - left), abs(sig["RightWheelVelocity"] - right))
         return abs(sig["PanVelocity"] - cmds[k][2])
 
-    def final_zeros(fid, seq, j) -> int:
-        """How many frames from ``j`` on are the loop's final zero (every one left
-        commands zero): written after the last row, it goes out as a run frame when
-        the schedule's next period comes before the stop frames."""
+    def zeros_from(fid, seq) -> int:
+        """Where the frames that all command zero to the end begin (``len(seq)`` when
+        the last does not): from there on they may be the loop's final zero, which is
+        written after the last row and goes out as a run frame when the schedule's
+        next period comes before the stop frames."""
         keys = ("LeftWheelVelocity", "RightWheelVelocity") if fid == WHEEL_COMMAND else ("PanVelocity",)
-        zero = all(abs(sig[k]) <= half for _, sig in seq[j:] for k in keys)
-        return len(seq) - j if zero else 0
+        i = len(seq)
+        while i > 0 and all(abs(seq[i - 1][1][k]) <= half for k in keys):
+            i -= 1
+        return i
 
     # each identifier's frames in order against trace rows in order (the two are
     # separate E2E streams: an update can land between their two transmissions); a row
@@ -375,6 +378,7 @@ def _against_trace(trace: Path, cmds, decoded, r, s) -> dict:
     per_id = {}
     for fid in COMMAND_IDS:
         seq = run[fid]
+        zero = zeros_from(fid, seq)
         k = j = compared = skipped = 0
         worst = 0.0
         mismatches = []
@@ -389,7 +393,7 @@ def _against_trace(trace: Path, cmds, decoded, r, s) -> dict:
             # the first later row that carries it (rows replaced before their transmission:
             # as many as the loop produced while the schedule sent nothing)
             ahead = next((q for q in range(k + 1, len(cmds)) if diff(fid, q, seq[j][1]) <= half), None)
-            if ahead is None and final_zeros(fid, seq, j):
+            if ahead is None and j >= zero:
                 break                             # the final zero replaced the last rows before they went out
             if ahead is None:                     # no row carries this frame: a real difference
                 worst = max(worst, d)
@@ -401,7 +405,7 @@ def _against_trace(trace: Path, cmds, decoded, r, s) -> dict:
                 skipped += ahead - k
                 k = ahead
         # frames left: the final zero, or frames no row carries (every row was placed)
-        final = final_zeros(fid, seq, j)
+        final = len(seq) - j if j >= zero else 0
         for q in range(j, len(seq) - final):
             mismatches.append({"frame": q, "time": seq[q][0], "row": None, "diff_rad_s": None,
                                "counter": int(seq[q][1]["AliveCounter"])})
