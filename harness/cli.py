@@ -139,7 +139,9 @@ def _cmd_run(args) -> int:
           f"{s['steps']} steps, {s['sim_time_s']:.1f} s, x{fmt(s['realtime_factor'], '.1f')} real time{timing}"
           + (f", stopped by {s['stopped_by']}" if s["stopped_by"] not in ("converged", "duration") else ""))
     if "renderer" in s["driver_info"]:
-        print(f"  sensors {s['driver_info']['sensors']}, renderer {s['driver_info']['renderer']}")
+        shadow = s["driver_info"].get("shadow_pass")
+        print(f"  sensors {s['driver_info']['sensors']}, renderer {s['driver_info']['renderer']}"
+              + (f", shadow pass {shadow}" if shadow not in (None, "none") else ""))
     for e in s["episodes"]:
         extra = "".join(f", {k}={e[k]}" for k in ("obstacle", "mu_oa_peak", "rises_again") if k in e)
         print(f"  mu_{e['controller']}: {e['t_start']:.2f}-{e['t_end']:.2f} s, peak {e['mu_peak']:.2f}{extra}")

@@ -55,6 +55,13 @@ def _rgba_parent(image: np.ndarray) -> np.ndarray | None:
     it (0.28 ms for the detector's window against 0.02 ms from the RGBA pixels)."""
     if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8 or image.strides[1:] != (4, 1):
         return None
+    base = image.base
+    if (type(base) is np.ndarray and base.shape == image.shape[:2] + (4,) and base.strides == image.strides
+            and base.dtype == np.uint8 and base.ctypes.data == image.ctypes.data):
+        # the renderer's own case: the whole RGBA buffer is the view's base
+        view = base.view()
+        view.flags.writeable = False
+        return view
     root = image
     while isinstance(root.base, np.ndarray):
         root = root.base
@@ -313,14 +320,16 @@ def target_depth_from_image(depth: np.ndarray, target_px: np.ndarray) -> float:
     depth uncertain by decimetres). Only the points found count (NaN rows are
     skipped); NaN when none is."""
     H, W = depth.shape
-    if not np.isfinite(target_px).all():
-        target_px = target_px[np.isfinite(target_px).all(axis=1)]
-        if len(target_px) == 0:
-            return math.nan
-    c = target_px.mean(axis=0)
-    half = 0.25 * (target_px.max(axis=0) - target_px.min(axis=0))
-    u0, u1 = int(max(c[0] - half[0], 0)), int(min(c[0] + half[0], W - 1)) + 1
-    v0, v1 = int(max(c[1] - half[1], 0)), int(min(c[1] + half[1], H - 1)) + 1
+    found = [(u, v) for u, v in target_px.tolist() if math.isfinite(u) and math.isfinite(v)]
+    if not found:
+        return math.nan
+    # the box in plain floats (four points: numpy's calls cost more than the sums);
+    # the mean adds row by row, as numpy's mean over axis 0 does
+    us, vs = [u for u, _ in found], [v for _, v in found]
+    cu, cv = _row_sum(us) / len(us), _row_sum(vs) / len(vs)
+    hu, hv = 0.25 * (max(us) - min(us)), 0.25 * (max(vs) - min(vs))
+    u0, u1 = int(max(cu - hu, 0)), int(min(cu + hu, W - 1)) + 1
+    v0, v1 = int(max(cv - hv, 0)), int(min(cv + hv, H - 1)) + 1
     if u1 <= u0 or v1 <= v0:
         return math.nan
     box = (slice(v0, v1), slice(u0, u1))
@@ -330,6 +339,14 @@ def target_depth_from_image(depth: np.ndarray, target_px: np.ndarray) -> float:
     return fast(box) if fast is not None else _median(depth[box])
 
 
+def _row_sum(xs: list) -> float:
+    """Left to right, as numpy adds the rows of a reduction over axis 0."""
+    total = xs[0]
+    for x in xs[1:]:
+        total += x
+    return total
+
+
 def depths_at(depth: np.ndarray, px: np.ndarray) -> np.ndarray:
     """The depth image at each point's pixel (NaN for points not found or outside
     the image). A point found has its marker in sight, so this is the board itself,
@@ -337,11 +354,16 @@ def depths_at(depth: np.ndarray, px: np.ndarray) -> np.ndarray:
     decimetres)."""
     H, W = depth.shape
     out = np.full(len(px), np.nan)
+    at, rows, cols = [], [], []
     for i, (u, v) in enumerate(px.tolist()):
         if math.isfinite(u) and math.isfinite(v):
             c, r = int(round(u)), int(round(v))
             if 0 <= c < W and 0 <= r < H:
-                out[i] = float(depth[r, c])
+                at.append(i)
+                rows.append(r)
+                cols.append(c)
+    if at:      # one gather: a lazy depth image linearises the pixels together, not one call each
+        out[at] = depth[rows, cols]
     return out
 
 
@@ -369,16 +391,21 @@ def _candidate_depth(u_t: np.ndarray, z_t: np.ndarray | None, target_depth: floa
     border reach 0.5-0.65 of it, the near side of a board seen at an angle the most)."""
     if z_t is None:
         return target_depth
-    ok = np.isfinite(z_t) & (z_t > 0)
-    u, inv = u_t[ok], 1.0 / z_t[ok]
-    spread = float(u.max() - u.min()) if u.size else 0.0
+    # the (at most four) points in plain floats: numpy's calls cost more than the sums
+    pts = [(u, 1.0 / z) for u, z in zip(u_t.tolist(), z_t.tolist()) if math.isfinite(z) and z > 0]
+    u = [p[0] for p in pts]
+    spread = max(u) - min(u) if u else 0.0
     if spread < 2.0:
         return target_depth
-    du = u - u.mean()                     # the least-squares line, without np.polyfit's 50 µs
-    b = float(du @ (inv - inv.mean()) / (du @ du))
-    a = float(inv.mean() - b * u.mean())
-    lo = max(int(math.floor(u.min() - BOARD_BEYOND_POINTS * spread)), 0)
-    hi = min(int(math.ceil(u.max() + BOARD_BEYOND_POINTS * spread)) + 1, W)
+    inv = [p[1] for p in pts]
+    u_mean, inv_mean = _row_sum(u) / len(u), _row_sum(inv) / len(inv)
+    # the least-squares line, without np.polyfit's 50 µs; the dot products stay
+    # numpy's (fused multiply-adds, which plain floats cannot reproduce bit for bit)
+    du = np.array([x - u_mean for x in u])
+    b = float(du @ np.array([y - inv_mean for y in inv]) / (du @ du))
+    a = inv_mean - b * u_mean
+    lo = max(int(math.floor(min(u) - BOARD_BEYOND_POINTS * spread)), 0)
+    hi = min(int(math.ceil(max(u) + BOARD_BEYOND_POINTS * spread)) + 1, W)
     thr = np.full(W, target_depth)
     if hi > lo:
         inv_b = a + b * np.arange(lo, hi, dtype=float)

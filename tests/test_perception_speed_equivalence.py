@@ -817,3 +817,119 @@ def test_scores_agree_with_the_group_by_group_evaluation(layout):
                     finite += 1
                     assert abs(a - b) <= 1e-9 * max(1.0, abs(b))
     assert finite > 200
+
+
+# ---- issue 11, session 11: the depth image's small arrays in plain floats ---------------
+# The implementations before the change (harness/perception.py at df5a0f8), renamed.
+
+def ref11_target_depth_from_image(depth, target_px: np.ndarray) -> float:
+    H, W = depth.shape
+    if not np.isfinite(target_px).all():
+        target_px = target_px[np.isfinite(target_px).all(axis=1)]
+        if len(target_px) == 0:
+            return math.nan
+    c = target_px.mean(axis=0)
+    half = 0.25 * (target_px.max(axis=0) - target_px.min(axis=0))
+    u0, u1 = int(max(c[0] - half[0], 0)), int(min(c[0] + half[0], W - 1)) + 1
+    v0, v1 = int(max(c[1] - half[1], 0)), int(min(c[1] + half[1], H - 1)) + 1
+    if u1 <= u0 or v1 <= v0:
+        return math.nan
+    box = (slice(v0, v1), slice(u0, u1))
+    fast = getattr(depth, "median", None)
+    return fast(box) if fast is not None else P._median(depth[box])
+
+
+def ref11_depths_at(depth, px: np.ndarray) -> np.ndarray:
+    H, W = depth.shape
+    out = np.full(len(px), np.nan)
+    for i, (u, v) in enumerate(px.tolist()):
+        if math.isfinite(u) and math.isfinite(v):
+            c, r = int(round(u)), int(round(v))
+            if 0 <= c < W and 0 <= r < H:
+                out[i] = float(depth[r, c])
+    return out
+
+
+def ref11_candidate_depth(u_t: np.ndarray, z_t, target_depth: float, W: int):
+    if z_t is None:
+        return target_depth
+    ok = np.isfinite(z_t) & (z_t > 0)
+    u, inv = u_t[ok], 1.0 / z_t[ok]
+    spread = float(u.max() - u.min()) if u.size else 0.0
+    if spread < 2.0:
+        return target_depth
+    du = u - u.mean()
+    b = float(du @ (inv - inv.mean()) / (du @ du))
+    a = float(inv.mean() - b * u.mean())
+    lo = max(int(math.floor(u.min() - P.BOARD_BEYOND_POINTS * spread)), 0)
+    hi = min(int(math.ceil(u.max() + P.BOARD_BEYOND_POINTS * spread)) + 1, W)
+    thr = np.full(W, target_depth)
+    if hi > lo:
+        inv_b = a + b * np.arange(lo, hi, dtype=float)
+        board = np.where(inv_b > 0, 1.0 / np.maximum(inv_b, 1e-9), np.inf)
+        thr[lo:hi] = np.minimum(target_depth, board)
+    return thr
+
+
+def _board_points(rng, W, H):
+    """Four image points of a board (some rows NaN, some outside the image) and
+    their depths (some NaN, zero or negative)."""
+    u0, s = rng.uniform(-40, W), rng.uniform(1, 200)
+    v0 = rng.uniform(-40, H)
+    px = np.array([[u0, v0], [u0 + s, v0], [u0 + s, v0 + s], [u0, v0 + s]]) + rng.normal(0, 2, (4, 2))
+    z = rng.uniform(0.5, 9.0, 4) * rng.choice([1.0, 1e-3, 1e3])
+    for i in range(4):
+        k = rng.integers(8)
+        if k == 0:
+            px[i] = np.nan
+        elif k == 1:
+            px[i, rng.integers(2)] = np.nan
+        elif k == 2:
+            z[i] = rng.choice([np.nan, 0.0, -1.0, np.inf])
+    return px, z
+
+
+def test_target_depth_box_and_point_depths_are_bit_identical(paper):
+    """Float32 depth buffers as the renderer gives them (through LinearDepth, as the
+    backend serves them) and plain linear depth images; NaN rows, points off the image."""
+    from drivers.pybullet.camera import LinearDepth
+
+    intr = paper.intrinsics
+    rng = np.random.default_rng(111)
+    W, H = intr.width, intr.height
+    for k in range(1500):
+        buf = rng.random((H, W), dtype=np.float32) if k % 50 == 0 else None
+        if buf is None:
+            buf = np.full((H, W), np.float32(rng.uniform(0.9, 1.0)))
+            a, b = sorted(rng.integers(0, W, 2))
+            buf[:, a:b + 1] = np.float32(rng.uniform(0.5, 1.0))
+        for depth in (LinearDepth(buf), np.asarray(LinearDepth(buf))):
+            px, _ = _board_points(rng, W, H)
+            t_new, t_ref = P.target_depth_from_image(depth, px), ref11_target_depth_from_image(depth, px)
+            assert t_new == t_ref or (math.isnan(t_new) and math.isnan(t_ref))
+            d_new, d_ref = P.depths_at(depth, px), ref11_depths_at(depth, px)
+            assert np.array_equal(d_new, d_ref, equal_nan=True)
+
+
+def test_the_board_plane_threshold_is_bit_identical():
+    rng = np.random.default_rng(112)
+    for _ in range(20000):
+        px, z = _board_points(rng, 640, 480)
+        keep = np.isfinite(px).all(axis=1)
+        u, zt = px[keep, 0], z[keep]
+        target = float(rng.uniform(0.5, 9.0))
+        new, ref = P._candidate_depth(u, zt, target, 640), ref11_candidate_depth(u, zt, target, 640)
+        assert np.array_equal(np.asarray(new), np.asarray(ref), equal_nan=True)
+    assert P._candidate_depth(np.zeros(4), None, 2.5, 640) == 2.5
+
+
+def test_the_renderers_own_rgb_view_gives_its_rgba_buffer():
+    """The renderer's image is ``rgba[:, :, :3]`` of its own buffer: the view found
+    without walking the bases is the buffer's pixels, read only."""
+    rng = np.random.default_rng(5)
+    rgba = rng.integers(0, 256, (48, 64, 4), dtype=np.uint8)
+    view = P._rgba_parent(rgba[:, :, :3])
+    assert view is not None and view.shape == rgba.shape and np.array_equal(view, rgba)
+    assert not view.flags.writeable and np.shares_memory(view, rgba)
+    assert np.array_equal(P._gray(cv2, rgba[:, :, :3]), cv2.cvtColor(np.ascontiguousarray(rgba[:, :, :3]),
+                                                                    cv2.COLOR_RGB2GRAY))

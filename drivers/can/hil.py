@@ -26,7 +26,7 @@ from drivers.can.link import CAN_OPTIONS
 from drivers.pybullet import SIM_OPTIONS
 
 OPTIONS = {"channel", "interface", "world", "sensors", "log", "motor_node", "bitrate", "feedback_timeout_s",
-           "renderer", "physics_hz", "gui", "lead_ms"}
+           "renderer", "shadow_pass", "physics_hz", "gui", "lead_ms"}
 
 
 DEFAULT_WORLD = "pybullet"     # one default, for the command line and for library calls alike
@@ -58,7 +58,7 @@ class HilDriver(Driver):
             raise DriverConfigurationError(f"hil: world must be kinematic or pybullet, not {world!r}")
         inner_opts = {}
         if world == "pybullet":
-            for k in ("sensors", "renderer", "physics_hz", "gui"):
+            for k in ("sensors", "renderer", "shadow_pass", "physics_hz", "gui"):
                 if o.get(k) is not None:
                     inner_opts[k] = o[k]
         elif o.get("sensors") not in (None, "geometric"):
@@ -139,6 +139,7 @@ class HilDriver(Driver):
         if "renderer" in out["world"]:
             out["renderer"] = out["world"]["renderer"]
             out["sensors"] = out["world"]["sensors"]
+            out["shadow_pass"] = out["world"].get("shadow_pass")
         return out
 
     def report(self) -> dict:

@@ -37,12 +37,14 @@ BOARD_MESH = ASSETS / "target_board.obj"
 # the texture (four markers, one centred on each target point) is the layout's one
 # source: the board's side and its markers come from harness.board.layout()
 BOARD_TEXTURE = board.TEXTURE
-OPTIONS = {"gui", "physics_hz", "renderer", "sensors", "solver_iterations", "client"}
+OPTIONS = {"gui", "physics_hz", "renderer", "shadow_pass", "sensors", "solver_iterations", "client"}
 # the flags of a PyBullet world, shared with the backends that run one inside (hil)
 SIM_OPTIONS = (
     SENSORS_OPTION,
     Option("--gui", "gui", "open the GUI instead of DIRECT", store=True),
     Option("--renderer", "renderer", "camera renderer", choices=("auto", "egl", "tiny")),
+    Option("--shadow-pass", "shadow_pass", "the EGL renderer's shadow-map pass (default auto: off where "
+           "it can be switched, about half of a frame's cost)", choices=("auto", "on", "off")),
     Option("--physics-hz", "physics_hz", "physics rate (default 240; must divide the period)", type=int,
            minimum=0),
 )
@@ -243,9 +245,20 @@ class PyBulletDriver(Driver):
                              else Renderer(p, self.cid, prefer_egl=want != "tiny" and not gui, gui=gui))
             if want == "egl" and self.renderer.name != "egl":
                 raise DriverConfigurationError(f"pybullet: renderer egl requested but {self.renderer.reason}")
+            self._shadow_info = self._shadow_pass(self.options.get("shadow_pass", "auto"))
             self.proj = projection_matrix(self.intr)
         self._build_world(int(self.options.get("solver_iterations", 10)))
         self._sonar_setup()
+
+    def _shadow_pass(self, mode) -> str:
+        from drivers.pybullet.shadow import ShadowPassUnavailable
+
+        if mode not in ("auto", "on", "off"):
+            raise DriverConfigurationError(f"pybullet: shadow_pass must be auto, on or off, not {mode!r}")
+        try:
+            return self.renderer.set_shadow_pass(mode)
+        except ShadowPassUnavailable as exc:
+            raise DriverConfigurationError(f"pybullet: shadow_pass off requested but {exc}") from exc
 
     def _build_world(self, solver_iterations: int) -> None:
         p, cid, sc = self.p, self.cid, self.scenario
@@ -339,6 +352,7 @@ class PyBulletDriver(Driver):
         # per sensor, ray directions and origins in the base frame
         self._ray_dirs = np.einsum("sij,rj->sri", F[:, :3, :3], d)          # (S, rays, 3)
         self._ray_orig = F[:, :3, 3]
+        self._ray_orig_each = np.repeat(self._ray_orig, cfg.rays, axis=0)        # each ray's origin
         self._ray_start = 0.002
 
     def _on_activate(self) -> None:
@@ -415,13 +429,14 @@ class PyBulletDriver(Driver):
         cfg = self.scenario.sensors.sonar
         S, n = self._ray_dirs.shape[:2]
         dirs = (self._ray_dirs.reshape(-1, 3)) @ base_R.T
-        orig = np.repeat(self._ray_orig @ base_R.T + base_pos, n, axis=0)
+        orig = self._ray_orig_each @ base_R.T + base_pos
         start = orig + self._ray_start * dirs
         end = orig + cfg.range_max * dirs
         t0 = time.perf_counter()
         hits = self.p.rayTestBatch(start.tolist(), end.tolist(), numThreads=0, physicsClientId=self.cid)
         self.stages.add("pb_sonar_rays", time.perf_counter() - t0)
-        frac = np.array([h[2] if h[0] >= 0 and h[0] != self.robot else 1.0 for h in hits]).reshape(S, n)
+        robot = self.robot
+        frac = np.array([h[2] if h[0] >= 0 and h[0] != robot else 1.0 for h in hits]).reshape(S, n)
         near = frac.min(axis=1)     # the affine map to metres is increasing: its min is the nearest's
         r = self._ray_start + near * (cfg.range_max - self._ray_start)
         echo = near < 1.0
@@ -517,10 +532,13 @@ class PyBulletDriver(Driver):
         t0 = time.perf_counter()
         probes = self._marker_probes.reshape(-1, 3)
         to_cam = C - probes
-        ends = probes + to_cam * (0.01 / np.linalg.norm(to_cam, axis=1))[:, None]
+        # np.linalg.norm's own sum (its wrapper costs more than the arithmetic)
+        ends = probes + to_cam * (0.01 / np.sqrt((to_cam * to_cam).sum(axis=1)))[:, None]
         hits = self.p.rayTestBatch([C.tolist()] * len(probes), ends.tolist(), physicsClientId=self.cid)
         self.stages.add("pb_ground_truth", time.perf_counter() - t0)
-        occluded = np.array([h[0] >= 0 for h in hits]).reshape(4, -1).any(axis=1)
+        hit = [h[0] >= 0 for h in hits]
+        k = len(hit) // 4
+        occluded = np.array([any(hit[i * k:(i + 1) * k]) for i in range(4)])
         # the target points and the probes in one projection
         X, Y, z = world.project(self._truth_points, C, R)
         u, v = self.intr.to_pixels(X, Y)
@@ -543,8 +561,9 @@ class PyBulletDriver(Driver):
             if any(cp[8] <= 0 for cp in p.getContactPoints(self.robot, ob, physicsClientId=cid)):
                 collision = True
             # every link, as contacts are: the wheels stand 6 cm beyond the body's side
-            for cp in p.getClosestPoints(self.robot, ob, 5.0, physicsClientId=cid):
-                clearance = min(clearance, cp[8])
+            gaps = [cp[8] for cp in p.getClosestPoints(self.robot, ob, 5.0, physicsClientId=cid)]
+            if gaps:
+                clearance = min(clearance, min(gaps))
         self.stages.add("pb_ground_truth", time.perf_counter() - t0)
         return GroundTruth(st.x, st.y, st.theta, st.theta_pl, clearance, collision or clearance < 0,
                            int(np.count_nonzero(occluded & in_image)), int(np.count_nonzero(~in_image)),
@@ -557,6 +576,7 @@ class PyBulletDriver(Driver):
         if self.renderer is not None:
             out["renderer"] = self.renderer.name
             out["renderer_reason"] = self.renderer.reason
+            out["shadow_pass"] = self._shadow_info
         if self.sonar_layout is not None:
             c = self.scenario.sensors.sonar
             out["sonar"] = {"sensors": len(self.sonar_layout.x), "rays_per_sensor": c.rays,

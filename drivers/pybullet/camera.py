@@ -127,6 +127,10 @@ class Renderer:
         self.plugin = -1
         self.name = "tinyrenderer"
         self.reason = "EGL not requested"
+        self.origin: str | None = None           # the EGL plugin's file
+        self._shadow_flag = None                 # the EGL plugin's shadow-map switch, where it is set
+        self._shadow_want = 1
+        self.shadow_pass = "none"                # what this renderer does: none (TinyRenderer, GUI), on, off
         if gui:                       # the GUI has its own OpenGL context
             self.name, self.reason = "gui-opengl", "GUI mode renders with its window's OpenGL"
             self.flag = p.ER_BULLET_HARDWARE_OPENGL
@@ -143,14 +147,41 @@ class Renderer:
                 if self.plugin >= 0:
                     self.name = "egl"
                     self.reason = "eglRenderer plugin loaded"
+                    self.origin = spec.origin
+                    self.shadow_pass = "on"
                 else:
                     self.reason = "eglRenderer plugin failed to load (no EGL/Mesa libraries?)"
         self.flag = p.ER_BULLET_HARDWARE_OPENGL if self.plugin >= 0 else p.ER_TINY_RENDERER
         self._first = 0
 
+    def set_shadow_pass(self, mode: str) -> str:
+        """The EGL renderer's shadow-map pass (``drivers.pybullet.shadow``): ``on``;
+        ``off`` (ShadowPassUnavailable where this PyBullet build cannot switch it);
+        ``auto``: off where it can be switched, else on. Returns what it does, with
+        the reason when ``auto`` left it on. Other renderers have no such pass."""
+        from drivers.pybullet import shadow
+
+        if mode not in ("auto", "on", "off"):
+            raise ValueError(f"shadow pass must be auto, on or off, not {mode!r}")
+        if self.origin is None:
+            return self.shadow_pass
+        try:
+            self._shadow_flag = shadow.flag(self.origin)
+        except shadow.ShadowPassUnavailable as exc:
+            if mode == "off":
+                raise
+            self._shadow_flag, self._shadow_want, self.shadow_pass = None, 1, "on"    # the plugin's default
+            return "on" if mode == "on" else f"on (it cannot be switched off here: {exc})"
+        self._shadow_want = int(mode == "on")
+        self.shadow_pass = "on" if self._shadow_want else "off"
+        return self.shadow_pass
+
     def render(self, intr, C, R, proj: list[float]) -> tuple[np.ndarray, np.ndarray]:
         """(RGB uint8 H×W×3, depth buffer float H×W in [0, 1])."""
         p = self.p
+        if self._shadow_flag is not None:
+            # the switch is the plugin's, one per process: set for this renderer's frame
+            self._shadow_flag.value = self._shadow_want
         with quiet_stdout() if self._first < 3 else contextlib.nullcontext():     # the plugin's banner
             _, _, rgba, depth, _ = p.getCameraImage(
                 intr.width, intr.height, viewMatrix=view_matrix(C, R), projectionMatrix=proj, renderer=self.flag,
