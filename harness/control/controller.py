@@ -115,7 +115,6 @@ class Controller:
                                                   self.X_star, self.Y_star, self.z_star)
         self._vmax = np.array([limits.v_max, limits.omega_max, limits.varpi_max])
         self._amax = np.array([limits.dv_max, limits.domega_max, limits.dvarpi_max]) * params.Ts
-        self._vmax_l, self._amax_l = self._vmax.tolist(), self._amax.tolist()
         self.estimator = (FeatureEstimator(params.estimator, geom, params.Ts, self.X_star.size)
                           if params.occlusion != "avoid" else None)
         self.reset()
@@ -139,17 +138,10 @@ class Controller:
     def saturate(self, q: np.ndarray) -> np.ndarray:
         """Velocity bounds by uniform scaling (keeps the direction eq. 18 asks for,
         which is what keeps the target in view), then acceleration bounds per axis."""
-        qs = q.tolist()
-        if not all(map(math.isfinite, qs)):       # numpy's NaN propagation, kept as it was
-            ratio = float(np.max(np.abs(q) / self._vmax))
-            if ratio > 1.0:
-                q = q / ratio
-            return self.prev_command + np.clip(q - self.prev_command, -self._amax, self._amax)
-        # three numbers: plain floats, the same operations as numpy's, bit for bit
-        ratio = max(abs(a) / m for a, m in zip(qs, self._vmax_l))
+        ratio = float(np.max(np.abs(q) / self._vmax))
         if ratio > 1.0:
-            qs = [a / ratio for a in qs]
-        return np.array([p + min(max(a - p, -m), m) for a, p, m in zip(qs, self.prev_command.tolist(), self._amax_l)])
+            q = q / ratio
+        return self.prev_command + np.clip(q - self.prev_command, -self._amax, self._amax)
 
     def _leave_condition(self, phi: float) -> bool:
         """θ = θ_pl reached or passed in the sense of the avoidance motion.
