@@ -92,7 +92,7 @@ def locate(path: str) -> ctypes.c_ubyte:
     flag_offset, func, func_offset = _offsets(path)
     try:
         lib = ctypes.CDLL(path, mode=os.RTLD_NOLOAD | os.RTLD_LAZY)
-        base = ctypes.cast(getattr(lib, func), ctypes.c_void_p).value - func_offset
+        base = ctypes.cast(lib[func], ctypes.c_void_p).value - func_offset
     except (OSError, AttributeError) as exc:
         raise ShadowPassUnavailable(f"the plugin is not loaded in this process ({exc})") from exc
     addr = base + flag_offset
