@@ -392,6 +392,7 @@ def _candidate_depth(u_t: np.ndarray, z_t: np.ndarray | None, target_depth: floa
     if z_t is None:
         return target_depth
     # the (at most four) points in plain floats: numpy's calls cost more than the sums
+    # (numpy's 1-D mean adds left to right below 8 elements, as _row_sum does)
     pts = [(u, 1.0 / z) for u, z in zip(u_t.tolist(), z_t.tolist()) if math.isfinite(z) and z > 0]
     u = [p[0] for p in pts]
     spread = max(u) - min(u) if u else 0.0

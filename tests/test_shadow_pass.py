@@ -7,7 +7,9 @@ rather than written blindly. No timing is asserted here (BENCHMARKS.md)."""
 
 from __future__ import annotations
 
+import ctypes
 import importlib.util
+import os
 import shutil
 import subprocess
 
@@ -123,6 +125,16 @@ def _plugin() -> str:
     return spec.origin
 
 
+def _tool(name: str) -> str:
+    """A binutils program; in CI (which installs binutils) its absence is a failure, not a skip."""
+    path = shutil.which(name)
+    if path is None:
+        if os.environ.get("HARNESS_CI"):
+            pytest.fail(f"binutils' {name} is missing in CI (.ci/system-packages installs it)")
+        pytest.skip(f"binutils' {name} is not installed")
+    return path
+
+
 def test_a_file_that_is_not_elf_is_refused(tmp_path):
     f = tmp_path / "plugin.so"
     f.write_bytes(b"MZ\x90\x00" + bytes(200))
@@ -130,10 +142,15 @@ def test_a_file_that_is_not_elf_is_refused(tmp_path):
         shadow.locate(str(f))
 
 
+def test_a_truncated_plugin_is_refused_not_crashed_on(tmp_path):
+    f = tmp_path / "eglRenderer.so"
+    f.write_bytes(open(_plugin(), "rb").read(4096))        # the header, the section table cut off
+    with pytest.raises(shadow.ShadowPassUnavailable, match="cannot read"):
+        shadow.locate(str(f))
+
+
 def test_a_stripped_plugin_is_refused(tmp_path):
-    strip = shutil.which("strip")
-    if strip is None:
-        pytest.skip("binutils' strip is not installed")
+    strip = _tool("strip")
     f = tmp_path / "eglRenderer.so"
     shutil.copy(_plugin(), f)
     subprocess.run([strip, "--strip-all", str(f)], check=True)
@@ -154,9 +171,7 @@ def test_the_flag_found_is_the_byte_the_symbol_table_names(paper):
     """Independent of the code's own arithmetic: binutils' readelf gives the symbol's
     value, /proc/self/maps the plugin's lowest mapping (the load address: the
     plugin's first segment starts at offset 0, address 0)."""
-    readelf = shutil.which("readelf")
-    if readelf is None:
-        pytest.skip("binutils' readelf is not installed")
+    readelf = _tool("readelf")
     d = _egl_driver(paper, shadow_pass="on")
     try:
         path = d.renderer.origin
@@ -166,7 +181,34 @@ def test_the_flag_found_is_the_byte_the_symbol_table_names(paper):
         with open("/proc/self/maps") as maps:
             base = min(int(line.split()[0].split("-")[0], 16) for line in maps
                        if line.rstrip().endswith(path) and int(line.split()[2], 16) == 0)
-        import ctypes
         assert ctypes.addressof(shadow.flag(path)) == base + value[0]
+        # a load address one page off is refused before anything is written
+        with pytest.raises(shadow.ShadowPassUnavailable, match="load address does not match"):
+            shadow._checked(base + 4096, base + value[0], path)
     finally:
         d.close()
+
+
+def test_a_shared_clients_renderer_takes_each_drivers_setting(paper):
+    """Campaign workers keep one client, and its renderer, for every run: a run with
+    the pass on, then one with the default, render as drivers of their own do."""
+    from drivers.pybullet import PyBulletClient
+
+    alone = {}
+    for mode in ("on", "auto"):
+        d = _egl_driver(paper, shadow_pass=mode)
+        try:
+            alone[mode] = _floor_gray(d)[1]
+        finally:
+            d.close()
+    client = PyBulletClient()
+    try:
+        for mode in ("on", "auto", "on"):
+            d = _egl_driver(paper, shadow_pass=mode, client=client)
+            try:
+                assert d.info()["shadow_pass"] == ("on" if mode == "on" else "off")
+                assert np.array_equal(_floor_gray(d)[1], alone[mode])
+            finally:
+                d.close()
+    finally:
+        client.close()

@@ -236,6 +236,9 @@ class PyBulletDriver(Driver):
             raise DriverConfigurationError("pybullet: could not connect (GUI needs a display; use DIRECT)")
         # the EGL plugin only draws shapes created after it is loaded
         self.renderer = None
+        shadow_mode = self.options.get("shadow_pass", "auto")
+        if shadow_mode not in ("auto", "on", "off"):
+            raise DriverConfigurationError(f"pybullet: shadow_pass must be auto, on or off, not {shadow_mode!r}")
         if mode == "rendered":
             from drivers.pybullet.camera import Renderer, projection_matrix
             want = self.options.get("renderer", "auto")
@@ -245,16 +248,14 @@ class PyBulletDriver(Driver):
                              else Renderer(p, self.cid, prefer_egl=want != "tiny" and not gui, gui=gui))
             if want == "egl" and self.renderer.name != "egl":
                 raise DriverConfigurationError(f"pybullet: renderer egl requested but {self.renderer.reason}")
-            self._shadow_info = self._shadow_pass(self.options.get("shadow_pass", "auto"))
+            self._shadow_info = self._shadow_pass(shadow_mode)
             self.proj = projection_matrix(self.intr)
         self._build_world(int(self.options.get("solver_iterations", 10)))
         self._sonar_setup()
 
-    def _shadow_pass(self, mode) -> str:
+    def _shadow_pass(self, mode: str) -> str:
         from drivers.pybullet.shadow import ShadowPassUnavailable
 
-        if mode not in ("auto", "on", "off"):
-            raise DriverConfigurationError(f"pybullet: shadow_pass must be auto, on or off, not {mode!r}")
         try:
             return self.renderer.set_shadow_pass(mode)
         except ShadowPassUnavailable as exc:

@@ -149,6 +149,9 @@ class Renderer:
                     self.reason = "eglRenderer plugin loaded"
                     self.origin = spec.origin
                     self.shadow_pass = "on"
+                    from drivers.pybullet import shadow
+                    # the flag is one per process: where another renderer set it, this one sets it back
+                    self._shadow_flag = shadow.located(spec.origin)
                 else:
                     self.reason = "eglRenderer plugin failed to load (no EGL/Mesa libraries?)"
         self.flag = p.ER_BULLET_HARDWARE_OPENGL if self.plugin >= 0 else p.ER_TINY_RENDERER

@@ -57,33 +57,60 @@ def _symbols(data: bytes, sections: list[tuple], kind: int):
             yield data[str_off + name_at:end].decode("ascii", "replace"), info & 0xF, shndx, value, sym_size
 
 
+ENTRY = "initPlugin_eglRendererPlugin"       # the function PyBullet itself looks the plugin up by
+
+
 def _offsets(path: str) -> tuple[int, str, int]:
-    """The flag's offset in the library, and one exported function with its offset
-    (the pair that gives the load address)."""
-    data = Path(path).read_bytes()
+    """The flag's offset in the library, and an exported function of the plugin
+    with its offset (the pair that gives the load address): PyBullet's entry point
+    where it exports one, else the first defined function."""
+    try:
+        data = Path(path).read_bytes()
+        return _offsets_in(data, path)
+    except (OSError, struct.error, IndexError, ValueError) as exc:      # unreadable or malformed
+        raise ShadowPassUnavailable(f"cannot read {Path(path).name}'s symbol table ({exc})") from exc
+
+
+def _offsets_in(data: bytes, path: str) -> tuple[int, str, int]:
     sections = _sections(data)
     flag = [v for n, t, ndx, v, sz in _symbols(data, sections, _SHT_SYMTAB)
             if n == SYMBOL and t == _STT_OBJECT and ndx != 0 and sz == 1]
     if len(flag) != 1:
         raise ShadowPassUnavailable(f"{Path(path).name} has no single one-byte '{SYMBOL}' in its symbol table "
                                     "(stripped, or another renderer version)")
-    for name, typ, ndx, value, _ in _symbols(data, sections, _SHT_DYNSYM):
-        if typ == _STT_FUNC and ndx != 0 and value and name:
-            return flag[0], name, value
-    raise ShadowPassUnavailable(f"{Path(path).name} exports no function to locate it by")
+    funcs = [(name, value) for name, typ, ndx, value, _ in _symbols(data, sections, _SHT_DYNSYM)
+             if typ == _STT_FUNC and ndx != 0 and value and name]
+    if not funcs:
+        raise ShadowPassUnavailable(f"{Path(path).name} exports no function to locate it by")
+    name, value = next((f for f in funcs if f[0] == ENTRY), funcs[0])
+    return flag[0], name, value
 
 
-def _writable(addr: int, path: str) -> bool:
-    """Whether ``addr`` lies in a writable mapping of the file ``path`` in this process."""
+def _mappings(path: str) -> list[tuple[int, int, str, int]]:
+    """(start, end, permissions, file offset) of this process's mappings of the file ``path``."""
     real = os.path.realpath(path)
-    with open("/proc/self/maps") as maps:
-        for line in maps:
-            parts = line.split(maxsplit=5)
-            if len(parts) == 6 and "w" in parts[1] and os.path.realpath(parts[5].strip()) == real:
-                lo, hi = (int(x, 16) for x in parts[0].split("-"))
-                if lo <= addr < hi:
-                    return True
-    return False
+    out = []
+    try:
+        with open("/proc/self/maps") as maps:
+            for line in maps:
+                parts = line.split(maxsplit=5)
+                if len(parts) == 6 and os.path.realpath(parts[5].strip()) == real:
+                    lo, hi = (int(x, 16) for x in parts[0].split("-"))
+                    out.append((lo, hi, parts[1], int(parts[2], 16)))
+    except OSError as exc:
+        raise ShadowPassUnavailable(f"cannot read this process's mappings ({exc})") from exc
+    return out
+
+
+def _checked(base: int, addr: int, path: str) -> None:
+    """The load address must be where the file's first page is mapped (a DSO's first
+    segment: file offset 0 at address 0), and the flag in a writable mapping of it."""
+    maps = _mappings(path)
+    starts = [lo for lo, _, _, off in maps if off == 0]
+    if base % 4096 or not starts or base != min(starts):
+        raise ShadowPassUnavailable("the plugin's load address does not match its mapping in this process")
+    if not any(lo <= addr < hi and "w" in perm for lo, hi, perm, _ in maps):
+        raise ShadowPassUnavailable(f"'{SYMBOL}' does not fall in a writable mapping of the plugin")
 
 
 def locate(path: str) -> ctypes.c_ubyte:
@@ -96,22 +123,33 @@ def locate(path: str) -> ctypes.c_ubyte:
     except (OSError, AttributeError) as exc:
         raise ShadowPassUnavailable(f"the plugin is not loaded in this process ({exc})") from exc
     addr = base + flag_offset
-    if not _writable(addr, path):
-        raise ShadowPassUnavailable(f"'{SYMBOL}' does not fall in a writable mapping of the plugin")
+    _checked(base, addr, path)
     byte = ctypes.c_ubyte.from_address(addr)
     if byte.value not in (0, 1):
         raise ShadowPassUnavailable(f"'{SYMBOL}' holds {byte.value}, not a bool")
     return byte
 
 
-_FLAGS: dict[str, ctypes.c_ubyte] = {}
+_FLAGS: dict[str, ctypes.c_ubyte | ShadowPassUnavailable] = {}
 
 
 def flag(path: str) -> ctypes.c_ubyte:
-    """``locate(path)``, once per process. The address stays valid: ctypes never
-    closes the handle ``locate`` opened, so the library stays mapped (and keeps its
-    globals) after PyBullet unloads the plugin, and a later ``loadPlugin`` maps
-    nothing new."""
+    """``locate(path)``, once per process (its refusal too: the file is not read
+    again). The address stays valid: ctypes never closes the handle ``locate``
+    opened, so the library stays mapped (and keeps its globals) after PyBullet
+    unloads the plugin, and a later ``loadPlugin`` maps nothing new."""
     if path not in _FLAGS:
-        _FLAGS[path] = locate(path)
-    return _FLAGS[path]
+        try:
+            _FLAGS[path] = locate(path)
+        except ShadowPassUnavailable as exc:
+            _FLAGS[path] = exc
+    found = _FLAGS[path]
+    if isinstance(found, ShadowPassUnavailable):
+        raise found
+    return found
+
+
+def located(path: str) -> ctypes.c_ubyte | None:
+    """The flag if some renderer in this process has located it, else None."""
+    found = _FLAGS.get(path)
+    return None if isinstance(found, ShadowPassUnavailable) or found is None else found
