@@ -76,6 +76,7 @@ def pybullet_run(sc, sensors: str, repeats: int) -> dict:
            f"{pre}_harness_overhead_pct": round(100 * (tick - pb) / tick, 1)}
     if "renderer" in s["driver_info"]:
         out[f"{pre}_renderer"] = s["driver_info"]["renderer"]
+        out[f"{pre}_shadow_pass"] = s["driver_info"].get("shadow_pass")
     for k, v in stages.items():
         out[f"{pre}_stage_{k}_ms"] = round(v, 3)
     out[f"{pre}_stage_unaccounted_ms"] = round(tick - sum(stages.values()), 3)
