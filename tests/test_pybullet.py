@@ -472,6 +472,8 @@ def test_the_bench_replays_a_rendered_mission_on_its_own_frames(paper):
     assert after.trace.rows() == ref.trace.rows()
     assert after.summary["timing_ms_per_tick"]["pb_render"] > 0.5 * ref.summary["timing_ms_per_tick"]["pb_render"]
     r = replayed_frames(sc, 1)
-    assert r["pybullet_rendered_replay_with_render_render_ms"] > 0.5 * r["pybullet_rendered_replay_rendered_run_tick_ms"]
+    # the render between periods is a real one (tens of times the served frames' stage),
+    # whatever the load (the rendered run's tick, from another run, may be twice as long)
+    assert r["pybullet_rendered_replay_with_render_render_ms"] > 20 * r["pybullet_rendered_replay_render_ms"]
     assert r["pybullet_rendered_replay_render_ms"] < 0.05 * r["pybullet_rendered_replay_rendered_run_tick_ms"]
     assert 0 < r["pybullet_rendered_replay_harness_ms"] < r["pybullet_rendered_replay_rendered_run_tick_ms"]
