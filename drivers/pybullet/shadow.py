@@ -10,10 +10,11 @@ not the plugin), and on Mesa's llvmpipe it is about half of each frame's cost
 off), and this module finds that byte in the loaded plugin and sets it.
 
 Finding it: the symbol's offset comes from the plugin file's ELF symbol table, the
-library's load address from an exported function of it (``dlsym`` through ctypes, on
-the handle of the already loaded file: ``RTLD_NOLOAD``). The byte is written only if
-it lies in a writable mapping of that same file and holds 0 or 1; anything else (no
-symbol table, another format, not loaded) leaves the pass as it is and says why.
+library's load address from an exported function of it (PyBullet's entry point,
+``dlsym`` through ctypes on the handle of the already loaded file: ``RTLD_NOLOAD``).
+The byte is written only if that address is where the file's first page is mapped,
+the byte lies in a writable mapping of that same file and it holds 0 or 1; anything
+else (no symbol table, another format, not loaded) leaves the pass as it is and says why.
 """
 
 from __future__ import annotations
