@@ -27,6 +27,7 @@ import numpy as np
 from drivers.base import SENSORS_OPTION, Command, Driver, GroundTruth, Observation, Option
 from drivers.errors import DriverConfigurationError, DriverOperationError
 from drivers.geometric import exact_obstacles, exact_sensors
+from drivers.pybullet import shadow
 from drivers.pybullet.camera import quiet_stdout
 from harness import board, resources, world
 from harness.control.laws import wrap
@@ -44,7 +45,7 @@ SIM_OPTIONS = (
     Option("--gui", "gui", "open the GUI instead of DIRECT", store=True),
     Option("--renderer", "renderer", "camera renderer", choices=("auto", "egl", "tiny")),
     Option("--shadow-pass", "shadow_pass", "the EGL renderer's shadow-map pass (default auto: off where "
-           "it can be switched, about half of a frame's cost)", choices=("auto", "on", "off")),
+           "it can be switched, about half of a frame's cost)", choices=shadow.MODES),
     Option("--physics-hz", "physics_hz", "physics rate (default 240; must divide the period)", type=int,
            minimum=0),
 )
@@ -237,7 +238,7 @@ class PyBulletDriver(Driver):
         # the EGL plugin only draws shapes created after it is loaded
         self.renderer = None
         shadow_mode = self.options.get("shadow_pass", "auto")
-        if shadow_mode not in ("auto", "on", "off"):
+        if shadow_mode not in shadow.MODES:
             raise DriverConfigurationError(f"pybullet: shadow_pass must be auto, on or off, not {shadow_mode!r}")
         if mode == "rendered":
             from drivers.pybullet.camera import Renderer, projection_matrix
@@ -248,18 +249,13 @@ class PyBulletDriver(Driver):
                              else Renderer(p, self.cid, prefer_egl=want != "tiny" and not gui, gui=gui))
             if want == "egl" and self.renderer.name != "egl":
                 raise DriverConfigurationError(f"pybullet: renderer egl requested but {self.renderer.reason}")
-            self._shadow_info = self._shadow_pass(shadow_mode)
+            try:
+                self._shadow_info = self.renderer.set_shadow_pass(shadow_mode)
+            except shadow.ShadowPassUnavailable as exc:
+                raise DriverConfigurationError(f"pybullet: shadow_pass off requested but {exc}") from exc
             self.proj = projection_matrix(self.intr)
         self._build_world(int(self.options.get("solver_iterations", 10)))
         self._sonar_setup()
-
-    def _shadow_pass(self, mode: str) -> str:
-        from drivers.pybullet.shadow import ShadowPassUnavailable
-
-        try:
-            return self.renderer.set_shadow_pass(mode)
-        except ShadowPassUnavailable as exc:
-            raise DriverConfigurationError(f"pybullet: shadow_pass off requested but {exc}") from exc
 
     def _build_world(self, solver_iterations: int) -> None:
         p, cid, sc = self.p, self.cid, self.scenario

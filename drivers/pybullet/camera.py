@@ -13,6 +13,8 @@ import os
 
 import numpy as np
 
+from drivers.pybullet import shadow
+
 NEAR = 0.05
 FAR = 30.0
 # A low light: the EGL renderer's shadow-map pass costs in proportion to the floor
@@ -129,8 +131,7 @@ class Renderer:
         self.reason = "EGL not requested"
         self.origin: str | None = None           # the EGL plugin's file
         self._shadow_flag = None                 # the EGL plugin's shadow-map switch, where it is set
-        self._shadow_want = 1
-        self.shadow_pass = "none"                # what this renderer does: none (TinyRenderer, GUI), on, off
+        self._shadow_want = 1                    # the plugin's default: the pass on
         if gui:                       # the GUI has its own OpenGL context
             self.name, self.reason = "gui-opengl", "GUI mode renders with its window's OpenGL"
             self.flag = p.ER_BULLET_HARDWARE_OPENGL
@@ -148,8 +149,6 @@ class Renderer:
                     self.name = "egl"
                     self.reason = "eglRenderer plugin loaded"
                     self.origin = spec.origin
-                    self.shadow_pass = "on"
-                    from drivers.pybullet import shadow
                     # the flag is one per process: where another renderer set it, this one sets it back
                     self._shadow_flag = shadow.located(spec.origin)
                 else:
@@ -162,9 +161,7 @@ class Renderer:
         ``off`` (ShadowPassUnavailable where this PyBullet build cannot switch it);
         ``auto``: off where it can be switched, else on. Returns what it does, with
         the reason when ``auto`` left it on. Other renderers have no such pass."""
-        from drivers.pybullet import shadow
-
-        if mode not in ("auto", "on", "off"):
+        if mode not in shadow.MODES:
             raise ValueError(f"shadow pass must be auto, on or off, not {mode!r}")
         if self.origin is None:
             return self.shadow_pass
@@ -173,11 +170,17 @@ class Renderer:
         except shadow.ShadowPassUnavailable as exc:
             if mode == "off":
                 raise
-            self._shadow_flag, self._shadow_want, self.shadow_pass = None, 1, "on"    # the plugin's default
+            self._shadow_flag, self._shadow_want = None, 1           # left as the plugin has it: on
             return "on" if mode == "on" else f"on (it cannot be switched off here: {exc})"
         self._shadow_want = int(mode == "on")
-        self.shadow_pass = "on" if self._shadow_want else "off"
         return self.shadow_pass
+
+    @property
+    def shadow_pass(self) -> str:
+        """What this renderer does: ``none`` (TinyRenderer, the GUI), ``on`` or ``off``."""
+        if self.origin is None:
+            return "none"
+        return "on" if self._shadow_want else "off"
 
     def render(self, intr, C, R, proj: list[float]) -> tuple[np.ndarray, np.ndarray]:
         """(RGB uint8 H×W×3, depth buffer float H×W in [0, 1])."""

@@ -25,6 +25,7 @@ import struct
 from pathlib import Path
 
 SYMBOL = "useShadowMap"
+MODES = ("auto", "on", "off")           # the backends' shadow_pass option
 _SHT_SYMTAB, _SHT_DYNSYM = 2, 11
 _STT_OBJECT, _STT_FUNC = 1, 2
 
