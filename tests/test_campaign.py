@@ -96,6 +96,26 @@ def test_family_digest_names_the_scenarios_not_the_backend():
     assert family_digest(fam, base) != family_digest(replace(fam, duration=60.0), base)
 
 
+def test_family_digest_counts_the_urdf_by_its_contents_not_its_place(tmp_path):
+    """Two checkouts of the same files draw the same scenarios: ``compare`` must not
+    call their family changed (the digest held the URDF's absolute path)."""
+    from dataclasses import replace
+
+    from harness.campaign.family import family_digest
+
+    fam, base = load_family(resolve_family("isolated"))
+    text = Path(base.robot.urdf).read_bytes()
+    moved = tmp_path / "elsewhere" / "scout.urdf"
+    moved.parent.mkdir()
+    moved.write_bytes(text)
+    edited = tmp_path / "scout.urdf"
+    edited.write_bytes(text.replace(b"</robot>", b"<!-- another robot -->\n</robot>"))
+    assert edited.read_bytes() != text
+    at = lambda f: replace(base, path=str(tmp_path / "nominal.yaml"), robot=replace(base.robot, urdf=str(f)))
+    assert family_digest(fam, at(moved)) == family_digest(fam, base)
+    assert family_digest(fam, at(edited)) != family_digest(fam, base)
+
+
 def _gaps(sc):
     c = sc.obstacles
     return [math.hypot(a.x - b.x, a.y - b.y) - a.radius - b.radius for i, a in enumerate(c) for b in c[i + 1:]]

@@ -200,8 +200,13 @@ def resolve_family(name: str) -> Path:
 def family_digest(fam: Family, base: Scenario) -> str:
     """What the drawn scenarios depend on: the family's keys and its base scenario's,
     less the backend (``driver``, ``sensors.mode``: campaigns of one family on two
-    backends run the same scenarios)."""
-    base = replace(base, path="", driver="", sensors=replace(base.sensors, mode=None))
+    backends run the same scenarios) and less where the files lie: the URDF counts by
+    its contents, so two checkouts of the same files give the same digest."""
+    urdf = base.robot.urdf
+    if urdf:
+        urdf = hashlib.sha256(Path(urdf).read_bytes()).hexdigest()
+    base = replace(base, path="", driver="", sensors=replace(base.sensors, mode=None),
+                   robot=replace(base.robot, urdf=urdf))
     blob = json.dumps([to_dict(replace(fam, path="", description="")), to_dict(base)], sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
