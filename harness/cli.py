@@ -175,7 +175,7 @@ def _cmd_campaign(args) -> int:
     _sigterm_raises()
     n = args.n if args.n is not None or args.in_scope is not None else 100
     camp = Campaign(Spec(str(resolve_family(args.family)), args.seed, n, args.in_scope, args.driver, args.sensors,
-                         tuple(args.control)), args.out)
+                         tuple(args.control), args.shadow_pass), args.out)
     if not args.quiet:
         print(f"harness: campaign {camp.family.name} seed {args.seed} on {camp.driver}, writing {camp.out}/",
               file=sys.stderr)
@@ -296,6 +296,9 @@ def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     c.add_argument("--driver", default=None, help="backend (default: the base scenario's)")
     c.add_argument("--sensors", choices=("rendered", "geometric"), default=None,
                    help="simulator sensors (default: the base scenario's, else the backend's)")
+    c.add_argument("--shadow-pass", default=None, metavar="MODE",
+                   help="rendered pybullet runs: the EGL renderer's shadow-map pass, auto, on or off (default auto: "
+                   "off where it can be switched); recorded in campaign.json, and a resume must match it")
     c.add_argument("--workers", type=int, default=None, help="local processes or local Ray CPUs (default: all cores)")
     c.add_argument("--backend", choices=("local", "ray"), default="local")
     c.add_argument("--address", default=None, help="ray: an existing cluster's address (default: a local instance)")

@@ -243,6 +243,47 @@ def test_failure_scenario_reproduces_through_harness_run(tmp_path, capsys):
                 ".yaml").exists()                     # successes keep no scenario file
 
 
+def test_a_rendered_campaign_records_its_shadow_pass_and_holds_resumes_to_it(tmp_path, capsys):
+    """The EGL renderer's shadow pass changes the images, so the outcomes can change:
+    the campaign records what it asked for and what its runs did, refuses to resume
+    with another, and a failure's reproduce line carries it (the same trace again)."""
+    fam = tmp_path / "short.yaml"          # isolated, 1.5 s a run: not converged, so a failure file
+    fam.write_text((REPO / "configs/campaigns/isolated.yaml").read_text().replace(
+        "base: ../scenarios/nominal.yaml", f"base: {REPO / 'configs/scenarios/nominal.yaml'}") + "duration: 1.5\n")
+    args = ["campaign", str(fam), "--in-scope", "1", "--driver", "pybullet", "--sensors", "rendered",
+            "--workers", "1", "--quiet"]
+    on = tmp_path / "on"
+    assert main(args + ["--shadow-pass", "on", "--out", str(on)]) == 0
+    s = json.loads((on / "summary.json").read_text())
+    assert s["shadow_pass"] == "on" and s["shadow_pass_this_invocation"] == {"on": 1}
+    [f] = (on / "scenarios").glob("*.yaml")
+    [line] = [x for x in f.read_text().splitlines() if x.startswith("# reproduce:")]
+    assert line == f"# reproduce: harness run {f} --shadow-pass on"
+    again = tmp_path / "again"
+    assert main(["run", str(f), "--shadow-pass", "on", "--out", str(again), "--quiet", "--no-plots",
+                 "--no-video"]) == 1
+    assert (again / "trace.csv").read_text() == (on / "scenarios" / f"{f.stem}.trace.csv").read_text()
+    capsys.readouterr()
+    before = (on / "runs.csv").read_text()
+    assert main(args + ["--shadow-pass", "off", "--out", str(on)]) == 2
+    assert "shadow_pass 'on' there, 'off' here" in capsys.readouterr().err
+    assert (on / "runs.csv").read_text() == before
+    auto = tmp_path / "auto"               # the default: off where it can be switched (tests/test_shadow_pass.py)
+    assert main(args + ["--out", str(auto)]) == 0
+    s = json.loads((auto / "summary.json").read_text())
+    assert s["shadow_pass"] == "auto" and s["shadow_pass_this_invocation"] == {"off": 1}
+    [f] = (auto / "scenarios").glob("*.yaml")
+    assert f"# reproduce: harness run {f}\n" in f.read_text()
+    assert main(["campaign", "compare", str(on), str(auto)]) == 0
+    assert "note: the EGL shadow pass differs: 'on' in A, 'auto' in B" in capsys.readouterr().out
+    assert main(args + ["--shadow-pass", "sometimes", "--out", str(tmp_path / "bad")]) == 2
+    assert "--shadow-pass: must be one of auto, on, off, got 'sometimes'" in capsys.readouterr().err
+    assert main(["campaign", "isolated", "--n", "2", "--driver", "kinematic", "--shadow-pass", "off",
+                 "--out", str(tmp_path / "kin"), "--quiet"]) == 2
+    assert "--shadow-pass: applies to the pybullet backend's rendered camera only" in capsys.readouterr().err
+    assert not (tmp_path / "bad").exists() and not (tmp_path / "kin").exists()
+
+
 def test_a_run_that_raises_is_recorded_not_fatal(tmp_path):
     s = _campaign(tmp_path, family="isolated", n=12, driver="tests.fake_drivers:RaisingDriver")
     rows = _rows(tmp_path)

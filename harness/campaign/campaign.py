@@ -48,6 +48,7 @@ class Spec:
     driver: str | None = None
     sensors: str | None = None
     control: tuple[str, ...] = ()       # ``--control KEY=VALUE``: controller.yaml keys for this campaign
+    shadow_pass: str | None = None      # the EGL renderer's shadow-map pass (rendered pybullet runs; default auto)
 
     def validate(self) -> None:
         if self.seed < 0:
@@ -57,6 +58,10 @@ class Spec:
         for key, v in (("--n", self.n), ("--in-scope", self.in_scope)):
             if v is not None and v < 1:
                 raise ConfigError("harness campaign", key, f"must be >= 1, got {v}")
+        from drivers.pybullet.shadow import MODES
+        if self.shadow_pass is not None and self.shadow_pass not in MODES:
+            raise ConfigError("harness campaign", "--shadow-pass",
+                              f"must be one of {', '.join(MODES)}, got {self.shadow_pass!r}")
 
 
 def _num(x) -> str:
@@ -128,6 +133,13 @@ class Campaign:
                               "robot): a campaign runs simulated backends only (kinematic, pybullet)")
         if self.driver == "kinematic" and base.sensors.mode == "rendered":
             raise ConfigError(spec.family_path, "--sensors", "the kinematic backend has no renderer")
+        rendered = self.driver == "pybullet" and base.sensors.mode == "rendered"
+        if spec.shadow_pass is not None and not rendered:
+            raise ConfigError(spec.family_path, "--shadow-pass", "applies to the pybullet backend's rendered "
+                              f"camera only; this campaign runs {self.driver} with {base.sensors.mode} sensors")
+        # the images, and so the outcomes, depend on it: recorded, and a resume must match
+        shadow_pass = (spec.shadow_pass or "auto") if rendered else None
+        self.options = {"shadow_pass": shadow_pass} if rendered else {}
         digest = family_digest(self.family, base)      # the scenarios drawn; the controller may differ
         self.control = control_overrides(spec.control)
         base = with_control(base, self.control)
@@ -137,7 +149,7 @@ class Campaign:
         self.meta = {"family": self.family.name, "family_file": str(Path(spec.family_path).resolve()),
                      "family_digest": digest, "seed": spec.seed, "requested_n": spec.n,
                      "requested_in_scope": spec.in_scope, "driver": self.driver, "sensors": base.sensors.mode,
-                     "control": self.control, "code_digest": code_digest()}
+                     "control": self.control, "shadow_pass": shadow_pass, "code_digest": code_digest()}
         self._lock = None
 
     # -- folder ------------------------------------------------------------------
@@ -150,7 +162,7 @@ class Campaign:
             raise CampaignError(self.out, "--out", "is not a folder")
         if meta_path.exists():
             old = read_meta(meta_path)
-            keys = ("family_digest", "seed", "driver", "sensors", "control", "code_digest")
+            keys = ("family_digest", "seed", "driver", "sensors", "control", "shadow_pass", "code_digest")
             diff = [k for k in keys if old.get(k) != self.meta[k]]
             if diff:
                 why = ("the code changed since its runs (code_digest): compare before and after in two folders"
@@ -186,7 +198,7 @@ class Campaign:
         urdf = Path(doc["robot"]["urdf"])
         if urdf.is_relative_to(REPO):              # workers resolve it against their own package
             doc["robot"]["urdf"] = str(urdf.relative_to(REPO))
-        return Task(d.index, doc, self.driver, {})
+        return Task(d.index, doc, self.driver, dict(self.options))
 
     def _keep_failure(self, d: Drawn, res: dict) -> None:
         """A standalone scenario that ``harness run`` reproduces, with the campaign's
@@ -195,7 +207,7 @@ class Campaign:
         stem = f"{d.index:05d}"
         doc = scenario_to_dict(d.scenario)
         head = (f"# {self.family.name} seed {self.spec.seed} #{d.index}: {res['outcome']} on {self.driver}\n"
-                f"# reproduce: harness run {folder / stem}.yaml\n")
+                f"# reproduce: harness run {folder / stem}.yaml{self._run_flags()}\n")
         atomic_write(folder / f"{stem}.yaml", lambda fh: fh.write(head + yaml.safe_dump(doc, sort_keys=False)))
         if res.get("trace") is not None:
             def w(fh):
@@ -205,6 +217,12 @@ class Campaign:
             atomic_write(folder / f"{stem}.trace.csv", w)
         if res["outcome"] == "error":
             atomic_write(folder / f"{stem}.error.txt", lambda fh: fh.write(res["error"]))
+
+    def _run_flags(self) -> str:
+        """The ``harness run`` flags that give a failure's run the campaign's options
+        (none where they are ``harness run``'s defaults)."""
+        mode = self.options.get("shadow_pass", "auto")
+        return "" if mode == "auto" else f" --shadow-pass {mode}"
 
     # -- run ----------------------------------------------------------------------
     def run(self, workers: int | None = None, backend: str = "local", address: str | None = None,
@@ -230,6 +248,7 @@ class Campaign:
         counts = Counter(r["outcome"] for i, r in done.items() if i in draws)
         bar = _progress(len(draws), len(draws) - len(todo), counts, quiet)
         interrupted, results, ran = None, None, [0, 0.0]      # runs, simulated s in this invocation
+        shadow_ran = Counter()            # what the rendered runs' shadow pass did (auto: off or on)
         try:
             for d in todo:
                 if d.scenario is None:
@@ -247,6 +266,8 @@ class Campaign:
                 counts[res["outcome"]] += 1
                 ran[0] += 1
                 ran[1] += res.get("sim_time_s") or 0.0
+                if res.get("shadow_pass") is not None:
+                    shadow_ran[res["shadow_pass"]] += 1
                 bar.step(counts)
         except KeyboardInterrupt as exc:          # Ctrl-C, or SIGTERM through the CLI
             interrupted = exc
@@ -258,7 +279,7 @@ class Campaign:
         from harness.campaign.report import write_report
         try:
             summary = write_report(self, draws, time.perf_counter() - wall0, complete=interrupted is None,
-                                   workers=workers, backend=backend, ran=ran)
+                                   workers=workers, backend=backend, ran=ran, shadow_ran=shadow_ran)
         finally:
             self._lock.close()                    # the folder is free once its report is written
         if interrupted is not None:

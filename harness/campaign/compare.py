@@ -28,6 +28,9 @@ def compare(a: str | Path, b: str | Path) -> dict:
     if ma.get("family_digest") != mb.get("family_digest"):
         notes.append("the family or its base scenario changed between the two: the same index may be another "
                      "scenario")
+    if ma.get("shadow_pass") != mb.get("shadow_pass"):
+        notes.append(f"the EGL shadow pass differs: {ma.get('shadow_pass')!r} in A, {mb.get('shadow_pass')!r} in B "
+                     "(the rendered images differ)")
     changed = []
     for i in sorted(set(ra) & set(rb)):
         oa, ob = ra[i]["outcome"], rb[i]["outcome"]

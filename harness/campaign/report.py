@@ -82,15 +82,18 @@ def summarise(rows: list[dict], d_plus: float) -> dict:
 
 
 def write_report(camp, draws: dict, wall: float, complete: bool, workers: int, backend: str,
-                 ran: tuple[int, float] = (0, 0.0)) -> dict:
+                 ran: tuple[int, float] = (0, 0.0), shadow_ran: dict | None = None) -> dict:
     """summary.json and plots/ over every run in runs.csv; ``throughput`` over the
-    ``ran`` = (runs, simulated seconds) of this invocation, which took ``wall``."""
+    ``ran`` = (runs, simulated seconds) of this invocation, which took ``wall``;
+    ``shadow_ran``: how many of its rendered runs had the shadow pass on, or off."""
     from harness.campaign.campaign import read_runs
 
     rows_by_index = read_runs(camp.out / "runs.csv")
     rows = [rows_by_index[i] for i in sorted(draws) if i in rows_by_index]
     s = {**camp.meta, "out": str(camp.out), "complete": complete and len(rows) == len(draws), "backend": backend,
          "workers": workers, **summarise(rows, camp.d_plus)}
+    if camp.meta.get("shadow_pass") is not None:
+        s["shadow_pass_this_invocation"] = dict(sorted((shadow_ran or {}).items()))
     if camp.spec.in_scope is not None:
         s["in_scope_reached"] = s["in_scope"] >= camp.spec.in_scope
     s["throughput"] = {"wall_time_s": round(wall, 3), "runs_this_invocation": ran[0],

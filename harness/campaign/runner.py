@@ -92,7 +92,8 @@ def run_task(task: Task) -> dict:
                min_clearance_m=s["min_clearance_m"], mu_oa_max=s["mu_oa_max"], mu_ob_max=s["mu_ob_max"],
                episodes=len(s["episodes"]), steps=s["steps"], sim_time_s=s["sim_time_s"],
                stopped_by=s["stopped_by"], wall_time_s=time.perf_counter() - t0,
-               tick_ms=s["tick_ms"], harness_ms=harness_ms(s["tick_ms"], s["timing_ms_per_tick"]))
+               tick_ms=s["tick_ms"], harness_ms=harness_ms(s["tick_ms"], s["timing_ms_per_tick"]),
+               shadow_pass=s["driver_info"].get("shadow_pass"))
     if res["outcome"] == "error":
         res["error"] = f"driver error after {s['steps']} periods: {s.get('error', 'unknown')}\n"
     if res["outcome"] != "success":
