@@ -15,13 +15,13 @@ from harness.control import ObstacleModel
 from harness.control.laws import wrap
 
 
-def exact_sensors(sc, st: world.RobotState, C, R, view: world.View, rng: np.random.Generator,
-                  noise_px: float, min_height: float):
-    """(TargetFeatures, OccluderPx | None, ObstacleModel | None) of one instant."""
-    intr = sc.intrinsics
-    cyl = sc.cylinders
+def exact_sensors(intr, cyl: list[world.Cylinder], st: world.RobotState, C, R, view: world.View,
+                  rng: np.random.Generator, noise_px: float, min_height: float):
+    """(TargetFeatures, OccluderPx | None, ObstacleModel | None) of one instant, for the
+    scenario's intrinsics and cylinders (which the backend holds: the scenario builds
+    them afresh at each look-up)."""
     seen = view.in_image & ~view.occluded
-    px = np.column_stack([view.u, view.v])
+    px = world.columns(view.u, view.v)
     if noise_px > 0:
         px = px + rng.normal(0.0, noise_px, px.shape)
     px[~seen] = np.nan

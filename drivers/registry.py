@@ -3,6 +3,7 @@ group ``harness.drivers`` (``name = "module:Class"``), or name one as ``module:C
 
 from __future__ import annotations
 
+import functools
 import importlib
 from importlib.metadata import entry_points
 
@@ -22,10 +23,18 @@ def register(name: str, target: str) -> None:
     _extra[name] = target
 
 
+@functools.cache
+def _plugins() -> tuple[tuple[str, str], ...]:
+    """The ``harness.drivers`` entry points, read once a process: the scan of every
+    installed distribution costs about 10 ms, and each run looks a backend up twice
+    (a tenth of a short kinematic run in a campaign)."""
+    return tuple((ep.name, ep.value) for ep in entry_points(group="harness.drivers"))
+
+
 def _table() -> dict[str, str]:
     table = dict(_BUILTIN)
-    for ep in entry_points(group="harness.drivers"):
-        table.setdefault(ep.name, ep.value)
+    for name, value in _plugins():
+        table.setdefault(name, value)
     table.update(_extra)
     return table
 

@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 import drivers
+from harness import world
 from harness.control import Controller
 from harness.loop import LoopStats, run_loop
 from harness.perception import Perception
@@ -88,7 +89,7 @@ class Recorder:
         self.estimated_steps += 1
         self.max_age_s = max(self.max_age_s, float(np.max(out.age_s[np.isfinite(out.age_s)], initial=0.0)))
         u, v = self.intrinsics.to_pixels(out.X_used, out.Y_used)
-        ctl = np.column_stack([u, v])
+        ctl = world.columns(u, v)
         if gt is not None:
             d = np.hypot(*(ctl[out.estimated] - gt.pixels[out.estimated]).T)
             d = d[np.isfinite(d)]
@@ -97,7 +98,7 @@ class Recorder:
         return ctl
 
     def feature_error_px(self, u, v) -> float:
-        return float(np.max(np.hypot(u - self.u_star, v - self.v_star)))
+        return float(np.hypot(u - self.u_star, v - self.v_star).max())
 
     def settled_error_px(self) -> float:
         """The feature error of each point's mean over the periods of the last

@@ -7,6 +7,7 @@ ground truth and the scenario checks. Pure numpy.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -101,6 +102,15 @@ def target_points(center, yaw: float, size: float) -> np.ndarray:
     up = np.array([0.0, 0.0, 1.0])
     h = 0.5 * size
     return np.array([c + h * left + h * up, c - h * left + h * up, c - h * left - h * up, c + h * left - h * up])
+
+
+def columns(*cols) -> np.ndarray:
+    """``np.column_stack`` of 1-D arrays of one length: the same new (n, k) array,
+    without the wrapper that costs twice the copy (it runs several times a period)."""
+    out = np.empty((len(cols[0]), len(cols)), np.result_type(*cols))
+    for k, c in enumerate(cols):
+        out[:, k] = c
+    return out
 
 
 def project(points: np.ndarray, C: np.ndarray, R: np.ndarray):
@@ -231,7 +241,7 @@ class Footprint:
         """A round body centred on M (a robot described without a URDF)."""
         return Footprint((FootprintPart("body", ((0.0, 0.0),), radius, 0.0, height),))
 
-    @property
+    @functools.cached_property
     def reach(self) -> float:
         """The farthest footprint point from M, over every pan angle."""
         px, py = self.pan_origin
@@ -277,7 +287,16 @@ def footprint_clearance(st: RobotState, cylinders: list[Cylinder], fp: Footprint
     c, s = math.cos(st.theta), math.sin(st.theta)
     cp, sp = math.cos(st.phi), math.sin(st.phi)
     ox, oy = fp.pan_origin
-    for cyl in cylinders:
+    # no part lies farther than ``reach`` from M, so a cylinder's clearance is at least
+    # its axis's distance less its radius and the reach: nearest bound first, and the
+    # cylinders whose bound is above the best found (by more than any rounding) cannot
+    # lower it: the same min, without the parts of the cylinders far off
+    bound = sorted((math.hypot(cyl.x - st.x, cyl.y - st.y) - cyl.radius - fp.reach, k)
+                   for k, cyl in enumerate(cylinders))
+    for lower, k in bound:
+        if lower - 1e-9 > best:
+            break
+        cyl = cylinders[k]
         dx, dy = cyl.x - st.x, cyl.y - st.y
         bx, by = c * dx + s * dy, -s * dx + c * dy              # the axis in the base frame
         qx, qy = cp * (bx - ox) + sp * (by - oy), -sp * (bx - ox) + cp * (by - oy)   # pan frame
@@ -319,9 +338,9 @@ def select_occluder(view: View, C, R, cylinders: list[Cylinder], intr, min_heigh
     nearer than the target and taller than ``min_height`` (so that they can hide
     it: cylinders are treated by their 2-D silhouette), the one closest in the
     image to the features."""
-    if not np.all(view.z > 0):
+    if not (view.z > 0).all():
         return None
-    dist_target = float(np.min(view.z))
+    dist_target = float(view.z.min())
     best, best_d = None, math.inf
     for i, c in enumerate(cylinders):
         if c.height < min_height:
@@ -330,8 +349,8 @@ def select_occluder(view: View, C, R, cylinders: list[Cylinder], intr, min_heigh
         if sil is None or sil.range >= dist_target:
             continue
         Y = view.Y
-        inside = np.any((Y >= sil.Y_minus) & (Y <= sil.Y_plus))
-        d = 0.0 if inside else float(min(np.min(np.abs(Y - sil.Y_minus)), np.min(np.abs(Y - sil.Y_plus))))
+        inside = ((Y >= sil.Y_minus) & (Y <= sil.Y_plus)).any()
+        d = 0.0 if inside else float(min(np.abs(Y - sil.Y_minus).min(), np.abs(Y - sil.Y_plus).min()))
         if d < best_d:
             best, best_d = sil, d
     return best

@@ -59,6 +59,26 @@ def test_registry_lists_the_builtin_backends():
     assert {"kinematic", "pybullet"} <= set(BACKENDS)
 
 
+def test_an_installed_package_adds_a_backend_through_the_entry_point_group(tmp_path, monkeypatch):
+    """A distribution on the path that declares ``harness.drivers`` entry points is
+    found (the scan is cached once a process: cleared here before and after)."""
+    from drivers import registry
+
+    dist = tmp_path / "harness_fake_backend-1.0.dist-info"
+    dist.mkdir()
+    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: harness-fake-backend\nVersion: 1.0\n")
+    (dist / "entry_points.txt").write_text("[harness.drivers]\nfakeopt = tests.fake_drivers:OptionDriver\n")
+    registry._plugins.cache_clear()
+    assert "fakeopt" not in drivers.available()
+    monkeypatch.syspath_prepend(str(tmp_path))
+    registry._plugins.cache_clear()
+    try:
+        assert "fakeopt" in drivers.available()
+        assert registry.get_driver_class("fakeopt").__name__ == "OptionDriver"
+    finally:
+        registry._plugins.cache_clear()
+
+
 def test_unknown_backend_is_a_clear_error(nominal):
     with pytest.raises(drivers.DriverConfigurationError, match="unknown driver 'nope'.*kinematic"):
         drivers.create("nope", nominal)

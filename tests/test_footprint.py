@@ -40,6 +40,27 @@ def _clear(fp, x, y, theta, phi, *cyl):
     return world.footprint_clearance(world.RobotState(x, y, theta, phi), [world.Cylinder(*c) for c in cyl], fp)
 
 
+
+def test_the_clearance_among_many_cylinders_is_the_least_of_each_alone(fp, tmp_path):
+    """footprint_clearance skips the cylinders that cannot be nearest (a bound from
+    the footprint's reach): with several, it must equal, bit for bit, the least of the
+    clearances computed for each cylinder alone, on random poses and layouts that
+    hold near ties, overlaps and low cylinders (the pan bar's footprint too)."""
+    bar = load_robot_description(_urdf_with(tmp_path, "pan_link", PAN_BAR)).footprint
+    rng = np.random.default_rng(7)
+    for f in (fp, bar):
+        for _ in range(400):
+            st = world.RobotState(*rng.uniform(-1, 1, 2), rng.uniform(-math.pi, math.pi), rng.uniform(-2, 2))
+            n = int(rng.integers(2, 7))
+            cyl = [world.Cylinder(*rng.uniform(-2.5, 2.5, 2), rng.uniform(0.05, 0.6), float(rng.choice([0.05, 0.3, 1.5])))
+                   for _ in range(n)]
+            if rng.random() < 0.3:      # a mirror pair: two cylinders at one distance
+                c = cyl[0]
+                cyl[1] = world.Cylinder(2 * st.x - c.x, 2 * st.y - c.y, c.radius, c.height)
+            alone = min(world.footprint_clearance(st, [c], f) for c in cyl)
+            assert world.footprint_clearance(st, cyl, f) == alone
+
+
 def _urdf_with(tmp_path: Path, link: str, element: str, replaces: str = "") -> Path:
     """scout.urdf with ``element`` added to ``link`` (or put in place of ``replaces``)."""
     text = URDF.read_text()

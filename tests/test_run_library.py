@@ -71,24 +71,35 @@ def test_a_plugin_backend_declares_its_own_flag(tmp_path, monkeypatch, capsys):
     assert not (tmp_path / "k").exists()
 
 
-def test_success_is_judged_on_the_settled_error_not_one_noisy_frame():
-    """Campaign ``isolated`` seed 0 #37 (pixel noise 0.48 px, PyBullet geometric): the
-    robot holds the desired pose (true final error 0.93 px) but never meets
-    converged_px through that noise, so the run goes to the duration, and its last
-    period's measured error is 1.547 px. Judged on that one frame it failed (it did,
-    in the campaign before); judged on the points' mean over the last second it
-    succeeds, and that settled error is nearer the true one."""
+def test_success_is_judged_on_the_settled_error_not_one_noisy_frame(monkeypatch):
+    """A robot that holds the desired pose, whose last period's measurement is off by
+    3 px (one bad frame): judged on that frame alone the run would fail; judged on
+    the points' mean over the last second (7 periods) it succeeds, and that settled
+    error is nearer the true one. (It was campaign ``isolated`` seed 0 #37, a last
+    frame 0.05 px above success_px on one host and 0.45 px below it on another: the
+    jolt here has margins no host's rounding reaches.)"""
     import dataclasses
 
-    from harness.campaign import draw_scenario, load_family, resolve_family
+    from drivers.kinematic import KinematicDriver
 
-    fam, base = load_family(resolve_family("isolated"))
-    sc = draw_scenario(fam, base, 0, 37).scenario
-    sc = dataclasses.replace(sc, control=dataclasses.replace(sc.control, occlusion="both"))
-    s = R.simulate(sc, "pybullet", {"sensors": "geometric"}).summary
-    assert s["stopped_by"] == "duration"
-    assert s["final_feature_error_px"] > sc.success_px           # the one frame
-    assert s["settled_feature_error_px"] <= sc.success_px and s["success"]
+    sc = load_scenario(SCENARIO_DIR / "nominal.yaml")
+    # a little pixel noise and converged_px under it: the run holds the pose to the end
+    sc = dataclasses.replace(sc, converged_px=0.01, sensors=dataclasses.replace(sc.sensors, pixel_noise_px=0.05))
+    last_t = (sc.n_steps - 1) * sc.Ts
+    real = KinematicDriver._read
+
+    def one_bad_frame(self):
+        obs = real(self)
+        if obs.t >= last_t - 1e-9:
+            f = obs.features
+            obs = dataclasses.replace(obs, features=dataclasses.replace(f, points_px=f.points_px + [3.0, 0.0]))
+        return obs
+
+    monkeypatch.setattr(KinematicDriver, "_read", one_bad_frame)
+    s = R.simulate(sc, "kinematic").summary
+    assert s["stopped_by"] == "duration" and s["final_feature_error_true_px"] < 0.3
+    assert s["final_feature_error_px"] > sc.success_px + 1.0           # the one frame
+    assert s["settled_feature_error_px"] <= 0.5 * sc.success_px and s["success"]
     true = s["final_feature_error_true_px"]
     assert abs(s["settled_feature_error_px"] - true) < abs(s["final_feature_error_px"] - true)
 

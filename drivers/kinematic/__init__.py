@@ -67,7 +67,7 @@ class KinematicDriver(Driver):
 
     def _read(self) -> Observation:
         C, R, view = self._view()
-        feats, occ, obstacle = exact_sensors(self.scenario, self.st, C, R, view, self.rng, self.noise,
+        feats, occ, obstacle = exact_sensors(self.intr, self.cyl, self.st, C, R, view, self.rng, self.noise,
                                              self.min_height)
         return Observation(self.t, self.st.phi, self.st.l, feats, occ, obstacle,
                            heading=self.st.theta - self.scenario.start.theta,
@@ -86,7 +86,7 @@ class KinematicDriver(Driver):
         clearance = world.footprint_clearance(self.st, self.cyl, self.footprint)
         return GroundTruth(self.st.x, self.st.y, self.st.theta, self.st.theta_pl, clearance, clearance < 0,
                            int(np.count_nonzero(view.occluded & view.in_image)),
-                           int(np.count_nonzero(~view.in_image)), np.column_stack([view.u, view.v]))
+                           int(np.count_nonzero(~view.in_image)), world.columns(view.u, view.v))
 
     def info(self) -> dict:
         return {"plant": "exact unicycle + pan kinematics (eq. 1)", "sensors": "exact geometric"}

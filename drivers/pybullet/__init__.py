@@ -457,7 +457,7 @@ class PyBulletDriver(Driver):
             X, Y, z = world.project(self.points, C, R)
             u, v = self.intr.to_pixels(X, Y)
             view = world.View(X, Y, z, u, v, in_image, occluded)
-            feats, occ, obstacle = exact_sensors(self.scenario, st, C, R, view, self.rng,
+            feats, occ, obstacle = exact_sensors(self.intr, self.cyl, st, C, R, view, self.rng,
                                                  float(self.scenario.sensors.pixel_noise_px), self.min_height)
             self.stages.add("geometric_sensors", time.perf_counter() - t0)
             return Observation(self.t, st.phi, st.l, feats, occ, obstacle, heading=self._odo_heading,

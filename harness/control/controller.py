@@ -138,10 +138,12 @@ class Controller:
     def saturate(self, q: np.ndarray) -> np.ndarray:
         """Velocity bounds by uniform scaling (keeps the direction eq. 18 asks for,
         which is what keeps the target in view), then acceleration bounds per axis."""
-        ratio = float(np.max(np.abs(q) / self._vmax))
+        ratio = float((np.abs(q) / self._vmax).max())
         if ratio > 1.0:
             q = q / ratio
-        return self.prev_command + np.clip(q - self.prev_command, -self._amax, self._amax)
+        # np.clip's value, without its wrapper (a tenth of the period's control time): q is
+        # finite and the bounds non-zero, so min(max(·)) picks the same values
+        return self.prev_command + np.minimum(np.maximum(q - self.prev_command, -self._amax), self._amax)
 
     def _leave_condition(self, phi: float) -> bool:
         """θ = θ_pl reached or passed in the sense of the avoidance motion.
@@ -186,9 +188,9 @@ class Controller:
         max_estimate_age_s (target_lost)."""
         est = self.estimator.update(inp.t, X, Y, z, float(inp.phi), self._applied(inp))
         visible = int(np.count_nonzero(~est.estimated & np.isfinite(est.X)))
-        if not np.all(np.isfinite(est.X)) and not est.dropped.any():
+        if not np.isfinite(est.X).all() and not est.dropped.any():
             return est, self.stop_output(visible)          # a point never seen: nothing to estimate
-        if est.dropped.any() or float(np.max(est.age)) > self.p.max_estimate_age_s + 1e-9:
+        if est.dropped.any() or float(est.age.max()) > self.p.max_estimate_age_s + 1e-9:
             # too old, or an estimate that left the model's domain (the point behind the camera)
             out = self.stop_output(visible)
             out.target_lost, out.estimated, out.age_s = True, est.estimated, est.age
@@ -208,10 +210,11 @@ class Controller:
 
     def _reanchor_px(self, est: FeatureEstimate, X, Y) -> float:
         """The largest jump (px) between a re-appearing point's estimate and its measurement."""
-        if not np.any(np.isfinite(est.prior[:, 0])):
+        seen_again = np.isfinite(est.prior[:, 0])
+        if not seen_again.any():
             return math.nan
         d = np.hypot(self.intr.fy * (est.prior[:, 0] - X), self.intr.fx * (est.prior[:, 1] - Y))
-        return float(np.nanmax(d))
+        return float(d[seen_again].max())        # the points seen again: their X, Y are measured
 
     def _step(self, inp: ControlInput) -> ControlOutput:
         p, geom = self.p, self.geom
@@ -318,7 +321,7 @@ class Controller:
         zero = np.zeros(3)
         q = blend(mu_oa, mu_ob, q_vs, q_oa if q_oa is not None else zero, q_ob if q_ob is not None else zero)
         fault = None
-        if not np.all(np.isfinite(q)):
+        if not np.isfinite(q).all():
             q, fault = zero, "non-finite command replaced by zero"
         if p.clutter == "barrier" and near:
             q = self._barrier_law(q, near, mu_ob, ag, q_ob, e_ob)

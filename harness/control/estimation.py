@@ -246,7 +246,9 @@ class FeatureEstimator:
             self.integrator.remember(self.P, self.phi, np.asarray(applied, float))
         else:
             self.integrator.reset()
-        self.P, self.phi, self.t = np.column_stack([X, Y, z]), float(phi), float(t)
+        P = np.empty((self.n, 3))       # np.column_stack's array, without its wrapper
+        P[:, 0], P[:, 1], P[:, 2] = X, Y, z
+        self.P, self.phi, self.t = P, float(phi), float(t)
         self.age = np.zeros(self.n)
         none = np.zeros(self.n, bool)
         return FeatureEstimate(X, Y, z, none, self.age, np.full((self.n, 2), np.nan), none)

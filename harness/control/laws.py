@@ -85,7 +85,7 @@ def occlusion_geometry(Y: np.ndarray, z: np.ndarray, occluder, Y_min: float, Y_m
     if occluder is None:
         to_min = Y - Y_min
         to_max = Y_max - Y
-        j_min, j_max = int(np.argmin(to_min)), int(np.argmin(to_max))
+        j_min, j_max = int(to_min.argmin()), int(to_max.argmin())
         if to_min[j_min] <= to_max[j_max]:
             j, Y_occ = j_min, Y_min
         else:
@@ -95,11 +95,11 @@ def occlusion_geometry(Y: np.ndarray, z: np.ndarray, occluder, Y_min: float, Y_m
                                  _sign(Y[j] - Y_occ), 0.0, False, False)
     Ym = min(max(occluder.Y_minus, Y_min), Y_max)
     Yp = min(max(occluder.Y_plus, Y_min), Y_max)
-    if np.all(Y > Yp):            # target on the left of O: O must leave by Y_min
-        j = int(np.argmin(Y))
+    if (Y > Yp).all():            # target on the left of O: O must leave by Y_min
+        j = int(Y.argmin())
         Y_occ, z_occ, Y_bord, overlap = Yp, occluder.z_plus, Y_min, False
-    elif np.all(Y < Ym):          # target on the right of O: O must leave by Y_max
-        j = int(np.argmax(Y))
+    elif (Y < Ym).all():          # target on the right of O: O must leave by Y_max
+        j = int(Y.argmax())
         Y_occ, z_occ, Y_bord, overlap = Ym, occluder.z_minus, Y_max, False
     else:                         # a point is inside the silhouette: occluded
         centre = float(np.mean(Y))
@@ -107,7 +107,7 @@ def occlusion_geometry(Y: np.ndarray, z: np.ndarray, occluder, Y_min: float, Y_m
             Y_occ, z_occ, Y_bord = Yp, occluder.z_plus, Y_min
         else:
             Y_occ, z_occ, Y_bord = Ym, occluder.z_minus, Y_max
-        j = int(np.argmin(np.abs(Y - Y_occ)))
+        j = int(np.abs(Y - Y_occ).argmin())
         overlap = True
     d_occ = 0.0 if overlap else abs(Y[j] - Y_occ)
     d_bord = abs(Y_occ - Y_bord)
