@@ -388,7 +388,10 @@ def test_paper_mission_rendered_through_the_cli(tmp_path):
     assert s["driver_info"]["sensors"] == "rendered"
     assert s["driver_info"]["renderer"] in ("egl", "tinyrenderer")
     ob = [e for e in s["episodes"] if e["controller"] == "ob"]
-    assert ob[0]["obstacle"] == 0 and ob[0]["mu_peak"] == 1.0 and ob[0]["mu_oa_peak"] == 0.0
+    # occlusion avoidance all but idle while the first obstacle is avoided: 0 on one host,
+    # 0.002 on another (the rendered run differs between CPUs: 322 periods on an AVX-512
+    # machine, 323 on one without)
+    assert ob[0]["obstacle"] == 0 and ob[0]["mu_peak"] == 1.0 and ob[0]["mu_oa_peak"] <= 0.01
     assert any(e["obstacle"] == 1 and e["mu_peak"] >= 0.95 for e in ob[1:])
     assert {"pb_render", "pb_physics", "detect_pnp", "occluder", "sonar_fit", "control"} <= set(
         s["timing_ms_per_tick"])

@@ -542,8 +542,10 @@ def test_interface_down_mid_run_is_reported_and_the_log_is_complete(tmp_path, mo
     assert len(frames) > 20
 
 
-# the emulated VM delivers frames hundreds of ms late at times; on a host the default 500 ms
-SENSOR_TIMEOUT = ["--sensor-timeout-ms", "2000"] if os.environ.get("HARNESS_SOCKETCAN") == "vm" else []
+# the emulated VM delivers frames hundreds of ms late at times, and on a slower host
+# (2026-12-17: an AMD EPYC without AVX-512) the sonar node's process stalled for 2.17 s;
+# on a host the default 500 ms
+SENSOR_TIMEOUT = ["--sensor-timeout-ms", "5000"] if os.environ.get("HARNESS_SOCKETCAN") == "vm" else []
 ROBOT = SHORT.replace("name: vcan_short", "name: vcan_robot").replace("driver: hil", "driver: robot")
 
 
