@@ -31,11 +31,12 @@ CH = ["--channel", "vcan0", "--interface", "socketcan"]
 # inside the emulated VM a tick's Python work varies by tens of ms: a wider lead
 LEAD = ["--can-lead-ms", "75"] if os.environ.get("HARNESS_SOCKETCAN") == "vm" else []
 # and its receiving thread runs 0.9-1.4 s behind the bus (measured: Python there is about
-# 50x slower, no KVM), beyond the shipped 600 ms limit on feedback age, which then stops
-# every run (exit 3), as it must on a robot. The rule itself, with the shipped limit, is
-# tested on the in-process bus (tests/test_can_feedback.py); here the limit is widened
-# to what the emulation needs, and the figures record the lag
-LEAD += ["--feedback-timeout-ms", "4000"] if os.environ.get("HARNESS_SOCKETCAN") == "vm" else []
+# 50x slower, no KVM; 4.1 s on a slower host, 2026-12-17), beyond the shipped 600 ms limit
+# on feedback age, which then stops every run (exit 3), as it must on a robot. The rule
+# itself, with the shipped limit, is tested on the in-process bus
+# (tests/test_can_feedback.py); here the limit is widened to what the emulation needs,
+# and the figures record the lag
+LEAD += ["--feedback-timeout-ms", "10000"] if os.environ.get("HARNESS_SOCKETCAN") == "vm" else []
 
 # a mission that converges in about 12 s from near the goal (kinematic world, exact sensors)
 SHORT = """\
@@ -171,7 +172,9 @@ def _no_run_frame_after_stop(path: Path) -> None:
 
 # a test-only knob: the node's watchdog made late (ms), which the watchdog test must catch
 WATCHDOG_MS = os.environ.get("HARNESS_TEST_WATCHDOG_MS")
-WATCHDOG_SLACK_S = 0.05
+# the node's ticks in the emulated VM come up to ~20 ms late, and 64 ms once on a slower
+# host (2026-12-17); a watchdog 100 ms late must still fail (HARNESS_TEST_WATCHDOG_MS=550)
+WATCHDOG_SLACK_S = 0.08 if os.environ.get("HARNESS_SOCKETCAN") == "vm" else 0.05
 
 
 @pytest.fixture(scope="module")
