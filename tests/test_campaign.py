@@ -247,6 +247,15 @@ def test_a_rendered_campaign_records_its_shadow_pass_and_holds_resumes_to_it(tmp
     """The EGL renderer's shadow pass changes the images, so the outcomes can change:
     the campaign records what it asked for and what its runs did, refuses to resume
     with another, and a failure's reproduce line carries it (the same trace again)."""
+    import drivers
+    from harness.scenario import load_scenario
+
+    probe = drivers.create("pybullet", load_scenario(REPO / "configs/scenarios/nominal.yaml"), sensors="rendered")
+    probe.configure()
+    egl, reason = probe.renderer.name == "egl", probe.renderer.reason
+    probe.close()
+    if not egl:
+        pytest.skip(f"the EGL renderer does not load here: {reason}")
     fam = tmp_path / "short.yaml"          # isolated, 1.5 s a run: not converged, so a failure file
     fam.write_text((REPO / "configs/campaigns/isolated.yaml").read_text().replace(
         "base: ../scenarios/nominal.yaml", f"base: {REPO / 'configs/scenarios/nominal.yaml'}") + "duration: 1.5\n")
@@ -275,7 +284,7 @@ def test_a_rendered_campaign_records_its_shadow_pass_and_holds_resumes_to_it(tmp
     [f] = (auto / "scenarios").glob("*.yaml")
     assert f"# reproduce: harness run {f}\n" in f.read_text()
     assert main(["campaign", "compare", str(on), str(auto)]) == 0
-    assert "note: the EGL shadow pass differs: 'on' in A, 'auto' in B" in capsys.readouterr().out
+    assert "note: the EGL shadow pass asked for differs: 'on' in A, 'auto' in B" in capsys.readouterr().out
     assert main(args + ["--shadow-pass", "sometimes", "--out", str(tmp_path / "bad")]) == 2
     assert "--shadow-pass: must be one of auto, on, off, got 'sometimes'" in capsys.readouterr().err
     assert main(["campaign", "isolated", "--n", "2", "--driver", "kinematic", "--shadow-pass", "off",

@@ -72,9 +72,14 @@ def test_an_installed_package_adds_a_backend_through_the_entry_point_group(tmp_p
     assert "fakeopt" not in drivers.available()
     monkeypatch.syspath_prepend(str(tmp_path))
     registry._plugins.cache_clear()
+    scans = []
+    real = registry.entry_points
+    monkeypatch.setattr(registry, "entry_points", lambda **kw: scans.append(kw) or real(**kw))
     try:
         assert "fakeopt" in drivers.available()
         assert registry.get_driver_class("fakeopt").__name__ == "OptionDriver"
+        assert registry.get_driver_class("kinematic").__name__ == "KinematicDriver"
+        assert scans == [{"group": "harness.drivers"}]        # one scan for every look-up since
     finally:
         registry._plugins.cache_clear()
 

@@ -58,10 +58,11 @@ class Spec:
         for key, v in (("--n", self.n), ("--in-scope", self.in_scope)):
             if v is not None and v < 1:
                 raise ConfigError("harness campaign", key, f"must be >= 1, got {v}")
-        from drivers.pybullet.shadow import MODES
-        if self.shadow_pass is not None and self.shadow_pass not in MODES:
-            raise ConfigError("harness campaign", "--shadow-pass",
-                              f"must be one of {', '.join(MODES)}, got {self.shadow_pass!r}")
+        if self.shadow_pass is not None:
+            from drivers.pybullet.shadow import MODES
+            if self.shadow_pass not in MODES:
+                raise ConfigError("harness campaign", "--shadow-pass",
+                                  f"must be one of {', '.join(MODES)}, got {self.shadow_pass!r}")
 
 
 def _num(x) -> str:
@@ -163,7 +164,8 @@ class Campaign:
         if meta_path.exists():
             old = read_meta(meta_path)
             keys = ("family_digest", "seed", "driver", "sensors", "control", "shadow_pass", "code_digest")
-            diff = [k for k in keys if old.get(k) != self.meta[k]]
+            # a folder from before --shadow-pass does not record it (its code_digest differs anyway)
+            diff = [k for k in keys if old.get(k) != self.meta[k] and (k in old or k != "shadow_pass")]
             if diff:
                 why = ("the code changed since its runs (code_digest): compare before and after in two folders"
                        if diff == ["code_digest"] else ", ".join(f"{k} {old.get(k)!r} there, {self.meta[k]!r} here"
@@ -266,8 +268,8 @@ class Campaign:
                 counts[res["outcome"]] += 1
                 ran[0] += 1
                 ran[1] += res.get("sim_time_s") or 0.0
-                if res.get("shadow_pass") is not None:
-                    shadow_ran[res["shadow_pass"]] += 1
+                if res.get("shadow_pass") is not None:     # "on (it cannot be switched off here: …)" → on
+                    shadow_ran[res["shadow_pass"].split()[0]] += 1
                 bar.step(counts)
         except KeyboardInterrupt as exc:          # Ctrl-C, or SIGTERM through the CLI
             interrupted = exc

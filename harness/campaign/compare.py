@@ -28,9 +28,10 @@ def compare(a: str | Path, b: str | Path) -> dict:
     if ma.get("family_digest") != mb.get("family_digest"):
         notes.append("the family or its base scenario changed between the two: the same index may be another "
                      "scenario")
-    if ma.get("shadow_pass") != mb.get("shadow_pass"):
-        notes.append(f"the EGL shadow pass differs: {ma.get('shadow_pass')!r} in A, {mb.get('shadow_pass')!r} in B "
-                     "(the rendered images differ)")
+    sa, sb = ma.get("shadow_pass"), mb.get("shadow_pass")
+    if sa is not None and sb is not None and sa != sb:      # both rendered, both recorded
+        notes.append(f"the EGL shadow pass asked for differs: {sa!r} in A, {sb!r} in B (see each summary.json's "
+                     "shadow_pass_this_invocation for what ran)")
     changed = []
     for i in sorted(set(ra) & set(rb)):
         oa, ob = ra[i]["outcome"], rb[i]["outcome"]

@@ -210,11 +210,10 @@ class Controller:
 
     def _reanchor_px(self, est: FeatureEstimate, X, Y) -> float:
         """The largest jump (px) between a re-appearing point's estimate and its measurement."""
-        seen_again = np.isfinite(est.prior[:, 0])
-        if not seen_again.any():
+        if not np.isfinite(est.prior[:, 0]).any():
             return math.nan
         d = np.hypot(self.intr.fy * (est.prior[:, 0] - X), self.intr.fx * (est.prior[:, 1] - Y))
-        return float(d[seen_again].max())        # the points seen again: their X, Y are measured
+        return float(np.fmax.reduce(d))          # np.nanmax's own reduction, without its wrapper
 
     def _step(self, inp: ControlInput) -> ControlOutput:
         p, geom = self.p, self.geom
