@@ -268,8 +268,8 @@ class Campaign:
                 counts[res["outcome"]] += 1
                 ran[0] += 1
                 ran[1] += res.get("sim_time_s") or 0.0
-                if res.get("shadow_pass") is not None:     # "on (it cannot be switched off here: …)" → on
-                    shadow_ran[res["shadow_pass"].split()[0]] += 1
+                if res.get("shadow_pass") is not None:
+                    shadow_ran[res["shadow_pass"]] += 1
                 bar.step(counts)
         except KeyboardInterrupt as exc:          # Ctrl-C, or SIGTERM through the CLI
             interrupted = exc

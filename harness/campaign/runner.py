@@ -93,7 +93,8 @@ def run_task(task: Task) -> dict:
                episodes=len(s["episodes"]), steps=s["steps"], sim_time_s=s["sim_time_s"],
                stopped_by=s["stopped_by"], wall_time_s=time.perf_counter() - t0,
                tick_ms=s["tick_ms"], harness_ms=harness_ms(s["tick_ms"], s["timing_ms_per_tick"]),
-               shadow_pass=s["driver_info"].get("shadow_pass"))
+               # what the shadow pass did: on, off or none ("on (it cannot be switched off here: …)" is on)
+               shadow_pass=s["driver_info"].get("shadow_pass", "").split(" ", 1)[0] or None)
     if res["outcome"] == "error":
         res["error"] = f"driver error after {s['steps']} periods: {s.get('error', 'unknown')}\n"
     if res["outcome"] != "success":
