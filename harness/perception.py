@@ -1363,6 +1363,14 @@ class Perception:
         cv_error = (self.detector.cv2.error,) if self.detector is not None else ()
         self._faults = (ArithmeticError, np.linalg.LinAlgError, ValueError) + cv_error
 
+    @staticmethod
+    def load_libraries() -> None:
+        """Import what the detector needs (OpenCV, the board), which a run does before
+        its driver opens a bus (``harness.run``)."""
+        import cv2  # noqa: F401
+
+        from harness import board  # noqa: F401
+
     @classmethod
     def for_run(cls, sc, driver, stages=None) -> "Perception":
         return cls(sc.intrinsics, sc.target.size, sc.robot.camera_height,

@@ -286,6 +286,21 @@ def build(sc: Scenario, driver_name: str | None = None, driver_options: dict | N
     return run
 
 
+def _prepare(driver, sc: Scenario, stages) -> Perception:
+    """Configure the driver and build the perception, in the order that keeps a bus
+    current: the detector's libraries load before the driver opens its bus (importing
+    OpenCV took 9 s in the emulated VM, while the receiving thread fell seconds behind
+    the feedback), and the perception is built before activate() starts the command
+    schedule and, with it, the motor node's watchdog."""
+    Perception.load_libraries()
+    try:
+        driver.configure()
+        return Perception.for_run(sc, driver, stages)
+    except BaseException:
+        driver.close()
+        raise
+
+
 def _execute(run: Run):
     """The loop; returns (stats, info, loop wall time, interrupted, exc). A driver error
     before any period ran propagates: there is nothing to summarise."""
@@ -315,9 +330,9 @@ def _execute(run: Run):
     stats, perception, interrupted, exc = None, None, None, None
     loop_wall = math.nan
     try:
+        perception = _prepare(driver, sc, stages)
         with driver:
             info = driver.info()
-            perception = Perception.for_run(sc, driver, stages)
             if run.video is not None:
                 run.video.perception = perception
             t0 = time.perf_counter()

@@ -217,6 +217,37 @@ def test_watchdog_counts_a_silent_identifier_from_the_first_command(codec):
         bus.shutdown()
 
 
+def test_the_node_s_feedback_is_cantools_strict_encoding_of_values_held_to_the_dbc_ranges(codec):
+    """The node skips cantools' range check (a third of its work): its frames must be
+    byte for byte what the strict encoding of the same values gives, and a value
+    beyond its DBC range must arrive as the range's limit, never wrapped."""
+    from drivers.can.codec import PAN_FEEDBACK, WHEEL_POSITION
+
+    node = MotorNode(can.Bus(interface="virtual", channel="node-strict"), codec=codec)
+    rng = np.random.default_rng(11)
+    huge = [1e4, -1e4, 9000.0, -9000.0, 40.0, -40.0]
+    for k in range(300):
+        node.vel = [float(x) for x in rng.uniform(-40, 40, 3)]
+        node.pos = [float(x) for x in rng.choice(huge + list(rng.uniform(-50, 50, 4)), 3)]
+        node.watchdog, node.stopped = bool(k % 3 == 0), bool(k % 5 == 0)
+        node.stats.rejected["crc"] = k
+        counters = dict(node.counters)
+        for msg in node.feedback():
+            fid = msg.arbitration_id
+            sig = codec.decode(fid, bytes(msg.data))
+            for s in codec.message(fid).signals:
+                lo, hi = (-math.inf if s.minimum is None else s.minimum), (math.inf if s.maximum is None else s.maximum)
+                assert lo - 1e-9 <= sig[s.name] <= hi + 1e-9, (s.name, sig[s.name])
+            values = {n: v for n, v in sig.items() if n not in ("AliveCounter", "CRC")}
+            assert bytes(msg.data) == codec.encode(fid, values, counters[fid], strict=True)
+            if fid == WHEEL_POSITION:
+                want = [max(-8388.608, min(8388.607, p)) for p in node.pos[:2]]
+                assert [sig["LeftWheelPosition"], sig["RightWheelPosition"]] == pytest.approx(want, abs=1e-3)
+            if fid == PAN_FEEDBACK:
+                assert sig["PanSpeed"] == pytest.approx(max(-32.768, min(32.767, node.vel[2])), abs=1e-3)
+    node.bus.shutdown()
+
+
 def test_motor_response_is_first_order_with_acceleration_limit():
     cfg = MotorNodeCfg()
     node, bus = _node()
@@ -264,6 +295,34 @@ def test_hil_closes_the_loop_through_the_bus(tmp_path):
     # the robot moved as the encoders say: l from the wheel positions
     rows = list(csv.DictReader(open(tmp_path / "trace.csv")))
     assert float(rows[-1]["l"]) > 0.3
+
+
+def test_a_hil_run_opens_its_bus_after_the_slow_set_up_and_starts_the_schedule_last(tmp_path, monkeypatch):
+    """The order a bus run is prepared in: OpenCV's import, then the world, then the
+    bus, then the perception, then the command schedule (link.start). Heavy set-up
+    with the bus open left the receiving thread seconds behind in the emulated VM."""
+    from drivers.can.link import CanLink
+    from drivers.kinematic import KinematicDriver
+    from harness.perception import Perception
+    from harness.run import run_scenario
+
+    events = []
+
+    def spy(owner, name, label):
+        real = getattr(owner, name)
+        monkeypatch.setattr(owner, name, lambda *a, **k: (events.append(label), real(*a, **k))[1])
+
+    spy(Perception, "load_libraries", "libraries")
+    spy(KinematicDriver, "_on_configure", "world")
+    spy(CanLink, "open", "bus")
+    spy(Perception, "for_run", "perception")
+    spy(CanLink, "start", "schedule")
+    sc = _short(load_scenario(SCENARIO_DIR / "nominal.yaml"), 1.0)
+    s = run_scenario(sc, "hil", tmp_path, plots=False,
+                     driver_options={"interface": "virtual", "channel": "hil-order", "world": "kinematic",
+                                     "motor_node": "thread"})
+    assert s["steps"] >= 5 and s["can"]["log_complete"] is True
+    assert events == ["libraries", "world", "bus", "perception", "schedule"], events
 
 
 def test_check_frames_reports_violations(tmp_path, codec, capsys):
@@ -500,6 +559,48 @@ def test_can_log_short_of_the_stop_frames_is_reported(tmp_path, monkeypatch, cap
         link.close()
         board.shutdown()
     assert "stops short of the stop frames" in capsys.readouterr().err
+
+
+def _on_disk(path) -> list[int]:
+    """The identifiers of the frames that reached the file (a reader of its own)."""
+    return [m.arbitration_id for m in can.LogReader(str(path))] if path.stat().st_size else []
+
+
+def test_the_log_flushes_each_frame_while_current_and_at_most_every_flush_s_behind(tmp_path):
+    """What another reader finds on disk while the run goes on: every frame handled
+    within CURRENT_S of its timestamp at once; frames of a thread behind the bus
+    batched, none left unflushed for FLUSH_S; everything at stop()."""
+    from drivers.can.sender import FlushingLogger
+
+    now = [1000.0]
+    path = tmp_path / "can.log"
+    log = FlushingLogger(path, "vcan0", clock=lambda: now[0])
+
+    def frame(fid: int, age: float) -> None:
+        log.on_message_received(can.Message(timestamp=now[0] - age, arbitration_id=fid, data=bytes(8),
+                                            is_extended_id=False))
+
+    for k in range(5):                         # current: on disk frame by frame
+        frame(0x200 + k, age=0.001 * k)
+        assert _on_disk(path) == [0x200 + i for i in range(k + 1)]
+        now[0] += 0.01
+    frame(0x300, age=FlushingLogger.CURRENT_S)      # the boundary counts as current
+    assert _on_disk(path)[-1] == 0x300
+    now[0] += 0.001
+    frame(0x301, age=1.0)                      # behind, 1 ms after the last flush: held
+    held = [0x301]
+    for k in range(1, 10):                     # 9 more within FLUSH_S: held in the buffer
+        now[0] += 0.004
+        frame(0x301 + k, age=1.0)
+        held.append(0x301 + k)
+    assert _on_disk(path)[-1] == 0x300 and log.flushes == 6
+    now[0] += FlushingLogger.FLUSH_S           # a frame FLUSH_S after the last flush brings them all
+    frame(0x30F, age=1.0)
+    assert _on_disk(path)[-len(held) - 1:] == held + [0x30F] and log.flushes == 7
+    frame(0x310, age=1.0)
+    assert _on_disk(path)[-1] == 0x30F
+    log.stop()
+    assert _on_disk(path)[-1] == 0x310 and log.frames == 18
 
 
 @pytest.mark.parametrize("use_bcm", [False, True], ids=["thread", "cyclic-task"])

@@ -30,8 +30,9 @@ HARNESS = [PY, "-m", "harness"]
 CH = ["--channel", "vcan0", "--interface", "socketcan"]
 # inside the emulated VM a tick's Python work varies by tens of ms: a wider lead
 LEAD = ["--can-lead-ms", "75"] if os.environ.get("HARNESS_SOCKETCAN") == "vm" else []
-# and its receiving thread runs 0.9-1.4 s behind the bus (measured: Python there is about
-# 50x slower, no KVM; 4.1 s on a slower host, 2026-12-17), beyond the shipped 600 ms limit
+# and its receiving thread runs up to 0.4-0.9 s behind the bus (measured: Python there is
+# about 50x slower, no KVM; before the log's flushes were batched while behind and the
+# bus opened after OpenCV's import, 1-6 s, 2026-12-17), beyond the shipped 600 ms limit
 # on feedback age, which then stops every run (exit 3), as it must on a robot. The rule
 # itself, with the shipped limit, is tested on the in-process bus
 # (tests/test_can_feedback.py); here the limit is widened to what the emulation needs,
@@ -315,7 +316,9 @@ def test_hil_mission_on_vcan0(tmp_path, motor_node):
               "schedule_advanced": s["can"]["schedule_advanced"], "bcm_frames_wheel": wc["frames"],
               "node_rejected_frames": s["can"]["node_rejected_frames"], "watchdog_trips": s["can"]["watchdog_trips"],
               "commands_never_sent": rep["trace"]["skipped"], "frames_mismatched": rep["trace"]["mismatched"],
-              "hil_realtime_factor": s["realtime_factor"], "hil_steps": s["steps"]})
+              "hil_realtime_factor": s["realtime_factor"], "hil_steps": s["steps"],
+              "hil_rx_lag_max_ms": s["can"]["rx_lag_max_ms"], "hil_log_flushes": s["can"]["log_flushes"],
+              "hil_logged_frames": s["can"]["logged_frames"]})
     # candump -L saw exactly the command frames the harness logged
     assert _streams(tmp_path / "candump.log") == _streams(out / "can.log")
     _no_run_frame_after_stop(tmp_path / "candump.log")

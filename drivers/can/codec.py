@@ -94,15 +94,16 @@ class Codec:
             crc = t[crc ^ b]
         return crc ^ self._crc_xor
 
-    def encode(self, frame_id: int, signals: dict, counter: int) -> bytes:
+    def encode(self, frame_id: int, signals: dict, counter: int, strict: bool = True) -> bytes:
         """Physical signal values → 8 bytes with the counter and a valid CRC (cantools
-        checks every value against the DBC's range)."""
+        checks every value against the DBC's range; ``strict=False`` skips that check,
+        for a caller that holds every value within those ranges itself)."""
         m = self._by_id[frame_id]
         full = {s.name: 0 for s in m.signals}
         full.update(signals)
         full["AliveCounter"] = counter % 16
         full["CRC"] = 0
-        data = bytearray(m.encode(full, scaling=True, strict=True))
+        data = bytearray(m.encode(full, scaling=True, strict=strict))
         data[7] = self.crc(frame_id, data)
         return bytes(data)
 

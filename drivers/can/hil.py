@@ -67,10 +67,12 @@ class HilDriver(Driver):
         self.r, self.s = sc.robot.wheel_radius, sc.robot.wheel_separation
         self.link = CanLink("hil", sc, o.get("channel"), o.get("interface"), o.get("bitrate"), o.get("log"),
                             float(o.get("lead_ms", 30.0)), float(o.get("feedback_timeout_s", 0.6)))
-        self.link.open()
         self.inner = drivers.create(world, sc, **inner_opts)
         self.inner.stages = self.stages        # one breakdown for the run: the world's stages and the bus's
         self.inner.configure()
+        # the bus opens once the world is built (PyBullet's world loads in seconds in the
+        # emulated VM): from here on its receiving thread must keep up with the feedback
+        self.link.open()
         if o.get("motor_node") == "thread":
             self._start_node_thread()
 

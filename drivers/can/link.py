@@ -622,5 +622,6 @@ class CanLink:
                 "stop_frames_error": self.stop_frames_error,
                 "tx_lead_ms": 1e3 * s.lead if s else None,
                 "logged_frames": self.logger.frames if self.logger else 0,
+                "log_flushes": self.logger.flushes if self.logger else 0,
                 "log_complete": self.log_complete, "rx_lag_max_ms": round(1e3 * f.lag_max, 1),
                 "stale_echo_updates": self.stale_echo_updates, "schedule_advanced": self.schedule_advanced}

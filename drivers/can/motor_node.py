@@ -91,6 +91,9 @@ class MotorNode:
         self.stopped = True
         self.stats = NodeStats()
         self.counters = {WHEEL_SPEED: 0, PAN_FEEDBACK: 0, WHEEL_POSITION: 0}
+        # each feedback signal's range in the DBC, which the node holds its reports to
+        self._ranges = {fid: {sg.name: (sg.minimum, sg.maximum) for sg in self.codec.message(fid).signals}
+                        for fid in self.counters}
         self._lock = threading.Lock()
         self._others = {m.frame_id for m in self.codec.db.messages} - set(COMMAND_IDS)
 
@@ -195,12 +198,26 @@ class MotorNode:
         out = []
         for fid, sig in ((WHEEL_SPEED, {"LeftWheelSpeed": vel[0], "RightWheelSpeed": vel[1], "Status": status,
                                         "RejectedFrames": rej, "Mode": mode}),
-                         (PAN_FEEDBACK, {"PanAngle": _wrap_pan(pos[2]), "PanSpeed": vel[2], "Status": status,
+                         (PAN_FEEDBACK, {"PanAngle": pos[2], "PanSpeed": vel[2], "Status": status,
                                          "RejectedFrames": rej, "Mode": mode}),
-                         (WHEEL_POSITION, {"LeftWheelPosition": _clip24(pos[0]), "RightWheelPosition": _clip24(pos[1])})):
-            data = self.codec.encode(fid, {k: _q(v) for k, v in sig.items()}, self.counters[fid])
+                         (WHEEL_POSITION, {"LeftWheelPosition": pos[0], "RightWheelPosition": pos[1]})):
+            # every value within its DBC range already, so cantools' range check is skipped:
+            # it was a third of the node's work, which in the emulated VM left the node
+            # short of its 10 ms feedback period
+            data = self.codec.encode(fid, self.saturated(fid, sig), self.counters[fid], strict=False)
             self.counters[fid] = (self.counters[fid] + 1) % 16
             out.append(can.Message(arbitration_id=fid, data=data, is_extended_id=False))
+        return out
+
+    def saturated(self, fid: int, signals: dict) -> dict:
+        """The values a board reports: each held to its signal's range in the DBC (its
+        limit, never a wrapped value), floats rounded to 1e-6."""
+        rng = self._ranges[fid]
+        out = {}
+        for name, v in signals.items():
+            lo, hi = rng[name]
+            v = v if hi is None else min(hi, v)
+            out[name] = _q(v if lo is None else max(lo, v))
         return out
 
     def run(self, stop: threading.Event, on_tick=None) -> None:
@@ -245,14 +262,6 @@ class MotorNode:
 
 def _q(v):
     return round(v, 6) if isinstance(v, float) else v
-
-
-def _wrap_pan(a: float) -> float:
-    return max(-32.768, min(32.767, a))
-
-
-def _clip24(a: float) -> float:
-    return max(-8388.608, min(8388.607, a))
 
 
 def open_node_bus(prog: str, channel: str, interface: str | None):

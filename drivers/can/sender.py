@@ -284,17 +284,34 @@ class PeriodicSender:
 
 
 class FlushingLogger(can.Listener):
-    """python-can's candump ``-L`` writer (``can.CanutilsLogWriter``), flushed after
-    every frame so that an interrupted run leaves a complete log."""
+    """python-can's candump ``-L`` writer (``can.CanutilsLogWriter``). While the
+    receiving thread keeps up with the bus (it handles a frame within ``CURRENT_S`` of
+    the frame's timestamp) every frame is flushed as it is written, so that a run
+    killed outright leaves every frame it had handled on disk; an interrupted run's
+    close() flushes the rest. A thread that has fallen behind flushes at most every
+    ``FLUSH_S``: a flush is a write(2), about 1 ms in the emulated VM (3x the rest of a
+    frame's handling there, so flushing each frame kept that thread from ever catching
+    up), and a kill then loses the frames still queued in the socket anyway.
+    ``clock``: the frames' timestamps' clock (python-can's: the wall clock)."""
 
-    def __init__(self, path, channel: str):
+    CURRENT_S = 0.02
+    FLUSH_S = 0.05
+
+    def __init__(self, path, channel: str, clock=time.time):
         self.writer = can.CanutilsLogWriter(str(path), channel=channel)
         self.frames = 0
+        self.flushes = 0
+        self.clock = clock
+        self._flushed = -float("inf")
 
     def on_message_received(self, msg: can.Message) -> None:
         self.writer.on_message_received(msg)
-        self.writer.file.flush()
         self.frames += 1
+        now = self.clock()
+        if now - msg.timestamp <= self.CURRENT_S or now - self._flushed >= self.FLUSH_S:
+            self.writer.file.flush()
+            self.flushes += 1
+            self._flushed = now
 
     def stop(self) -> None:
         self.writer.stop()
