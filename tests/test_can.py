@@ -219,8 +219,9 @@ def test_watchdog_counts_a_silent_identifier_from_the_first_command(codec):
 
 def test_the_node_s_feedback_is_cantools_strict_encoding_of_values_held_to_the_dbc_ranges(codec):
     """The node skips cantools' range check (a third of its work): its frames must be
-    byte for byte what the strict encoding of the same values gives, and a value
-    beyond its DBC range must arrive as the range's limit, never wrapped."""
+    byte for byte what the strict encoding of the same values gives (which raises on
+    any value beyond its DBC range), and a value beyond its range must arrive as the
+    range's limit, never wrapped; a NaN is refused."""
     from drivers.can.codec import PAN_FEEDBACK, WHEEL_POSITION
 
     node = MotorNode(can.Bus(interface="virtual", channel="node-strict"), codec=codec)
@@ -235,9 +236,6 @@ def test_the_node_s_feedback_is_cantools_strict_encoding_of_values_held_to_the_d
         for msg in node.feedback():
             fid = msg.arbitration_id
             sig = codec.decode(fid, bytes(msg.data))
-            for s in codec.message(fid).signals:
-                lo, hi = (-math.inf if s.minimum is None else s.minimum), (math.inf if s.maximum is None else s.maximum)
-                assert lo - 1e-9 <= sig[s.name] <= hi + 1e-9, (s.name, sig[s.name])
             values = {n: v for n, v in sig.items() if n not in ("AliveCounter", "CRC")}
             assert bytes(msg.data) == codec.encode(fid, values, counters[fid], strict=True)
             if fid == WHEEL_POSITION:
@@ -245,6 +243,10 @@ def test_the_node_s_feedback_is_cantools_strict_encoding_of_values_held_to_the_d
                 assert [sig["LeftWheelPosition"], sig["RightWheelPosition"]] == pytest.approx(want, abs=1e-3)
             if fid == PAN_FEEDBACK:
                 assert sig["PanSpeed"] == pytest.approx(max(-32.768, min(32.767, node.vel[2])), abs=1e-3)
+                assert sig["PanAngle"] == pytest.approx(max(-32.768, min(32.767, node.pos[2])), abs=1e-3)
+    node.pos[2] = math.nan                     # never reported as a limit
+    with pytest.raises(FrameError, match="PanAngle"):
+        node.feedback()
     node.bus.shutdown()
 
 
@@ -323,6 +325,29 @@ def test_a_hil_run_opens_its_bus_after_the_slow_set_up_and_starts_the_schedule_l
                                      "motor_node": "thread"})
     assert s["steps"] >= 5 and s["can"]["log_complete"] is True
     assert events == ["libraries", "world", "bus", "perception", "schedule"], events
+
+
+@pytest.mark.parametrize("where", ["libraries", "world"])
+def test_an_interrupt_before_the_bus_opens_ends_the_run_as_interrupted(tmp_path, monkeypatch, where):
+    """Ctrl-C while OpenCV loads or the world is built (seconds in the emulated VM, with
+    no bus open yet): the run ends as interrupted, with its summary, not with an error
+    from a link that never opened."""
+    from drivers.kinematic import KinematicDriver
+    from harness.perception import Perception
+    from harness.run import run_scenario
+
+    def interrupt(*_):
+        raise KeyboardInterrupt
+
+    owner, name = (Perception, "load_libraries") if where == "libraries" else (KinematicDriver, "_on_configure")
+    monkeypatch.setattr(owner, name, interrupt)
+    sc = _short(load_scenario(SCENARIO_DIR / "nominal.yaml"), 1.0)
+    with pytest.raises(KeyboardInterrupt):
+        run_scenario(sc, "hil", tmp_path / "run", plots=False,
+                     driver_options={"interface": "virtual", "channel": f"hil-int-{where}", "world": "kinematic",
+                                     "motor_node": "thread"})
+    s = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert s["stopped_by"] == "interrupted" and s["steps"] == 0
 
 
 def test_check_frames_reports_violations(tmp_path, codec, capsys):
@@ -537,6 +562,10 @@ def test_can_log_waits_for_a_backlogged_receiving_thread(tmp_path, monkeypatch):
     assert link.log_complete is True and link.report()["log_complete"] is True
     assert [m.arbitration_id for m in frames] == [0x300] * 800 + [WHEEL_COMMAND, PAN_COMMAND]
     assert link.report()["rx_lag_max_ms"] > 3000
+    # the thread behind: the log flushed in batches, by the link's own measure of the lag
+    # (about one flush per 50 ms of a 7.5 ms handling: 6 s for 800 frames)
+    rep = link.report()
+    assert rep["logged_frames"] == 802 and rep["log_flushes"] < 802 / 3, rep
 
 
 def test_can_log_short_of_the_stop_frames_is_reported(tmp_path, monkeypatch, capsys):
@@ -568,39 +597,45 @@ def _on_disk(path) -> list[int]:
 
 def test_the_log_flushes_each_frame_while_current_and_at_most_every_flush_s_behind(tmp_path):
     """What another reader finds on disk while the run goes on: every frame handled
-    within CURRENT_S of its timestamp at once; frames of a thread behind the bus
-    batched, none left unflushed for FLUSH_S; everything at stop()."""
+    within CURRENT_S of the bus at once; frames of a thread behind the bus batched,
+    none left unflushed for FLUSH_S; everything at stop(). The frames' own stamps do
+    not enter (they may come from another clock): ``behind`` is the listener's."""
     from drivers.can.sender import FlushingLogger
 
-    now = [1000.0]
+    now, lag = [50.0], [0.0]
     path = tmp_path / "can.log"
-    log = FlushingLogger(path, "vcan0", clock=lambda: now[0])
+    log = FlushingLogger(path, "vcan0", behind=lambda: lag[0], clock=lambda: now[0])
 
-    def frame(fid: int, age: float) -> None:
-        log.on_message_received(can.Message(timestamp=now[0] - age, arbitration_id=fid, data=bytes(8),
-                                            is_extended_id=False))
+    def frame(fid: int, behind: float) -> None:
+        lag[0] = behind
+        log.on_message_received(can.Message(timestamp=0.0, arbitration_id=fid, data=bytes(8), is_extended_id=False))
 
     for k in range(5):                         # current: on disk frame by frame
-        frame(0x200 + k, age=0.001 * k)
+        frame(0x200 + k, behind=0.001 * k)
         assert _on_disk(path) == [0x200 + i for i in range(k + 1)]
         now[0] += 0.01
-    frame(0x300, age=FlushingLogger.CURRENT_S)      # the boundary counts as current
+    frame(0x300, behind=FlushingLogger.CURRENT_S)    # the boundary counts as current
     assert _on_disk(path)[-1] == 0x300
-    now[0] += 0.001
-    frame(0x301, age=1.0)                      # behind, 1 ms after the last flush: held
-    held = [0x301]
-    for k in range(1, 10):                     # 9 more within FLUSH_S: held in the buffer
+    held = []
+    for k in range(10):                        # behind, all within FLUSH_S of that flush: held
         now[0] += 0.004
-        frame(0x301 + k, age=1.0)
+        frame(0x301 + k, behind=1.0)
         held.append(0x301 + k)
     assert _on_disk(path)[-1] == 0x300 and log.flushes == 6
     now[0] += FlushingLogger.FLUSH_S           # a frame FLUSH_S after the last flush brings them all
-    frame(0x30F, age=1.0)
+    frame(0x30F, behind=1.0)
     assert _on_disk(path)[-len(held) - 1:] == held + [0x30F] and log.flushes == 7
-    frame(0x310, age=1.0)
+    frame(0x310, behind=1.0)
     assert _on_disk(path)[-1] == 0x30F
+    frame(0x311, behind=0.0)                   # caught up: at once again
+    assert _on_disk(path)[-2:] == [0x310, 0x311]
     log.stop()
-    assert _on_disk(path)[-1] == 0x310 and log.frames == 18
+    assert log.frames == 19 and _on_disk(path)[-1] == 0x311
+    every = FlushingLogger(tmp_path / "plain.log", "vcan0")       # no measure of the lag: every frame
+    for k in range(3):
+        every.on_message_received(can.Message(timestamp=0.0, arbitration_id=0x400 + k, data=bytes(8)))
+        assert _on_disk(tmp_path / "plain.log")[-1] == 0x400 + k
+    every.stop()
 
 
 @pytest.mark.parametrize("use_bcm", [False, True], ids=["thread", "cyclic-task"])

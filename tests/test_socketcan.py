@@ -431,8 +431,37 @@ def _watchdog_as_specified(log: Path, figures: str = "sigkill") -> None:
     _figures({f"{figures}_watchdog_after_last_command_ms": round((t_wd - t_last) * 1e3, 1),
               f"{figures}_standstill_after_last_command_ms": round((t_still - t_last) * 1e3, 1),
               "watchdog_ms": WATCHDOG_MS})
-    assert -0.02 <= late <= WATCHDOG_SLACK_S, f"watchdog {1e3 * (t_wd - t_last):.0f} ms after the last command"
+    assert -0.02 <= late <= WATCHDOG_SLACK_S, \
+        f"watchdog {1e3 * (t_wd - t_last):.0f} ms after the last command; {_timeline(log, t_last, t_wd)}"
     assert t_still - t_wd <= 0.15 + WATCHDOG_SLACK_S, f"at rest {1e3 * (t_still - t_wd):.0f} ms after the trip"
+
+
+def _timeline(log: Path, t_last: float, t_wd: float, n: int = 16) -> str:
+    """What a failed watchdog check needs to be read: the log's commands (counter, mode)
+    and changes of the node's status (bits, rejected count) up to the trip, relative to
+    the last valid command."""
+    import can
+
+    from drivers.can.codec import PAN_COMMAND, WHEEL_COMMAND, WHEEL_SPEED, Codec, FrameError
+
+    codec, out, prev = Codec(), [], None
+    for m in can.LogReader(str(log)):
+        if m.timestamp > t_wd or m.arbitration_id not in (WHEEL_COMMAND, PAN_COMMAND, WHEEL_SPEED):
+            continue
+        try:
+            sig = codec.decode(m.arbitration_id, bytes(m.data), m.dlc)
+        except FrameError as exc:
+            out.append(f"{1e3 * (m.timestamp - t_last):+.0f} 0x{m.arbitration_id:X} {exc.kind}")
+            continue
+        if m.arbitration_id == WHEEL_SPEED:
+            now = (int(sig["Status"]), int(sig["RejectedFrames"]))
+            if now != prev:
+                out.append(f"{1e3 * (m.timestamp - t_last):+.0f} status {now[0]} rejected {now[1]}")
+            prev = now
+        else:
+            out.append(f"{1e3 * (m.timestamp - t_last):+.0f} 0x{m.arbitration_id:X} counter "
+                       f"{int(sig['AliveCounter'])} mode {int(sig['Mode'])}")
+    return f"the log to the trip (ms from the last valid command): {'; '.join(out[-n:])}"
 
 
 def _last_valid_command(log: Path) -> float:

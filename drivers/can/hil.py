@@ -145,4 +145,4 @@ class HilDriver(Driver):
         return out
 
     def report(self) -> dict:
-        return self.link.summary_sections()
+        return self.link.summary_sections() if self.link is not None else {}

@@ -365,6 +365,9 @@ class CanLink:
             raise DriverConfigurationError(f"{name}: feedback_period_s must be > 0, got {feedback_period_s}")
         self._check_feedback_timeout()
         self.bus = None
+        self.channel_name = str(channel or "can0")      # refined once the bus is open
+        # built before the bus opens, so that an interrupted start reports empty counts
+        self.feedback = FeedbackListener(self.codec, self.fb_timeout, self.fb_period)
         self.notifier = None
         self.logger = None
         self.sender = None
@@ -380,12 +383,12 @@ class CanLink:
         self._enlarge_receive_buffer()
         # python-can's channel attribute is not a name on every interface (virtual: queues)
         self.channel_name = str(self.channel or getattr(self.bus, "channel_info", None) or "can0")
-        self.feedback = FeedbackListener(self.codec, self.fb_timeout, self.fb_period)
         listeners = [self.feedback]
         if self.log:
-            # the run renames it to self.log once its outputs are written (drivers.base.staged_path)
+            # the run renames it to self.log once its outputs are written (drivers.base.staged_path);
+            # the feedback listener, first, has measured how far behind each frame is
             Path(self.log).parent.mkdir(parents=True, exist_ok=True)
-            self.logger = FlushingLogger(staged_path(self.log), self.channel_name)
+            self.logger = FlushingLogger(staged_path(self.log), self.channel_name, behind=self.feedback.behind)
             listeners.append(self.logger)
         self.notifier = can.Notifier(self.bus, listeners, timeout=0.05)
 
@@ -592,7 +595,7 @@ class CanLink:
         time.sleep(0.02)                          # what the bus echoes with them (the node's last feedback)
 
     def info(self) -> dict:
-        out = {"channel": self.channel_name, "interface": type(self.bus).__name__,
+        out = {"channel": self.channel_name, "interface": type(self.bus).__name__ if self.bus is not None else None,
                "schedule": "kernel broadcast manager" if self.sender and self.sender.use_bcm else "absolute deadlines",
                "t0_monotonic": self.t0}    # trace.csv's t = 0 on the host's monotonic clock
         if self.logger is not None:

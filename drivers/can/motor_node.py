@@ -215,6 +215,8 @@ class MotorNode:
         rng = self._ranges[fid]
         out = {}
         for name, v in signals.items():
+            if not math.isfinite(v):              # never a limit in its place: cantools' strict check said so too
+                raise FrameError("range", f"{name} = {v} in frame 0x{fid:03X}")
             lo, hi = rng[name]
             v = v if hi is None else min(hi, v)
             out[name] = _q(v if lo is None else max(lo, v))

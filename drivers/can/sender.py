@@ -285,22 +285,24 @@ class PeriodicSender:
 
 class FlushingLogger(can.Listener):
     """python-can's candump ``-L`` writer (``can.CanutilsLogWriter``). While the
-    receiving thread keeps up with the bus (it handles a frame within ``CURRENT_S`` of
-    the frame's timestamp) every frame is flushed as it is written, so that a run
-    killed outright leaves every frame it had handled on disk; an interrupted run's
-    close() flushes the rest. A thread that has fallen behind flushes at most every
-    ``FLUSH_S``: a flush is a write(2), about 1 ms in the emulated VM (3x the rest of a
-    frame's handling there, so flushing each frame kept that thread from ever catching
-    up), and a kill then loses the frames still queued in the socket anyway.
-    ``clock``: the frames' timestamps' clock (python-can's: the wall clock)."""
+    receiving thread keeps up with the bus (``behind()``, the seconds it ran behind at
+    this frame, at most ``CURRENT_S``) every frame is flushed as it is written, so that
+    a run killed outright leaves every frame it had handled on disk; an interrupted
+    run's close() flushes the rest. A thread that has fallen behind flushes at most
+    every ``FLUSH_S``: a flush is a write(2), about 1 ms in the emulated VM (3x the rest
+    of a frame's handling there, so flushing each frame kept that thread from ever
+    catching up), and a kill then loses the frames still queued in the socket anyway.
+    ``behind``: the link's feedback listener's measure (monotonic, robust to a stepped
+    or foreign stamping clock); without it every frame is flushed."""
 
     CURRENT_S = 0.02
     FLUSH_S = 0.05
 
-    def __init__(self, path, channel: str, clock=time.time):
+    def __init__(self, path, channel: str, behind=None, clock=time.monotonic):
         self.writer = can.CanutilsLogWriter(str(path), channel=channel)
         self.frames = 0
         self.flushes = 0
+        self.behind = behind
         self.clock = clock
         self._flushed = -float("inf")
 
@@ -308,7 +310,7 @@ class FlushingLogger(can.Listener):
         self.writer.on_message_received(msg)
         self.frames += 1
         now = self.clock()
-        if now - msg.timestamp <= self.CURRENT_S or now - self._flushed >= self.FLUSH_S:
+        if self.behind is None or self.behind() <= self.CURRENT_S or now - self._flushed >= self.FLUSH_S:
             self.writer.file.flush()
             self.flushes += 1
             self._flushed = now

@@ -154,6 +154,8 @@ class RobotDriver(Driver):
                 else "camera (no depth: no occluder borders)"}
 
     def report(self) -> dict:
+        if self.link is None:
+            return {}
         out = self.link.summary_sections()
         if self.camera is not None:
             out["can"]["camera_frames"] = self.camera.frames
