@@ -30,9 +30,10 @@ HARNESS = [PY, "-m", "harness"]
 CH = ["--channel", "vcan0", "--interface", "socketcan"]
 # inside the emulated VM a tick's Python work varies by tens of ms: a wider lead
 LEAD = ["--can-lead-ms", "75"] if os.environ.get("HARNESS_SOCKETCAN") == "vm" else []
-# and its receiving thread runs up to 0.4-0.9 s behind the bus (measured: Python there is
-# about 50x slower, no KVM; before the log's flushes were batched while behind and the
-# bus opened after OpenCV's import, 1-6 s, 2026-12-17), beyond the shipped 600 ms limit
+# and its receiving thread runs behind the bus (measured 2026-12-17, Python there about 50x
+# slower, no KVM: the HIL run 0.08-0.63 s, the robot run 0.9-2.8 s; before the log's flushes
+# were batched while behind and the bus opened after OpenCV's import, 1-6 s and once 10 s),
+# beyond the shipped 600 ms limit
 # on feedback age, which then stops every run (exit 3), as it must on a robot. The rule
 # itself, with the shipped limit, is tested on the in-process bus
 # (tests/test_can_feedback.py); here the limit is widened to what the emulation needs,
