@@ -4,18 +4,65 @@ Green: detected target points; magenta squares: points the controller estimated
 while hidden (occlusion accept/both), with the estimate's age; red crosses: s*; yellow: occluder borders with the
 D−/D0/D+ bands beside them; blue: the security envelopes Ξ− (d−), ξ0 (d0), Ξ+ (d+)
 of the obstacle model, drawn on the floor. Written to a temporary file and renamed
-when complete, so a run never leaves half a video under the final name.
+when complete, so a run never leaves half a video under the final name. The
+frames are encoded in a thread of the recorder's own (``Encoder``).
 """
 
 from __future__ import annotations
 
 import math
 import os
+import queue
+import threading
 from pathlib import Path
 
 import numpy as np
 
 from harness import world
+from harness.perception import to_bgr
+
+# frames waiting for the encoder at most (1 MB each at 640×480): a loop that
+# outruns the encoder waits for it rather than holding the run in memory
+ENCODER_QUEUE = 4
+
+
+class Encoder:
+    """``writer.write`` (a cv2.VideoWriter) in a thread of its own, the frames in the
+    order given. OpenCV releases the GIL while it encodes (1.3 ms a 640×480 mp4v
+    frame here), so the loop goes on meanwhile; a full queue makes ``write`` wait.
+    The first exception the writer raises is raised again by the next ``write`` or
+    by ``close``; the frames after it are dropped."""
+
+    def __init__(self, writer, depth: int = ENCODER_QUEUE, name: str = "video encoder"):
+        self.writer = writer
+        self.frames: queue.Queue = queue.Queue(depth)
+        self.error: BaseException | None = None
+        self.thread = threading.Thread(target=self._run, name=name, daemon=True)
+        self.thread.start()
+
+    def _run(self) -> None:
+        while (img := self.frames.get()) is not None:
+            if self.error is None:
+                try:
+                    self.writer.write(img)
+                except BaseException as exc:         # raised in the loop's thread, not lost here
+                    self.error = exc
+
+    def _raise(self) -> None:
+        if self.error is not None:
+            raise OSError(f"the video encoder failed: {type(self.error).__name__}: {self.error}") from self.error
+
+    def write(self, img: np.ndarray) -> None:
+        self._raise()
+        self.frames.put(img)
+
+    def close(self) -> None:
+        """Every frame queued encoded, the thread ended and the writer released."""
+        if self.thread.is_alive():
+            self.frames.put(None)
+            self.thread.join()
+        self.writer.release()
+        self._raise()
 
 
 class VideoRecorder:
@@ -30,10 +77,11 @@ class VideoRecorder:
         self.intr = sc.intrinsics
         self.star = np.column_stack([u_star, v_star])
         fps = 1.0 / sc.Ts
-        self.writer = cv2.VideoWriter(str(self.tmp), cv2.VideoWriter_fourcc(*"mp4v"), fps,
-                                      (self.intr.width, self.intr.height))
-        if not self.writer.isOpened():
+        writer = cv2.VideoWriter(str(self.tmp), cv2.VideoWriter_fourcc(*"mp4v"), fps,
+                                 (self.intr.width, self.intr.height))
+        if not writer.isOpened():
             raise OSError(f"{self.path}: OpenCV cannot open an mp4v video writer")
+        self.writer = Encoder(writer)
         self.frames = 0
         c = sc.control
         self.envelopes = ((c.d_minus, (255, 120, 0)), (c.d_0, (255, 200, 0)), (c.d_plus, (255, 240, 160)))
@@ -57,7 +105,7 @@ class VideoRecorder:
         cv2 = self.cv2
         if obs.image is None:
             return
-        img = np.ascontiguousarray(obs.image[:, :, ::-1])      # RGB → BGR
+        img = to_bgr(cv2, obs.image)            # a new image: the encoder's thread owns it
         H = self.intr.height
         # every obstacle perceived (the closest first: its centre is the sonar fit's)
         for i, ob in enumerate(obs.obstacles or ((obs.obstacle,) if obs.obstacle is not None else ())):
@@ -105,7 +153,14 @@ class VideoRecorder:
                             (255, 0, 255), 1, cv2.LINE_AA)
 
     def close(self, keep: bool = True) -> None:
-        self.writer.release()
+        try:
+            self.writer.close()
+        except BaseException:
+            self._finish(False)         # a video the encoder failed in is not kept
+            raise
+        self._finish(keep)
+
+    def _finish(self, keep: bool) -> None:
         if keep and self.frames:
             os.replace(self.tmp, self.path)
         elif self.tmp.exists():
