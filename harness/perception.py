@@ -94,7 +94,7 @@ def _gray(cv2, image: np.ndarray) -> np.ndarray:
 def to_bgr(cv2, image: np.ndarray) -> np.ndarray:
     """RGB (or the RGB part of RGBA) → a new contiguous BGR image, OpenCV's channel
     order. From the renderer's RGBA buffer directly: numpy's copy of the reversed,
-    4-byte-strided view took 1.9 ms a 640×480 frame, OpenCV's shuffle a tenth of it."""
+    4-byte-strided view took about 2 ms a 640×480 frame, OpenCV's shuffle 0.06 ms."""
     rgba = _rgba_parent(image)
     if rgba is not None:
         return cv2.cvtColor(rgba, cv2.COLOR_RGBA2BGR)
