@@ -429,6 +429,8 @@ def summarise(run: Run, stats: LoopStats | None, info: dict, wall: float, loop_w
     }
     summary.update(driver.report())
     summary["warnings"] = summary["warnings"] + timing_warnings(summary, sc.Ts)
+    if run.video is not None and run.video.error is not None:
+        summary["warnings"].append(run.video.error)
     if stats is not None and stats.errors:
         summary["loop_errors"] = stats.errors
     if interrupted in ("driver error", "internal error"):

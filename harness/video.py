@@ -170,27 +170,42 @@ class VideoRecorder:
 class VideoTap:
     """The loop's observer that writes camera.mp4: opened on the first camera image
     (a backend without one writes no video), with the sonar estimate of the run's
-    ``perception`` drawn when there is one."""
+    ``perception`` drawn when there is one. The video is an output, not part of the
+    mission: where its encoder fails, the run goes on without it and ``error`` says
+    why (the summary's warnings)."""
 
     def __init__(self, path: Path, sc, u_star: np.ndarray, v_star: np.ndarray):
         self.path, self.sc, self.star = Path(path), sc, (u_star, v_star)
         self.rec: VideoRecorder | None = None
         self.perception = None
         self.kept = False
+        self.error: str | None = None
 
     @property
     def frames(self) -> int:
         return self.rec.frames if self.rec is not None else 0
 
     def __call__(self, obs, inp, out, gt) -> None:
-        if obs.image is None:
+        if obs.image is None or self.error is not None:
             return
         if self.rec is None:
             self.rec = VideoRecorder(self.path, self.sc, *self.star)
         est = getattr(self.perception, "last_sonar", None)
-        self.rec.add(obs, out, None if est is None else est.centre)
+        try:
+            self.rec.add(obs, out, None if est is None else est.centre)
+        except OSError as exc:
+            self.error = f"{self.path.name} not written: {exc}"
+            try:
+                self.rec.close(keep=False)
+            except OSError:
+                pass                    # the same failure, raised again by the encoder's close
 
     def close(self) -> None:
-        if self.rec is not None:
+        if self.rec is None or self.error is not None:
+            return
+        try:
             self.rec.close()
-            self.kept = self.rec.frames > 0
+        except OSError as exc:
+            self.error = f"{self.path.name} not written: {exc}"
+            return
+        self.kept = self.rec.frames > 0

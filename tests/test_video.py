@@ -132,3 +132,37 @@ def test_a_failed_encoder_leaves_no_video(tmp_path):
         rec.close()
     assert not (tmp_path / "camera.mp4").exists() and not rec.tmp.exists()
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_run_whose_encoder_fails_keeps_everything_else(tmp_path, monkeypatch):
+    """The video is an output: a rendered run whose encoder fails at its fourth frame
+    runs to its end, writes its trace and summary, and says why it has no video."""
+    from dataclasses import replace
+
+    import harness.video as video
+    from harness.run import run_scenario
+
+    real_init = video.Encoder.__init__
+
+    class Failing:
+        def __init__(self, writer):
+            self.writer, self.n = writer, 0
+
+        def write(self, img):
+            self.n += 1
+            if self.n == 4:
+                raise RuntimeError("codec gone")
+            self.writer.write(img)
+
+        def release(self):
+            self.writer.release()
+
+    monkeypatch.setattr(video.Encoder, "__init__", lambda self, w, *a, **k: real_init(self, Failing(w), *a, **k))
+    sc = replace(load_scenario(REPO / "configs/scenarios/paper.yaml"), duration=1.5)
+    s = run_scenario(sc, "pybullet", tmp_path, plots=False, driver_options={"sensors": "rendered"})
+    assert s["stopped_by"] == "duration" and s["steps"] == sc.n_steps > 4
+    assert s["video"] is None
+    assert [w for w in s["warnings"] if "camera.mp4 not written" in w and "codec gone" in w]
+    rows = (tmp_path / "trace.csv").read_text().splitlines()
+    assert len(rows) == 1 + s["steps"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["summary.json", "trace.csv"]
