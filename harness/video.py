@@ -194,18 +194,17 @@ class VideoTap:
         try:
             self.rec.add(obs, out, None if est is None else est.centre)
         except OSError as exc:
-            self.error = f"{self.path.name} not written: {exc}"
-            try:
-                self.rec.close(keep=False)
-            except OSError:
-                pass                    # the same failure, raised again by the encoder's close
+            self.close(exc)
 
-    def close(self) -> None:
+    def close(self, failed: OSError | None = None) -> None:
+        """The video kept, or (``failed``: the encoder's error in the loop) removed."""
         if self.rec is None or self.error is not None:
             return
         try:
-            self.rec.close()
+            self.rec.close(keep=failed is None)
         except OSError as exc:
-            self.error = f"{self.path.name} not written: {exc}"
-            return
-        self.kept = self.rec.frames > 0
+            failed = failed or exc      # after a failed add, the encoder's close raises it again
+        if failed is not None:
+            self.error = f"{self.path.name} not written: {failed}"
+        else:
+            self.kept = self.rec.frames > 0
