@@ -12,14 +12,16 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 
 from drivers.errors import DriverStateError
+from harness.messages import Command, GroundTruth, Observation, OccluderPx, TargetFeatures
 from harness.timing import Stages
+
+__all__ = ["Command", "Driver", "GroundTruth", "Observation", "OccluderPx", "Option", "TargetFeatures"]
 
 
 @dataclass(frozen=True)
@@ -51,72 +53,6 @@ class Option:
         if not math.isfinite(value) or value < self.minimum or (value == self.minimum and not self.inclusive):
             return f"{self.flag}: must be {'>=' if self.inclusive else '>'} {self.minimum:g}, got {value:g}"
         return None
-
-
-@dataclass(frozen=True)
-class Command:
-    v: float
-    omega: float
-    varpi: float
-
-    @staticmethod
-    def zero() -> "Command":
-        return Command(0.0, 0.0, 0.0)
-
-    def as_array(self) -> np.ndarray:
-        return np.array([self.v, self.omega, self.varpi])
-
-
-@dataclass(frozen=True)
-class TargetFeatures:
-    """The 4 target points in pixels (nan rows where a point is not detected), in
-    the pattern's fixed order, with their depths in F_C (m)."""
-
-    points_px: np.ndarray   # (4, 2) columns u, v
-    depths: np.ndarray      # (4,)
-
-
-@dataclass(frozen=True)
-class OccluderPx:
-    """Occluding object's borders in the image (pixel columns, u_left < u_right) and
-    the depths of the points they are the image of."""
-
-    u_left: float
-    u_right: float
-    z_left: float
-    z_right: float
-
-
-@dataclass(frozen=True)
-class Observation:
-    """One time-stamped sensor reading."""
-
-    t: float                        # seconds since activation (sim or monotonic)
-    phi: float                      # pan encoder: θ_pl − θ (rad)
-    l: float                        # odometry: curvilinear abscissa (m)
-    features: TargetFeatures | None = None
-    occluder: OccluderPx | None = None
-    obstacle: Any = None            # harness.control.ObstacleModel or None (nothing within range)
-    image: np.ndarray | None = None
-    depth_image: np.ndarray | None = None     # linear depth (m); may be lazy (index it, or np.asarray)
-    sonar: np.ndarray | None = None
-    heading: float | None = None    # odometry: base heading turned since activation, r(φ_R − φ_L)/s (rad)
-    obstacles: tuple = ()           # every obstacle's ObstacleModel, closest first (``obstacle`` is the first)
-
-
-@dataclass(frozen=True)
-class GroundTruth:
-    """Simulator truth, independent of perception."""
-
-    x: float
-    y: float
-    theta: float
-    theta_pl: float
-    clearance_m: float
-    collision: bool
-    occluded: int          # target points hidden by an obstacle
-    out_of_view: int       # target points outside the image
-    pixels: np.ndarray = field(default_factory=lambda: np.full((4, 2), np.nan))
 
 
 SENSORS_OPTION = Option("--sensors", "sensors", "simulator sensors (default: the scenario's, else the backend's)",

@@ -13,7 +13,7 @@ import numpy as np
 from drivers.base import OccluderPx, TargetFeatures
 from harness import world
 from harness.control import ObstacleModel
-from harness.control.laws import wrap
+from harness.world import wrap
 
 
 def exact_sensors(intr, cyl: list[world.Cylinder], st: world.RobotState, C, R, view: world.View,

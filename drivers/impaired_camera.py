@@ -27,8 +27,8 @@ from dataclasses import replace
 import numpy as np
 
 from harness import world
-from harness.perception import UNDISTORT_CRITERIA
-from harness.scenario import CameraCfg
+from harness.sensors import UNDISTORT_CRITERIA
+from harness.sensors import Intrinsics
 
 # A shorter streak is skipped: its kernel is within that of the identity, finer than
 # the render's own sampling (no antialiasing: a pixel is one sample).
@@ -39,7 +39,7 @@ NOISE_PAD = 64          # the noise bank's margin: each frame reads it at one of
 # TinyRenderer alike): the markers' black and the board's lit grey around them.
 MARKER_DARK_DN = 0.0
 MARKER_LIGHT_DN = 132.0
-# The detector's spread against the image noise (harness.perception.TargetDetector,
+# The detector's spread against the image noise (harness.perception.target.TargetDetector,
 # fitted to its marker centres on noisy synthetic boards: 80 draws at each of six
 # marker widths, 16-100 px, and four read noises, 2-16 DN; the robust std, 1.4826 ×
 # MAD): σ_centre = DETECTOR_GAIN · (σ_noise / contrast) · (32 px / marker)^0.8 for
@@ -156,12 +156,12 @@ def blur_kernel(m: np.ndarray) -> tuple[np.ndarray, tuple[int, int]]:
 
 
 def _gray_into(cv2, image: np.ndarray, dst: np.ndarray) -> np.ndarray:
-    """harness.perception._gray, written into ``dst`` (the same bytes)."""
-    from harness.perception import _rgba_parent
+    """harness.pixels.to_gray, written into ``dst`` (the same bytes)."""
+    from harness.pixels import rgba_parent
     if image.ndim != 3:
         np.copyto(dst, image)
         return dst
-    rgba = _rgba_parent(image)
+    rgba = rgba_parent(image)
     if rgba is not None:
         return cv2.cvtColor(rgba, cv2.COLOR_RGBA2GRAY, dst=dst)
     return cv2.cvtColor(image, cv2.COLOR_RGB2GRAY, dst=dst)
@@ -176,7 +176,7 @@ class CameraModel:
         self.cv2 = cv2
         self.cfg = cfg
         cam, e = scenario.camera, cfg.calibration_error
-        self.true_camera = CameraCfg(fx=cam.fx / (1 + e.fx), fy=cam.fy / (1 + e.fy), cx=cam.cx - e.cx_px,
+        self.true_camera = Intrinsics(fx=cam.fx / (1 + e.fx), fy=cam.fy / (1 + e.fy), cx=cam.cx - e.cx_px,
                                      cy=cam.cy - e.cy_px, width=cam.width, height=cam.height)
         self.K_true, self.K_believed = camera_matrix(self.true_camera), camera_matrix(cam)
         self.lens = np.asarray(cfg.distortion, float)

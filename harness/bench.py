@@ -23,7 +23,7 @@ def _record_inputs(sc):
     inputs = []
     with drivers.create("kinematic", sc) as d:
         for _ in range(sc.n_steps):
-            inp = perceive(d.read(), sc.intrinsics)
+            inp = perceive(d.read(), sc.camera)
             inputs.append(inp)
             out = ctrl.step(inp)
             d.write(Command(*out.command))
@@ -285,7 +285,7 @@ def sonar_tracking(sc, seeds: int) -> dict:
                 ests = {"tracked": trk(r, st.l, st.theta - sc.start.theta).model,
                         "one": obstacle_from_sonar(r, d.sonar_layout).model}
                 d_av, normal, _, _ = world.nearest_obstacle(st, sc.cylinders)
-                if d_av > sc.params.d_plus:
+                if d_av > sc.control.d_plus:
                     continue
                 for k, m in ests.items():
                     err[k][0].append(abs(wrap(m.normal_angle - normal)) if m else math.pi)

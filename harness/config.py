@@ -25,6 +25,17 @@ class ConfigError(ValueError):
         super().__init__(f"{self.path}: {key or '<root>'}: {reason}")
 
 
+class ParameterError(ValueError):
+    """An invalid parameter value; ``name`` is the offending parameter. ``from_dict``
+    turns one raised while it builds a dataclass into a ConfigError naming the file and
+    the dotted key."""
+
+    def __init__(self, name: str, reason: str):
+        self.name = name
+        self.reason = reason
+        super().__init__(f"{name}: {reason}")
+
+
 def _convert(value: Any, tp: Any, path, key: str) -> Any:
     origin = get_origin(tp)
     if tp is Any:
@@ -113,6 +124,8 @@ def from_dict(cls: type, data: Any, path=None, key: str = "") -> Any:
             raise ConfigError(path, sub, "missing required key")
     try:
         obj = cls(**kwargs)
+    except ParameterError as exc:       # the dataclass's own check of a value
+        raise ConfigError(path, _join(key, exc.name), exc.reason) from None
     except ConfigError as exc:
         if exc.path == "<memory>":
             raise ConfigError(path, _join(key, exc.key), exc.reason) from None

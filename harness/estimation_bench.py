@@ -63,7 +63,7 @@ def hidden_errors(sc, rows: list, avoidance: bool = False, schemes=SCHEMES, ever
     table = _table(rows)
     states = [RobotState(a[1], a[2], a[3], a[4] - a[3]) for a in table]
     truth = _truth(sc, states)
-    fx, fy, Ts = sc.intrinsics.fx, sc.intrinsics.fy, sc.Ts
+    fx, fy, Ts = sc.camera.fx, sc.camera.fy, sc.Ts
     at = {a: int(round(a / Ts)) for a in AGES}           # periods hidden ≈ the age
     res = {}
     for scheme in schemes:

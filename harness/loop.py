@@ -35,8 +35,9 @@ def run_loop(driver, controller, perception: Perception | Intrinsics, Ts: float,
              on_tick: Callable | None = None, should_stop: Callable | None = None,
              clock: Callable[[], float] = time.monotonic, sleep: Callable[[float], None] = time.sleep,
              stages=None) -> LoopStats:
-    """``perception`` turns each observation into the controller's input (an
-    ``Intrinsics`` alone is enough for backends with geometric sensors). ``stages``
+    """``perception`` turns each observation into a ``Percept`` and the controller's
+    input (an ``Intrinsics`` alone is enough for backends with geometric sensors).
+    ``on_tick(obs, seen, inp, out, gt)`` sees each period after the write. ``stages``
     (harness.timing.Stages) accumulates the control time and counts ticks."""
     stats = LoopStats()
     if isinstance(perception, Intrinsics):
@@ -47,7 +48,7 @@ def run_loop(driver, controller, perception: Perception | Intrinsics, Ts: float,
     try:
         for _ in range(max_steps):
             obs = driver.read()
-            obs, inp = perception(obs)
+            seen, inp = perception(obs)
             t0 = perf()
             out = controller.step(inp)
             t1 = perf()
@@ -59,7 +60,7 @@ def run_loop(driver, controller, perception: Perception | Intrinsics, Ts: float,
                 stages.add("control", t1 - t0)
                 stages.ticks += 1
             if on_tick is not None:
-                on_tick(obs, inp, out, driver.ground_truth())
+                on_tick(obs, seen, inp, out, driver.ground_truth())
             reason = should_stop(out) if should_stop is not None else None
             if reason:
                 stats.stopped_by = reason if isinstance(reason, str) else "converged"

@@ -21,7 +21,7 @@ def write_plots(folder: Path, sc, trace: Path) -> list[Path]:
     folder.mkdir(parents=True, exist_ok=True)
     c = read_trace(trace)
     t = c["t"]
-    p = sc.params
+    p = sc.control
     written = []
 
     # fig. 5: trajectory

@@ -46,7 +46,7 @@ def desired_features(sc: Scenario):
     (impaired) camera measures there, as a robot's s* is taught by showing it the goal;
     z* stays the model's (the interaction matrix's depths, eq. 3)."""
     Xs, Ys, zs = sc.s_star()
-    if sc.params.desired_features == "taught" and sc.impairments is not None:
+    if sc.control.desired_features == "taught" and sc.impairments is not None:
         from drivers.impaired_camera import taught_features
         Xs, Ys = taught_features(sc)
     return Xs, Ys, zs
@@ -54,7 +54,7 @@ def desired_features(sc: Scenario):
 
 def make_controller(sc: Scenario) -> Controller:
     Xs, Ys, zs = desired_features(sc)
-    return Controller(sc.params, sc.geometry, sc.intrinsics, sc.limits, Xs, Ys, zs)
+    return Controller(sc.control, sc.geometry, sc.camera, sc.robot.limits, Xs, Ys, zs, sc.Ts)
 
 
 class Recorder:
@@ -124,8 +124,8 @@ class Recorder:
         m = np.nanmean(np.stack(self.last_px), axis=0)
         return self.feature_error_px(m[:, 0], m[:, 1])
 
-    def __call__(self, obs, inp, out, gt) -> None:
-        px = obs.features.points_px if obs.features is not None else np.full((4, 2), np.nan)
+    def __call__(self, obs, seen, inp, out, gt) -> None:
+        px = seen.features.points_px if seen.features is not None else np.full((4, 2), np.nan)
         self.last_error_px = self.feature_error_px(px[:, 0], px[:, 1])
         self.last_px.append(px)
         if gt is not None:
@@ -212,7 +212,7 @@ class _Banner:
     def __init__(self, text: str):
         self.text = text
 
-    def __call__(self, obs, inp, out, gt) -> None:
+    def __call__(self, obs, seen, inp, out, gt) -> None:
         if self.text:
             print(self.text, file=sys.stderr, flush=True)
             self.text = None
@@ -224,7 +224,7 @@ class _Progress:
     def __init__(self, rec: Recorder):
         self.rec = rec
 
-    def __call__(self, obs, inp, out, gt) -> None:
+    def __call__(self, obs, seen, inp, out, gt) -> None:
         if self.rec.steps % 50 == 0:
             print(f"  t={obs.t:7.2f}s  err={self.rec.last_error_px:8.2f}px  mu_oa={out.mu_oa:.2f} "
                   f"mu_ob={out.mu_ob:.2f}", file=sys.stderr, flush=True)
@@ -282,7 +282,7 @@ def build(sc: Scenario, driver_name: str | None = None, driver_options: dict | N
     options = dict(driver_options or {})
     cls = drivers.get_driver_class(driver_name)
     sc = cls.scenario_for(sc, **options)
-    if sc.params.desired_features == "taught" and not cls.simulated:
+    if sc.control.desired_features == "taught" and not cls.simulated:
         raise ConfigError(sc.path, "control.desired_features",
                           f"taught: s* is taught from a simulated camera; the {driver_name} backend's would be "
                           "taught from its own camera at the goal, which the harness does not do yet (use model)")
@@ -290,9 +290,9 @@ def build(sc: Scenario, driver_name: str | None = None, driver_options: dict | N
         for key, name in cls.output_files.items():
             options.setdefault(key, str(Path(out) / name))
     controller = make_controller(sc)
-    u_star, v_star = sc.intrinsics.to_pixels(controller.X_star, controller.Y_star)
+    u_star, v_star = sc.camera.to_pixels(controller.X_star, controller.Y_star)
     rec = Recorder(u_star, v_star, TraceWriter(Path(out) / "trace.csv") if out is not None else sink, sc.Ts)
-    rec.intrinsics = sc.intrinsics
+    rec.intrinsics = sc.camera
     if sc.impairments is not None:
         from drivers.impaired import ImpairedDriver
         driver = ImpairedDriver(cls, sc, **options)
@@ -330,13 +330,13 @@ def _execute(run: Run):
     stages = driver.stages
     observers = [rec] + run.observers
 
-    def tick(obs, inp, o, gt):
+    def tick(obs, seen, inp, o, gt):
         t0 = time.perf_counter()
-        rec(obs, inp, o, gt)
+        rec(obs, seen, inp, o, gt)
         t1 = time.perf_counter()
         stages.add("logging", t1 - t0)
         for ob in observers[1:]:
-            ob(obs, inp, o, gt)
+            ob(obs, seen, inp, o, gt)
         if run.video is not None and run.video.frames:
             stages.add("video", time.perf_counter() - t1)
 
@@ -361,8 +361,6 @@ def _execute(run: Run):
         perception = _prepare(driver, sc, stages)
         with driver:
             info = driver.info()
-            if run.video is not None:
-                run.video.perception = perception
             t0 = time.perf_counter()
             stats = run_loop(driver, run.controller, perception, sc.Ts, sc.n_steps, on_tick=tick,
                              should_stop=converged, stages=stages)
@@ -392,7 +390,7 @@ def summarise(run: Run, stats: LoopStats | None, info: dict, wall: float, loop_w
     sim_time = rec.t[-1] if rec.t else 0.0
     final_err = rec.last_error_px
     settled = rec.settled_error_px()
-    p = sc.params
+    p = sc.control
     truth = rec.truth
     # with `avoid` (the paper) an occlusion is a failure; with accept/both it is accepted.
     # Without ground truth (the robot) collisions and occlusions are not measured: success

@@ -20,16 +20,6 @@ REPO = resources.ROOT
 SCENARIO_DIR = resources.path("configs/scenarios")
 
 
-@dataclass(frozen=True)
-class LimitsCfg:
-    v_max: float
-    omega_max: float
-    varpi_max: float
-    dv_max: float
-    domega_max: float
-    dvarpi_max: float
-
-
 GEOMETRY_KEYS = ("Dx", "a", "b", "camera_height", "body_radius", "wheel_radius", "wheel_separation")
 
 
@@ -39,7 +29,7 @@ class RobotCfg:
     single source of truth): a geometry key may then be left out, and one that is
     stated must agree with the URDF."""
 
-    limits: LimitsCfg
+    limits: Limits
     urdf: str | None = None
     Dx: float | None = None
     a: float | None = None
@@ -50,10 +40,6 @@ class RobotCfg:
     wheel_separation: float | None = None
 
     def validate(self) -> None:
-        try:
-            Limits(**vars(self.limits))
-        except ParameterError as e:
-            raise ConfigError(None, f"limits.{e.name}", e.reason) from None
         if self.urdf is None:
             missing = [k for k in GEOMETRY_KEYS if getattr(self, k) is None]
             if missing:
@@ -67,61 +53,6 @@ class RobotCfg:
                 raise ConfigError(None, n, "must be > 0")
         try:
             RobotGeometry(self.Dx, self.a, self.b)
-        except ParameterError as e:
-            raise ConfigError(None, e.name, e.reason) from None
-
-
-@dataclass(frozen=True)
-class CameraCfg:
-    fx: float
-    fy: float
-    cx: float
-    cy: float
-    width: int
-    height: int
-
-    def validate(self) -> None:
-        try:
-            Intrinsics(**vars(self))
-        except ParameterError as e:
-            raise ConfigError(None, e.name, e.reason) from None
-
-
-@dataclass(frozen=True)
-class ControlCfg:
-    lambda_vs: float
-    lambda_oa: float
-    lambda_ob: float
-    beta_oa: float
-    beta_ob: float
-    k: float
-    v_r: float
-    D_minus: float
-    D_0: float
-    D_plus: float
-    d_minus: float
-    d_0: float
-    d_plus: float
-    interaction: Literal["desired", "current", "mean"] = "desired"
-    leave_tolerance: float = 0.02
-    d_occ_min_px: float = 1.0
-    clutter: Literal["paper", "barrier"] = "barrier"
-    d_safe: float = 0.36
-    barrier_gamma: float = 2.0
-    blocked_after_s: float = 5.0
-    occlusion: Literal["avoid", "accept", "both"] = "both"
-    estimator: Literal["euler", "rk4", "abm", "bdf"] = "rk4"
-    max_estimate_age_s: float = 10.0
-    reanchor_warn_px: float = 10.0
-    dead_time_s: float = 0.0
-    motor_deadband: float = 0.0
-    pan_backlash: float = 0.0
-    vs_damping: float = 0.0
-    desired_features: Literal["model", "taught"] = "model"
-
-    def validate(self) -> None:
-        try:
-            ControlParams(**vars(self))
         except ParameterError as e:
             raise ConfigError(None, e.name, e.reason) from None
 
@@ -232,8 +163,8 @@ class Scenario:
     Ts: float
     duration: float
     robot: RobotCfg | str
-    control: ControlCfg | str
-    camera: CameraCfg
+    control: ControlParams | str
+    camera: Intrinsics
     target: TargetCfg
     desired: DesiredCfg
     start: StartCfg
@@ -264,21 +195,9 @@ class Scenario:
 
     # -- derived objects ----------------------------------------------------------
     @property
-    def intrinsics(self) -> Intrinsics:
-        return Intrinsics(**vars(self.camera))
-
-    @property
     def geometry(self) -> RobotGeometry:
         return RobotGeometry(self.robot.Dx, self.robot.a, self.robot.b, self.robot.wheel_radius,
                              self.robot.wheel_separation)
-
-    @property
-    def limits(self) -> Limits:
-        return Limits(**vars(self.robot.limits))
-
-    @property
-    def params(self) -> ControlParams:
-        return ControlParams(**vars(self.control), Ts=self.Ts)
 
     @property
     def cylinders(self) -> list[world.Cylinder]:
@@ -371,13 +290,23 @@ def scenario_from_dict(data, path: Path, check: bool = True) -> Scenario:
         robot = _with_urdf(from_dict(RobotCfg, load_yaml(inc), inc, ""), inc, inc, "")
     else:
         robot = _with_urdf(sc.robot, path, path, "robot.")
-    sc = replace(sc, robot=robot, control=_include(sc.control, ControlCfg, path, "control"), path=str(path))
-    ctrl = (path, "control.d_minus") if not isinstance(data.get("control"), str) else \
-        ((path.parent / data["control"]).resolve(), "d_minus")
-    _check_d_minus(sc, *ctrl)
+    where, prefix = (path, "control.") if not isinstance(data.get("control"), str) else \
+        ((path.parent / data["control"]).resolve(), "")
+    sc = replace(sc, robot=robot, control=_include(sc.control, ControlParams, path, "control"), path=str(path))
+    check_period(sc.control, sc.Ts, where, prefix)
+    _check_d_minus(sc, where, f"{prefix}d_minus")
     if check:
         check_scope(sc)
     return sc
+
+
+def check_period(control: ControlParams, Ts: float, where, prefix: str = "") -> None:
+    """The controller.yaml keys that depend on the scenario's period (in ``where``,
+    under ``prefix``)."""
+    try:
+        control.check_period(Ts)
+    except ParameterError as e:
+        raise ConfigError(where, f"{prefix}{e.name}", e.reason) from None
 
 
 D_MINUS_MARGIN = 0.05      # m between ξ− and the robot's farthest point from M
@@ -408,7 +337,7 @@ def resolve_scenario(name: str | None) -> Path:
 def check_scope(sc: Scenario) -> None:
     """Reject what lies outside the paper's assumptions before running it."""
     path = sc.path
-    intr = sc.intrinsics
+    intr = sc.camera
     cyl = sc.cylinders
     st = sc.start_state()
     from harness.urdf import robot_footprint

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from harness import world
-from harness.perception import to_bgr
+from harness.pixels import to_bgr
 
 # frames waiting for the encoder at most (1 MB each at 640×480): a loop that
 # outruns the encoder waits for it rather than holding the run in memory
@@ -74,7 +74,7 @@ class VideoRecorder:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.tmp = self.path.with_name(f".{self.path.name}.{os.getpid()}.tmp.mp4")
         self.sc = sc
-        self.intr = sc.intrinsics
+        self.intr = sc.camera
         self.star = np.column_stack([u_star, v_star])
         fps = 1.0 / sc.Ts
         writer = cv2.VideoWriter(str(self.tmp), cv2.VideoWriter_fourcc(*"mp4v"), fps,
@@ -101,14 +101,17 @@ class VideoRecorder:
         u, v = self.intr.to_pixels(X[ok], Y[ok])
         return np.column_stack([u, v])
 
-    def add(self, obs, out, sonar_centre=None) -> None:
+    def add(self, obs, seen, out) -> None:
+        """One frame: ``obs``'s image with what perception found (``seen``, a
+        ``harness.perception.Percept``) and the controller's state drawn on it."""
         cv2 = self.cv2
         if obs.image is None:
             return
+        sonar_centre = seen.sonar.centre if seen.sonar is not None else None
         img = to_bgr(cv2, obs.image)            # a new image: the encoder's thread owns it
         H = self.intr.height
         # every obstacle perceived (the closest first: its centre is the sonar fit's)
-        for i, ob in enumerate(obs.obstacles or ((obs.obstacle,) if obs.obstacle is not None else ())):
+        for i, ob in enumerate(seen.obstacles or ((seen.obstacle,) if seen.obstacle is not None else ())):
             if not (math.isfinite(ob.radius) and ob.sigma > 0):
                 continue
             if i == 0 and sonar_centre is not None:
@@ -120,8 +123,8 @@ class VideoRecorder:
                 poly = self._floor_circle(obs, centre, ob.radius + d)
                 if poly is not None:
                     cv2.polylines(img, [np.round(poly).astype(np.int32)], False, col, 1, cv2.LINE_AA)
-        if obs.occluder is not None:
-            o = obs.occluder
+        if seen.occluder is not None:
+            o = seen.occluder
             for u in (o.u_left, o.u_right):
                 cv2.line(img, (int(round(u)), 0), (int(round(u)), H - 1), (0, 230, 255), 2)
             for D, w in zip(self.bands, (1, 1, 1)):
@@ -129,8 +132,8 @@ class VideoRecorder:
                     cv2.line(img, (int(round(u)), 0), (int(round(u)), 12), (0, 230, 255), w)
         for u, v in self.star:
             cv2.drawMarker(img, (int(round(u)), int(round(v))), (0, 0, 255), cv2.MARKER_CROSS, 10, 1)
-        if obs.features is not None:
-            for u, v in obs.features.points_px:
+        if seen.features is not None:
+            for u, v in seen.features.points_px:
                 if math.isfinite(u) and math.isfinite(v):
                     cv2.circle(img, (int(round(u)), int(round(v))), 4, (0, 220, 0), 1, cv2.LINE_AA)
         self._estimated(img, out)
@@ -169,15 +172,13 @@ class VideoRecorder:
 
 class VideoTap:
     """The loop's observer that writes camera.mp4: opened on the first camera image
-    (a backend without one writes no video), with the sonar estimate of the run's
-    ``perception`` drawn when there is one. The video is an output, not part of the
+    (a backend without one writes no video), with what perception found drawn on it. The video is an output, not part of the
     mission: where its encoder fails, the run goes on without it and ``error`` says
     why (the summary's warnings)."""
 
     def __init__(self, path: Path, sc, u_star: np.ndarray, v_star: np.ndarray):
         self.path, self.sc, self.star = Path(path), sc, (u_star, v_star)
         self.rec: VideoRecorder | None = None
-        self.perception = None
         self.kept = False
         self.error: str | None = None
 
@@ -185,14 +186,13 @@ class VideoTap:
     def frames(self) -> int:
         return self.rec.frames if self.rec is not None else 0
 
-    def __call__(self, obs, inp, out, gt) -> None:
+    def __call__(self, obs, seen, inp, out, gt) -> None:
         if obs.image is None or self.error is not None:
             return
         if self.rec is None:
             self.rec = VideoRecorder(self.path, self.sc, *self.star)
-        est = getattr(self.perception, "last_sonar", None)
         try:
-            self.rec.add(obs, out, None if est is None else est.centre)
+            self.rec.add(obs, seen, out)
         except OSError as exc:
             self.close(exc)
 

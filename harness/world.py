@@ -13,7 +13,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from harness.control.laws import wrap
+
+def wrap(a: float) -> float:
+    """An angle in [−π, π): the one wrap every module uses."""
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
 @dataclass

@@ -503,7 +503,7 @@ def test_a_perception_fault_stops_the_robot_for_that_period_and_the_run_goes_on(
     from harness.scenario import load_scenario
 
     sc = load_scenario(REPO / "configs/scenarios/paper.yaml")
-    perception = Perception(sc.intrinsics, sc.target.size, sc.robot.camera_height)
+    perception = Perception(sc.camera, sc.target.size, sc.robot.camera_height)
     calls = []
 
     def detect(image):

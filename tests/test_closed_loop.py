@@ -35,11 +35,11 @@ def test_e_vs_decays_at_rate_lambda_vs_near_the_goal(nominal):
     of period Ts the discrete ratio is 1 − λ_vs Ts."""
     sc = replace(nominal, start=StartCfg(4.9, 0.03, 0.0, -0.01))
     ctrl = make_controller(sc)
-    lam, Ts = sc.params.lambda_vs, sc.Ts
+    lam, Ts = sc.control.lambda_vs, sc.Ts
     norms = []
     with drivers.create("kinematic", sc) as d:
         for _ in range(80):
-            out = ctrl.step(perceive(d.read(), sc.intrinsics))
+            out = ctrl.step(perceive(d.read(), sc.camera))
             norms.append(np.linalg.norm(out.e_vs))
             d.write(Command(*out.command))
             d.advance(Ts)

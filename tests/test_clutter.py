@@ -104,7 +104,7 @@ def test_every_controller_command_meets_the_barrier(seq):
     the velocity limits; μ_ob is 1 whenever the closest obstacle is inside ξ−, and
     the output's d_av is the closest one's."""
     ctrl = make_controller(_SC)
-    p, lim = _SC.params, _SC.limits
+    p, lim = _SC.control, _SC.robot.limits
     for inp in seq:
         out = ctrl.step(inp)
         v = float(out.command[0])
@@ -309,7 +309,7 @@ def test_a_far_target_is_detected_in_the_rendered_image():
                 x, y = tx - dist, ty + lat
                 th = math.atan2(ty - y, tx - x)
                 d._place(world.RobotState(x, y, th, th))
-                f = TargetDetector(sc.intrinsics, sc.target.size).detect(d.read().image)
+                f = TargetDetector(sc.camera, sc.target.size).detect(d.read().image)
                 assert f is not None, (dist, lat)
                 assert np.abs(f.points_px - d.ground_truth().pixels).max() < 1.0, (dist, lat)
 
@@ -319,9 +319,9 @@ def test_bad_clutter_settings_name_their_key():
     import pytest
 
     from harness.control import ParameterError
-    base = dataclasses.asdict(_SC.params)
+    base = dataclasses.asdict(_SC.control)
     for key, value, why in (("clutter", "walls", "must be one of"), ("barrier_gamma", 7.0, "γ·Ts must be < 1"),
                             ("d_safe", 0.45, "inside ξ−"), ("blocked_after_s", 0.0, "must be a finite number > 0")):
         with pytest.raises(ParameterError) as e:
-            type(_SC.params)(**{**base, key: value})
+            type(_SC.control)(**{**base, key: value}).check_period(_SC.Ts)
         assert e.value.name == key and why in str(e.value), (key, str(e.value))

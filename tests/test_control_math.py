@@ -236,16 +236,30 @@ def test_e_occ_saturates_instead_of_diverging():
     ({"d_minus": 0.6}, "d_minus/d_0/d_plus"),
     ({"lambda_vs": 0.0}, "lambda_vs"),
     ({"beta_ob": -1.0}, "beta_ob"),
-    ({"Ts": 0.0}, "Ts"),
     ({"interaction": "bogus"}, "interaction"),
 ])
 def test_invalid_parameters_name_the_parameter(kw, name):
-    base = dict(lambda_vs=0.3, lambda_oa=0.3, lambda_ob=0.5, beta_oa=0.1, beta_ob=0.1, k=0.5, v_r=0.2)
-    base.update(kw)
     with pytest.raises(ParameterError) as ei:
-        ControlParams(**base)
+        ControlParams(**{**_PARAMS, **kw})
     assert ei.value.name == name
     assert name in str(ei.value)
+
+
+_PARAMS = dict(lambda_vs=0.3, lambda_oa=0.3, lambda_ob=0.5, beta_oa=0.1, beta_ob=0.1, k=0.5, v_r=0.2,
+               D_minus=40.0, D_0=60.0, D_plus=75.0, d_minus=0.45, d_0=0.55, d_plus=0.70)
+
+
+@pytest.mark.parametrize("Ts,kw,name", [
+    (0.0, {}, "Ts"),
+    (0.15, {"max_estimate_age_s": 0.1}, "max_estimate_age_s"),     # less than one period
+    (0.5, {"barrier_gamma": 2.0}, "barrier_gamma"),                # γ·Ts = 1: a step would cross d_safe
+])
+def test_the_period_dependent_keys_are_checked_against_the_period(Ts, kw, name):
+    p = ControlParams(**{**_PARAMS, **kw})
+    with pytest.raises(ParameterError) as ei:
+        p.check_period(Ts)
+    assert ei.value.name == name
+    p.check_period(0.05)            # the same keys hold at a shorter period
 
 
 def test_Dx_zero_is_rejected():

@@ -124,9 +124,10 @@ def test_reads_are_finite_and_time_stamped(backend, nominal):
         perceive = Perception.for_run(nominal, d)
         stamps = []
         for _ in range(5):
-            obs, inp = perceive(d.read())
+            obs = d.read()
+            seen, inp = perceive(obs)
             assert all(math.isfinite(v) for v in _numeric_fields(obs))
-            assert obs.features is not None and obs.features.points_px.shape == (4, 2)
+            assert seen.features is not None and seen.features.points_px.shape == (4, 2)
             assert np.all(np.isfinite(inp.X)) and np.all(np.isfinite(inp.Y)) and np.all(inp.z > 0)
             stamps.append(obs.t)
             d.write(Command(0.2, 0.05, -0.02))

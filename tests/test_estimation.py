@@ -196,5 +196,7 @@ def test_an_irregular_period_voids_the_multistep_past(scheme):
 def test_a_too_short_max_age_is_refused():
     from harness.control import ControlParams, ParameterError
 
+    p = ControlParams(0.3, 0.3, 0.8, 0.02, 0.1, 0.5, 0.2, 40.0, 60.0, 75.0, 0.45, 0.55, 0.70, occlusion="both",
+                      max_estimate_age_s=0.1)
     with pytest.raises(ParameterError, match="max_estimate_age_s"):
-        ControlParams(0.3, 0.3, 0.8, 0.02, 0.1, 0.5, 0.2, occlusion="both", max_estimate_age_s=0.1, Ts=0.15)
+        p.check_period(0.15)

@@ -90,7 +90,7 @@ def test_every_backend_hides_the_same_points_period_by_period(nominal, layout):
     single = []
     for st in states:
         C, R = _camera(sc, st)
-        v = world.observe_target(sc.points, C, R, sc.cylinders, sc.intrinsics)
+        v = world.observe_target(sc.points, C, R, sc.cylinders, sc.camera)
         single.append(v.occluded | ~v.in_image)
     assert (np.array(single) != flags["rendered"]).any()
     np.testing.assert_array_equal(flags["kinematic"], flags["rendered"])
@@ -189,12 +189,12 @@ def _start_hidden(nominal, markers=(3,), occlusion="both"):
     sc = dataclasses.replace(sc, obstacles=[_low_cylinder_at_marker(sc, i) for i in markers],
                              control=dataclasses.replace(sc.control, occlusion=occlusion))
     C, R = _camera(sc, sc.start_state())
-    view = world.observe_target(sc.points, C, R, sc.cylinders, sc.intrinsics,
+    view = world.observe_target(sc.points, C, R, sc.cylinders, sc.camera,
                                 board.markers(sc.target.position, sc.target.yaw, sc.target.size))
     np.testing.assert_array_equal(view.occluded, [i in markers for i in range(4)])
     assert view.in_image.all()
     # the points themselves are in sight: only their markers are cut
-    assert not world.observe_target(sc.points, C, R, sc.cylinders, sc.intrinsics).occluded.any()
+    assert not world.observe_target(sc.points, C, R, sc.cylinders, sc.camera).occluded.any()
     return sc
 
 

@@ -112,7 +112,7 @@ def synthetic_board(marker_px: float, centre=(320.3, 240.7)) -> np.ndarray:
 
 
 def _detect(sc, gray):
-    f = TargetDetector(sc.intrinsics, sc.target.size).detect(cv2.cvtColor(gray, cv2.COLOR_GRAY2RGB))
+    f = TargetDetector(sc.camera, sc.target.size).detect(cv2.cvtColor(gray, cv2.COLOR_GRAY2RGB))
     return np.full((4, 2), np.nan) if f is None else f.points_px
 
 
@@ -161,8 +161,8 @@ def test_distorted_render_undistorted_by_the_detector_gives_the_pinhole_points(p
         obs, gt = d.read(), d.ground_truth()
         believed = d.distortion
     np.testing.assert_array_equal(believed, LENS)
-    found = TargetDetector(sc.intrinsics, sc.target.size, distortion=believed).detect(obs.image)
-    raw = TargetDetector(sc.intrinsics, sc.target.size).detect(obs.image)
+    found = TargetDetector(sc.camera, sc.target.size, distortion=believed).detect(obs.image)
+    raw = TargetDetector(sc.camera, sc.target.size).detect(obs.image)
     np.testing.assert_allclose(found.points_px, gt.pixels, atol=0.35)
     assert np.abs(raw.points_px - gt.pixels).max() > 3.0
 

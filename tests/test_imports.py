@@ -1,5 +1,6 @@
-"""The project's modules import one another without a cycle, counting the imports
-written inside functions (which defer a cycle to run time rather than remove it)."""
+"""The project's modules import one another without a cycle, and only downwards
+through the layers below, counting the imports written inside functions (which
+defer a cycle to run time rather than remove it)."""
 
 from __future__ import annotations
 
@@ -77,3 +78,60 @@ def test_no_import_cycle_between_the_projects_modules():
     graph = {n: _imports(n, p, mods) for n, p in mods.items()}
     assert "harness.campaign.runner" in graph["harness.campaign.report"]     # the graph sees the imports
     assert _cycles(graph) == []
+
+
+# Each module's layer, lowest first: a module imports its own layer and those below.
+# Matched by the longest prefix; a module no prefix names fails the test, so a new
+# module is placed on purpose.
+LAYERS = (
+    # the model: geometry, the robot's description, the sensors' models, the
+    # messages a driver and the loop exchange, the strict config loader, utilities
+    ("model", ("harness", "harness.config", "harness.resources", "harness.world", "harness.urdf", "harness.board",
+               "harness.sensors", "harness.pixels", "harness.messages", "harness.motor", "harness.timing",
+               "harness.trace", "harness.impairments", "drivers.errors")),
+    ("control", ("harness.control",)),              # pure math: numpy in, numpy out
+    ("scenario", ("harness.scenario",)),            # a run's typed configuration: model and control keys
+    ("perception", ("harness.perception",)),
+    ("drivers", ("drivers",)),
+    ("runtime", ("harness.loop", "harness.run", "harness.video", "harness.run_plots", "harness.plots")),
+    ("tools", ("harness.campaign", "harness.tools", "harness.canlog", "harness.cli", "harness.__main__",
+               "harness.bench", "harness.estimation_bench", "harness.placement")),
+)
+_RANK = {prefix: i for i, (_, prefixes) in enumerate(LAYERS) for prefix in prefixes}
+
+
+def _layer(module: str) -> int | None:
+    parts = module.split(".")
+    for n in range(len(parts), 0, -1):
+        rank = _RANK.get(".".join(parts[:n]))
+        if rank is not None:
+            return rank
+    return None
+
+
+def _upward(graph: dict[str, set[str]]) -> list[str]:
+    """Every import of a module from a higher layer, as 'a (layer) imports b (layer)'."""
+    out = []
+    for a in sorted(graph):
+        for b in sorted(graph[a]):
+            if _layer(b) > _layer(a):
+                out.append(f"{a} ({LAYERS[_layer(a)][0]}) imports {b} ({LAYERS[_layer(b)][0]})")
+    return out
+
+
+def test_the_layer_check_finds_an_upward_import():
+    assert _upward({"harness.world": {"harness.control.laws"}, "harness.control.laws": set()}) == [
+        "harness.world (model) imports harness.control.laws (control)"]
+    assert _upward({"drivers.pybullet": {"harness.perception.target", "drivers.base"},
+                    "drivers.base": set(), "harness.perception.target": set()}) == []
+
+
+def test_every_module_has_a_layer():
+    assert [m for m in _modules() if _layer(m) is None] == []
+
+
+def test_modules_import_only_their_own_layer_and_those_below():
+    mods = _modules()
+    graph = {n: _imports(n, p, mods) for n, p in mods.items()}
+    assert "harness.messages" in graph["drivers.base"]          # the graph sees the imports
+    assert _upward(graph) == []

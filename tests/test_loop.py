@@ -43,7 +43,7 @@ def _is_zero(c):
 
 def test_normal_end_commands_zero(nominal):
     with Recording(nominal) as d:
-        stats = run_loop(d, make_controller(nominal), nominal.intrinsics, nominal.Ts, 20)
+        stats = run_loop(d, make_controller(nominal), nominal.camera, nominal.Ts, 20)
         assert stats.steps == 20 and stats.final_zero_sent
         assert not _is_zero(d.writes[-2])     # it was moving
         assert _is_zero(d.writes[-1])
@@ -53,7 +53,7 @@ def test_normal_end_commands_zero(nominal):
 def test_exception_still_commands_zero(nominal, exc):
     with Recording(nominal) as d:
         with pytest.raises(type(exc)):
-            run_loop(d, Exploding(make_controller(nominal), 10, exc), nominal.intrinsics, nominal.Ts, 50)
+            run_loop(d, Exploding(make_controller(nominal), 10, exc), nominal.camera, nominal.Ts, 50)
         assert len(d.writes) == 10
         assert _is_zero(d.writes[-1])
 
@@ -77,7 +77,7 @@ def test_realtime_loop_sleeps_to_absolute_deadlines_and_counts_misses(nominal):
         now[0] += dt
 
     with FakeRealtime(nominal) as d:
-        stats = run_loop(d, make_controller(nominal), nominal.intrinsics, 0.15, 6, clock=clock, sleep=sleep)
+        stats = run_loop(d, make_controller(nominal), nominal.camera, 0.15, 6, clock=clock, sleep=sleep)
     assert stats.steps == 6
     assert stats.deadline_misses == 1
     assert stats.max_overrun_s == pytest.approx(0.15, abs=1e-9)

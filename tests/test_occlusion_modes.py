@@ -96,7 +96,7 @@ def test_reanchoring_jumps_are_reported_in_pixels():
     twin.update(0.0, X, Y, z, 0.0, np.zeros(3))
     for k in range(1, 12):       # to period 11, where the controller saw the target again
         e = twin.update(0.15 * k, nan, nan, nan, 0.0, np.array([0.0, 0.3, 0.0]))
-    jump = np.hypot(sc.intrinsics.fy * (e.X - X), sc.intrinsics.fx * (e.Y - Y))
+    jump = np.hypot(sc.camera.fy * (e.X - X), sc.camera.fx * (e.Y - Y))
     assert out.reanchor_px == pytest.approx(float(np.max(jump)), rel=1e-9)
     assert out.reanchor_px > 20.0
 

@@ -26,7 +26,7 @@ def test_the_prediction_is_what_the_sensors_read_d_later(k):
     paper = load_scenario(SCENARIO_DIR / "paper.yaml")
     d = k * TS
     sc = replace(paper, impairments=Impairments(timing=TimingImp(dead_time_s=d)))
-    perception = Perception(sc.intrinsics)
+    perception = Perception(sc.camera)
     pred = DeadTimePredictor(d, TS, sc.geometry)
     rng = np.random.default_rng(5)
     cmds = rng.uniform([0.05, -0.3, -0.4], [0.3, 0.3, 0.4], (14, 3))
@@ -76,7 +76,7 @@ def test_the_segments_over_the_dead_time_are_the_commands_that_land_in_it():
 def test_a_zero_dead_time_predicts_nothing():
     nominal = load_scenario(SCENARIO_DIR / "nominal.yaml")
     pred = DeadTimePredictor(0.0, TS, nominal.geometry)
-    _, inp = Perception(nominal.intrinsics)(KinematicDriver(nominal).__enter__().read())
+    _, inp = Perception(nominal.camera)(KinematicDriver(nominal).__enter__().read())
     assert pred.predict(inp) is inp
     from harness.run import make_controller
     assert make_controller(nominal).predictor is None        # the shipped controller.yaml: dead_time_s 0

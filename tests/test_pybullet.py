@@ -63,7 +63,7 @@ def test_rendered_detection_matches_the_exact_projection(paper, pose):
     with drivers.create("pybullet", sc) as d:
         obs, gt = d.read(), d.ground_truth()
         st, C, R, _, _ = d._state()
-    f = TargetDetector(sc.intrinsics, sc.target.size).detect(obs.image)
+    f = TargetDetector(sc.camera, sc.target.size).detect(obs.image)
     assert f is not None
     z_true = world.project(sc.points, C, R)[2]
     size_px = np.ptp(gt.pixels[:, 0])
@@ -122,9 +122,9 @@ def test_rendered_cylinders_have_the_exact_silhouette(paper):
                 _, C, R, _, _ = d._state()
             exact = []
             for i, c in enumerate(sc.cylinders):
-                sil = world.silhouette(C, R, c, i, sc.intrinsics.Y_min, sc.intrinsics.Y_max)
-                exact.append((sc.intrinsics.cx - sc.intrinsics.fx * sil.Y_plus,
-                              sc.intrinsics.cx - sc.intrinsics.fx * sil.Y_minus))
+                sil = world.silhouette(C, R, c, i, sc.camera.Y_min, sc.camera.Y_max)
+                exact.append((sc.camera.cx - sc.camera.fx * sil.Y_plus,
+                              sc.camera.cx - sc.camera.fx * sil.Y_minus))
             assert len(runs) == 2, runs
             for (a, b), (ea, eb) in zip(runs, sorted(exact)):
                 assert a == pytest.approx(ea, abs=1.0) and b == pytest.approx(eb, abs=1.0), (runs, exact)
@@ -226,7 +226,7 @@ def test_a_board_seen_at_an_angle_is_not_its_own_occluder(paper):
     assert obs.occluder is None                  # nothing stands in the world but the board
     # the rule without the board's own depth (the median alone) takes its edge for one
     z_t = target_depth_from_image(raw.depth_image, feats.points_px)
-    assert occluder_from_depth(raw.depth_image, sc.intrinsics, feats.points_px, z_t, sc.robot.camera_height) \
+    assert occluder_from_depth(raw.depth_image, sc.camera, feats.points_px, z_t, sc.robot.camera_height) \
         is not None
 
 
@@ -321,7 +321,7 @@ def test_ground_truth_occlusion_and_collision(paper):
     with drivers.create("pybullet", sc) as d:
         gt = d.ground_truth()
         assert gt.occluded == 4 and gt.out_of_view == 0
-        assert TargetDetector(sc.intrinsics, sc.target.size).detect(d.read().image) is None
+        assert TargetDetector(sc.camera, sc.target.size).detect(d.read().image) is None
     sc = _at(paper, 0.0, 0.0, 0.0, 0.0, [CylinderCfg(0.8, 0.0, 0.25, 1.5)])
     with drivers.create("pybullet", sc, sensors="geometric") as d:
         hit = False

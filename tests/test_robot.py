@@ -15,7 +15,8 @@ import pytest
 import drivers
 from drivers.robot.camera import load_calibration, write_calibration
 from drivers.robot.fakes import FakeNodes, calibration_path, record_camera_video
-from harness.perception import TargetDetector, camera_matrix
+from harness.perception import TargetDetector
+from harness.sensors import camera_matrix
 
 K = np.array([[500.0, 0, 320.0], [0, 500.0, 240.0], [0, 0, 1]])
 
@@ -79,7 +80,7 @@ def test_distorted_image_gives_the_pinhole_points(nominal):
     grid = np.stack(np.meshgrid(np.arange(W, dtype=np.float32), np.arange(H, dtype=np.float32)), -1).reshape(-1, 1, 2)
     src = cv2.undistortPoints(grid, K, dist, P=K).reshape(H, W, 2)
     warped = cv2.remap(img, src[..., 0], src[..., 1], cv2.INTER_CUBIC)
-    intr = nominal.intrinsics
+    intr = nominal.camera
     with_model = TargetDetector(intr, nominal.target.size, distortion=dist).detect(warped)
     without = TargetDetector(intr, nominal.target.size).detect(warped)
     assert with_model is not None and without is not None
@@ -235,7 +236,8 @@ def test_sonar_node_ranges_give_back_the_obstacle(nominal, circle):
     sensors whose cone meets the cylinder echo, and the fit recovers its d_av, normal
     and radius."""
     from drivers.can.sonar_node import SonarNode
-    from harness.perception import SonarLayout, obstacle_from_sonar
+    from harness.perception import obstacle_from_sonar
+    from harness.sensors import SonarLayout
     from harness.urdf import load_robot_description
 
     layout = SonarLayout.from_frames(load_robot_description(nominal.robot.urdf).sonar_frames, nominal.sensors.sonar)

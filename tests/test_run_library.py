@@ -40,7 +40,7 @@ def test_trace_streams_to_disk_while_the_run_goes(tmp_path):
     run = R.build(sc, "kinematic", out=tmp_path)
     on_disk = []
 
-    def look(obs, inp, out, gt):
+    def look(obs, seen, inp, out, gt):
         tmp = list(tmp_path.glob(".trace.csv.*"))
         on_disk.append(len(tmp[0].read_text().splitlines()) - 1 if tmp else -1)
 

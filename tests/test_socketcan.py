@@ -623,10 +623,11 @@ def _robot_video(tmp: Path, sc_file: Path) -> Path:
     import cv2
 
     from drivers.robot.fakes import calibration_path, record_camera_video
-    from harness.scenario import CameraCfg, load_scenario
+    from harness.scenario import load_scenario
+    from harness.sensors import Intrinsics
 
     sc = load_scenario(sc_file)
-    sc = replace(sc, camera=CameraCfg(250.0, 250.0, 160.0, 120.0, 320, 240))
+    sc = replace(sc, camera=Intrinsics(250.0, 250.0, 160.0, 120.0, 320, 240))
     # TinyRenderer in the emulated guest: it has no GPU device, and Mesa's EGL there once
     # crashed the process (a segfault in PyBullet's loadPlugin); the board is the same
     still = record_camera_video(sc, tmp / "still.avi", frames=1, fps=4.0, renderer="tiny" if INSIDE else "auto")

@@ -163,7 +163,9 @@ def test_a_circle_the_robot_would_stand_in_is_rejected(paper):
     as flat through its echoes: d_av 0.51 m, positive and nearer the exact 0.61 m.
     (The scan is an input here, from the fitter's beam model, the one scene of the
     equivalence test's 600 with such a fit; the reference is the exact geometry.)"""
-    from harness.perception import SonarLayout, _fit_circle, obstacle_from_sonar
+    from harness.perception import obstacle_from_sonar
+    from harness.perception.sonar_fit import _fit_circle
+    from harness.sensors import SonarLayout
     from harness.urdf import load_robot_description
     layout = SonarLayout.from_frames(load_robot_description(paper.robot.urdf).sonar_frames, paper.sensors.sonar)
     circles = [(0.246, 1.724, 1.132), (-0.015, 2.571, 0.701), (1.158, 0.753, 0.773)]

@@ -13,7 +13,8 @@ import pytest
 import drivers
 from drivers import Command
 from harness import world
-from harness.perception import ObstacleTracker, SonarLayout, beam_ranges, obstacle_from_sonar
+from harness.perception import ObstacleTracker, obstacle_from_sonar
+from harness.sensors import SonarLayout, beam_ranges
 from harness.scenario import SCENARIO_DIR, CylinderCfg, StartCfg, load_scenario
 from harness.urdf import load_robot_description
 
@@ -103,7 +104,7 @@ def test_tracking_holds_the_obstacle_model_on_the_pybullet_ring(paper, seed):
             gt = d.ground_truth()
             d_av, normal, _, _ = world.nearest_obstacle(world.RobotState(gt.x, gt.y, gt.theta, 0.0), sc.cylinders)
             est = trk(obs.sonar, obs.l, obs.heading)
-            if d_av < paper.params.d_plus:
+            if d_av < paper.control.d_plus:
                 err_n.append(abs(math.remainder(est.model.normal_angle - normal, math.tau)))
                 err_d.append(abs(est.model.d_av - d_av))
                 held += est.tracked

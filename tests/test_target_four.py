@@ -36,7 +36,7 @@ def _render(sc):
         obs, gt = d.read(), d.ground_truth()
         _, C, R, _, _ = d._state()
     X, Y, z = world.project(world.target_points(sc.target.position, sc.target.yaw, sc.target.size), C, R)
-    u, v = sc.intrinsics.to_pixels(X, Y)
+    u, v = sc.camera.to_pixels(X, Y)
     return obs, np.column_stack([u, v]), z, gt
 
 
@@ -89,7 +89,7 @@ def test_each_point_is_its_markers_centre(paper, pose):
     ``target_points`` (marker centres, not corners: a corner is 0.12 m away, 10-60
     px), the depths the exact camera-frame depths."""
     obs, exact, z, gt = _render(_at(paper, pose))
-    f = TargetDetector(paper.intrinsics, paper.target.size).detect(obs.image)
+    f = TargetDetector(paper.camera, paper.target.size).detect(obs.image)
     assert f is not None and np.all(np.isfinite(f.points_px)) and np.all(np.isfinite(f.depths))
     assert np.abs(f.points_px - exact).max() < PX_TOL, np.abs(f.points_px - exact).max()
     assert np.abs(f.depths - z).max() < _depth_tol(z.max()), (f.depths, z)
@@ -117,7 +117,7 @@ RIGHT_SHORT = CylinderCfg(4.5, -0.075, 0.03, 0.6)
 def test_hidden_markers_lose_only_their_points(paper, pose, obstacles, hidden, why):
     sc = _at(paper, pose, obstacles)
     obs, exact, z, gt = _render(sc)
-    f = TargetDetector(sc.intrinsics, sc.target.size).detect(obs.image)
+    f = TargetDetector(sc.camera, sc.target.size).detect(obs.image)
     assert f is not None
     lost = {i for i in range(4) if not np.isfinite(f.points_px[i]).any()}
     assert lost == hidden
@@ -135,13 +135,13 @@ def test_the_pipeline_runs_on_the_points_found(paper):
     (about the cylinder's exact silhouette, seen through the points found)."""
     sc = _at(paper, AHEAD, [LEFT_TALL])
     with drivers.create("pybullet", sc, sensors="rendered") as d:
-        obs, inp = Perception.for_run(sc, d)(d.read())
+        seen, inp = Perception.for_run(sc, d)(d.read())
         _, C, R, _, _ = d._state()
     X, Y, z = world.project(sc.points, C, R)
     assert np.all(np.isnan(inp.X[[0, 3]])) and np.all(np.isnan(inp.z[[0, 3]]))
-    np.testing.assert_allclose(inp.X[[1, 2]], X[[1, 2]], atol=PX_TOL / sc.intrinsics.fy)
-    np.testing.assert_allclose(inp.Y[[1, 2]], Y[[1, 2]], atol=PX_TOL / sc.intrinsics.fx)
-    occ = obs.occluder
+    np.testing.assert_allclose(inp.X[[1, 2]], X[[1, 2]], atol=PX_TOL / sc.camera.fy)
+    np.testing.assert_allclose(inp.Y[[1, 2]], Y[[1, 2]], atol=PX_TOL / sc.camera.fx)
+    occ = seen.occluder
     assert occ is not None
     # the cylinder's exact silhouette: its tangent lines from the camera
     cyl = LEFT_TALL
@@ -153,7 +153,7 @@ def test_the_pipeline_runs_on_the_points_found(paper):
     for b in (bearing + half, bearing - half):
         p = C + np.array([math.cos(b), math.sin(b), 0.0])
         Xe, Ye, _ = world.project(p[None], C, R)
-        edges.append(sc.intrinsics.to_pixels(Xe, Ye)[0][0])
+        edges.append(sc.camera.to_pixels(Xe, Ye)[0][0])
     assert occ.u_left == pytest.approx(min(edges), abs=1.5) and occ.u_right == pytest.approx(max(edges), abs=1.5)
     assert occ.z_left == pytest.approx(dist * math.cos(half) * math.cos(bearing - math.atan2(R[2, 1], R[2, 0])),
                                        rel=0.05)
@@ -166,7 +166,7 @@ def test_a_marker_that_reappears_is_found_again(paper):
     with drivers.create("pybullet", _at(paper, AHEAD, [LEFT_TALL]), sensors="rendered") as d:
         hidden_img = d.read().image.copy()
     obs, exact, _, _ = _render(sc)
-    det = TargetDetector(sc.intrinsics, sc.target.size)
+    det = TargetDetector(sc.camera, sc.target.size)
     for img, lost in ((obs.image, set()), (hidden_img, {0, 3}), (obs.image, set()), (obs.image, set())):
         f = det.detect(img)
         assert {i for i in range(4) if np.isnan(f.points_px[i, 0])} == lost
@@ -177,7 +177,7 @@ def test_a_marker_that_reappears_is_found_again(paper):
 def test_depth_helpers_use_the_points_found(paper):
     """NaN rows are skipped: the same answers as on the found rows alone; nothing
     found, nothing measured."""
-    intr = paper.intrinsics
+    intr = paper.camera
     depth = np.full((intr.height, intr.width), 6.0, np.float32)
     depth[:, 300:320] = 2.0                        # a pole before the board
     depth[:, 340:360] = 5.0                        # the board's middle, a step nearer
@@ -244,7 +244,7 @@ def test_every_marker_is_found_at_its_exact_centre_in_synthetic_frames(paper, bl
             return (), None, ()
 
     for seed in (6, 7):
-        det = TargetDetector(paper.intrinsics, paper.target.size)
+        det = TargetDetector(paper.camera, paper.target.size)
         if blind_first:
             det.detectors = (Blind(), det.detectors[1])
         errs = []

@@ -10,7 +10,8 @@ import cv2
 import numpy as np
 import pytest
 
-from harness.perception import to_bgr
+from harness.perception import Percept
+from harness.pixels import to_bgr
 from harness.scenario import REPO, load_scenario
 from harness.video import ENCODER_QUEUE, Encoder, VideoRecorder
 
@@ -124,10 +125,9 @@ def test_a_failed_encoder_leaves_no_video(tmp_path):
     rec = VideoRecorder(tmp_path / "camera.mp4", sc, np.zeros(4), np.zeros(4))
     rec.writer.close()                      # the real writer's file, left as a temporary
     rec.writer = Encoder(_Writer(fail_at=0))
-    obs = SimpleNamespace(image=_frames(1)[0], obstacles=None, obstacle=None, occluder=None, features=None,
-                          t=0.0, phi=0.0)
+    obs = SimpleNamespace(image=_frames(1)[0], t=0.0, phi=0.0)
     out = SimpleNamespace(mu_oa=0.0, mu_ob=0.0, estimated=None, X_used=None, Y_used=None)
-    rec.add(obs, out)
+    rec.add(obs, Percept(), out)
     with pytest.raises(OSError, match="disk full"):
         rec.close()
     assert not (tmp_path / "camera.mp4").exists() and not rec.tmp.exists()

@@ -53,7 +53,7 @@ class SonarNode:
         return [(c * (cx - x) + s * (cy - y), -s * (cx - x) + c * (cy - y), rho) for cx, cy, rho in self.circles]
 
     def _ranges(self, local) -> np.ndarray:
-        from harness.perception import beam_ranges
+        from harness.sensors import beam_ranges
 
         r = beam_ranges(self.layout, local)
         return np.where(np.isfinite(r), np.minimum(r, SONAR_NO_ECHO - 0.001), SONAR_NO_ECHO)
@@ -130,7 +130,7 @@ def main(channel: str, interface: str, urdf: str, circles, period_s: float, repo
     """Run until SIGINT/SIGTERM; ``report``: write ``truth`` there (JSON) at the end."""
     from drivers.can.motor_node import open_node_bus, run_until_signalled
     from harness.config import ConfigError
-    from harness.perception import SonarLayout
+    from harness.sensors import SonarLayout
     from harness.scenario import SonarCfg
     from harness.urdf import load_robot_description
 

@@ -28,7 +28,7 @@ class KinematicDriver(Driver):
     def _on_configure(self) -> None:
         sc = self.scenario
         try:
-            self.intr = sc.intrinsics
+            self.intr = sc.camera
             self.geom = sc.geometry
         except Exception as exc:   # a scenario object that bypassed the loader
             raise DriverConfigurationError(f"kinematic: bad scenario: {exc}") from exc

@@ -30,8 +30,8 @@ from drivers.geometric import exact_obstacles, exact_sensors
 from drivers.pybullet import shadow
 from drivers.pybullet.camera import quiet_stdout
 from harness import board, resources, world
-from harness.control.laws import wrap
-from harness.perception import SonarLayout
+from harness.world import wrap
+from harness.sensors import SonarLayout
 
 ASSETS = resources.path("urdf")
 BOARD_MESH = ASSETS / "target_board.obj"
@@ -209,7 +209,7 @@ class PyBulletDriver(Driver):
         if mode not in ("rendered", "geometric"):
             raise DriverConfigurationError(f"pybullet: sensors must be rendered or geometric, not {mode!r}")
         self.mode = mode
-        self.intr = sc.intrinsics
+        self.intr = sc.camera
         self.cyl = sc.cylinders
         self.points = sc.points
         t = sc.target

@@ -71,7 +71,7 @@ class LinearDepth:
         return linear_depth(part, self.near, self.far)
 
     def median(self, idx) -> float:
-        """``harness.perception._median(self[idx])`` without linearising the slice: the
+        """``harness.perception.occluder._median(self[idx])`` without linearising the slice: the
         linearisation is monotone (non-decreasing, in float32 too, as rounding is), so
         the slice's middle values are the raw buffer's middle values linearised, and a
         partition of the raw values selects them."""

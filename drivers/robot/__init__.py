@@ -59,10 +59,10 @@ class RobotDriver(Driver):
     def scenario_for(cls, sc, **options):
         """The scenario with its camera section replaced by the calibration's
         intrinsics (s* follows from them)."""
-        from harness.scenario import CameraCfg
+        from harness.sensors import Intrinsics
 
         cal = load_calibration(options.get("calibration") or DEFAULT_CALIBRATION)
-        return replace(sc, camera=CameraCfg(cal.fx, cal.fy, cal.cx, cal.cy, cal.width, cal.height))
+        return replace(sc, camera=Intrinsics(cal.fx, cal.fy, cal.cx, cal.cy, cal.width, cal.height))
 
     # -- lifecycle ---------------------------------------------------------------
     def _on_configure(self) -> None:
@@ -77,7 +77,7 @@ class RobotDriver(Driver):
                 f"scenario's camera {theirs}; build the scenario with RobotDriver.scenario_for (harness run does)")
         if not sc.robot.urdf:
             raise DriverConfigurationError(f"{sc.path}: robot.urdf: the robot backend needs the URDF (sonar frames)")
-        from harness.perception import SonarLayout
+        from harness.sensors import SonarLayout
         from harness.urdf import load_robot_description
         desc = load_robot_description(sc.robot.urdf)
         self.use_sonar = bool(o.get("sonar", True))

@@ -25,7 +25,7 @@ def record_camera_video(sc, path: str | Path, frames: int = 60, fps: float = 30.
 
     import drivers
     from drivers.robot.camera import write_calibration
-    from harness.perception import camera_matrix
+    from harness.sensors import camera_matrix
 
     path = Path(path)
     with drivers.create("pybullet", sc, sensors="rendered", renderer=renderer) as d:
@@ -40,7 +40,7 @@ def record_camera_video(sc, path: str | Path, frames: int = 60, fps: float = 30.
         vw.write(bgr)
     vw.release()
     tmp.replace(path)
-    write_calibration(calibration_path(path), camera_matrix(sc.intrinsics), np.zeros(5), w, h)
+    write_calibration(calibration_path(path), camera_matrix(sc.camera), np.zeros(5), w, h)
     return path
 
 
@@ -64,7 +64,7 @@ class FakeNodes:
 
         from drivers.can.motor_node import MotorNode
         from drivers.can.sonar_node import SonarNode
-        from harness.perception import SonarLayout
+        from harness.sensors import SonarLayout
         from harness.scenario import SonarCfg
         from harness.urdf import load_robot_description
 

@@ -23,7 +23,8 @@ from harness.campaign.impdraw import set_key
 from harness.campaign.report import write_report
 from harness.campaign.runner import OUTCOMES, Task, local_results, ray_results
 from harness.config import ConfigError, StrictLoader, from_dict, to_dict
-from harness.scenario import REPO, ControlCfg, _check_d_minus, scenario_to_dict
+from harness.control import ControlParams
+from harness.scenario import REPO, _check_d_minus, check_period, scenario_to_dict
 from harness.trace import TRACE_COLUMNS, atomic_write
 
 RUN_COLUMNS = ["index", "scenario", "scenario_seed", "outcome", "reason", "obstacles", "nearest_spacing_m",
@@ -118,7 +119,8 @@ def with_control(base, control: dict, where: str = "harness campaign --control")
     if not control:
         return base
     merged = {**to_dict(base.control), **control}
-    base = replace(base, control=from_dict(ControlCfg, merged, where, ""))
+    base = replace(base, control=from_dict(ControlParams, merged, where, ""))
+    check_period(base.control, base.Ts, where)
     _check_d_minus(base, where, "d_minus")     # and d_safe: the footprint's reach
     return base
 

@@ -25,9 +25,10 @@ from harness import resources
 from harness.campaign.dist import Dist, Value, draw
 from harness.campaign.impdraw import ImpairmentsDraw, check_block, draw_block
 from harness.config import ConfigError, from_dict, load_yaml, resolve_shipped, to_dict
-from harness.control.laws import wrap
-from harness.scenario import (ControlCfg, CylinderCfg, Scenario, StartCfg, TargetCfg, _check_d_minus, check_scope,
+from harness.control import ControlParams
+from harness.scenario import (CylinderCfg, Scenario, StartCfg, TargetCfg, _check_d_minus, check_period, check_scope,
                               load_scenario, resolve_scenario)
+from harness.world import wrap
 
 FAMILY_DIR = resources.path("configs/campaigns")
 
@@ -192,7 +193,8 @@ def _included(path: Path, name: str) -> dict:
 def _with_control(base: Scenario, control: dict, path: Path) -> Scenario:
     """The base with the family's controller.yaml keys, checked as controller.yaml is."""
     merged = {**to_dict(base.control), **control}
-    base = replace(base, control=from_dict(ControlCfg, merged, path, "control"))
+    base = replace(base, control=from_dict(ControlParams, merged, path, "control"))
+    check_period(base.control, base.Ts, path, "control.")
     _check_d_minus(base, path, "control.d_minus")
     return base
 
@@ -243,7 +245,7 @@ def family_digest(fam: Family, base: Scenario) -> str:
             del d["impairments"]
     if not fam_doc.get("control", 0):
         fam_doc.pop("control", None)        # nor does a family without controller keys change its digest
-    defaults = {f.name: f.default for f in fields(ControlCfg)}
+    defaults = {f.name: f.default for f in fields(ControlParams)}
     for k in ("dead_time_s", "motor_deadband", "pan_backlash", "vs_damping", "desired_features"):
         if doc["control"].get(k, defaults[k]) == defaults[k]:     # nor a controller without the compensations
             doc["control"].pop(k, None)

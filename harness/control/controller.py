@@ -106,8 +106,9 @@ class Controller:
     """
 
     def __init__(self, params: ControlParams, geom: RobotGeometry, intr: Intrinsics, limits: Limits,
-                 X_star, Y_star, z_star):
-        self.p, self.geom, self.intr, self.limits = params, geom, intr, limits
+                 X_star, Y_star, z_star, Ts: float):
+        params.check_period(Ts)
+        self.p, self.geom, self.intr, self.limits, self.Ts = params, geom, intr, limits, Ts
         self.X_star = np.asarray(X_star, float)
         self.Y_star = np.asarray(Y_star, float)
         self.z_star = np.asarray(z_star, float)
@@ -121,16 +122,16 @@ class Controller:
         self._C_desired = laws.combination_matrix("desired", None, None, None,
                                                   self.X_star, self.Y_star, self.z_star, params.vs_damping)
         self._vmax = np.array([limits.v_max, limits.omega_max, limits.varpi_max])
-        self._amax = np.array([limits.dv_max, limits.domega_max, limits.dvarpi_max]) * params.Ts
-        self.estimator = (FeatureEstimator(params.estimator, geom, params.Ts, self.X_star.size)
+        self._amax = np.array([limits.dv_max, limits.domega_max, limits.dvarpi_max]) * Ts
+        self.estimator = (FeatureEstimator(params.estimator, geom, Ts, self.X_star.size)
                           if params.occlusion != "avoid" else None)
-        self.predictor = DeadTimePredictor(params.dead_time_s, params.Ts, geom) if params.dead_time_s > 0 else None
+        self.predictor = DeadTimePredictor(params.dead_time_s, Ts, geom) if params.dead_time_s > 0 else None
         if params.motor_deadband > 0 and not (geom.wheel_radius > 0 and geom.wheel_separation > 0):
             raise ParameterError("motor_deadband", "the compensation needs the wheels' radius and separation "
                                  "(RobotGeometry.wheel_radius, wheel_separation)")
         self.deadband = (DeadbandCompensator(params.motor_deadband, geom.wheel_radius, geom.wheel_separation,
-                                             params.Ts) if params.motor_deadband > 0 else None)
-        self.backlash = (BacklashCompensator(params.pan_backlash, params.Ts, limits.varpi_max)
+                                             Ts) if params.motor_deadband > 0 else None)
+        self.backlash = (BacklashCompensator(params.pan_backlash, Ts, limits.varpi_max)
                          if params.pan_backlash > 0 else None)
         self.reset()
 
@@ -466,9 +467,9 @@ class Controller:
             cmd = cmd.copy()
             cmd[0] = min(max(res.v, -self._vmax[0]), self._vmax[0])     # the wheels' limit wins
         held = held_back and abs(cmd[0]) < BLOCKED_V
-        self._held_s = self._held_s + p.Ts if held else 0.0
+        self._held_s = self._held_s + self.Ts if held else 0.0
         # the turn of one avoidance episode: it ends when neither the barrier nor eq. 16 acts
-        self._turned = self._turned + float(cmd[1]) * p.Ts if (held_back or mu_ob > 0.0) else 0.0
+        self._turned = self._turned + float(cmd[1]) * self.Ts if (held_back or mu_ob > 0.0) else 0.0
         if self._held_s >= p.blocked_after_s - 1e-9 or abs(self._turned) >= 2.0 * math.pi:
             return np.zeros(3), True, True
         return cmd, held_back, False

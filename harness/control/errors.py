@@ -1,7 +1,5 @@
-class ParameterError(ValueError):
-    """An invalid control parameter; ``name`` is the offending parameter."""
+"""The control core's parameter error: the strict config loader's, so a bad value names its file and key."""
 
-    def __init__(self, name: str, reason: str):
-        self.name = name
-        self.reason = reason
-        super().__init__(f"{name}: {reason}")
+from harness.config import ParameterError
+
+__all__ = ["ParameterError"]

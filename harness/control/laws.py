@@ -10,6 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from harness.control.geometry import J_red_inv, L_red, dY_dq
+from harness.world import wrap  # noqa: F401  (laws.wrap: the control core wraps angles as the world does)
 
 
 def pinv_rows(W: np.ndarray) -> np.ndarray:
@@ -187,11 +188,6 @@ class AvoidanceGeometry:
     alpha: float
     chi: float
     sense: int
-
-
-def wrap(a: float) -> float:
-    """An angle in [−π, π): the one wrap every module uses."""
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
 def choose_sense(normal_angle: float, phi: float) -> int:

@@ -1,11 +1,14 @@
-"""Parameters of the control core, validated at construction."""
+"""Parameters of the control core, validated at construction. ``ControlParams`` is
+also controller.yaml's schema: the strict loader (``harness.config``) reads it."""
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Literal
 
-from harness.control.errors import ParameterError
+from harness.config import ParameterError
+from harness.sensors import Intrinsics  # noqa: F401  (re-exported: the control core takes one)
 
 
 def _positive(name: str, value: float) -> None:
@@ -40,55 +43,6 @@ class RobotGeometry:
 
 
 @dataclass(frozen=True)
-class Intrinsics:
-    """Pinhole intrinsics in pixels. Pixel (u, v) relates to the paper's (X, Y) by
-    u = cx - fx·Y, v = cy + fy·X (x_C down, y_C left)."""
-
-    fx: float
-    fy: float
-    cx: float
-    cy: float
-    width: int
-    height: int
-
-    def __post_init__(self) -> None:
-        for n in ("fx", "fy"):
-            _positive(n, getattr(self, n))
-        for n in ("width", "height"):
-            v = getattr(self, n)
-            if not (isinstance(v, int) and v > 0):
-                raise ParameterError(n, f"must be a positive integer, got {v!r}")
-        if not (0 < self.cx < self.width):
-            raise ParameterError("cx", f"must lie inside the image (0, {self.width}), got {self.cx}")
-        if not (0 < self.cy < self.height):
-            raise ParameterError("cy", f"must lie inside the image (0, {self.height}), got {self.cy}")
-
-    @property
-    def Y_min(self) -> float:
-        """Normalized ordinate of the right image side (u = width)."""
-        return -(self.width - self.cx) / self.fx
-
-    @property
-    def Y_max(self) -> float:
-        """Normalized ordinate of the left image side (u = 0)."""
-        return self.cx / self.fx
-
-    def to_pixels(self, X, Y):
-        import numpy as np
-
-        X = np.asarray(X, float)
-        Y = np.asarray(Y, float)
-        return self.cx - self.fx * Y, self.cy + self.fy * X
-
-    def to_normalized(self, u, v):
-        import numpy as np
-
-        u = np.asarray(u, float)
-        v = np.asarray(v, float)
-        return (v - self.cy) / self.fy, (self.cx - u) / self.fx
-
-
-@dataclass(frozen=True)
 class Limits:
     """Saturation of the sent command: velocity and acceleration bounds."""
 
@@ -113,43 +67,44 @@ DESIRED_FEATURES = ("model", "taught")           # s* (harness.run.desired_featu
 
 @dataclass(frozen=True)
 class ControlParams:
-    """Gains and thresholds of section III. D_* are in pixels, d_* in metres."""
+    """Gains and thresholds of section III: the keys of controller.yaml, one field each.
+    D_* are in pixels, d_* in metres. The period Ts is the scenario's, given to the
+    controller beside these (``check_period`` checks the keys that depend on it)."""
 
-    lambda_vs: float
-    lambda_oa: float
-    lambda_ob: float
-    beta_oa: float
-    beta_ob: float
-    k: float
-    v_r: float
-    D_minus: float = 40.0
-    D_0: float = 60.0
-    D_plus: float = 75.0
-    d_minus: float = 0.45
-    d_0: float = 0.55
-    d_plus: float = 0.70
-    interaction: str = "desired"
-    leave_tolerance: float = 0.02
-    d_occ_min_px: float = 1.0
-    clutter: str = "barrier"
-    d_safe: float = 0.36
-    barrier_gamma: float = 2.0
-    blocked_after_s: float = 5.0
-    occlusion: str = "both"
-    estimator: str = "rk4"
-    max_estimate_age_s: float = 10.0
-    reanchor_warn_px: float = 10.0
+    lambda_vs: float                # eq. 7's λ of the visual servoing
+    lambda_oa: float                # eq. 8's λ of the occlusion avoidance
+    lambda_ob: float                # eq. 16's λ of the obstacle avoidance
+    beta_oa: float                  # eq. 13's β: the weight of g_s in the occlusion task's null space
+    beta_ob: float                  # eq. 17's β: the weight of g_occ in the avoidance task's null space
+    k: float                        # eq. 15's weight of the heading error α beside δ
+    v_r: float                      # m/s: the reference speed along the envelope ξ0 (eq. 15)
+    D_minus: float                  # px: d_occ where μ_oa reaches 1 (Table I)
+    D_0: float                      # px: d_occ where μ_oa starts to rise
+    D_plus: float                   # px: d_occ beyond which the occluder is ignored
+    d_minus: float                  # m: d_av where μ_ob reaches 1 (Table I)
+    d_0: float                      # m: the envelope ξ0 the robot follows
+    d_plus: float                   # m: d_av beyond which the obstacle is ignored
+    interaction: Literal["desired", "current", "mean"] = "desired"   # eq. 5's interaction matrix
+    leave_tolerance: float = 0.02   # rad: the leaving condition's pan tolerance (section III-C)
+    d_occ_min_px: float = 1.0       # px: d_occ's saturation in eq. 11 (no division by 0)
+    clutter: Literal["paper", "barrier"] = "barrier"   # several obstacles: the paper's law, or a barrier
+    d_safe: float = 0.36            # m: the barrier's distance from every obstacle
+    barrier_gamma: float = 2.0      # 1/s: the barrier's decay rate
+    blocked_after_s: float = 5.0    # s held back by the barrier before the run stops as blocked
+    occlusion: Literal["avoid", "accept", "both"] = "both"   # avoid it, estimate hidden points, or both
+    estimator: Literal["euler", "rk4", "abm", "bdf"] = "rk4"   # the hidden points' integration scheme
+    max_estimate_age_s: float = 10.0    # s: a hidden point's estimate is trusted this long
+    reanchor_warn_px: float = 10.0  # px: a re-seen point's jump from its estimate that is warned about
     dead_time_s: float = 0.0        # the sensing-to-actuation delay the controller predicts over (predictor)
     motor_deadband: float = 0.0     # rad/s: a shaft speed asked for below it is sent at it (deadband)
-    vs_damping: float = 0.0         # eq. 5's C as a damped least-squares inverse (laws.combination_matrix)
     pan_backlash: float = 0.0       # rad: the pan's play, taken up when its command reverses (backlash)
-    desired_features: str = "model"  # s*: the believed camera's projection, or taught (harness.run)
-    Ts: float = 0.15
+    vs_damping: float = 0.0         # eq. 5's C as a damped least-squares inverse (laws.combination_matrix)
+    desired_features: Literal["model", "taught"] = "model"   # s*: the believed camera's projection, or taught
 
     def __post_init__(self) -> None:
         for n in ("lambda_vs", "lambda_oa", "lambda_ob", "beta_oa", "beta_ob", "k", "v_r",
                   "leave_tolerance", "d_occ_min_px", "d_safe", "barrier_gamma", "blocked_after_s", "max_estimate_age_s",
-                  "reanchor_warn_px", "Ts"):
+                  "reanchor_warn_px"):
             _positive(n, getattr(self, n))
         for n in ("D_minus", "D_0", "D_plus", "d_minus", "d_0", "d_plus"):
             _positive(n, getattr(self, n))
@@ -179,9 +134,13 @@ class ControlParams:
                 raise ParameterError(n, f"must be >= 0, got {getattr(self, n)}")
         if self.desired_features not in DESIRED_FEATURES:
             raise ParameterError("desired_features", f"must be one of {DESIRED_FEATURES}, got {self.desired_features!r}")
-        if self.max_estimate_age_s < self.Ts:
-            raise ParameterError("max_estimate_age_s", f"must be at least one period (Ts = {self.Ts} s), got "
+
+    def check_period(self, Ts: float) -> None:
+        """The keys that depend on the sampling period ``Ts`` (s)."""
+        _positive("Ts", Ts)
+        if self.max_estimate_age_s < Ts:
+            raise ParameterError("max_estimate_age_s", f"must be at least one period (Ts = {Ts} s), got "
                                  f"{self.max_estimate_age_s}")
-        if self.barrier_gamma * self.Ts >= 1.0:
+        if self.barrier_gamma * Ts >= 1.0:
             raise ParameterError("barrier_gamma", f"γ·Ts must be < 1 (a period's step would cross d_safe), got "
-                                 f"{self.barrier_gamma}·{self.Ts}")
+                                 f"{self.barrier_gamma}·{Ts}")

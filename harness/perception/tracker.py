@@ -1,0 +1,241 @@
+"""Obstacle tracks carried through the odometry from one period to the next, so each
+sonar fit starts from everything the earlier echoes said."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from harness.perception.sonar_fit import CirclePrior, _cholesky3, _inv3_spd
+from harness.perception.sonar_objects import SonarEstimate, _estimate, _sonar_objects, obstacle_from_sonar
+from harness.sensors import SonarLayout
+
+
+@dataclass(eq=False)
+class _Track:
+    """One tracked obstacle: its circle at its last fit, in the robot frame of then."""
+
+    id: int
+    x: np.ndarray                      # (cx, cy, log ρ)
+    info: np.ndarray                   # information matrix of x
+    odo: tuple                         # (l, heading) of the odometry at that fit
+    d_av: float                        # d_av then (the odometry gate's reference)
+    misses: int = 0                    # periods since, without a fit
+
+
+def _motion(odo: tuple, l: float, heading: float) -> tuple:
+    """(Δl, Δθ, (dx, dy)) since odometry ``odo``: an arc of length Δl turning by Δθ,
+    whose chord (dx, dy) lies along the mean heading (in the frame of then)."""
+    dl, dth = l - odo[0], heading - odo[1]
+    chord = dl * (math.sin(0.5 * dth) / (0.5 * dth) if abs(dth) > 1e-9 else 1.0)
+    return dl, dth, (chord * math.cos(0.5 * dth), chord * math.sin(0.5 * dth))
+
+
+def _carried(t: _Track, l: float, heading: float) -> tuple:
+    """A track's circle (cx, cy, ρ) carried to the current odometry by the base's rigid
+    motion (``ObstacleTracker._moved``'s mean, in plain floats)."""
+    _, dth, (dx, dy) = _motion(t.odo, l, heading)
+    x, y = float(t.x[0]) - dx, float(t.x[1]) - dy
+    c, s = math.cos(dth), math.sin(dth)
+    return c * x + s * y, -s * x + c * y, math.exp(float(t.x[2]))
+
+
+def _d_carried(t: _Track, l: float, heading: float) -> float:
+    """The carried circle's d_av."""
+    cx, cy, rho = _carried(t, l, heading)
+    return math.hypot(cx, cy) - rho
+
+
+def _disjoint(tracks: list, l: float, heading: float) -> list:
+    """The tracks less any whose circle overlaps an older one's (both carried to the
+    current odometry): solid obstacles do not overlap, so two such tracks are one
+    obstacle seen twice, and the younger (the higher identity) goes."""
+    circles = [_carried(t, l, heading) for t in tracks]
+    keep = []
+    for k in sorted(range(len(tracks)), key=lambda k: tracks[k].id):
+        xk, yk, rk = circles[k]
+        if all(math.hypot(xk - circles[j][0], yk - circles[j][1]) >= rk + circles[j][2] for j in keep):
+            keep.append(k)
+    return [tracks[k] for k in sorted(keep)]
+
+
+class ObstacleTracker:
+    """Carries every nearby obstacle's circle from one period to the next (obstacles
+    are static), so each fit starts from everything the earlier echoes said.
+
+    A single period's fit rests on 2–4 echoes from 30° beams: its centre, and so the
+    normal at Q, can be off by 0.8 rad from one period to the next (measured on the
+    paper mission), and the avoidance law turns the base with it. Each track's
+    circle is moved through the odometry's motion since its last fit (an arc of
+    length Δl turning by Δθ), its covariance grown by the odometry's error,
+    and used as the prior of the next fit of the object that agrees with it: a MAP
+    update, the iterated-EKF step for a static landmark.
+
+    Several obstacles (issue 12: section III-C assumes one at a time, clutter has
+    several within d+). A track is born from every plausible convex fit of an
+    object within ``within`` of M (d+), and of the closest object wherever it is
+    fitted (the paper's law uses it, and its track must be settled before it
+    enters ξ+). Each track keeps an integer identity for its life. Echo groups and
+    tracks are associated one to one (``_assign``). A track that gets no fit in a
+    period (no echoes, an implausible fit, a flat object) is carried on its
+    odometry alone and dies after ``max_misses`` such periods in a row; while its
+    object echoes, it reports the prediction (``coasted``), never a model of an
+    object that gave no echo this period (``models`` has only echoing objects).
+
+    The odometry gate: obstacles are static, so the distance from M to one changes
+    by at most the path M drove, |Δl| (the chord of an arc is no longer than the
+    arc), since its track's last fit. A tracked object's d_av outside d_last ± (|Δl|
+    + ``D_SLACK``) is rejected. ``D_SLACK`` = 0.1 m is twice the worst single-scan
+    d_av error on PyBullet's ring (4.4 cm, low and wide cylinders at 0.3–0.7 m) and
+    a twelfth of the issue's outlier jump (0.64 → −0.58 m).
+
+    ``within=None``: only the closest object's track, dropped as soon as that object
+    gets no fit (section III-C's one obstacle).
+    Without odometry heading (a backend that gives none) nothing is carried.
+    ``x``, ``info``, ``odo``: the closest object's track (None when it has none),
+    what ``predicted`` moves.
+    """
+
+    #: odometry error per period: a fixed part (wheel slip) and parts proportional to
+    #: the distance driven and the angle turned (m, m/m, rad/rad)
+    SIGMA_FIXED = 0.005
+    SIGMA_PER_M = 0.05
+    SIGMA_PER_RAD = 0.05
+    SIGMA_LOG_RADIUS = 0.02
+    #: the odometry gate's allowance for the fit's own d_av error (m)
+    D_SLACK = 0.1
+    #: obstacle_from_sonar's fit_within: no object farther is fitted, so no track is kept there
+    FIT_WITHIN = 1.2
+
+    def __init__(self, layout: SonarLayout, within: float | None = 0.70, max_misses: int = 2):
+        self.layout = layout
+        self.within = within
+        self.max_misses = max_misses if within is not None else 0
+        self._next_id = 0
+        self.reset()
+
+    def reset(self) -> None:
+        self.tracks: list[_Track] = []
+        self.x: np.ndarray | None = None       # (cx, cy, log ρ), robot frame at the last fit
+        self.info: np.ndarray | None = None
+        self.odo: tuple[float, float] | None = None
+
+    def predicted(self, l: float, heading: float) -> CirclePrior | None:
+        """The closest object's track's circle in the current robot frame, as a prior."""
+        if self.x is None or self.odo is None:
+            return None
+        return self._moved(self.x, self.info, self.odo, l, heading)
+
+    def _moved(self, x: np.ndarray, info: np.ndarray, odo: tuple, l: float, heading: float) -> CirclePrior:
+        """A track's circle (x, info at odometry ``odo``) in the current robot frame:
+        the mean moved by the base's rigid motion, the covariance A P Aᵀ grown by the
+        odometry's error. In plain floats (3 × 3: numpy's per-call cost was 0.17 ms
+        of the rendered tick's 0.5 ms sonar fit); ``_moved_np``, numpy's LAPACK, where
+        a matrix is not safely positive definite, for its exact outcome."""
+        dl, dth, (dx, dy) = _motion(odo, l, heading)
+        c, s = math.cos(dth), math.sin(dth)
+        x0, x1 = float(x[0]) - dx, float(x[1]) - dy
+        m0, m1 = c * x0 + s * x1, -s * x0 + c * x1          # Rt (x − d), Rt: previous frame → current
+        J = info.tolist()
+        P0 = _inv3_spd([[J[0][0] + 1e-9, J[0][1], J[0][2]], [J[1][0], J[1][1] + 1e-9, J[1][2]],
+                        [J[2][0], J[2][1], J[2][2] + 1e-9]])
+        if P0 is None:
+            return self._moved_np(x, info, odo, l, heading)
+        (p00, p01, p02), (_, p11, p12), (_, _, p22) = P0
+        # A P Aᵀ, A = diag(Rt, 1)
+        q00 = c * c * p00 + 2 * c * s * p01 + s * s * p11
+        q01 = -c * s * p00 + (c * c - s * s) * p01 + c * s * p11
+        q11 = s * s * p00 - 2 * c * s * p01 + c * c * p11
+        q02, q12 = c * p02 + s * p12, -s * p02 + c * p12
+        sp = self._odometry_sigma(dl, dth, math.hypot(m0, m1))
+        P = [[q00 + sp * sp, q01, q02], [q01, q11 + sp * sp, q12], [q02, q12, p22 + self.SIGMA_LOG_RADIUS ** 2]]
+        Jn = _inv3_spd(P)
+        L = _cholesky3(Jn) if Jn is not None else None
+        if L is None:
+            return self._moved_np(x, info, odo, l, heading)
+        S = [[L[0][0], L[1][0], L[2][0]], [0.0, L[1][1], L[2][1]], [0.0, 0.0, L[2][2]]]
+        return CirclePrior(np.array([m0, m1, float(x[2])]), np.array(S), np.array(P))
+
+    def _moved_np(self, x: np.ndarray, info: np.ndarray, odo: tuple, l: float, heading: float) -> CirclePrior:
+        """``_moved`` through numpy's LAPACK (its LinAlgError where P is singular)."""
+        dl, dth, d = _motion(odo, l, heading)
+        d = np.array(d)
+        c, s = math.cos(dth), math.sin(dth)
+        Rt = np.array([[c, s], [-s, c]])            # previous robot frame → current one
+        m = Rt @ (x[:2] - d)
+        mean = np.array([m[0], m[1], x[2]])
+        A = np.eye(3)
+        A[:2, :2] = Rt
+        P = A @ np.linalg.inv(info + 1e-9 * np.eye(3)) @ A.T
+        sp = self._odometry_sigma(dl, dth, float(np.hypot(*mean[:2])))
+        P = P + np.diag([sp * sp, sp * sp, self.SIGMA_LOG_RADIUS ** 2])
+        return CirclePrior(mean, np.linalg.cholesky(np.linalg.inv(P)).T, P)
+
+    def _odometry_sigma(self, dl: float, dth: float, rc: float) -> float:
+        """The odometry's position error over a motion (Δl, Δθ), at a centre rc from M."""
+        return self.SIGMA_FIXED + self.SIGMA_PER_M * abs(dl) + self.SIGMA_PER_RAD * abs(dth) * rc
+
+    def __call__(self, ranges: np.ndarray, l: float, heading: float | None) -> SonarEstimate:
+        if heading is None:
+            self.reset()
+            return obstacle_from_sonar(ranges, self.layout)
+        l, heading = float(l), float(heading)
+        if self.within is not None:     # a track carried beyond fit_within cannot be fitted again: it goes
+            self.tracks = [t for t in self.tracks if _d_carried(t, l, heading) <= self.FIT_WITHIN]
+        priors = [self._moved(t.x, t.info, t.odo, l, heading) for t in self.tracks]
+        bounds = [(t.d_av - abs(l - t.odo[0]) - self.D_SLACK, t.d_av + abs(l - t.odo[0]) + self.D_SLACK)
+                  for t in self.tracks]
+        objects = _sonar_objects(ranges, self.layout, fit_within=self.FIT_WITHIN, priors=priors, bounds=bounds,
+                                 merge=self.within is not None)
+        return _estimate(objects, self._update(objects, l, heading))
+
+    def _update(self, objects: list, l: float, heading: float) -> list:
+        """Tracks updated, born and dropped from one period's objects; each object's
+        track identity (None: untracked)."""
+        if not objects and not self.tracks:
+            self.x = self.info = self.odo = None
+            return []
+        old, keep, ids = self.tracks, [], [None] * len(objects)
+        seen = [False] * len(old)
+        closest = min(range(len(objects)), key=lambda k: objects[k].model.d_av) if objects else -1
+        primary = None
+        for k, ob in enumerate(objects):
+            t = old[ob.track] if ob.track is not None else None
+            if t is not None:
+                seen[ob.track] = True
+            if ob.fit is not None:
+                if t is None:
+                    if k != closest and (self.within is None or ob.model.d_av > self.within):
+                        continue
+                    t = _Track(self._next_id, *ob.fit, (l, heading), ob.model.d_av)
+                    self._next_id += 1
+                else:
+                    t.x, t.info = ob.fit
+                    t.odo, t.d_av, t.misses = (l, heading), ob.model.d_av, 0
+            elif t is not None:
+                t.misses += 1
+            if t is None or t.misses > self.max_misses or (self.within is None and k != closest):
+                continue
+            keep.append(t)
+            ids[k] = t
+            if k == closest:
+                primary = t
+        if self.within is not None:
+            for t, s in zip(old, seen):
+                if not s and t.misses < self.max_misses:
+                    t.misses += 1
+                    keep.append(t)
+        if len(keep) > 1:
+            keep = _disjoint(keep, l, heading)
+            alive = {id(t) for t in keep}
+            ids = [t if t is not None and id(t) in alive else None for t in ids]
+            if primary is not None and id(primary) not in alive:
+                primary = None
+        self.tracks = keep
+        if primary is None:
+            self.x = self.info = self.odo = None
+        else:
+            self.x, self.info, self.odo = primary.x, primary.info, primary.odo
+        return [None if t is None else t.id for t in ids]
