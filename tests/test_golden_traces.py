@@ -48,7 +48,7 @@ def _trace(tmp_path: Path, name: str, driver: str, sensors: str | None) -> str:
     options = {"sensors": sensors} if sensors else {}
     run_scenario(load_scenario(SCENARIO_DIR / f"{name}.yaml"), driver, tmp_path, plots=False, video=False,
                  driver_options=options)
-    return (tmp_path / "trace.csv").read_text()
+    return (tmp_path / "trace.csv").read_bytes().decode()
 
 
 def _cells(text: str) -> tuple[list[str], list[list[str]]]:
