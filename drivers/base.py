@@ -179,6 +179,12 @@ class Driver(ABC):
         """Sections this backend adds to the run summary after the run (CAN counts)."""
         return {}
 
+    @classmethod
+    def findings(cls, summary: dict, Ts: float) -> list[tuple[str, str]]:
+        """What this backend's sections of a run's ``summary`` say went wrong, each as
+        (the final line's few words, or "" for none; the summary's warning)."""
+        return []
+
     def _require_active(self, what: str) -> None:
         if self.state != "active":
             raise DriverStateError(f"{self.name}: {what}() in state {self.state!r} (activate first)")

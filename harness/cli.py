@@ -117,7 +117,9 @@ def _sigterm_raises() -> None:
 
 
 def _cmd_run(args) -> int:
-    from harness.run import bus_brief, run_scenario
+    import drivers
+    from harness.run import run_scenario
+    from harness.summary import final_brief
     from harness.scenario import load_scenario, resolve_scenario
 
     _sigterm_raises()
@@ -141,7 +143,7 @@ def _cmd_run(args) -> int:
              f"out_of_view_steps={s['out_of_view_steps']}, min clearance {fmt(s['min_clearance_m'], '.3f')} m"
              if s["ground_truth"] else "no ground truth (collision, occlusion not measured)")
     timing = (f", {s['deadline_misses']} deadline misses (worst {s['max_overrun_ms']:.0f} ms late)"
-              if s.get("deadline_misses") else "") + bus_brief(s, sc.Ts)
+              if s.get("deadline_misses") else "") + final_brief(s, drivers.get_driver_class(s["driver"]))
     print(f"{'SUCCESS' if s['success'] else 'FAILURE'}: {sc.name} on {driver}: "
           f"final error {fmt(s['final_feature_error_px'], '.3f')} px (settled {fmt(s['settled_feature_error_px'], '.3f')} "
           f"px), {truth}, "

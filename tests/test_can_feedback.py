@@ -298,7 +298,8 @@ def test_the_nodes_watchdog_trips_and_refused_frames_are_counted_and_reported(bu
     refused command frames, 0 in the start-up frames, then 250, …, 255, 1, …, 4
     across the wrap, is 260 refused. Both reach the warnings and the final line's
     bus part."""
-    from harness.run import bus_brief, timing_warnings
+    from drivers.can.hil import HilDriver
+    from harness.summary import final_brief
 
     link, board = _started(bus_pair)
     # (status, refused count) per period: the count from 250 across the 8-bit wrap
@@ -312,12 +313,13 @@ def test_the_nodes_watchdog_trips_and_refused_frames_are_counted_and_reported(bu
     rep = link.report()
     assert rep["watchdog_seen"] and rep["watchdog_trips"] == 2
     assert rep["node_rejected_frames"] == 250 + 10, rep
-    summary = {"steps": 10, "can": rep}
-    warnings = timing_warnings(summary, 0.15)
+    summary = {"steps": 10, "Ts": 0.15, "can": rep}
+    warnings = [w for _, w in HilDriver.findings(summary, 0.15)]
     assert any("tripped 2 times" in w for w in warnings), warnings
     assert any("refused 260 frames" in w for w in warnings), warnings
-    assert "watchdog tripped 2x" in bus_brief(summary, 0.15) and "260 frames refused" in bus_brief(summary, 0.15)
-    assert bus_brief({"steps": 10, "can": {}}, 0.15) == ""
+    brief = final_brief(summary, HilDriver)
+    assert "watchdog tripped 2x" in brief and "260 frames refused" in brief
+    assert final_brief({"steps": 10, "Ts": 0.15, "can": {}}, HilDriver) == ""
 
 
 def test_a_node_still_stopped_by_its_watchdog_at_the_start_is_no_trip_of_this_run(bus_pair):
@@ -666,7 +668,7 @@ def test_the_stale_limit_is_the_timeout_whatever_the_measured_period(bus_pair):
     """Feedback every 60 ms on a bus whose DBC says 10 ms: the limit stays the 150 ms
     asked for (it was max(timeout, 3 measured periods) = 180 ms), the report gives
     the measured and the DBC's periods, and the run's warnings say they differ."""
-    from harness.run import timing_warnings
+    from drivers.can.diagnostics import bus_findings
 
     link, board = _started(bus_pair, periods=6, dt=0.06, feedback_timeout_s=0.15)
     for fid in (WHEEL_POSITION, PAN_FEEDBACK):
@@ -676,10 +678,10 @@ def test_the_stale_limit_is_the_timeout_whatever_the_measured_period(bus_pair):
     rep = link.report()
     assert rep["feedback_expected_period_ms"]["WheelPositionFeedback"] == 10.0
     assert rep["feedback_period_ms"]["WheelPositionFeedback"] > 50.0
-    warnings = timing_warnings({"steps": 10, "can": rep}, 0.15)
+    warnings = [w for _, w in bus_findings({"steps": 10, "can": rep}, 0.15)]
     assert any(w.startswith("WheelPositionFeedback arrived every") and "not every 10 ms as expected" in w
                for w in warnings), warnings
     healthy = dict(rep, feedback_period_ms={k: 10.2 for k in rep["feedback_period_ms"]})
-    assert not any("as expected" in w for w in timing_warnings({"steps": 10, "can": healthy}, 0.15))
+    assert not any("as expected" in w for _, w in bus_findings({"steps": 10, "can": healthy}, 0.15))
     # the counters' re-synchronisation waits for the slower, measured period
     assert link.feedback.period(WHEEL_POSITION) == link.feedback.measured_period(WHEEL_POSITION)

@@ -170,8 +170,9 @@ def _run(backend, sc, n=20):
     with backend.make(sc) as d:
         perceive = Perception.for_run(sc, d)
         for k in range(n):
-            obs, _ = perceive(d.read())
-            out.append(np.concatenate([[obs.t, obs.phi, obs.l], obs.features.points_px.ravel()]))
+            obs = d.read()
+            seen, _ = perceive(obs)
+            out.append(np.concatenate([[obs.t, obs.phi, obs.l], seen.features.points_px.ravel()]))
             d.write(Command(0.2, 0.1 * math.sin(k), 0.05))
             if d.simulated:
                 d.advance(sc.Ts)

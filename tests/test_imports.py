@@ -93,7 +93,7 @@ LAYERS = (
     ("scenario", ("harness.scenario",)),            # a run's typed configuration: model and control keys
     ("perception", ("harness.perception",)),
     ("drivers", ("drivers",)),
-    ("runtime", ("harness.loop", "harness.run", "harness.video", "harness.run_plots", "harness.plots")),
+    ("runtime", ("harness.loop", "harness.run", "harness.summary", "harness.video", "harness.run_plots", "harness.plots")),
     ("tools", ("harness.campaign", "harness.tools", "harness.canlog", "harness.cli", "harness.__main__",
                "harness.bench", "harness.estimation_bench", "harness.placement")),
 )

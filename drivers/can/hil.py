@@ -18,6 +18,7 @@ from dataclasses import replace
 import drivers
 from drivers.base import Command, Driver, GroundTruth, Observation, Option
 from drivers.can.codec import body_velocity
+from drivers.can.diagnostics import bus_findings
 from drivers.can.link import CanLink, open_bus
 from drivers.errors import DriverConfigurationError
 
@@ -41,6 +42,7 @@ class HilDriver(Driver):
                "interface)", store="thread"),
     )
     output_files = {"log": "can.log"}
+    findings = staticmethod(bus_findings)       # the bus's troubles, from the summary's can section
     simulated = False
 
     def __init__(self, scenario, **options):

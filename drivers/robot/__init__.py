@@ -24,6 +24,7 @@ import numpy as np
 
 from drivers.base import Command, Driver, GroundTruth, Observation, Option
 from drivers.can.codec import body_velocity
+from drivers.can.diagnostics import bus_findings
 from drivers.can.link import CAN_OPTIONS, CanLink
 from drivers.errors import DriverConfigurationError, DriverTimeoutError
 from drivers.robot.camera import CameraStream, load_calibration
@@ -49,6 +50,7 @@ class RobotDriver(Driver):
                to_options=lambda ms: {"camera_timeout_s": ms / 1e3, "sonar_timeout_s": ms / 1e3}),
     )
     output_files = {"log": "can.log"}
+    findings = staticmethod(bus_findings)       # the bus's troubles, from the summary's can section
 
     def __init__(self, scenario, **options):
         super().__init__(scenario, **options)
