@@ -79,6 +79,9 @@ class Driver(ABC):
     # the run's outputs are written, or deletes it when the run never started, so a
     # failed start neither leaves an empty file nor truncates an earlier run's.
     output_files: dict[str, str] = {}
+    # the simulator sensors it offers (``--sensors``; a scenario's sensors.mode), its
+    # default first; () for a backend whose sensors are real
+    sensor_modes: tuple[str, ...] = ()
 
     def __init__(self, scenario, **options):
         if self.known_options is not None:
@@ -178,6 +181,16 @@ class Driver(ABC):
     def report(self) -> dict:
         """Sections this backend adds to the run summary after the run (CAN counts)."""
         return {}
+
+    @classmethod
+    def worker_options(cls, options: dict) -> dict:
+        """``options`` for one of many runs in a long-lived worker process (a campaign's):
+        where the backend can share something costly between runs, it adds it here."""
+        return options
+
+    @classmethod
+    def close_worker(cls) -> None:
+        """Release what ``worker_options`` shared, when the worker process ends."""
 
     @classmethod
     def findings(cls, summary: dict, Ts: float) -> list[tuple[str, str]]:

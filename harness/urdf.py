@@ -63,15 +63,6 @@ class RobotDescription:
     base_height: float              # base_link origin above the floor at rest (= wheel radius)
     footprint: Footprint            # every collision element, base frame at M (harness.world)
 
-    @property
-    def footprint_reach(self) -> float:
-        """The farthest point of the robot's collision geometry from M (any pan angle)."""
-        return self.footprint.reach
-
-    @property
-    def n_sonar(self) -> int:
-        return int(self.sonar_frames.shape[0])
-
 
 
 # -- parsing: every value is checked once, here, so that what follows never meets a bad one

@@ -310,7 +310,7 @@ def test_shipped_urdf_loads_as_before():
     d = _within(load_robot_description, SCOUT)
     assert (d.Dx, d.a, d.b, d.camera_height, d.body_radius, d.wheel_radius, d.wheel_separation, d.base_height) == \
         (0.1, 0.05, 0.02, 0.6, 0.2, 0.08, 0.36, 0.08)
-    assert d.footprint_reach == 0.26 and d.n_sonar == 16
+    assert d.footprint.reach == 0.26 and d.sonar_frames.shape[0] == 16
     assert (d.wheel_limits.effort, d.wheel_limits.velocity, d.pan_limits.effort, d.pan_limits.velocity) == \
         (20.0, 12.0, 5.0, 3.0)
     assert np.array_equal(d.pan_to_camera, [[6.123233995736766e-17, 0.0, 1.0, 0.05], [0.0, 1.0, 0.0, 0.02],

@@ -289,7 +289,7 @@ def test_a_rendered_campaign_records_its_shadow_pass_and_holds_resumes_to_it(tmp
     assert "--shadow-pass: must be one of auto, on, off, got 'sometimes'" in capsys.readouterr().err
     assert main(["campaign", "isolated", "--n", "2", "--driver", "kinematic", "--shadow-pass", "off",
                  "--out", str(tmp_path / "kin"), "--quiet"]) == 2
-    assert "--shadow-pass: applies to the pybullet backend's rendered camera only" in capsys.readouterr().err
+    assert "--shadow-pass: applies to a rendered camera's EGL renderer only" in capsys.readouterr().err
     assert not (tmp_path / "bad").exists() and not (tmp_path / "kin").exists()
 
 

@@ -1,10 +1,9 @@
-"""The same checks, unchanged, against every registered backend."""
+"""The same checks, unchanged, against every registered backend: drivers.conformance's,
+which a plugin backend's author runs with ``check_driver``."""
 
 from __future__ import annotations
 
 import contextlib
-import math
-import time
 import uuid
 from dataclasses import replace
 
@@ -12,8 +11,8 @@ import numpy as np
 import pytest
 
 import drivers
-from drivers import Command, DriverStateError
-from harness.perception import Perception
+from drivers.conformance import CHECKS, ConformanceError, check_driver, run_check
+from drivers.kinematic import KinematicDriver
 
 # and the simulated backends behind the impairments wrapper (drivers.impaired), which
 # must keep the protocol: the models that leave eq. 1's motion within the suite's 2 %
@@ -104,147 +103,35 @@ def test_unknown_backend_is_a_clear_error(nominal):
         drivers.create("nope", nominal)
 
 
-def test_io_before_activate_fails(backend, nominal):
-    d = backend.make(nominal)
-    with pytest.raises(DriverStateError):
-        d.write(Command.zero())
-    with pytest.raises(DriverStateError):
-        d.read()
-    d.configure()
-    with pytest.raises(DriverStateError, match="activate"):
-        d.write(Command(0.1, 0.0, 0.0))
-    with pytest.raises(DriverStateError):
-        d.configure()            # twice
-    d.close()
+@pytest.mark.parametrize("check", CHECKS, ids=lambda c: c.__name__)
+def test_the_backend_keeps_the_protocol(backend, check, nominal, noisy):
+    """drivers.conformance's checks (the public ``check_driver``), one at a time."""
+    run_check(check, backend.make, nominal, noisy)
 
 
-def test_reads_are_finite_and_time_stamped(backend, nominal):
-    """Through the perception pipeline, every backend yields the 4 target points."""
-    with backend.make(nominal) as d:
-        perceive = Perception.for_run(nominal, d)
-        stamps = []
-        for _ in range(5):
-            obs = d.read()
-            seen, inp = perceive(obs)
-            assert all(math.isfinite(v) for v in _numeric_fields(obs))
-            assert seen.features is not None and seen.features.points_px.shape == (4, 2)
-            assert np.all(np.isfinite(inp.X)) and np.all(np.isfinite(inp.Y)) and np.all(inp.z > 0)
-            stamps.append(obs.t)
-            d.write(Command(0.2, 0.05, -0.02))
-            if d.simulated:
-                d.advance(nominal.Ts)
-        assert np.all(np.diff(stamps) > 0)
-        if d.simulated:
-            np.testing.assert_allclose(np.diff(stamps), nominal.Ts)
+class _OdometryTwiceTheWheels(KinematicDriver):
+    """A broken backend: its odometry reports twice the distance driven."""
+
+    def _read(self):
+        obs = super()._read()
+        return replace(obs, l=2.0 * obs.l)
 
 
-def test_close_is_idempotent_and_final(backend, nominal):
-    d = backend.make(nominal)
-    d.close()                     # never configured
-    d.close()
-    d2 = backend.make(nominal)
-    with d2:
-        d2.read()
-    assert d2.state == "finalized"
-    d2.close()
-    with pytest.raises(DriverStateError):
-        d2.read()
+class _NoiseIgnoresTheSeed(KinematicDriver):
+    """A broken backend: its pixel noise is drawn from a fixed seed, not the scenario's."""
+
+    def _reset(self):
+        super()._reset()
+        self.rng = np.random.default_rng(0)
 
 
-def test_deactivate_then_reactivate(backend, nominal):
-    d = backend.make(nominal)
-    d.configure()
-    d.activate()
-    d.write(Command(0.3, 0.0, 0.0))
-    d.deactivate()
-    assert d.state == "inactive"
-    with pytest.raises(DriverStateError):
-        d.write(Command.zero())
-    d.activate()
-    d.read()
-    d.close()
+def test_check_driver_passes_a_conforming_backend(nominal, noisy):
+    check_driver(lambda sc: KinematicDriver(sc), nominal, noisy)
 
 
-def _run(backend, sc, n=20):
-    out = []
-    with backend.make(sc) as d:
-        perceive = Perception.for_run(sc, d)
-        for k in range(n):
-            obs = d.read()
-            seen, _ = perceive(obs)
-            out.append(np.concatenate([[obs.t, obs.phi, obs.l], seen.features.points_px.ravel()]))
-            d.write(Command(0.2, 0.1 * math.sin(k), 0.05))
-            if d.simulated:
-                d.advance(sc.Ts)
-    return np.array(out)
-
-
-def test_same_seed_same_run(backend, noisy):
-    a, b = _run(backend, noisy), _run(backend, noisy)
-    c = _run(backend, replace(noisy, seed=noisy.seed + 1))
-    px = slice(3, None)
-    if backend.cls.simulated:
-        np.testing.assert_array_equal(a, b)
-        assert not np.array_equal(a, c)      # the noise really comes from the seed
-    elif not getattr(backend.cls, "seeded", True):
-        # physical sensors: the same input (the recorded video) gives the same
-        # detections, and no seed changes them
-        assert np.max(np.abs(a[:, px] - b[:, px])) < 0.05
-        assert np.max(np.abs(a[:, px] - c[:, px])) < 0.05
-    else:
-        # wall-clock backends: timing moves the robot by micrometres between runs; the
-        # seeded pixel noise (0.5 px) must be the same draw, a different seed another one
-        assert np.max(np.abs(a[:, px] - b[:, px])) < 0.05
-        assert np.max(np.abs(a[:, px] - c[:, px])) > 0.3
-
-
-def test_commands_move_the_robot_as_eq1(backend, nominal):
-    """Driving straight at v for n periods advances l by n·v·Ts (odometry)."""
-    with backend.make(nominal) as d:
-        l0 = d.read().l
-        for _ in range(10):
-            d.write(Command(0.2, 0.0, 0.0))
-            if d.simulated:
-                d.advance(nominal.Ts)
-            else:
-                time.sleep(nominal.Ts)             # real time: the motors need the period
-        if d.simulated:
-            assert d.read().l - l0 == pytest.approx(10 * 0.2 * nominal.Ts, rel=0.02)
-        else:                                      # motor lag and the schedule's lead: a few percent
-            assert d.read().l - l0 == pytest.approx(10 * 0.2 * nominal.Ts, rel=0.15)
-
-
-def test_ground_truth_matches_the_start_pose(backend, nominal):
-    with backend.make(nominal) as d:
-        gt = d.ground_truth()
-        if backend.name == "robot":
-            assert gt is None                  # the physical robot has no simulator truth
-            return
-        st = nominal.start_state()
-        assert (gt.x, gt.y, gt.theta, gt.theta_pl) == pytest.approx((st.x, st.y, st.theta, st.theta_pl), abs=1e-3)
-        assert not gt.collision and gt.occluded == 0 and gt.out_of_view == 0
-
-
-def test_odometry_heading_follows_omega(backend, nominal):
-    """Turning on the spot at ω for n periods turns the odometry heading by n·ω·Ts
-    (r(φ_R − φ_L)/s from the wheels); the sonar track moves with it."""
-    with backend.make(nominal) as d:
-        h0 = d.read().heading
-        assert h0 is not None and abs(h0) < 1e-3
-        for _ in range(10):
-            d.write(Command(0.0, 0.4, 0.0))
-            if d.simulated:
-                d.advance(nominal.Ts)
-            else:
-                time.sleep(nominal.Ts)
-        turned = d.read().heading - h0
-        assert turned == pytest.approx(10 * 0.4 * nominal.Ts, rel=0.02 if d.simulated else 0.15)
-
-
-def _numeric_fields(obs) -> list[float]:
-    """The observation's numbers that must be finite whatever the backend: t, φ, l and the
-    depths of the points seen."""
-    vals = [obs.t, obs.phi, obs.l]
-    if obs.features is not None:
-        vals += [x for x in obs.features.depths if math.isfinite(x)]
-    return vals
+@pytest.mark.parametrize("broken,rule", [(_OdometryTwiceTheWheels, "commands_move_the_robot_as_eq1"),
+                                         (_NoiseIgnoresTheSeed, "same_seed_same_run")])
+def test_check_driver_names_the_rule_a_backend_breaks(broken, rule, nominal, noisy):
+    with pytest.raises(ConformanceError) as e:
+        check_driver(lambda sc: broken(sc), nominal, noisy)
+    assert e.value.check == rule and str(e.value).startswith(rule + ": ")

@@ -75,7 +75,7 @@ def _urdf_with(tmp_path: Path, link: str, element: str, replaces: str = "") -> P
 # -- exact geometry, by hand -------------------------------------------------------------------
 
 def test_reach_is_the_wheels_outer_side(fp):
-    assert load_robot_description(URDF).footprint_reach == pytest.approx(WHEEL_Y + WHEEL_R)
+    assert load_robot_description(URDF).footprint.reach == pytest.approx(WHEEL_Y + WHEEL_R)
     assert world.Footprint.disc(0.2).reach == 0.2
 
 

@@ -94,7 +94,7 @@ LAYERS = (
     ("perception", ("harness.perception",)),
     ("drivers", ("drivers",)),
     ("runtime", ("harness.loop", "harness.run", "harness.summary", "harness.video", "harness.run_plots", "harness.plots")),
-    ("tools", ("harness.campaign", "harness.tools", "harness.canlog", "harness.cli", "harness.__main__",
+    ("tools", ("drivers.conformance", "harness.campaign", "harness.tools", "harness.canlog", "harness.cli", "harness.__main__",
                "harness.bench", "harness.estimation_bench", "harness.placement")),
 )
 _RANK = {prefix: i for i, (_, prefixes) in enumerate(LAYERS) for prefix in prefixes}

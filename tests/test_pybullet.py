@@ -33,7 +33,7 @@ def _at(sc, x, y, theta, pan, obstacles=None):
 def test_urdf_is_the_geometry(paper):
     d = load_robot_description(REPO / "urdf" / "scout.urdf")
     assert (d.Dx, d.a, d.b) == pytest.approx((paper.robot.Dx, paper.robot.a, paper.robot.b))
-    assert d.n_sonar == 16
+    assert d.sonar_frames.shape[0] == 16
     # sonar frames: on the body's rim, looking outwards, evenly spaced
     pos = d.sonar_frames[:, :2, 3]
     np.testing.assert_allclose(np.hypot(pos[:, 0], pos[:, 1]), d.body_radius, atol=1e-6)

@@ -24,6 +24,7 @@ class KinematicDriver(Driver):
     simulated = True
     known_options = frozenset({"sensors"})
     cli_options = (SENSORS_OPTION,)
+    sensor_modes = ("geometric",)
 
     def _on_configure(self) -> None:
         sc = self.scenario

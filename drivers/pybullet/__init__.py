@@ -178,6 +178,23 @@ class PyBulletDriver(Driver):
     known_options = frozenset(OPTIONS)
     cli_options = SIM_OPTIONS
     simulated = True
+    sensor_modes = ("rendered", "geometric")
+    _worker_client: PyBulletClient | None = None      # one connection for a worker's many runs
+
+    @classmethod
+    def worker_options(cls, options: dict) -> dict:
+        """The worker's one PyBullet connection for every run (a GUI run keeps its own)."""
+        if options.get("gui"):
+            return options
+        if PyBulletDriver._worker_client is None:
+            PyBulletDriver._worker_client = PyBulletClient()
+        return {**options, "client": PyBulletDriver._worker_client}
+
+    @classmethod
+    def close_worker(cls) -> None:
+        if PyBulletDriver._worker_client is not None:
+            PyBulletDriver._worker_client.close()
+            PyBulletDriver._worker_client = None
 
     def __init__(self, scenario, **options):
         super().__init__(scenario, **options)

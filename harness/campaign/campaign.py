@@ -134,21 +134,22 @@ class Campaign:
         self.spec = spec
         self.family, base = load_family(spec.family_path)
         self.driver = spec.driver or base.driver
+        import drivers
+        cls = drivers.get_driver_class(self.driver)
+        if not cls.simulated:
+            raise ConfigError(spec.family_path, "--driver", f"{self.driver} runs on the wall clock (a bus or the "
+                              "robot): a campaign runs simulated backends only")
         if spec.sensors is not None:
             base = replace(base, sensors=replace(base.sensors, mode=spec.sensors))
-        elif base.sensors.mode is None:         # the backend's default, stated (kinematic has geometric only)
-            mode = {"pybullet": "rendered", "kinematic": "geometric"}.get(self.driver)
-            base = replace(base, sensors=replace(base.sensors, mode=mode))
-        import drivers
-        if not drivers.get_driver_class(self.driver).simulated:
-            raise ConfigError(spec.family_path, "--driver", f"{self.driver} runs on the wall clock (a bus or the "
-                              "robot): a campaign runs simulated backends only (kinematic, pybullet)")
-        if self.driver == "kinematic" and base.sensors.mode == "rendered":
-            raise ConfigError(spec.family_path, "--sensors", "the kinematic backend has no renderer")
-        rendered = self.driver == "pybullet" and base.sensors.mode == "rendered"
+        elif base.sensors.mode is None and cls.sensor_modes:     # the backend's default, stated
+            base = replace(base, sensors=replace(base.sensors, mode=cls.sensor_modes[0]))
+        if cls.sensor_modes and base.sensors.mode not in cls.sensor_modes:
+            raise ConfigError(spec.family_path, "--sensors", f"the {self.driver} backend has no {base.sensors.mode} "
+                              f"sensors (it has {', '.join(cls.sensor_modes)})")
+        rendered = base.sensors.mode == "rendered" and "shadow_pass" in (cls.known_options or ())
         if spec.shadow_pass is not None and not rendered:
-            raise ConfigError(spec.family_path, "--shadow-pass", "applies to the pybullet backend's rendered "
-                              f"camera only; this campaign runs {self.driver} with {base.sensors.mode} sensors")
+            raise ConfigError(spec.family_path, "--shadow-pass", "applies to a rendered camera's EGL renderer only "
+                              f"(pybullet); this campaign runs {self.driver} with {base.sensors.mode} sensors")
         # the images, and so the outcomes, depend on it: recorded, and a resume must match
         shadow_pass = (spec.shadow_pass or "auto") if rendered else None
         self.options = {"shadow_pass": shadow_pass} if rendered else {}

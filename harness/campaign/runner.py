@@ -20,7 +20,7 @@ from multiprocessing.connection import wait
 
 OUTCOMES = ("success", "collision", "blocked", "occluded", "lost", "not_converged", "error", "rejected")
 RATED = OUTCOMES[:6]      # the controller's outcomes, the ones a rate counts (not error, not rejected)
-_CLIENT = None                 # this worker's PyBullet connection
+_USED: set = set()             # the backend classes this worker ran (their shared resources, closed at exit)
 # A worker process is replaced after this many runs: PyBullet keeps every obstacle
 # mesh it has loaded (one file a shape) for the life of the process, reconnects or
 # not, so a rendered worker still grows about 0.4 MB a run (BENCHMARKS.md); a fresh
@@ -64,13 +64,11 @@ def outcome(summary: dict) -> str:
 
 
 def _options(driver: str, options: dict) -> dict:
-    global _CLIENT
-    if driver != "pybullet" or options.get("gui"):
-        return options
-    if _CLIENT is None:
-        from drivers.pybullet import PyBulletClient
-        _CLIENT = PyBulletClient()
-    return {**options, "client": _CLIENT}
+    """The backend's options for a run in this worker (``Driver.worker_options``)."""
+    import drivers
+    cls = drivers.get_driver_class(driver)
+    _USED.add(cls)
+    return cls.worker_options(options)
 
 
 def run_task(task: Task) -> dict:
@@ -138,8 +136,8 @@ def _serve(conn) -> None:
     while True:
         task = conn.recv()
         if task is None:
-            if _CLIENT is not None:
-                _CLIENT.close()
+            for cls in _USED:
+                cls.close_worker()
             return
         conn.send(run_task(task))
 
