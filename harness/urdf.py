@@ -64,7 +64,6 @@ class RobotDescription:
     footprint: Footprint            # every collision element, base frame at M (harness.world)
 
 
-
 # -- parsing: every value is checked once, here, so that what follows never meets a bad one
 
 _NUMBER = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?")      # what a URDF reader accepts: no nan, inf, hex
