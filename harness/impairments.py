@@ -34,18 +34,13 @@ def _fraction(obj, *names: str, upper: float = 1.0) -> None:
 
 @dataclass(frozen=True)
 class TimingImp:
-    """When things happen. ``dead_time_s``: from the instant the sensors are read to
-    the instant the command computed from them reaches the motors (camera capture,
-    compute, the CAN lead); it may exceed Ts, commands then queue. ``jitter_s``: each
-    period's command lands a further U[0, jitter_s] later (never before the one
-    before it). ``frame_drop``: the probability that a period's camera frame is not
-    new (the loop gets the previous frame again). ``sonar_age_s``: the obstacle
-    readings are this old (rounded to whole periods)."""
+    """When things happen."""
 
-    dead_time_s: float = 0.0
-    jitter_s: float = 0.0
-    frame_drop: float = 0.0
-    sonar_age_s: float = 0.0
+    dead_time_s: float = 0.0    # s from the sensors' reading to the command computed from it reaching the
+                                # motors (camera capture, compute, the CAN lead); above Ts, commands queue
+    jitter_s: float = 0.0       # s: each command lands a further U[0, jitter_s] later, never before the last
+    frame_drop: float = 0.0     # the probability that a period's camera frame is the previous one again
+    sonar_age_s: float = 0.0    # s: the obstacle readings' age, a whole number of periods
 
     def validate(self) -> None:
         _nonneg(self, "dead_time_s", "jitter_s", "sonar_age_s")
@@ -55,15 +50,13 @@ class TimingImp:
 @dataclass(frozen=True)
 class MotorImp:
     """The velocity loop of each motor (left wheel, right wheel, pan), the model of
-    ``harness.motor.VelocityLoop`` that the HIL motor node runs too: a first-order
-    response of ``time_constant_s`` to the reference, bounded in acceleration, and a
-    ``deadband`` (rad/s of the motor shaft's reference) below which stiction holds
-    it still. Defaults: the HIL motor node's (drivers/can/motor_node.py)."""
+    ``harness.motor.VelocityLoop`` that the HIL motor node runs too. Defaults: the HIL
+    motor node's (drivers/can/motor_node.py)."""
 
-    time_constant_s: float = 0.01
-    wheel_accel_max: float = 25.0       # rad/s²
-    pan_accel_max: float = 12.0         # rad/s²
-    deadband: float = 0.0               # rad/s
+    time_constant_s: float = 0.01       # s: the first-order response to the reference
+    wheel_accel_max: float = 25.0       # rad/s²: a wheel's acceleration bound
+    pan_accel_max: float = 12.0         # rad/s²: the pan's
+    deadband: float = 0.0               # rad/s: a shaft's reference below it does not overcome stiction
 
     def validate(self) -> None:
         for n in ("time_constant_s", "wheel_accel_max", "pan_accel_max"):
@@ -74,24 +67,17 @@ class MotorImp:
 
 @dataclass(frozen=True)
 class ActuatorsImp:
-    """The plant against the controller's model of it. ``motor``: the velocity loop
-    (absent: the wheels follow the command at once). ``wheel_radius_error``: each
-    wheel's true radius relative to the URDF's (left, right; 0.01 = 1 % larger), and
-    ``wheel_separation_error`` the same for the track: the plant moves on the true
-    values, the odometry counts on the URDF's. ``slip``: the fraction of the wheels'
-    travel lost to longitudinal slip (the odometry does not see it).
-    ``encoder_counts``: counts per wheel and pan revolution of the encoders the
-    odometry reads (0: exact). ``pan_backlash``: the play (rad) between the pan
-    motor, whose encoder the controller reads, and the platform. ``pan_end_stops``:
-    the pan joint stops at the URDF's limits."""
+    """The plant against the controller's model of it: the plant moves on the true
+    values, the odometry counts on the URDF's."""
 
-    motor: MotorImp | None = None
-    wheel_radius_error: tuple[float, float] = (0.0, 0.0)
-    wheel_separation_error: float = 0.0
-    slip: float = 0.0
-    encoder_counts: int = 0
-    pan_backlash: float = 0.0
-    pan_end_stops: bool = False
+    motor: MotorImp | None = None       # the motors' velocity loop; null: the wheels follow the command at once
+    wheel_radius_error: tuple[float, float] = (0.0, 0.0)    # each wheel's (left, right) true radius over the
+                                                            # URDF's, minus 1 (0.01: 1 % larger)
+    wheel_separation_error: float = 0.0     # the true track over the URDF's, minus 1
+    slip: float = 0.0                   # the fraction of the wheels' travel lost to slip, unseen by the odometry
+    encoder_counts: int = 0             # counts per wheel and pan revolution of the encoders read; 0: exact
+    pan_backlash: float = 0.0           # rad: the play between the pan motor (its encoder) and the platform
+    pan_end_stops: bool = False         # the pan joint stops at the URDF's limits
 
     def validate(self) -> None:
         for side, e in zip(("left", "right"), self.wheel_radius_error):
@@ -112,14 +98,13 @@ class ActuatorsImp:
 @dataclass(frozen=True)
 class CalibrationErrorImp:
     """How far the calibration the detector uses is from the camera that forms the
-    image: relative focal-length errors, principal-point offsets (px) and a radial
-    distortion error (added to the detector's k1)."""
+    image."""
 
-    fx: float = 0.0
-    fy: float = 0.0
-    cx_px: float = 0.0
-    cy_px: float = 0.0
-    k1: float = 0.0
+    fx: float = 0.0         # the believed focal length fx over the true one, minus 1
+    fy: float = 0.0         # the same for fy
+    cx_px: float = 0.0      # px: the believed principal point's cx minus the true one
+    cy_px: float = 0.0      # px: the same for cy
+    k1: float = 0.0         # added to the believed radial distortion k1
 
     def validate(self) -> None:
         for n in ("fx", "fy"):
@@ -133,21 +118,18 @@ class CalibrationErrorImp:
 
 @dataclass(frozen=True)
 class CameraImp:
-    """The camera's image. ``read_noise_dn``: Gaussian read noise (DN std);
-    ``shot_noise_gain``: photon noise, variance = gain × signal (DN); ``exposure_s``:
-    the exposure during which the image moves (motion blur); ``gain_drift``: the
-    std of the relative brightness change per second (exposure / gain control, a
-    random walk); ``distortion``: the lens's OpenCV coefficients (k1, k2, p1, p2,
-    k3), applied to the rendered image (the detector undistorts with what it
-    believes them to be); ``calibration_error``: see CalibrationErrorImp. Geometric
-    sensors get the matching pixel-level model."""
+    """The camera's image. Geometric sensors get the matching pixel-level model."""
 
-    read_noise_dn: float = 0.0
-    shot_noise_gain: float = 0.0
-    exposure_s: float = 0.0
-    gain_drift: float = 0.0
-    distortion: tuple[float, float, float, float, float] = (0.0, 0.0, 0.0, 0.0, 0.0)
-    calibration_error: CalibrationErrorImp = field(default_factory=CalibrationErrorImp)
+    read_noise_dn: float = 0.0      # DN: Gaussian read noise's standard deviation
+    shot_noise_gain: float = 0.0    # DN per DN: photon noise, its variance gain × signal
+    exposure_s: float = 0.0         # s: the exposure during which the image moves (motion blur)
+    gain_drift: float = 0.0         # 1/√s: the std of the brightness's relative change per second (a random
+                                    # walk: exposure and gain control)
+    distortion: tuple[float, float, float, float, float] = (0.0, 0.0, 0.0, 0.0, 0.0)   # the lens's OpenCV
+                                    # coefficients (k1, k2, p1, p2, k3), applied to the rendered image; the
+                                    # detector undistorts with what it believes them to be
+    calibration_error: CalibrationErrorImp = field(default_factory=CalibrationErrorImp)    # the believed
+                                    # calibration against the true camera
 
     def validate(self) -> None:
         _nonneg(self, "read_noise_dn", "shot_noise_gain", "exposure_s", "gain_drift")
@@ -155,11 +137,15 @@ class CameraImp:
 
 @dataclass(frozen=True)
 class Impairments:
-    """A scenario's ``impairments:`` block (harness.impairments' module doc)."""
+    """The robot's imperfections in a simulated run (kinematic, PyBullet geometric or
+    rendered); a wall-clock backend (hil, robot) has the real thing and refuses the
+    block. Every key defaults to the ideal robot; units are SI unless the key says
+    otherwise (``_px``: pixels, ``_dn``: 8-bit digital numbers). In depth:
+    docs/impairments.md."""
 
-    timing: TimingImp = field(default_factory=TimingImp)
-    actuators: ActuatorsImp = field(default_factory=ActuatorsImp)
-    camera: CameraImp = field(default_factory=CameraImp)
+    timing: TimingImp = field(default_factory=TimingImp)            # dead time, jitter, stale data
+    actuators: ActuatorsImp = field(default_factory=ActuatorsImp)   # motors, wheels, odometry, pan
+    camera: CameraImp = field(default_factory=CameraImp)            # noise, blur, lens, calibration
 
     def check_period(self, Ts: float, path=None) -> None:
         """What depends on the period: a sonar age of a whole number of periods. The

@@ -22,12 +22,15 @@ SCENARIO_DIR = resources.path("configs/scenarios")
 
 @dataclass(frozen=True)
 class LimitsCfg:
-    v_max: float
-    omega_max: float
-    varpi_max: float
-    dv_max: float
-    domega_max: float
-    dvarpi_max: float
+    """The sent command's saturation: velocity and acceleration bounds of the base
+    (v forward, ω turning) and of the pan platform relative to it (ϖ)."""
+
+    v_max: float            # m/s: |v|
+    omega_max: float        # rad/s: |ω|
+    varpi_max: float        # rad/s: |ϖ|
+    dv_max: float           # m/s²: v's change per second
+    domega_max: float       # rad/s²: ω's change per second
+    dvarpi_max: float       # rad/s²: ϖ's change per second
 
 
 GEOMETRY_KEYS = ("Dx", "a", "b", "camera_height", "body_radius", "wheel_radius", "wheel_separation")
@@ -39,15 +42,15 @@ class RobotCfg:
     single source of truth): a geometry key may then be left out, and one that is
     stated must agree with the URDF."""
 
-    limits: LimitsCfg
-    urdf: str | None = None
-    Dx: float | None = None
-    a: float | None = None
-    b: float | None = None
-    camera_height: float | None = None
-    body_radius: float | None = None
-    wheel_radius: float | None = None
-    wheel_separation: float | None = None
+    limits: LimitsCfg                   # the sent command's bounds
+    urdf: str | None = None             # the robot's URDF, relative to this file: the geometry's source
+    Dx: float | None = None             # m: the pan axis P ahead of M, the wheel axis' middle (eq. 2); null: the URDF's
+    a: float | None = None              # m: the camera C ahead of P along the pan direction (eq. 2); null: the URDF's
+    b: float | None = None              # m: C to the left of P, across the pan direction (eq. 2); null: the URDF's
+    camera_height: float | None = None  # m: the optical centre above the floor; null: the URDF's
+    body_radius: float | None = None    # m: the body's radius; null: the URDF's
+    wheel_radius: float | None = None   # m; null: the URDF's
+    wheel_separation: float | None = None   # m: between the wheels' contact points; null: the URDF's
 
     def validate(self) -> None:
         try:
@@ -73,12 +76,15 @@ class RobotCfg:
 
 @dataclass(frozen=True)
 class CameraCfg:
-    fx: float
-    fy: float
-    cx: float
-    cy: float
-    width: int
-    height: int
+    """Pinhole intrinsics in pixels (the robot backend takes its own from its
+    calibration file)."""
+
+    fx: float               # px: focal length along u (across the image)
+    fy: float               # px: focal length along v (down the image)
+    cx: float               # px: the principal point's u, inside the image
+    cy: float               # px: the principal point's v, inside the image
+    width: int              # px
+    height: int             # px
 
     def validate(self) -> None:
         try:
@@ -89,35 +95,44 @@ class CameraCfg:
 
 @dataclass(frozen=True)
 class ControlCfg:
-    lambda_vs: float
-    lambda_oa: float
-    lambda_ob: float
-    beta_oa: float
-    beta_ob: float
-    k: float
-    v_r: float
-    D_minus: float
-    D_0: float
-    D_plus: float
-    d_minus: float
-    d_0: float
-    d_plus: float
-    interaction: Literal["desired", "current", "mean"] = "desired"
-    leave_tolerance: float = 0.02
-    d_occ_min_px: float = 1.0
-    clutter: Literal["paper", "barrier"] = "barrier"
-    d_safe: float = 0.36
-    barrier_gamma: float = 2.0
-    blocked_after_s: float = 5.0
-    occlusion: Literal["avoid", "accept", "both"] = "both"
-    estimator: Literal["euler", "rk4", "abm", "bdf"] = "rk4"
-    max_estimate_age_s: float = 10.0
-    reanchor_warn_px: float = 10.0
-    dead_time_s: float = 0.0
-    motor_deadband: float = 0.0
-    pan_backlash: float = 0.0
-    vs_damping: float = 0.0
-    desired_features: Literal["model", "taught"] = "model"
+    """The controller's gains and thresholds (section III of the paper): D± in pixels
+    of the image, d± in metres from M."""
+
+    lambda_vs: float        # 1/s: the visual servoing gain λ_vs (eq. 7)
+    lambda_oa: float        # 1/s: the occlusion avoidance gain λ_oa (eq. 8, 13)
+    lambda_ob: float        # 1/s: the obstacle avoidance gain λ_ob (eq. 16-17)
+    beta_oa: float          # β_oa: the weight of the occlusion avoidance's secondary task, the servoing (eq. 13)
+    beta_ob: float          # β_ob: the weight of the obstacle avoidance's secondary task, the occlusion (eq. 16-17)
+    k: float                # the gain on α in the obstacle avoidance's task e_av = (l − v_r t, δ + kα) (eq. 15)
+    v_r: float              # m/s: the reference speed along the obstacle, l_ref = v_r t (eq. 15)
+    D_minus: float          # px: D−, the target-to-occluder distance d_occ (eq. 10) below which μ_oa is 1
+    D_0: float              # px: D0, the d_occ below which μ_oa rises from 0; D− < D0 < D+
+    D_plus: float           # px: D+, the d_occ at which μ_oa is back to 0 after an avoidance
+    d_minus: float          # m: d−, the distance from M to an obstacle below which μ_ob is 1 (ξ−)
+    d_0: float              # m: d0, the distance below which μ_ob rises from 0 (ξ0); d− < d0 < d+
+    d_plus: float           # m: d+, beyond which an obstacle is not modelled (ξ+)
+    interaction: Literal["desired", "current", "mean"] = "desired"  # C = L_red⁺ (eq. 5) at s*, at s, or the mean
+    leave_tolerance: float = 0.02   # rad: θ = θ_pl, the obstacle avoidance's leaving condition, within it
+    d_occ_min_px: float = 1.0       # px: e_occ's saturation distance, below D−
+    clutter: Literal["paper", "barrier"] = "barrier"    # the paper's law alone, or a barrier on every
+                                                        # obstacle within d+ (docs/clutter.md)
+    d_safe: float = 0.36            # m from M: the barrier's distance, inside ξ− and clear of the footprint
+    barrier_gamma: float = 2.0      # 1/s: the barrier's rate γ (ḋ ≥ −γ (d − d_safe)); γ·Ts < 1
+    blocked_after_s: float = 5.0    # s the barrier may hold the base still before the run ends blocked
+    occlusion: Literal["avoid", "accept", "both"] = "both"  # avoid occlusions (the paper), accept them and
+                                                            # estimate the hidden points, or both
+                                                            # (docs/occlusions.md)
+    estimator: Literal["euler", "rk4", "abm", "bdf"] = "rk4"   # the scheme integrating the hidden points
+    max_estimate_age_s: float = 10.0    # s: an older estimate stops the robot (stopped_by: target_lost)
+    reanchor_warn_px: float = 10.0      # px: a larger estimate-to-measurement jump is listed in summary.json
+    dead_time_s: float = 0.0        # s: the controller acts on the state predicted this far ahead; 0: none
+    motor_deadband: float = 0.0     # rad/s: a shaft speed asked for below it is sent in whole periods at
+                                    # it, its mean the request; 0: none
+    pan_backlash: float = 0.0       # rad: the pan's play, taken up when its command reverses; 0: none
+    vs_damping: float = 0.0         # μ: eq. 5's C as the damped least-squares inverse of L_red; 0: L_red⁺
+    desired_features: Literal["model", "taught"] = "model"  # s*: the target projected at the desired pose
+                                                            # (model), or as the camera measures it there
+                                                            # (taught; simulated backends only)
 
     def validate(self) -> None:
         try:
@@ -128,9 +143,11 @@ class ControlCfg:
 
 @dataclass(frozen=True)
 class TargetCfg:
-    position: tuple[float, float, float]
-    yaw: float
-    size: float
+    """The target board: a square of four points, each at the centre of an ArUco marker."""
+
+    position: tuple[float, float, float]    # m: the board's centre in the world
+    yaw: float                              # rad: the direction the board faces
+    size: float                             # m: the square's side
 
     def validate(self) -> None:
         if self.size <= 0:
@@ -142,8 +159,8 @@ class DesiredCfg:
     """Desired camera pose: ``distance`` in front of the target centre along its
     normal, shifted by ``lateral`` to the viewer's left, facing the target."""
 
-    distance: float
-    lateral: float = 0.0
+    distance: float         # m: from the target's centre along its normal
+    lateral: float = 0.0    # m: to the viewer's left
 
     def validate(self) -> None:
         if self.distance <= 0:
@@ -152,18 +169,22 @@ class DesiredCfg:
 
 @dataclass(frozen=True)
 class StartCfg:
-    x: float
-    y: float
-    theta: float
-    pan: float = 0.0
+    """The robot's pose at the start."""
+
+    x: float                # m: M in the world
+    y: float                # m
+    theta: float            # rad: the base's heading θ
+    pan: float = 0.0        # rad: the pan angle θ_pl − θ
 
 
 @dataclass(frozen=True)
 class CylinderCfg:
-    x: float
-    y: float
-    radius: float
-    height: float
+    """An obstacle: an upright cylinder on the floor."""
+
+    x: float                # m: its axis in the world
+    y: float                # m
+    radius: float           # m
+    height: float           # m: a low one blocks the base, not the view
 
     def validate(self) -> None:
         if self.radius <= 0:
@@ -177,12 +198,12 @@ class SonarCfg:
     """The ultrasonic ring: each sensor is a cone of ``beam_deg`` × ``beam_vertical_deg``
     sampled by ``rays`` rays, echoing the nearest surface with Gaussian range noise."""
 
-    range_min: float = 0.15
-    range_max: float = 3.0
-    beam_deg: float = 25.0
-    beam_vertical_deg: float = 8.0
-    rays: int = 5
-    noise_m: float = 0.01
+    range_min: float = 0.15         # m: nearer echoes are not measured
+    range_max: float = 3.0          # m: farther ones neither
+    beam_deg: float = 25.0          # °: the cone's horizontal opening
+    beam_vertical_deg: float = 8.0  # °: its vertical opening
+    rays: int = 5                   # rays sampling each cone
+    noise_m: float = 0.01           # m: the range noise's standard deviation (seeded)
 
     def validate(self) -> None:
         if not 0 < self.range_min < self.range_max:
@@ -204,9 +225,9 @@ class SensorsCfg:
     harness.perception). Left out, each backend takes its default (kinematic:
     geometric, the only mode it has; pybullet: rendered)."""
 
-    mode: Literal["geometric", "rendered"] | None = None
-    pixel_noise_px: float = 0.0
-    sonar: SonarCfg = field(default_factory=SonarCfg)
+    mode: Literal["geometric", "rendered"] | None = None    # null: the backend's default
+    pixel_noise_px: float = 0.0     # px: geometric sensors' Gaussian pixel noise (seeded)
+    sonar: SonarCfg = field(default_factory=SonarCfg)   # the simulated ultrasonic ring
 
     def validate(self) -> None:
         if self.pixel_noise_px < 0:
@@ -226,22 +247,24 @@ def _check_name(name: str) -> None:
 
 @dataclass(frozen=True)
 class Scenario:
-    name: str
-    seed: int
-    driver: str
-    Ts: float
-    duration: float
-    robot: RobotCfg | str
-    control: ControlCfg | str
-    camera: CameraCfg
-    target: TargetCfg
-    desired: DesiredCfg
-    start: StartCfg
-    obstacles: list[CylinderCfg] = field(default_factory=list)
-    sensors: SensorsCfg = field(default_factory=SensorsCfg)
-    success_px: float = 1.5
-    converged_px: float = 0.25
-    impairments: Impairments | None = None      # the robot's imperfections (harness.impairments); None: ideal
+    """A mission: the robot, its controller, the world it runs in and when it has succeeded."""
+
+    name: str               # names the results folder: letters, digits, '.', '_' and '-'
+    seed: int               # every random draw of the run comes from it
+    driver: str             # the backend (kinematic, pybullet, hil, robot, or module:Class)
+    Ts: float               # s: the sampling period (the paper's 0.15)
+    duration: float         # s of simulated time at most
+    robot: RobotCfg | str   # the robot, or a file holding it (relative to this one: ../robot.yaml)
+    control: ControlCfg | str   # the controller, or a file holding it (../controller.yaml)
+    camera: CameraCfg       # the camera's intrinsics
+    target: TargetCfg       # the target board
+    desired: DesiredCfg     # the desired camera pose: s* and z* follow from it
+    start: StartCfg         # the robot's pose at the start
+    obstacles: list[CylinderCfg] = field(default_factory=list)     # the cylinders on the floor
+    sensors: SensorsCfg = field(default_factory=SensorsCfg)         # simulated sensors
+    success_px: float = 1.5     # px: success: the feature error of the last second's mean points within it
+    converged_px: float = 0.25  # px: the run ends once the error is below it and the mission settled (μ = 0)
+    impairments: Impairments | None = None      # the robot's imperfections (harness.impairments); null: ideal
     path: str = field(default="<memory>", compare=False)
 
     def validate(self) -> None:

@@ -31,6 +31,57 @@ TRACE_COLUMNS = (
 )
 
 
+def _per_point(name: str, unit: str, meaning: str) -> dict[str, tuple[str, str]]:
+    return {name.format(i=i): (unit, meaning.format(i=i)) for i in range(4)}
+
+
+_CONTROLLERS = {"vs": "the visual servoing's output q̇_vs", "oa": "the occlusion avoidance's output q̇_oa",
+                "ob": "the obstacle avoidance's output q̇_ob"}
+_COMMAND = {"v": ("m/s", "v", "the base's forward speed"), "omega": ("rad/s", "ω", "the base's turn rate"),
+            "varpi": ("rad/s", "ϖ", "the pan platform's rate relative to the base")}
+
+# each column's unit and meaning (docs/reference/outputs.md is generated from them);
+# "truth": measured by the simulator, empty without ground truth (the robot); a
+# controller's output is empty while it has nothing to act on
+TRACE_COLUMN_DOCS: dict[str, tuple[str, str]] = {
+    "t": ("s", "the period's time from the start"),
+    "x": ("m", "truth: M's x in the world"),
+    "y": ("m", "truth: M's y in the world"),
+    "theta": ("rad", "truth: the base's heading θ"),
+    "theta_pl": ("rad", "truth: the pan direction θ_pl in the world"),
+    "l": ("m", "the curvilinear abscissa from odometry"),
+    **{f"{c}_{a}": (_COMMAND[a][0], f"{_CONTROLLERS[c]}, its {_COMMAND[a][1]}") for c in _CONTROLLERS for a in _COMMAND},
+    **{a: (unit, f"the command sent: {sym}, {meaning}") for a, (unit, sym, meaning) in _COMMAND.items()},
+    "mu_oa": ("", "μ_oa in [0, 1]: the occlusion avoidance's weight (eq. 18)"),
+    "mu_ob": ("", "μ_ob in [0, 1]: the obstacle avoidance's weight (eq. 18)"),
+    "occlu": ("0/1", "the supervisor's OCCLU flag"),
+    "avoid": ("0/1", "the supervisor's AVOID flag"),
+    "leave": ("0/1", "the supervisor's LEAVE flag"),
+    "d_occ_px": ("px", "d_occ, the target to the occluder in the image (eq. 10); empty without an occluder"),
+    "d_bord_px": ("px", "d_bord, the occluder's border to the image's side; empty without an occluder"),
+    "d_av_m": ("m", "d_av, M to the closest obstacle; empty without one"),
+    "alpha_rad": ("rad", "α, the obstacle avoidance's angle (eq. 14)"),
+    **_per_point("X{i}", "", "point {i}'s normalized image abscissa X the controller read (the paper's axes)"),
+    **_per_point("Y{i}", "", "point {i}'s normalized image ordinate Y the controller read"),
+    **_per_point("z{i}", "m", "point {i}'s depth the controller read"),
+    **_per_point("u{i}", "px", "point {i}'s detected u; empty: not detected"),
+    **_per_point("v{i}", "px", "point {i}'s detected v"),
+    "visible": ("points", "the target points measured (not estimated) this period"),
+    "clearance_m": ("m", "truth: the robot's collision geometry to the nearest obstacle"),
+    "occluded": ("points", "truth: the target points hidden by an obstacle"),
+    "n_obstacles": ("obstacles", "the obstacles within d+ (the clutter extension)"),
+    "d_av2_m": ("m", "the second-closest obstacle's d_av"),
+    "barrier": ("0/1", "the clutter barrier changed v this period"),
+    **_per_point("est{i}", "0/1", "point {i} estimated (1) or measured (0); empty under occlusion: avoid"),
+    **_per_point("age{i}_s", "s", "since point {i} was last measured"),
+    **_per_point("u_ctl{i}", "px", "the u of point {i} the control law ran on; empty unless a point was estimated"),
+    **_per_point("v_ctl{i}", "px", "the v of point {i} the control law ran on"),
+    **_per_point("u_true{i}", "px", "truth: point {i}'s u"),
+    **_per_point("v_true{i}", "px", "truth: point {i}'s v"),
+    "reanchor_px": ("px", "the largest estimate-to-measurement jump of a point seen again"),
+}
+
+
 def num(x) -> str:
     """A cell: empty for None or non-finite, else the value rounded to 1e-9."""
     if x is None:

@@ -45,14 +45,13 @@ def _check(v: Value | None, key: str, lo: float = -math.inf, integer: bool = Fal
 
 @dataclass(frozen=True)
 class TargetDraw:
-    """Target centre (x, y, z: world, m), its side, and ``yaw_offset``: the angle
-    between the target's normal and the direction from the target to the start."""
+    """The target board."""
 
-    x: Value
-    y: Value
-    z: Value | None = None              # base scenario's when left out
-    size: Value | None = None
-    yaw_offset: Value = 0.0
+    x: Value                            # m: its centre in the world
+    y: Value                            # m
+    z: Value | None = None              # m; null: the base scenario's
+    size: Value | None = None           # m: its side; null: the base scenario's
+    yaw_offset: Value = 0.0             # rad: its normal against the direction from the target to the start
 
     def validate(self) -> None:
         _check(self.size, "size", 0.0, strict=True)
@@ -60,35 +59,30 @@ class TargetDraw:
 
 @dataclass(frozen=True)
 class StartDraw:
-    """Start of M (x, y: world, m); ``heading_offset``: θ minus the bearing of the
-    target from M; ``pan_offset``: θ_pl minus that bearing (so the start pan angle
-    θ_pl − θ is pan_offset − heading_offset)."""
+    """The robot's start: the pan angle θ_pl − θ is ``pan_offset − heading_offset``."""
 
-    x: Value = 0.0
-    y: Value = 0.0
-    heading_offset: Value = 0.0
-    pan_offset: Value = 0.0
+    x: Value = 0.0                      # m: M in the world
+    y: Value = 0.0                      # m
+    heading_offset: Value = 0.0         # rad: θ minus the bearing of the target from M
+    pan_offset: Value = 0.0             # rad: θ_pl minus that bearing
 
 
 @dataclass(frozen=True)
 class ObstaclesDraw:
-    """``count`` cylinders. ``placement: segment``: at fraction ``along`` of the
-    start→target segment, ``lateral`` m to its left; ``absolute``: at (x, y).
-    ``gap_min``/``gap_max`` (m, surface to surface): every other obstacle at least
-    gap_min away, the nearest one at most gap_max away; a cylinder that cannot be
-    placed so in ``tries`` draws rejects the scenario."""
+    """A group of cylinders; the groups are drawn in order. A cylinder that cannot be
+    placed within ``gap_min`` and ``gap_max`` in ``tries`` draws rejects the scenario."""
 
-    count: Value = 0
-    placement: Literal["segment", "absolute"] = "segment"
-    along: Value = 0.5
-    lateral: Value = 0.0
-    x: Value | None = None
-    y: Value | None = None
-    radius: Value = 0.25
-    height: Value = 1.5
-    gap_min: float = 0.0
-    gap_max: float | None = None
-    tries: int = 50
+    count: Value = 0                    # cylinders in the group (whole numbers)
+    placement: Literal["segment", "absolute"] = "segment"   # along the start→target segment, or at (x, y)
+    along: Value = 0.5                  # segment: the fraction of the segment from the start
+    lateral: Value = 0.0                # m, segment: to the segment's left
+    x: Value | None = None              # m, absolute: in the world (required there)
+    y: Value | None = None              # m, absolute: in the world (required there)
+    radius: Value = 0.25                # m
+    height: Value = 1.5                 # m: a low one blocks the base, not the view
+    gap_min: float = 0.0                # m, surface to surface: every other obstacle at least this far
+    gap_max: float | None = None        # m: the nearest other obstacle at most this far; null: no bound
+    tries: int = 50                     # draws of a cylinder's place before the scenario is rejected
 
     def validate(self) -> None:
         _check(self.count, "count", 0, integer=True)
@@ -104,11 +98,10 @@ class ObstaclesDraw:
 
 @dataclass(frozen=True)
 class NoiseDraw:
-    """Sensor noise: geometric sensors' pixel noise (px) and the sonar's range noise
-    (m); the base scenario's when left out."""
+    """Sensor noise."""
 
-    pixel_noise_px: Value | None = None
-    sonar_noise_m: Value | None = None
+    pixel_noise_px: Value | None = None     # px: geometric sensors' pixel noise; null: the base scenario's
+    sonar_noise_m: Value | None = None      # m: the sonar's range noise; null: the base scenario's
 
     def validate(self) -> None:
         _check(self.pixel_noise_px, "pixel_noise_px", 0.0)
@@ -117,13 +110,17 @@ class NoiseDraw:
 
 @dataclass(frozen=True)
 class Family:
-    name: str
+    """A family file. ``extends: FAMILY`` (a family file relative to this one, or a
+    shipped name) takes that family's keys, this file's replacing them whole; its
+    relative ``base`` still names the same scenario."""
+
+    name: str                                   # names the campaign's folder and its scenarios
     base: str                                   # scenario file (relative to this file) or shipped name
-    target: TargetDraw
-    description: str = ""
-    start: StartDraw = field(default_factory=StartDraw)
+    target: TargetDraw                          # the target's draws
+    description: str = ""                       # what the family is for (not part of its digest)
+    start: StartDraw = field(default_factory=StartDraw)     # the start's draws
     obstacles: list[ObstaclesDraw] = field(default_factory=list)   # groups, drawn in order
-    noise: NoiseDraw = field(default_factory=NoiseDraw)
+    noise: NoiseDraw = field(default_factory=NoiseDraw)     # the sensors' noise draws
     duration: float | None = None               # s; the base scenario's when left out
     impairments: ImpairmentsDraw | None = None  # the robot's imperfections, drawn (harness.campaign.impdraw)
     control: dict[str, Any] = field(default_factory=dict)  # controller.yaml keys for every scenario (as --control)

@@ -1,0 +1,1 @@
+"""Developer tools the runtime never imports."""
