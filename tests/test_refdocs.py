@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import dataclasses
+import re
 from pathlib import Path
 
 import pytest
@@ -52,6 +53,32 @@ def test_pages_are_deterministic_and_hold_no_absolute_path():
     cli = first["cli.md"]
     assert "| `--urdf` | `URDF` | `urdf/scout.urdf` |" in cli          # a default path, relative
     assert "| `--channel` | `CHANNEL` (string) |  | hil/robot: CAN channel" in cli     # a backend's flag
+
+
+def _anchors(text: str) -> set[str]:
+    return {refdocs._anchor(line.lstrip("#").strip().replace("`", "")) for line in text.splitlines()
+            if line.startswith("#")}
+
+
+def test_every_link_of_the_pages_and_to_them_resolves():
+    """Each link of a generated page, and of docs/reference.md, names a file that exists
+    and, with an anchor, a heading of it."""
+    folder = REPO / "docs" / "reference"
+    sources = {folder / name: text for name, text in refdocs.pages().items()}
+    sources[REPO / "docs" / "reference.md"] = (REPO / "docs" / "reference.md").read_text(encoding="utf-8")
+    checked = 0
+    for page, text in sources.items():
+        for target in re.findall(r"\]\(([^)\s]+)\)", text):
+            if "://" in target:
+                continue
+            file, _, anchor = target.partition("#")
+            dest = (page.parent / file).resolve() if file else page
+            assert dest.is_file(), f"{page.name}: {target}: no such file"
+            if anchor and dest.suffix == ".md":
+                dest_text = sources.get(dest) or dest.read_text(encoding="utf-8")
+                assert anchor in _anchors(dest_text), f"{page.name}: {target}: no such heading"
+            checked += 1
+    assert checked > 50
 
 
 def test_the_schema_pages_walk_the_nested_dataclasses():

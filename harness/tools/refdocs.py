@@ -8,26 +8,31 @@ Every page comes from what the code declares, never from a run's outputs:
 - ``cli.md``: the parser of ``harness.cli.build_parser()``: each subcommand, its arguments, their
   defaults and help, with the built-in backends' flags on ``run`` (an installed plugin's are left
   out, so the page is the same on every machine).
-- ``scenario.md``, ``family.md``: the dataclasses under ``PAGES``' roots, walked generically:
+- ``scenario.md``, ``family.md``: the dataclasses from their roots (``Scenario``, ``Family``: see
+  ``_scenario_page``, ``_family_page``), walked generically:
   ``dataclasses.fields`` for the keys, ``typing.get_type_hints`` for their types, and a field whose
   type holds a dataclass (alone, in a union, in a list) is a nested block whose keys are dotted under
   it. A field that takes no part in equality (``compare=False``, as a file's own path) is the
-  loader's, not a key. ``LEAVES`` names the dataclasses shown as one value (a distribution), not walked.
+  loader's, not a key. ``_leaves()`` names the dataclasses shown as one value (a distribution), not
+  walked.
 - ``outputs.md``: ``harness.trace.TRACE_COLUMNS``, each column's unit and meaning from
-  ``harness.trace.TRACE_COLUMN_DOCS``.
+  ``harness.trace.TRACE_COLUMN_DOCS``. summary.json declares no schema (a dict built in
+  ``harness.run.summarise``): its keys stay prose in docs/reference.md until it does.
 - ``can-frames.md``: ``configs/robot.dbc`` read by cantools: each frame, each signal.
 
 A key's description is its field's ``metadata["doc"]`` where given, else the ``#`` comment that
 trails the field in its class's source; comment-only lines below it, indented deeper than the
 field, continue it. The comment is read with ``tokenize`` and the field found with ``ast`` (a ``#``
 inside a string is no comment, a default spread over lines is one field), so the description stays
-beside the field it describes and costs nothing at run time. A class's docstring introduces its
+beside the field it describes and costs nothing at run time (field metadata would move every field
+into a ``field(...)`` call; most already carry such a comment). A class's docstring introduces its
 block. A key without a description, or a trace column without its entry, is an error naming it:
 the pages cannot silently lose a key.
 
 The output is deterministic: definition order where it means something (keys, subcommands,
-columns), frames by identifier, no dates, no absolute paths. Moving a class (a merge of two
-schemas) needs only ``PAGES``' root names adjusted, if that.
+columns), frames by identifier, no dates, no absolute paths. A class merged into another or moved
+needs nothing here as long as the root's type hints reach it, and its fields keep their comments.
+docs/reference/ holds generated pages only: one the code does not give is stale, and writing removes it.
 """
 
 from __future__ import annotations
@@ -297,10 +302,14 @@ def _builtin_backends():
     from unittest import mock
 
     from drivers import registry
+    from drivers.errors import DriverConfigurationError
 
     with mock.patch.object(registry, "_plugins", lambda: ()), mock.patch.dict(registry._extra, clear=True):
         for name in registry.available():
-            registry.get_driver_class(name)         # one that does not load would lose its flags from the page
+            try:
+                registry.get_driver_class(name)     # one that does not load would lose its flags from the page
+            except DriverConfigurationError as exc:
+                raise RefdocsError(f"{exc} (the pages need every backend's dependencies: pip install -e '.[test]')")
         yield
 
 
@@ -394,7 +403,7 @@ def outputs_page() -> str:
         raise RefdocsError("harness.trace.TRACE_COLUMN_DOCS does not match TRACE_COLUMNS: "
                            + "; ".join(x for x in (missing and f"no entry for {', '.join(missing)}",
                                                    extra and f"no such column {', '.join(extra)}") if x))
-    body = ["What a run writes, and which keys `summary.json` holds: [reference](../reference.md#run-outputs).",
+    body = ["What a run writes, and which keys `summary.json` holds: [reference](../reference.md#run-outputs-the-contract-other-tools-read).",
             "", "## `trace.csv`", "",
             "One row per period, these columns in this order. " + _md(inspect.getdoc(trace.num) or "") + " "
             "*truth*: the simulator's measurement, empty without ground truth (the robot backend); a controller's "
