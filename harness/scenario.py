@@ -29,15 +29,15 @@ class RobotCfg:
     single source of truth): a geometry key may then be left out, and one that is
     stated must agree with the URDF."""
 
-    limits: Limits
-    urdf: str | None = None
-    Dx: float | None = None
-    a: float | None = None
-    b: float | None = None
-    camera_height: float | None = None
-    body_radius: float | None = None
-    wheel_radius: float | None = None
-    wheel_separation: float | None = None
+    limits: Limits                      # the sent command's bounds
+    urdf: str | None = None             # the robot's URDF, relative to this file: the geometry's source
+    Dx: float | None = None             # m: the pan axis P ahead of M, the wheel axis' middle (eq. 2); null: the URDF's
+    a: float | None = None              # m: the camera C ahead of P along the pan direction (eq. 2); null: the URDF's
+    b: float | None = None              # m: C to the left of P, across the pan direction (eq. 2); null: the URDF's
+    camera_height: float | None = None  # m: the optical centre above the floor; null: the URDF's
+    body_radius: float | None = None    # m: the body's radius; null: the URDF's
+    wheel_radius: float | None = None   # m; null: the URDF's
+    wheel_separation: float | None = None   # m: between the wheels' contact points; null: the URDF's
 
     def validate(self) -> None:
         if self.urdf is None:
@@ -59,9 +59,11 @@ class RobotCfg:
 
 @dataclass(frozen=True)
 class TargetCfg:
-    position: tuple[float, float, float]
-    yaw: float
-    size: float
+    """The target board: a square of four points, each at the centre of an ArUco marker."""
+
+    position: tuple[float, float, float]    # m: the board's centre in the world
+    yaw: float                              # rad: the direction the board faces
+    size: float                             # m: the square's side
 
     def validate(self) -> None:
         if self.size <= 0:
@@ -73,8 +75,8 @@ class DesiredCfg:
     """Desired camera pose: ``distance`` in front of the target centre along its
     normal, shifted by ``lateral`` to the viewer's left, facing the target."""
 
-    distance: float
-    lateral: float = 0.0
+    distance: float         # m: from the target's centre along its normal
+    lateral: float = 0.0    # m: to the viewer's left
 
     def validate(self) -> None:
         if self.distance <= 0:
@@ -83,18 +85,22 @@ class DesiredCfg:
 
 @dataclass(frozen=True)
 class StartCfg:
-    x: float
-    y: float
-    theta: float
-    pan: float = 0.0
+    """The robot's pose at the start."""
+
+    x: float                # m: M in the world
+    y: float                # m
+    theta: float            # rad: the base's heading θ
+    pan: float = 0.0        # rad: the pan angle θ_pl − θ
 
 
 @dataclass(frozen=True)
 class CylinderCfg:
-    x: float
-    y: float
-    radius: float
-    height: float
+    """An obstacle: an upright cylinder on the floor."""
+
+    x: float                # m: its axis in the world
+    y: float                # m
+    radius: float           # m
+    height: float           # m: a low one blocks the base, not the view
 
     def validate(self) -> None:
         if self.radius <= 0:
@@ -108,12 +114,12 @@ class SonarCfg:
     """The ultrasonic ring: each sensor is a cone of ``beam_deg`` × ``beam_vertical_deg``
     sampled by ``rays`` rays, echoing the nearest surface with Gaussian range noise."""
 
-    range_min: float = 0.15
-    range_max: float = 3.0
-    beam_deg: float = 25.0
-    beam_vertical_deg: float = 8.0
-    rays: int = 5
-    noise_m: float = 0.01
+    range_min: float = 0.15         # m: nearer echoes are not measured
+    range_max: float = 3.0          # m: farther ones neither
+    beam_deg: float = 25.0          # °: the cone's horizontal opening
+    beam_vertical_deg: float = 8.0  # °: its vertical opening
+    rays: int = 5                   # rays sampling each cone
+    noise_m: float = 0.01           # m: the range noise's standard deviation (seeded)
 
     def validate(self) -> None:
         if not 0 < self.range_min < self.range_max:
@@ -135,9 +141,9 @@ class SensorsCfg:
     harness.perception). Left out, each backend takes its default (kinematic:
     geometric, the only mode it has; pybullet: rendered)."""
 
-    mode: Literal["geometric", "rendered"] | None = None
-    pixel_noise_px: float = 0.0
-    sonar: SonarCfg = field(default_factory=SonarCfg)
+    mode: Literal["geometric", "rendered"] | None = None    # null: the backend's default
+    pixel_noise_px: float = 0.0     # px: geometric sensors' Gaussian pixel noise (seeded)
+    sonar: SonarCfg = field(default_factory=SonarCfg)   # the simulated ultrasonic ring
 
     def validate(self) -> None:
         if self.pixel_noise_px < 0:
@@ -157,22 +163,24 @@ def _check_name(name: str) -> None:
 
 @dataclass(frozen=True)
 class Scenario:
-    name: str
-    seed: int
-    driver: str
-    Ts: float
-    duration: float
-    robot: RobotCfg | str
-    control: ControlParams | str
-    camera: Intrinsics
-    target: TargetCfg
-    desired: DesiredCfg
-    start: StartCfg
-    obstacles: list[CylinderCfg] = field(default_factory=list)
-    sensors: SensorsCfg = field(default_factory=SensorsCfg)
-    success_px: float = 1.5
-    converged_px: float = 0.25
-    impairments: Impairments | None = None      # the robot's imperfections (harness.impairments); None: ideal
+    """A mission: the robot, its controller, the world it runs in and when it has succeeded."""
+
+    name: str               # names the results folder: letters, digits, '.', '_' and '-'
+    seed: int               # every random draw of the run comes from it
+    driver: str             # the backend (kinematic, pybullet, hil, robot, or module:Class)
+    Ts: float               # s: the sampling period (the paper's 0.15)
+    duration: float         # s of simulated time at most
+    robot: RobotCfg | str   # the robot, or a file holding it (relative to this one: ../robot.yaml)
+    control: ControlParams | str    # the controller, or a file holding it (../controller.yaml)
+    camera: Intrinsics      # the camera's intrinsics
+    target: TargetCfg       # the target board
+    desired: DesiredCfg     # the desired camera pose: s* and z* follow from it
+    start: StartCfg         # the robot's pose at the start
+    obstacles: list[CylinderCfg] = field(default_factory=list)     # the cylinders on the floor
+    sensors: SensorsCfg = field(default_factory=SensorsCfg)         # simulated sensors
+    success_px: float = 1.5     # px: success: the feature error of the last second's mean points within it
+    converged_px: float = 0.25  # px: the run ends once the error is below it and the mission settled (μ = 0)
+    impairments: Impairments | None = None      # the robot's imperfections (harness.impairments); null: ideal
     path: str = field(default="<memory>", compare=False)
 
     def validate(self) -> None:

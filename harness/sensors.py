@@ -20,15 +20,16 @@ def _positive(name: str, value: float) -> None:
 
 @dataclass(frozen=True)
 class Intrinsics:
-    """Pinhole intrinsics in pixels. Pixel (u, v) relates to the paper's (X, Y) by
-    u = cx - fx·Y, v = cy + fy·X (x_C down, y_C left)."""
+    """Pinhole intrinsics in pixels (the robot backend takes its own from its
+    calibration file). Pixel (u, v) relates to the paper's (X, Y) by u = cx − fx·Y,
+    v = cy + fy·X (x_C down, y_C left)."""
 
-    fx: float
-    fy: float
-    cx: float
-    cy: float
-    width: int
-    height: int
+    fx: float               # px: focal length along u (across the image)
+    fy: float               # px: focal length along v (down the image)
+    cx: float               # px: the principal point's u, inside the image
+    cy: float               # px: the principal point's v, inside the image
+    width: int              # px
+    height: int             # px
 
     def __post_init__(self) -> None:
         for n in ("fx", "fy"):

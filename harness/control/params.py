@@ -44,14 +44,15 @@ class RobotGeometry:
 
 @dataclass(frozen=True)
 class Limits:
-    """Saturation of the sent command: velocity and acceleration bounds."""
+    """The sent command's saturation: velocity and acceleration bounds of the base
+    (v forward, ω turning) and of the pan platform relative to it (ϖ)."""
 
-    v_max: float
-    omega_max: float
-    varpi_max: float
-    dv_max: float
-    domega_max: float
-    dvarpi_max: float
+    v_max: float            # m/s: |v|
+    omega_max: float        # rad/s: |ω|
+    varpi_max: float        # rad/s: |ϖ|
+    dv_max: float           # m/s²: v's change per second
+    domega_max: float       # rad/s²: ω's change per second
+    dvarpi_max: float       # rad/s²: ϖ's change per second
 
     def __post_init__(self) -> None:
         for n in ("v_max", "omega_max", "varpi_max", "dv_max", "domega_max", "dvarpi_max"):
@@ -67,39 +68,46 @@ DESIRED_FEATURES = ("model", "taught")           # s* (harness.run.desired_featu
 
 @dataclass(frozen=True)
 class ControlParams:
-    """Gains and thresholds of section III: the keys of controller.yaml, one field each.
-    D_* are in pixels, d_* in metres. The period Ts is the scenario's, given to the
-    controller beside these (``check_period`` checks the keys that depend on it)."""
+    """The controller's gains and thresholds (section III of the paper), the keys of
+    controller.yaml: D± in pixels of the image, d± in metres from M. The period Ts is
+    the scenario's, given to the controller beside them (``check_period`` checks the
+    keys that depend on it)."""
 
-    lambda_vs: float                # eq. 7's λ of the visual servoing
-    lambda_oa: float                # eq. 8's λ of the occlusion avoidance
-    lambda_ob: float                # eq. 16's λ of the obstacle avoidance
-    beta_oa: float                  # eq. 13's β: the weight of g_s in the occlusion task's null space
-    beta_ob: float                  # eq. 17's β: the weight of g_occ in the avoidance task's null space
-    k: float                        # eq. 15's weight of the heading error α beside δ
-    v_r: float                      # m/s: the reference speed along the envelope ξ0 (eq. 15)
-    D_minus: float                  # px: d_occ where μ_oa reaches 1 (Table I)
-    D_0: float                      # px: d_occ where μ_oa starts to rise
-    D_plus: float                   # px: d_occ beyond which the occluder is ignored
-    d_minus: float                  # m: d_av where μ_ob reaches 1 (Table I)
-    d_0: float                      # m: the envelope ξ0 the robot follows
-    d_plus: float                   # m: d_av beyond which the obstacle is ignored
-    interaction: Literal["desired", "current", "mean"] = "desired"   # eq. 5's interaction matrix
-    leave_tolerance: float = 0.02   # rad: the leaving condition's pan tolerance (section III-C)
-    d_occ_min_px: float = 1.0       # px: d_occ's saturation in eq. 11 (no division by 0)
-    clutter: Literal["paper", "barrier"] = "barrier"   # several obstacles: the paper's law, or a barrier
-    d_safe: float = 0.36            # m: the barrier's distance from every obstacle
-    barrier_gamma: float = 2.0      # 1/s: the barrier's decay rate
-    blocked_after_s: float = 5.0    # s held back by the barrier before the run stops as blocked
-    occlusion: Literal["avoid", "accept", "both"] = "both"   # avoid it, estimate hidden points, or both
-    estimator: Literal["euler", "rk4", "abm", "bdf"] = "rk4"   # the hidden points' integration scheme
-    max_estimate_age_s: float = 10.0    # s: a hidden point's estimate is trusted this long
-    reanchor_warn_px: float = 10.0  # px: a re-seen point's jump from its estimate that is warned about
-    dead_time_s: float = 0.0        # the sensing-to-actuation delay the controller predicts over (predictor)
-    motor_deadband: float = 0.0     # rad/s: a shaft speed asked for below it is sent at it (deadband)
-    pan_backlash: float = 0.0       # rad: the pan's play, taken up when its command reverses (backlash)
-    vs_damping: float = 0.0         # eq. 5's C as a damped least-squares inverse (laws.combination_matrix)
-    desired_features: Literal["model", "taught"] = "model"   # s*: the believed camera's projection, or taught
+    lambda_vs: float        # 1/s: the visual servoing gain λ_vs (eq. 7)
+    lambda_oa: float        # 1/s: the occlusion avoidance gain λ_oa (eq. 8, 13)
+    lambda_ob: float        # 1/s: the obstacle avoidance gain λ_ob (eq. 16-17)
+    beta_oa: float          # β_oa: the weight of the occlusion avoidance's secondary task, the servoing (eq. 13)
+    beta_ob: float          # β_ob: the weight of the obstacle avoidance's secondary task, the occlusion (eq. 16-17)
+    k: float                # the gain on α in the obstacle avoidance's task e_av = (l − v_r t, δ + kα) (eq. 15)
+    v_r: float              # m/s: the reference speed along the obstacle, l_ref = v_r t (eq. 15)
+    D_minus: float          # px: D−, the target-to-occluder distance d_occ (eq. 10) below which μ_oa is 1
+    D_0: float              # px: D0, the d_occ below which μ_oa rises from 0; D− < D0 < D+
+    D_plus: float           # px: D+, the d_occ at which μ_oa is back to 0 after an avoidance
+    d_minus: float          # m: d−, the distance from M to an obstacle below which μ_ob is 1 (ξ−)
+    d_0: float              # m: d0, the distance below which μ_ob rises from 0 (ξ0); d− < d0 < d+
+    d_plus: float           # m: d+, beyond which an obstacle is not modelled (ξ+)
+    interaction: Literal["desired", "current", "mean"] = "desired"  # C = L_red⁺ (eq. 5) at s*, at s, or the mean
+    leave_tolerance: float = 0.02   # rad: θ = θ_pl, the obstacle avoidance's leaving condition, within it
+    d_occ_min_px: float = 1.0       # px: e_occ's saturation distance, below D−
+    clutter: Literal["paper", "barrier"] = "barrier"    # the paper's law alone, or a barrier on every
+                                                        # obstacle within d+ (docs/clutter.md)
+    d_safe: float = 0.36            # m from M: the barrier's distance, inside ξ− and clear of the footprint
+    barrier_gamma: float = 2.0      # 1/s: the barrier's rate γ (ḋ ≥ −γ (d − d_safe)); γ·Ts < 1
+    blocked_after_s: float = 5.0    # s the barrier may hold the base still before the run ends blocked
+    occlusion: Literal["avoid", "accept", "both"] = "both"  # avoid occlusions (the paper), accept them and
+                                                            # estimate the hidden points, or both
+                                                            # (docs/occlusions.md)
+    estimator: Literal["euler", "rk4", "abm", "bdf"] = "rk4"   # the scheme integrating the hidden points
+    max_estimate_age_s: float = 10.0    # s: an older estimate stops the robot (stopped_by: target_lost)
+    reanchor_warn_px: float = 10.0      # px: a larger estimate-to-measurement jump is listed in summary.json
+    dead_time_s: float = 0.0        # s: the controller acts on the state predicted this far ahead; 0: none
+    motor_deadband: float = 0.0     # rad/s: a shaft speed asked for below it is sent in whole periods at
+                                    # it, its mean the request; 0: none
+    pan_backlash: float = 0.0       # rad: the pan's play, taken up when its command reverses; 0: none
+    vs_damping: float = 0.0         # μ: eq. 5's C as the damped least-squares inverse of L_red; 0: L_red⁺
+    desired_features: Literal["model", "taught"] = "model"  # s*: the target projected at the desired pose
+                                                            # (model), or as the camera measures it there
+                                                            # (taught; simulated backends only)
 
     def __post_init__(self) -> None:
         for n in ("lambda_vs", "lambda_oa", "lambda_ob", "beta_oa", "beta_ob", "k", "v_r",
