@@ -13,6 +13,10 @@ from harness import board, resources, world
 from harness.config import ConfigError, from_dict, load_yaml, resolve_shipped, to_dict
 from harness.control import ControlParams, Intrinsics, Limits, ParameterError, RobotGeometry
 from harness.impairments import Impairments
+from harness.urdf import load_robot_description
+from harness.urdf import robot_footprint
+from harness.control.laws import occlusion_geometry
+from harness.control import Occluder
 
 # The root of the shipped files (configs/, urdf/): the checkout, or harness/shipped in
 # an installed wheel. Relative file names in a campaign's documents are relative to it.
@@ -249,7 +253,6 @@ def _with_urdf(robot: RobotCfg, base: Path, where: Path, key: str) -> RobotCfg:
     """Fill the geometry from the URDF; a stated value that disagrees is an error."""
     if robot.urdf is None:
         return robot
-    from harness.urdf import load_robot_description
     urdf = (base.parent / robot.urdf).resolve()
     if not urdf.is_file():
         raise ConfigError(where, f"{key}urdf", f"URDF file not found: {urdf}")
@@ -323,7 +326,6 @@ D_MINUS_MARGIN = 0.05      # m between ξ− and the robot's farthest point from
 def _check_d_minus(sc: Scenario, where: Path, key: str) -> None:
     """d−, d0, d+ are measured from M (the paper's d_av): a ξ− that the footprint
     reaches past would let the robot touch an obstacle before it is inside ξ−."""
-    from harness.urdf import robot_footprint
     reach = robot_footprint(sc.robot).reach
     if sc.control.d_minus < reach + D_MINUS_MARGIN:
         raise ConfigError(where, key, f"{sc.control.d_minus} m is less than the robot's reach from M, "
@@ -348,7 +350,6 @@ def check_scope(sc: Scenario) -> None:
     intr = sc.camera
     cyl = sc.cylinders
     st = sc.start_state()
-    from harness.urdf import robot_footprint
     fp = robot_footprint(sc.robot)
     for i, c in enumerate(cyl):
         clearance = world.footprint_clearance(st, [c], fp)
@@ -395,8 +396,6 @@ def check_scope(sc: Scenario) -> None:
                           "only avoidable occlusions are handled)")
     occ = world.select_occluder(view, C, R, cyl, intr, min_target_height(sc))
     if occ is not None:
-        from harness.control.laws import occlusion_geometry
-        from harness.control import Occluder
         g = occlusion_geometry(view.Y, view.z, Occluder(occ.Y_minus, occ.Y_plus, occ.z_minus, occ.z_plus),
                                intr.Y_min, intr.Y_max)
         if g.d_occ * intr.fx < sc.control.D_minus:

@@ -28,6 +28,8 @@ from drivers.pybullet.client import PyBulletClient, cylinder_mesh
 from harness import board, resources, world
 from harness.world import wrap
 from harness.sensors import SonarLayout
+from harness.urdf import load_robot_description
+from harness.scenario import min_target_height
 
 ASSETS = resources.path("urdf")
 BOARD_MESH = ASSETS / "target_board.obj"
@@ -102,7 +104,6 @@ class PyBulletDriver(Driver):
         with quiet_stdout():
             import pybullet as p
 
-        from harness.urdf import load_robot_description
 
         self.p = p
         sc = self.scenario
@@ -135,7 +136,6 @@ class PyBulletDriver(Driver):
         tl, tr, bl = lay.corners[:, :1], lay.corners[:, 1:2], lay.corners[:, 3:4]
         self._marker_probes = lay.to_world(tl + a * (tr - tl) + b * (bl - tl), t.position, t.yaw, t.size)
         self._truth_points = np.vstack([np.asarray(self.points, float), self._marker_probes.reshape(-1, 3)])
-        from harness.scenario import min_target_height
         self.min_height = min_target_height(sc)
         gui = bool(self.options.get("gui", False))
         if self.client is not None and gui:

@@ -29,6 +29,9 @@ from drivers.can.link import CAN_OPTIONS, CanLink
 from drivers.errors import DriverConfigurationError, DriverTimeoutError
 from drivers.robot.camera import CameraStream, load_calibration
 from harness import resources
+from harness.sensors import Intrinsics
+from harness.sensors import SonarLayout
+from harness.urdf import load_robot_description
 
 DEFAULT_CALIBRATION = resources.path("configs/camera.yaml")
 OPTIONS = {"channel", "interface", "bitrate", "camera", "calibration", "log", "lead_ms", "feedback_timeout_s",
@@ -61,7 +64,6 @@ class RobotDriver(Driver):
     def scenario_for(cls, sc, **options):
         """The scenario with its camera section replaced by the calibration's
         intrinsics (s* follows from them)."""
-        from harness.sensors import Intrinsics
 
         cal = load_calibration(options.get("calibration") or DEFAULT_CALIBRATION)
         return replace(sc, camera=Intrinsics(cal.fx, cal.fy, cal.cx, cal.cy, cal.width, cal.height))
@@ -79,8 +81,6 @@ class RobotDriver(Driver):
                 f"scenario's camera {theirs}; build the scenario with RobotDriver.scenario_for (harness run does)")
         if not sc.robot.urdf:
             raise DriverConfigurationError(f"{sc.path}: robot.urdf: the robot backend needs the URDF (sonar frames)")
-        from harness.sensors import SonarLayout
-        from harness.urdf import load_robot_description
         desc = load_robot_description(sc.robot.urdf)
         self.use_sonar = bool(o.get("sonar", True))
         self.sonar_layout = SonarLayout.from_frames(desc.sonar_frames, sc.sensors.sonar) \
