@@ -176,7 +176,7 @@ def codec_cost(n: int = 5000) -> dict:
     import can
 
     from drivers.can.codec import WHEEL_COMMAND, WHEEL_SPEED, Codec
-    from drivers.can.link import FeedbackListener
+    from drivers.can.feedback import FeedbackListener
 
     c = Codec()
     sig = {"LeftWheelVelocity": 1.234, "RightWheelVelocity": -0.5, "Mode": 1}

@@ -16,8 +16,9 @@ from pathlib import Path
 
 import numpy as np
 
+from drivers.can import e2e
 from drivers.can.codec import (COMMAND_IDS, MODE_RUN, MODE_STOP, VELOCITY_LSB, WHEEL_COMMAND, Codec,
-                               FrameError, counter_step, wheel_speeds)
+                               FrameError, wheel_speeds)
 from harness.config import ConfigError
 
 # trace.csv keeps 9 decimals of v, ω: through 1/r (≈ 12.5) that is up to ~1e-8 rad/s
@@ -219,13 +220,13 @@ def check_frames(log: str | Path, trace: str | Path | None = None, Ts: float | N
                 ts.append(t)
             c = int(sig["AliveCounter"])
             if prev is not None:
-                step = counter_step(prev, c)
+                step = e2e.counter_step(prev, c)
                 # stop frames leave at once, outside the schedule: the E2E window (1-2) applies
-                if step == 0:
+                if step == e2e.REPEAT:
                     errs["repeats"] += 1
-                elif step == 2 and not stop:
+                elif step == e2e.SKIP and not stop:
                     errs["skips"] += 1
-                elif step > 2:
+                elif not e2e.step_accepted(step):
                     errs["jumps"] += 1
             prev = c
             vals = ([sig["LeftWheelVelocity"], sig["RightWheelVelocity"]] if fid == WHEEL_COMMAND

@@ -244,7 +244,8 @@ def _cmd_bench(args) -> int:
 def _cmd_motor_node(args) -> int:
     from drivers.can.motor_node import MotorNodeCfg, main as node_main
 
-    cfg = MotorNodeCfg(watchdog_s=args.watchdog_ms / 1e3, feedback_period_s=args.feedback_ms / 1e3)
+    watchdog = {} if args.watchdog_ms is None else {"watchdog_s": args.watchdog_ms / 1e3}
+    cfg = MotorNodeCfg(feedback_period_s=args.feedback_ms / 1e3, **watchdog)
     try:
         cfg.validate()
     except ConfigError as exc:
@@ -372,7 +373,9 @@ def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     m = sub.add_parser("motor-node", help="play the robot's motor controllers on a CAN bus")
     m.add_argument("--channel", required=True)
     m.add_argument("--interface", default=None, help=INTERFACE_HELP)
-    m.add_argument("--watchdog-ms", type=float, default=450.0)
+    m.add_argument("--watchdog-ms", type=float, default=None,
+                   help="stop the motors after this long without a valid command (default: 3 command periods, "
+                        "from configs/robot.dbc)")
     m.add_argument("--feedback-ms", type=float, default=10.0)
     m.add_argument("--report", default=None, help="write the final counts (JSON) to this file")
     m.add_argument("--verbose", action="store_true", help="print every rejected frame")

@@ -647,7 +647,8 @@ def test_counters_advance_when_the_receiving_thread_is_behind(tmp_path, monkeypa
     refuse them all. ``cyclic-task``: the broadcast-manager path (its schedule
     predicts the transmissions), on python-can's software cyclic task."""
     from drivers.base import Command
-    from drivers.can.link import CanLink, FeedbackListener
+    from drivers.can.feedback import FeedbackListener
+    from drivers.can.link import CanLink
     from drivers.can.sender import PeriodicSender
 
     monkeypatch.setattr(FeedbackListener, "on_message_received", lambda self, msg: None)

@@ -165,7 +165,7 @@ def test_feedback_a_receiving_thread_runs_behind_is_old(bus_pair, monkeypatch):
     """Frames handled 1.5 s after they were on the bus (the receiving thread starved
     behind a backlog) are 1.5 s old, not fresh: their age is the bus time's, on the
     monotonic clock, not the moment the thread got to them."""
-    from drivers.can.link import FeedbackListener
+    from drivers.can.feedback import FeedbackListener
 
     real = FeedbackListener.on_message_received
 

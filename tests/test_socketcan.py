@@ -468,13 +468,14 @@ def _timeline(log: Path, t_last: float, t_wd: float, n: int = 16) -> str:
 def _last_valid_command(log: Path) -> float:
     """Where the node's watchdog starts counting, from a candump log: the earlier of the
     two command identifiers' last frame that the node's E2E rule (the DBC's, as the
-    node applies it: the codec's CRC and counter step) accepts: DLC and CRC valid, the
+    node applies it: the codec's CRC and e2e's counter step) accepts: DLC and CRC valid, the
     alive counter 1 or 2 past the last accepted one, where a watchdog trip (its status
     bit rising in the node's feedback) re-synchronises the counters, as on the node. A
     repeat or a jump is refused and does not feed the watchdog."""
     import can
 
-    from drivers.can.codec import PAN_COMMAND, WHEEL_COMMAND, WHEEL_SPEED, Codec, FrameError, counter_step
+    from drivers.can.codec import PAN_COMMAND, WHEEL_COMMAND, WHEEL_SPEED, Codec, FrameError
+    from drivers.can.e2e import counter_step
 
     codec, counter, valid, tripped = Codec(), {}, {}, False
     for m in can.LogReader(str(log)):

@@ -1,7 +1,6 @@
 """The robot's CAN frames, encoded and decoded through cantools with
-``configs/robot.dbc``, with the E2E protection the motor nodes check: a 4-bit alive
-counter per identifier and CRC-8/SAE-J1850 (crccheck) over the identifier (low
-byte, high byte) and bytes 0–6."""
+``configs/robot.dbc``, each with its E2E protection (``drivers.can.e2e``: the alive
+counter in byte 6, the CRC in byte 7)."""
 
 from __future__ import annotations
 
@@ -11,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from drivers.can import e2e
 from harness import resources
 from harness.world import body_velocity, wheel_speeds  # noqa: F401 (the codec's names for them)
 
@@ -39,60 +39,33 @@ class FrameError(ValueError):
         self.kind = kind
 
 
-def counter_step(prev: int | None, new: int) -> int:
-    """How far an alive counter advanced (mod 16); None before the first frame."""
-    return 1 if prev is None else (new - prev) % 16
-
-
 @dataclass(frozen=True)
 class MotorLimits:
     wheel: float      # rad/s, each wheel
     pan: float        # rad/s
 
 
-def _crc8_table(spec) -> bytes:
-    """The byte-at-a-time table of a non-reflected CRC-8, from crccheck's public API:
-    entry i is the register after the byte i from a zero register, which is ``spec``'s
-    CRC of that byte with initial value 0, its final XOR undone. The table's CRC of
-    ``spec``'s check data must be crccheck's."""
-    if spec.width() != 8 or spec.reflect_input() or spec.reflect_output():
-        raise ValueError(f"{spec.__name__}: only non-reflected 8-bit CRCs have this table")
-    table = bytes(spec.calc(bytes([i]), initvalue=0) ^ spec.xor_output() for i in range(256))
-    crc = spec.initvalue()
-    for b in spec.check_data():
-        crc = table[crc ^ b]
-    if crc ^ spec.xor_output() != spec.calc(spec.check_data()):
-        raise ValueError(f"{spec.__name__}: the table does not reproduce crccheck's CRC")
-    return table
-
-
 class Codec:
     def __init__(self, dbc: str | Path = DBC):
         import cantools
-        from crccheck.crc import Crc8SaeJ1850
 
         self.path = Path(dbc)
         self.db = cantools.database.load_file(str(self.path))
         self._by_id = {m.frame_id: m for m in self.db.messages}
-        self._table, self._crc_start = _crc8_table(Crc8SaeJ1850), {}
-        self._crc_init, self._crc_xor = Crc8SaeJ1850.initvalue(), Crc8SaeJ1850.xor_output()
+        self.crc = e2e.FrameCrc()          # crc(frame_id, data): byte 7's value for data[:7]
 
     def message(self, frame_id: int):
         return self._by_id[frame_id]
 
-    def crc(self, frame_id: int, data7: bytes) -> int:
-        """CRC-8/SAE-J1850 over the identifier (low byte first) and bytes 0-6, through
-        a table built from crccheck's definition. crccheck's bitwise loop (6.5 µs a
-        frame) made the receive path 10-15 µs a feedback frame; with the table it is
-        about 4 µs (``harness bench``), which matters at the bus's ~330 frames/s."""
-        t = self._table
-        crc = self._crc_start.get(frame_id)
-        if crc is None:
-            crc = t[t[self._crc_init ^ (frame_id & 0xFF)] ^ ((frame_id >> 8) & 0xFF)]
-            self._crc_start[frame_id] = crc
-        for b in data7[:7]:
-            crc = t[crc ^ b]
-        return crc ^ self._crc_xor
+    def watchdog_s(self) -> float:
+        """The motor node's watchdog timeout by this DBC: ``e2e.WATCHDOG_PERIODS`` of the
+        command frames' cycle time (their ``GenMsgCycleTime``, the longer one)."""
+        cycles = {self._by_id[f].name: self._by_id[f].cycle_time for f in COMMAND_IDS}
+        missing = [name for name, ms in cycles.items() if not ms]
+        if missing:
+            raise ValueError(f"{self.path}: {', '.join(missing)}: no GenMsgCycleTime, which the watchdog "
+                             "timeout is derived from")
+        return e2e.watchdog_s(max(cycles.values()))
 
     def encode(self, frame_id: int, signals: dict, counter: int, strict: bool = True) -> bytes:
         """Physical signal values → 8 bytes with the counter and a valid CRC (cantools
@@ -101,7 +74,7 @@ class Codec:
         m = self._by_id[frame_id]
         full = {s.name: 0 for s in m.signals}
         full.update(signals)
-        full["AliveCounter"] = counter % 16
+        full["AliveCounter"] = counter % e2e.COUNTER_MODULUS
         full["CRC"] = 0
         data = bytearray(m.encode(full, scaling=True, strict=strict))
         data[7] = self.crc(frame_id, data)
@@ -149,7 +122,8 @@ class CommandEncoder:
         identifier (the caller's view of what went out); default: the previous + 1."""
         left, right, pan = self.clamp(v, omega, varpi) if mode == MODE_RUN else (0.0, 0.0, 0.0)
         for k in self.counter:
-            self.counter[k] = (self.counter[k] + 1) % 16 if counters is None else counters[k] % 16
+            self.counter[k] = (e2e.next_counter(self.counter[k]) if counters is None
+                               else counters[k] % e2e.COUNTER_MODULUS)
         wheel = self.codec.encode(WHEEL_COMMAND, {"LeftWheelVelocity": left, "RightWheelVelocity": right,
                                                   "Mode": mode}, self.counter[WHEEL_COMMAND])
         pan_d = self.codec.encode(PAN_COMMAND, {"PanVelocity": pan, "Mode": mode}, self.counter[PAN_COMMAND])

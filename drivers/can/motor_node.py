@@ -1,16 +1,16 @@
 """The robot's motor controllers, played on a CAN bus (``harness motor-node``).
 
-The node accepts only WheelCommand/PanCommand with DLC 8, a valid CRC and an alive
-counter that advanced by 1 or 2 since the last accepted frame of that identifier
-(the E2E rule: repeats, jumps, bad CRCs, wrong lengths, foreign identifiers and
-out-of-range values are refused and counted, never applied). Each motor follows its
-reference through harness.motor's velocity loop (a first-order response with an
-acceleration limit), the one the impaired simulated backends run. A watchdog
-brings every motor to zero (at the emergency deceleration) when a command
-identifier has been silent for ``watchdog_s`` (3 periods, 450 ms), reports it in the
-feedback status and on stderr, and re-synchronises the counters on the next valid
-frame. Feedback (wheel speeds, wheel positions, pan angle and speed) goes out every
-``feedback_period_s``.
+The node applies only WheelCommand/PanCommand frames that pass the E2E rules
+(``drivers.can.e2e``: DLC 8, the CRC, the alive counter) and carry a known mode and
+values within the motors' limits; every other frame (foreign identifiers too) is
+refused and counted, never applied. Each motor follows its reference through
+harness.motor's velocity loop (a first-order response with an acceleration limit),
+the one the impaired simulated backends run. The watchdog (``watchdog_s``, by
+default the DBC's: ``Codec.watchdog_s``) brings every motor to zero at the emergency
+deceleration when a command identifier has had no valid frame for that long, reports
+it in the feedback status and on stderr, and re-synchronises the counters on the next
+valid frame. Feedback (wheel speeds, wheel positions, pan angle and speed) goes out
+every ``feedback_period_s``.
 """
 
 from __future__ import annotations
@@ -22,9 +22,10 @@ import threading
 import time
 from dataclasses import dataclass, field
 
+from drivers.can import e2e
 from drivers.can.codec import (COMMAND_IDS, MODE_RUN, MODE_STOP, PAN_FEEDBACK, STATUS_STOPPED,
                                STATUS_WATCHDOG, WHEEL_COMMAND, WHEEL_POSITION, WHEEL_SPEED, Codec, FrameError,
-                               MotorLimits, counter_step)
+                               MotorLimits)
 from harness import resources
 from harness.motor import velocity_step
 
@@ -41,6 +42,11 @@ def shipped_motor_limits() -> MotorLimits:
     return MotorLimits(d.wheel_limits.velocity, d.pan_limits.velocity)
 
 
+def shipped_watchdog_s() -> float:
+    """The watchdog timeout of the shipped DBC (``Codec.watchdog_s``)."""
+    return Codec().watchdog_s()
+
+
 @dataclass(frozen=True)
 class MotorNodeCfg:
     time_constant_s: float = 0.01
@@ -51,7 +57,7 @@ class MotorNodeCfg:
     wheel_speed_max: float = field(default_factory=lambda: shipped_motor_limits().wheel)
     pan_speed_max: float = field(default_factory=lambda: shipped_motor_limits().pan)
     feedback_period_s: float = 0.01
-    watchdog_s: float = 0.45
+    watchdog_s: float = field(default_factory=shipped_watchdog_s)
 
     def validate(self) -> None:
         from harness.config import ConfigError
@@ -118,8 +124,7 @@ class MotorNode:
         except FrameError as e:
             self._reject(e.kind, str(e))
             return False
-        step = counter_step(self.last_counter[fid], int(sig["AliveCounter"]))
-        if not (1 <= step <= 2):
+        if not e2e.step_accepted(e2e.counter_step(self.last_counter[fid], int(sig["AliveCounter"]))):
             self._reject("counter", f"0x{fid:X} counter {sig['AliveCounter']} after {self.last_counter[fid]}")
             return False
         mode = int(sig["Mode"])
@@ -206,7 +211,7 @@ class MotorNode:
             # it was a third of the node's work, which in the emulated VM left the node
             # short of its 10 ms feedback period
             data = self.codec.encode(fid, self.saturated(fid, sig), self.counters[fid], strict=False)
-            self.counters[fid] = (self.counters[fid] + 1) % 16
+            self.counters[fid] = e2e.next_counter(self.counters[fid])
             out.append(can.Message(arbitration_id=fid, data=data, is_extended_id=False))
         return out
 

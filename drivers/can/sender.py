@@ -12,7 +12,7 @@ absolute deadlines too, so the two stay in step; when an update lands less than
 lead_s/4 before the next transmission, or in the half period after the one it was
 meant for (the loop ran late), the schedule is moved to ``lead_s`` after that
 update instead of repeating counters or adding a period of delay. A period without any update re-sends the same payload: the receiver sees
-a repeated counter, which is what the E2E rule is for.
+a repeated counter, which the E2E rule (``drivers.can.e2e``) refuses.
 
 Re-phasing on the broadcast manager stops the tasks and creates new ones at the new
 phase, in a thread of its own; an update that comes meanwhile is kept as the payload

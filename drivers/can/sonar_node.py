@@ -18,6 +18,7 @@ import time
 
 import numpy as np
 
+from drivers.can import e2e
 from drivers.can.codec import SONAR, SONAR_NO_ECHO, WHEEL_POSITION, Codec, FrameError, body_velocity
 from drivers.can.sender import is_socketcan
 
@@ -85,7 +86,7 @@ class SonarNode:
         for k, fid in enumerate(SONAR):
             sig = {f"Range{4 * k + i}": round(float(self.ranges[4 * k + i]), 3) for i in range(4)}
             data = self.codec.encode(fid, sig, self.counters[fid])
-            self.counters[fid] = (self.counters[fid] + 1) % 16
+            self.counters[fid] = e2e.next_counter(self.counters[fid])
             out.append(can.Message(arbitration_id=fid, data=data, is_extended_id=False))
         return out
 
