@@ -114,26 +114,31 @@ def _drop(key: str):
 SCENARIO_VALUES = [
     ("seed", -1, "seed"), ("seed", 1.5, "seed"), ("seed", "zero", "seed"),
     ("duration", 1.0e308, "duration"), ("duration", float("nan"), "duration"), ("duration", 0.01, "duration"),
-    ("Ts", 0.0, "Ts"), ("Ts", -0.15, "Ts"), ("Ts", "fast", "Ts"),
+    ("Ts", 0.0, "Ts"), ("Ts", -0.15, "Ts"), ("Ts", "fast", "bad.yaml: Ts: must be a number"),
     ("name", "../../x", "name"), ("name", "", "name"), ("name", "a/b", "name"), ("name", "..", "name"),
     ("name", 7, "name"),
-    ("target.size", -0.3, "target.size"), ("target.position", [6.0, 0.0], "target.position"),
-    ("camera.fx", 0.0, "camera"), ("camera.width", 640.5, "camera.width"),
+    ("target.size", -0.3, "target.size"),
+    ("target.position", [6.0, 0.0], "bad.yaml: target.position: must have exactly 3 items"),
+    ("camera.fx", 0.0, "camera"), ("camera.width", 640.5, "bad.yaml: camera.width: must be an integer"),
     ("start.theta", "north", "start.theta"), ("obstacles", "two", "obstacles"),
     ("sensors", {"mode": "lidar"}, "sensors.mode"), ("success_px", 0.0, "success_px"),
-    ("control", "../missing.yaml", "missing.yaml"), ("robot", "../missing.yaml", "missing.yaml"),
+    ("control", "../missing.yaml", "missing.yaml: <root>: file not found"),
+    ("robot", "../missing.yaml", "missing.yaml: <root>: file not found"),
 ]
 
 
 @pytest.mark.parametrize("key,value,named", SCENARIO_VALUES, ids=[f"{k}={v!r}" for k, v, _ in SCENARIO_VALUES])
 def test_a_bad_scenario_value(ws, capsys, key, value, named):
     sc = _scenario(ws, _set(key, value))
-    _rejected(_run(ws, sc, "--driver", "kinematic"), ws, capsys, "bad.yaml" if "missing" not in named else "", named)
+    # a missing included file is named itself, not the scenario that includes it
+    names = [named] if "missing.yaml" in named else ["bad.yaml", named]
+    _rejected(_run(ws, sc, "--driver", "kinematic"), ws, capsys, *names)
 
 
 SCENARIO_DOCS = {
-    "unknown key": (_set("speed", 1.0), ["bad.yaml", "speed", "unknown key"]),
-    "missing key": (_drop("target"), ["bad.yaml", "target", "missing"]),
+    "unknown key": (_set("speed", 1.0), ["bad.yaml: speed: unknown key"]),
+    "unknown nested key": (_set("target.shape", "round"), ["bad.yaml: target.shape: unknown key"]),
+    "missing key": (_drop("target"), ["bad.yaml: target: missing required key"]),
     "obstacle without radius": (lambda d: d["obstacles"][0].pop("radius"), ["bad.yaml", "obstacles[0].radius"]),
     "obstacle radius zero": (lambda d: d["obstacles"][0].update(radius=0.0), ["bad.yaml", "radius"]),
 }
@@ -199,8 +204,7 @@ INCLUDED = {
     "robot.yaml: a key twice": ("robot.yaml", lambda t: t + "urdf: ../urdf/scout.urdf\n", "urdf"),
     "robot.yaml: unknown key": ("robot.yaml", lambda t: t + "mass: 12\n", "mass"),
     "robot.yaml: URDF missing": ("robot.yaml", lambda t: t.replace("../urdf/scout.urdf", "../urdf/none.urdf"),
-                                 "urdf"),
-    "robot.yaml: a geometry key against the URDF": ("robot.yaml", lambda t: t + "Dx: 0.5\n", "Dx"),
+                                 "urdf: URDF file not found: ", "none.urdf"),
     "robot.yaml: not UTF-8": ("robot.yaml", lambda t: t.replace("cart", "cart\udcff"), "UTF-8"),
     "controller.yaml: unknown key": ("controller.yaml", lambda t: t + "lambda_xx: 1\n", "lambda_xx"),
     "controller.yaml: a gain twice": ("controller.yaml", lambda t: t + "lambda_vs: 0.5\n", "lambda_vs"),
@@ -212,11 +216,11 @@ INCLUDED = {
 
 @pytest.mark.parametrize("case", list(INCLUDED))
 def test_a_bad_included_file_is_named(ws, capsys, case):
-    name, edit, key = INCLUDED[case]
+    name, edit, *named = INCLUDED[case]
     path = ws / "configs" / name
     text = edit(path.read_text())
     path.write_bytes(text.encode("utf-8", "surrogateescape"))
-    _rejected(_run(ws, ws / "configs/scenarios/paper.yaml", "--driver", "kinematic"), ws, capsys, name, key)
+    _rejected(_run(ws, ws / "configs/scenarios/paper.yaml", "--driver", "kinematic"), ws, capsys, name, *named)
 
 
 # ---- --out, options, the GUI ----------------------------------------------------------
@@ -334,10 +338,15 @@ def test_a_hil_run_that_fails_at_start_leaves_the_earlier_folder_intact(ws, caps
                    "--channel", "nobody-here", "--world", "kinematic"), ws, capsys, code=3)
 
 
-def test_a_failed_start_into_a_fresh_folder_creates_nothing(ws, capsys):
-    _rejected(["run", str(ws / "configs/scenarios/paper.yaml"), "--out", str(ws / "fresh" / "run"), "--quiet",
-               "--driver", "hil", "--interface", "virtual", "--channel", "nobody-here", "--world", "kinematic"],
-              ws, capsys, code=3)
+@pytest.mark.parametrize("failure", ["a bad scenario", "no motor node"])
+def test_a_refused_or_failed_start_into_a_fresh_folder_creates_nothing(ws, capsys, failure):
+    fresh = ["--out", str(ws / "fresh" / "run"), "--quiet"]
+    if failure == "a bad scenario":
+        _rejected(["run", str(_scenario(ws, _set("Ts", -1.0))), *fresh, "--driver", "kinematic"], ws, capsys,
+                  "bad.yaml", "Ts")
+    else:
+        _rejected(["run", str(ws / "configs/scenarios/paper.yaml"), *fresh, "--driver", "hil", "--interface",
+                   "virtual", "--channel", "nobody-here", "--world", "kinematic"], ws, capsys, code=3)
     assert not (ws / "fresh").exists()
 
 

@@ -1,4 +1,7 @@
-"""Strict scenario loading: every error names the file and the key."""
+"""Scenario loading: the shipped files, the geometry from the URDF, and the checks
+of what a scenario means (intrinsics, thresholds, the start within scope), each
+error naming the file and the key. The file's form (unknown and missing keys, types,
+YAML, included files, the URDF path) is checked through the CLI in test_bad_input.py."""
 
 from __future__ import annotations
 
@@ -33,26 +36,6 @@ def test_shipped_scenarios_load_and_share_one_set_of_gains():
     assert all(s.Ts == 0.15 for s in loaded)
 
 
-def test_unknown_key(write_yaml):
-    _expect(write_yaml, NOMINAL + "colour: blue\n", "colour", "unknown key")
-
-
-def test_unknown_nested_key(write_yaml):
-    _expect(write_yaml, NOMINAL.replace("size: 0.30}", "size: 0.30, shape: round}"), "target.shape", "unknown key")
-
-
-def test_missing_key(write_yaml):
-    text = "\n".join(l for l in NOMINAL.splitlines() if not l.startswith("seed:"))
-    _expect(write_yaml, text, "seed", "missing required key")
-
-
-def test_wrong_type(write_yaml):
-    _expect(write_yaml, NOMINAL.replace("Ts: 0.15", "Ts: fast"), "Ts", "must be a number")
-    _expect(write_yaml, NOMINAL.replace("width: 640", "width: 640.5"), "camera.width", "integer")
-    _expect(write_yaml, NOMINAL.replace("position: [6.0, 0.0, 0.70]", "position: [6.0, 0.0]"),
-            "target.position", "exactly 3 items")
-
-
 def test_inconsistent_intrinsics(write_yaml):
     _expect(write_yaml, NOMINAL.replace("cx: 320.0", "cx: 700.0"), "camera.cx", "inside the image")
 
@@ -65,16 +48,6 @@ def test_inconsistent_thresholds_in_included_controller_file(write_yaml, tmp_pat
         load_scenario(p)
     assert ei.value.path == str(ctrl.resolve())
     assert ei.value.key == "D_minus/D_0/D_plus"
-
-
-def test_included_file_missing(write_yaml):
-    p = write_yaml(NOMINAL.replace("robot: ../robot.yaml", "robot: ../nope.yaml"))
-    with pytest.raises(ConfigError, match="nope.yaml.*file not found"):
-        load_scenario(p)
-
-
-def test_invalid_yaml(write_yaml):
-    _expect(write_yaml, "name: [unclosed\n", "", "invalid YAML")
 
 
 def test_zero_Dx_names_the_key(write_yaml, tmp_path):
@@ -103,14 +76,6 @@ def test_geometry_stated_against_the_urdf_is_an_error(write_yaml, tmp_path):
     assert "0.12" in ei.value.reason and "scout.urdf gives 0.1" in ei.value.reason
     robot.write_text(robot.read_text().replace("Dx: 0.12", "Dx: 0.10"))   # agreeing is fine
     assert load_scenario(write_yaml(NOMINAL)).robot.Dx == 0.1
-
-
-def test_unknown_urdf_path(write_yaml, tmp_path):
-    robot = tmp_path / "configs" / "robot.yaml"
-    robot.write_text(robot.read_text().replace("scout.urdf", "nope.urdf"))
-    with pytest.raises(ConfigError) as ei:
-        load_scenario(write_yaml(NOMINAL))
-    assert ei.value.key == "urdf" and "nope.urdf" in ei.value.reason and "not found" in ei.value.reason
 
 
 def test_urdf_without_a_pan_joint(write_yaml, tmp_path):

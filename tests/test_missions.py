@@ -92,14 +92,3 @@ def test_same_seed_same_trace(tmp_path):
     assert a == b
     assert a != c
 
-
-def test_bad_scenario_exits_2_naming_file_and_key(tmp_path, capsys):
-    bad = tmp_path / "bad.yaml"
-    bad.write_text((SCENARIO_DIR / "nominal.yaml").read_text().replace("robot: ../robot.yaml",
-                   f"robot: {SCENARIO_DIR.parent / 'robot.yaml'}").replace(
-                   "control: ../controller.yaml", f"control: {SCENARIO_DIR.parent / 'controller.yaml'}")
-                   .replace("Ts: 0.15", "Ts: -1.0"))
-    assert main(["run", str(bad), "--out", str(tmp_path / "o")]) == 2
-    err = capsys.readouterr().err
-    assert str(bad) in err and "Ts" in err
-    assert not (tmp_path / "o").exists()

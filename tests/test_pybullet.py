@@ -402,35 +402,6 @@ def test_paper_mission_rendered_through_the_cli(tmp_path):
     assert not list(out.glob(".*tmp*"))          # no temporary left behind
 
 
-@pytest.mark.parametrize("edit,key", [
-    (("obstacles: []", "obstacles:\n  - {x: 0.1, y: 1.0, radius: 0.2, height: 1.5}"), "obstacles[0]"),
-    (("theta: 0.0", "theta: 3.14"), "start"),
-    (("cx: 320.0", "cx: 700.0"), "camera.cx"),
-])
-def test_bad_scenarios_fail_before_the_run(write_yaml, tmp_path, capsys, edit, key):
-    from harness.cli import main
-
-    nominal = (SCENARIO_DIR / "nominal.yaml").read_text()
-    p = write_yaml(nominal.replace(*edit))
-    out = tmp_path / "o"
-    assert main(["run", str(p), "--driver", "pybullet", "--out", str(out)]) == 2
-    err = capsys.readouterr().err
-    assert str(p) in err and key in err
-    assert not out.exists()
-
-
-def test_unknown_urdf_fails_before_the_run(write_yaml, tmp_path, capsys):
-    from harness.cli import main
-
-    robot = tmp_path / "configs" / "robot.yaml"
-    robot.write_text(robot.read_text().replace("scout.urdf", "missing.urdf"))
-    p = write_yaml((SCENARIO_DIR / "nominal.yaml").read_text())
-    out = tmp_path / "o"
-    assert main(["run", str(p), "--driver", "pybullet", "--out", str(out)]) == 2
-    err = capsys.readouterr().err
-    assert "missing.urdf" in err and "urdf" in err and not out.exists()
-
-
 def test_physics_rate_error_through_the_cli(tmp_path, capsys):
     from harness.cli import main
 
