@@ -1,5 +1,6 @@
 """Shared scene for the finite-difference tests: everything computed through the
-kinematic world model (harness.world), never through the control laws."""
+kinematic world model (harness.world), never through the control laws; and the
+check of a written figure."""
 
 from __future__ import annotations
 
@@ -47,3 +48,17 @@ def occluder_of(st, cyl: world.Cylinder) -> Occluder | None:
     if sil is None:
         return None
     return Occluder(sil.Y_minus, sil.Y_plus, sil.z_minus, sil.z_plus)
+
+
+def assert_figure(path) -> None:
+    """A figure a user can open: the PNG decodes to a colour image of a figure's size
+    (savefig's tight box makes the exact size depend on the labels and the data: each
+    side 200 to 2000 px), and it is not blank (2 % to 90 % of its pixels drawn, i.e.
+    darker than the white background)."""
+    import cv2
+
+    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    assert img is not None, f"{path}: OpenCV cannot decode it"
+    assert 200 <= min(img.shape[:2]) and max(img.shape[:2]) <= 2000, (str(path), img.shape)
+    drawn = float((img.min(axis=2) < 250).mean())
+    assert 0.02 < drawn < 0.9, (str(path), drawn)

@@ -303,18 +303,20 @@ def test_a_fixed_joint_may_have_a_zero_axis(tmp_path):
     assert load_robot_description(path).footprint == load_robot_description(SCOUT).footprint
 
 
-# -- the shipped URDF loads exactly as before the defensive parser --------------------------------
+# -- the shipped URDF loads as its numbers give it ----------------------------------------------
 
 def test_shipped_urdf_loads_as_before():
-    """Recorded from harness/urdf.py before this change (commit 50d9e46)."""
+    """The geometry the shipped URDF states, as the defensive parser reads it. Rotations
+    to 1e-12: their last bits depend on how a matrix is computed, not on the file."""
     d = _within(load_robot_description, SCOUT)
     assert (d.Dx, d.a, d.b, d.camera_height, d.body_radius, d.wheel_radius, d.wheel_separation, d.base_height) == \
         (0.1, 0.05, 0.02, 0.6, 0.2, 0.08, 0.36, 0.08)
     assert d.footprint_reach == 0.26 and d.n_sonar == 16
     assert (d.wheel_limits.effort, d.wheel_limits.velocity, d.pan_limits.effort, d.pan_limits.velocity) == \
         (20.0, 12.0, 5.0, 3.0)
-    assert np.array_equal(d.pan_to_camera, [[6.123233995736766e-17, 0.0, 1.0, 0.05], [0.0, 1.0, 0.0, 0.02],
-                                            [-1.0, 0.0, 6.123233995736766e-17, 0.18], [0.0, 0.0, 0.0, 1.0]])
+    # camera_joint's xyz, camera_optical_joint's pitch of pi/2
+    np.testing.assert_allclose(d.pan_to_camera, [[0.0, 0.0, 1.0, 0.05], [0.0, 1.0, 0.0, 0.02],
+                                                 [-1.0, 0.0, 0.0, 0.18], [0.0, 0.0, 0.0, 1.0]], rtol=0, atol=1e-12)
     assert np.array_equal(d.base_to_pan, [[1.0, 0.0, 0.0, 0.1], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.34],
                                           [0.0, 0.0, 0.0, 1.0]])
     # the ring: sonar i faces i·22.5° from the base's x axis, on a 0.2 m circle 0.22 m up (the URDF
@@ -324,14 +326,17 @@ def test_shipped_urdf_loads_as_before():
         expect = [[math.cos(a), -math.sin(a), 0.0, 0.2 * math.cos(a)], [math.sin(a), math.cos(a), 0.0, 0.2 * math.sin(a)],
                   [0.0, 0.0, 1.0, 0.22], [0.0, 0.0, 0.0, 1.0]]
         np.testing.assert_allclose(frame, expect, rtol=0, atol=1e-6, err_msg=f"sonar {i}")
-    assert np.array_equal(d.sonar_frames[3], [[0.38268343245394154, -0.9238795324744832, 0.0, 0.076537],
-                                              [0.9238795324744832, 0.38268343245394154, 0.0, 0.184776],
-                                              [0.0, 0.0, 1.0, 0.22], [0.0, 0.0, 0.0, 1.0]])
-    parts = [(p.name, p.vertices, p.radius, p.z_min, p.z_max, p.sphere, p.on_pan) for p in d.footprint.parts]
+    # and each frame is its joint's numbers exactly (sonar_3_joint: xyz 0.076537 0.184776 0.22, yaw 1.178097245)
+    c3, s3 = math.cos(1.178097245), math.sin(1.178097245)
+    np.testing.assert_allclose(d.sonar_frames[3], [[c3, -s3, 0.0, 0.076537], [s3, c3, 0.0, 0.184776],
+                                                   [0.0, 0.0, 1.0, 0.22], [0.0, 0.0, 0.0, 1.0]], rtol=0, atol=1e-12)
+    # heights to 1e-9 (caster_rear's bottom, 0.08 - 0.047 - 0.03, is 0.0030000000000000027 in floats)
+    parts = [(p.name, p.vertices, p.radius, round(p.z_min, 9), round(p.z_max, 9), p.sphere, p.on_pan)
+             for p in d.footprint.parts]
     assert parts == [
         ("base_link/body", ((0.0, 0.0),), 0.2, 0.065, 0.415, False, False),
         ("base_link/caster_front", ((0.15, 0.0),), 0.03, 0.0, 0.06, True, False),
-        ("base_link/caster_rear", ((-0.15, 0.0),), 0.03, 0.0030000000000000027, 0.063, True, False),
+        ("base_link/caster_rear", ((-0.15, 0.0),), 0.03, 0.003, 0.063, True, False),
         ("wheel_left/collision", ((0.0, 0.18),), 0.08, 0.0, 0.16, True, False),
         ("wheel_right/collision", ((0.0, -0.18),), 0.08, 0.0, 0.16, True, False),
     ]

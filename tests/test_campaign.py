@@ -22,6 +22,7 @@ from harness.campaign import Campaign, Spec, draw_scenario, load_family, resolve
 from harness.campaign.stats import upper_bound, wilson
 from harness.cli import main
 from harness.config import ConfigError
+from tests.helpers import assert_figure
 
 REPO = Path(__file__).resolve().parents[1]
 FAMILIES = REPO / "configs" / "campaigns"
@@ -468,8 +469,8 @@ def test_summary_splits_and_plots(tmp_path):
         assert g["runs"] == sum(r["obstacles"] == k and r["outcome"] != "rejected" for r in rows)
     _check_timing(tmp_path, simulator=False)
     for name in ("success_rate.png", "clearance.png", "failures.png"):
-        data = (tmp_path / "plots" / name).read_bytes()
-        assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 5_000
+        assert (tmp_path / "plots" / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        assert_figure(tmp_path / "plots" / name)
 
 
 # -- statistics against closed forms ---------------------------------------------------

@@ -11,6 +11,7 @@ import yaml
 from harness.cli import main
 from harness.run import TRACE_COLUMNS, run_scenario
 from harness.scenario import SCENARIO_DIR, SensorsCfg, load_scenario
+from tests.helpers import assert_figure
 
 SUMMARY_KEYS = {"scenario", "driver", "success", "collision", "min_clearance_m", "occluded_steps",
                 "out_of_view_steps", "final_feature_error_px", "steps", "sim_time_s", "wall_time_s",
@@ -57,8 +58,8 @@ def test_paper_mission_contract_and_phases(tmp_path, capsys):
     assert rows[0] == TRACE_COLUMNS
     assert len(rows) - 1 == s["steps"]
     for name in ("trajectory.png", "mu_distances.png", "controls.png"):
-        data = (out / "plots" / name).read_bytes()
-        assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
+        assert (out / "plots" / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        assert_figure(out / "plots" / name)
 
 
 def test_obstacle_only(tmp_path, capsys):

@@ -19,6 +19,7 @@ from harness.campaign.sweep import format_sweep, summarise_sweep
 from harness.cli import main
 from harness.config import load_yaml
 from harness.scenario import scenario_to_dict
+from tests.helpers import assert_figure
 
 REPO = Path(__file__).resolve().parents[1]
 FAMILIES = REPO / "configs" / "campaigns"
@@ -51,7 +52,8 @@ def test_control_levels_equal_plain_campaigns_with_that_control(tmp_path):
         k = sum(r["outcome"] == "success" for r in rated)
         assert (lv["n"], lv["successes"]) == (len(rated), k)
         assert lv["success"]["wilson95"] == [round(x, 4) for x in wilson(k, len(rated))]
-    assert (out / "sweep.png").stat().st_size > 0 and "| level |" in (out / "sweep.md").read_text()
+    assert_figure(out / "sweep.png")
+    assert "| level |" in (out / "sweep.md").read_text()
 
 
 def test_an_impairment_level_is_the_family_on_an_edited_base_scenario(tmp_path):

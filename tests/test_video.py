@@ -73,10 +73,14 @@ def test_the_thread_writes_the_bytes_a_direct_writer_writes(tmp_path):
         enc.write(f)
     enc.close()
     assert not enc.thread.is_alive()
-    a, b = (tmp_path / "direct.mp4").read_bytes(), (tmp_path / "thread.mp4").read_bytes()
-    assert len(a) > 10_000 and a == b
+    assert (tmp_path / "direct.mp4").read_bytes() == (tmp_path / "thread.mp4").read_bytes()
     cap = cv2.VideoCapture(str(tmp_path / "thread.mp4"))
     assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == 25
+    # and it holds those frames, in order: each decoded one nearest its own (mp4v is lossy)
+    decoded = [cap.read()[1] for _ in frames]
+    for i, d in enumerate(decoded):
+        assert d is not None and d.shape == frames[i].shape
+        assert min(range(len(frames)), key=lambda j: cv2.norm(d, frames[j], cv2.NORM_L1)) == i
 
 
 def test_close_writes_every_queued_frame_before_the_release():
