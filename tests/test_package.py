@@ -6,6 +6,7 @@ path (``harness run --driver robot``) runs on the core dependencies alone."""
 from __future__ import annotations
 
 import json
+import math
 import os
 import shlex
 import shutil
@@ -15,6 +16,7 @@ import sysconfig
 import textwrap
 import uuid
 import zipfile
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -153,13 +155,27 @@ print(json.dumps({{"rc": rc, "loaded": sorted(m for m in {blocked!r} if sys.modu
 """
 
 
+def _near_the_goal(sc, lateral_m: float):
+    """``sc`` started where its camera is at the desired pose, moved ``lateral_m`` to its left."""
+    C, R = sc.desired_camera()
+    theta = math.atan2(R[2, 1], R[2, 0])                  # z_C: the pan direction, pan 0
+    r = sc.robot
+    x = C[0] - (r.Dx + r.a) * math.cos(theta) + r.b * math.sin(theta) - lateral_m * math.sin(theta)
+    y = C[1] - (r.Dx + r.a) * math.sin(theta) - r.b * math.cos(theta) + lateral_m * math.cos(theta)
+    return replace(sc, start=replace(sc.start, x=x, y=y, theta=theta, pan=0.0))
+
+
 def test_robot_path_runs_on_the_core_dependencies_alone(venv, nominal, tmp_path):
-    """``harness run --driver robot`` on its fakes (a video as the camera, the motor and
-    sonar nodes on the in-process bus), from the installed wheel, with everything that
-    only the extras bring made unimportable."""
+    """The shipped unit's ``harness run --driver robot`` on its fakes (a video as the
+    camera, the motor and sonar nodes on the in-process bus), from the installed wheel,
+    with everything that only the extras bring made unimportable: a mission that
+    succeeds, exit 0. The video is one view (the camera does not move with the robot),
+    from 1.75 mm beside the desired pose: about 0.9 px from s* (fx 500 px x 1.75 mm at
+    1 m), within success_px (1.5) and outside converged_px (0.25), so the run goes its
+    3 s on the bus and succeeds. From the start pose's view no run could succeed."""
     from drivers.robot.fakes import calibration_path, record_camera_video
 
-    video = record_camera_video(nominal, tmp_path / "camera.avi", frames=150)
+    video = record_camera_video(_near_the_goal(nominal, 0.00175), tmp_path / "camera.avi", frames=150)
     out = tmp_path / "robot"
     channel = f"pkg-{uuid.uuid4().hex[:6]}"
     argv = _unit_command(str(tmp_path / "short.yaml"), {"--interface": "virtual", "--channel": channel,
@@ -168,13 +184,14 @@ def test_robot_path_runs_on_the_core_dependencies_alone(venv, nominal, tmp_path)
     done = _run(venv, [str(venv / "bin" / "python"), "-c", script], tmp_path)
     assert done.returncode == 0, done.stdout + done.stderr
     got = json.loads(done.stdout.strip().splitlines()[-1])
-    assert got["rc"] in (0, 1) and got["loaded"] == [], (got, done.stderr)     # 1: 3 s is too short to converge
+    assert got["rc"] == 0 and got["loaded"] == [], (got, done.stderr)
     # the unit asks for plots (no --no-plots); the core install has no matplotlib: said in one line, not a crash
     assert "internal error" not in done.stderr
     assert done.stderr.count("plots not written: matplotlib is not installed") == 1, done.stderr
     assert not (out / "plots").exists()
     s = json.loads((out / "summary.json").read_text())
     assert s["driver"] == "robot" and s["ground_truth"] is False
+    assert s["success"] is True and s["stopped_by"] == "duration"
     assert s["steps"] >= 15 and s["lost_steps"] == 0 and s["can"]["log_complete"] is True
 
 
