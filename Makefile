@@ -1,4 +1,5 @@
-# `make run`: set up .venv and run the paper mission in PyBullet; `make test`: set up and run every test.
+# `make run`: set up .venv and run the paper mission in PyBullet; `make test`: set up and run every test;
+# `make test-fast`: the tests not marked slow (under a minute; markers in tests/conftest.py).
 # `make setup-robot`: the robot's install, the core dependencies only (no simulator, plots or tests).
 # Every install takes its versions from constraints.txt, the ones the tests passed with.
 PY ?= python3
@@ -7,7 +8,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 PIP_INSTALL := $(BIN)/pip install --quiet -c constraints.txt
 
-.PHONY: run test bench setup setup-robot clean
+.PHONY: run test test-fast bench setup setup-robot clean
 
 $(STAMP): pyproject.toml constraints.txt
 	@$(PY) -m venv --help >/dev/null 2>&1 || { echo "harness: $(PY) has no venv module; run: sudo apt-get install -y python3-venv" >&2; exit 1; }
@@ -34,6 +35,9 @@ test:
 	.ci/system-packages
 	$(MAKE) --no-print-directory setup
 	HARNESS_CI=1 $(BIN)/python -m pytest -q
+
+test-fast: $(STAMP)
+	$(BIN)/python -m pytest -q -m "not slow"
 
 bench: $(STAMP)
 	$(BIN)/harness bench

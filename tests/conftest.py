@@ -39,8 +39,14 @@ def write_yaml(tmp_path: Path):
 
 
 def pytest_configure(config):
+    # the fast tier, `pytest -m "not slow"`, runs in under a minute on a 2-core machine
+    config.addinivalue_line("markers", "slow: takes more than about a second on 2 cores (a whole mission, a campaign, "
+                                       "real-time waits); deselected by the fast tier")
+    config.addinivalue_line("markers", "pybullet: needs PyBullet (the simulator, its renderer, or a video the "
+                                       "robot's fakes record with it)")
+    config.addinivalue_line("markers", "vm: boots a VM (virtme-ng) to run the socketcan group in it")
     config.addinivalue_line("markers", "socketcan: needs vcan0 (run on the host when it has it, else in the VM "
-                                       "that tests/test_socketcan.py::test_socketcan_suite boots)")
+                                       "that the vm test, tests/test_socketcan.py::test_socketcan_suite, boots)")
 
 
 def pytest_collection_modifyitems(config, items):

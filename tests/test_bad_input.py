@@ -299,12 +299,18 @@ OPTIONS = {
 }
 
 
-@pytest.mark.parametrize("case", list(OPTIONS))
+# the one the PyBullet backend itself refuses (the others are refused before it is imported)
+NEEDS_PYBULLET = {"--physics-hz 7 (does not divide Ts)"}
+
+
+@pytest.mark.parametrize("case", [pytest.param(c, marks=pytest.mark.pybullet) if c in NEEDS_PYBULLET else c
+                                  for c in OPTIONS])
 def test_a_bad_option(ws, capsys, case):
     extra, named = OPTIONS[case]
     _rejected(_run(ws, ws / "configs/scenarios/paper.yaml", *extra), ws, capsys, *named)
 
 
+@pytest.mark.pybullet
 def test_gui_without_a_display_is_an_error_not_exit_1(ws, capsys, monkeypatch):
     """PyBullet's GUI ended the process with exit 1, "mission failed"."""
     monkeypatch.delenv("DISPLAY", raising=False)
@@ -331,6 +337,7 @@ def test_hil_without_an_interface_uses_socketcan_and_says_the_kernel_lacks_it(ws
                    "kinematic"), ws, capsys, "vcan0", "SocketCAN")
 
 
+@pytest.mark.slow
 def test_a_hil_run_that_fails_at_start_leaves_the_earlier_folder_intact(ws, capsys):
     """No motor node on the bus: the run fails at start-up (exit 3). It used to open
     can.log first, truncating the earlier run's while its summary and trace stayed."""
@@ -338,7 +345,7 @@ def test_a_hil_run_that_fails_at_start_leaves_the_earlier_folder_intact(ws, caps
                    "--channel", "nobody-here", "--world", "kinematic"), ws, capsys, code=3)
 
 
-@pytest.mark.parametrize("failure", ["a bad scenario", "no motor node"])
+@pytest.mark.parametrize("failure", ["a bad scenario", pytest.param("no motor node", marks=pytest.mark.slow)])
 def test_a_refused_or_failed_start_into_a_fresh_folder_creates_nothing(ws, capsys, failure):
     fresh = ["--out", str(ws / "fresh" / "run"), "--quiet"]
     if failure == "a bad scenario":
@@ -409,6 +416,7 @@ def test_a_crash_mid_run_is_exit_4_with_its_traceback_and_the_periods_kept(ws, c
     assert len((out / "trace.csv").read_text().splitlines()) == 1 + 19
 
 
+@pytest.mark.pybullet
 def test_a_pybullet_failure_mid_run_is_a_driver_error_not_a_crash(ws, capsys, monkeypatch):
     """PyBullet refusing a call inside a period (here the render, as when the GUI
     window is closed or the connection lost) ends the run as a driver error naming

@@ -140,6 +140,7 @@ def test_shipped_families_hold_their_spacing_promises():
 
 
 # -- running -------------------------------------------------------------------------
+@pytest.mark.slow
 def test_outcomes_do_not_depend_on_the_worker_count(tmp_path):
     s1 = _campaign(tmp_path / "w1", workers=1)
     s2 = _campaign(tmp_path / "w2", workers=2)
@@ -149,6 +150,8 @@ def test_outcomes_do_not_depend_on_the_worker_count(tmp_path):
     assert s1["counts"]["success"] > 0 and s1["counts"]["success"] < s1["rated_runs"]   # a mixed sample
 
 
+@pytest.mark.pybullet
+@pytest.mark.slow
 def test_pybullet_workers_reuse_their_client_without_changing_outcomes(tmp_path):
     """Each worker resets one PyBullet connection between scenarios: with one worker
     every scenario follows another, with two the order differs; the rows must not."""
@@ -188,6 +191,8 @@ def _check_timing(folder: Path, simulator: bool) -> None:
     assert t["harness_share_per_run"]["max"] == pytest.approx(share[-1], abs=1e-4)
 
 
+@pytest.mark.pybullet
+@pytest.mark.slow
 def test_workers_replaced_after_their_quota_give_the_same_outcomes(tmp_path, monkeypatch):
     """A worker process is replaced after WORKER_MAX_RUNS runs (PyBullet's mesh cache
     grows for the life of a process): with a quota of 3, one worker's 8 scenarios run
@@ -218,6 +223,7 @@ def test_a_campaign_refuses_wall_clock_backends(tmp_path, capsys):
         assert not (tmp_path / driver).exists()
 
 
+@pytest.mark.slow
 def test_ray_backend_gives_the_local_outcomes_scenario_by_scenario(tmp_path):
     if os.environ.get("HARNESS_CI") != "1":
         pytest.importorskip("ray", reason="Ray is the [cluster] extra: pip install '.[cluster]'")
@@ -227,6 +233,7 @@ def test_ray_backend_gives_the_local_outcomes_scenario_by_scenario(tmp_path):
     assert s["backend"] == "ray" and s["complete"]
 
 
+@pytest.mark.slow
 def test_failure_scenario_reproduces_through_harness_run(tmp_path, capsys):
     _campaign(tmp_path / "c")
     rows = _rows(tmp_path / "c")
@@ -244,6 +251,8 @@ def test_failure_scenario_reproduces_through_harness_run(tmp_path, capsys):
                 ".yaml").exists()                     # successes keep no scenario file
 
 
+@pytest.mark.pybullet
+@pytest.mark.slow
 def test_a_rendered_campaign_records_its_shadow_pass_and_holds_resumes_to_it(tmp_path, capsys):
     """The EGL renderer's shadow pass changes the images, so the outcomes can change:
     the campaign records what it asked for and what its runs did, refuses to resume
@@ -321,6 +330,7 @@ def _ran_with(tmp_path: Path, driver: str) -> tuple[dict[int, dict], set[int]]:
     return ran, {i for i in ran if i % 7 == 3}
 
 
+@pytest.mark.slow
 def test_a_worker_that_dies_is_replaced_and_its_scenario_retried_once(tmp_path):
     ran, died = _ran_with(tmp_path, "DyingDriver")
     assert died, "the sample must hold a scenario that kills its worker"
@@ -333,6 +343,7 @@ def test_a_worker_that_dies_is_replaced_and_its_scenario_retried_once(tmp_path):
     assert not any(r["outcome"] == "collision" for r in others)
 
 
+@pytest.mark.slow
 def test_a_run_a_driver_error_cuts_short_is_an_error_not_a_control_failure(tmp_path):
     """A driver error ends the run early, with the periods that ran kept: the
     campaign records it as ``error`` naming the driver's message (it says nothing of
@@ -405,6 +416,7 @@ def test_sigterm_stops_a_campaign_like_ctrl_c(tmp_path):
     assert 40 <= len(_rows(tmp_path)) < 70
 
 
+@pytest.mark.slow
 def test_ctrl_c_keeps_finished_runs_and_the_same_command_resumes(tmp_path):
     out = tmp_path / "c"
     cmd = _stopped_midway(out, signal.SIGINT, 130, runs_first=3)
@@ -432,6 +444,7 @@ def test_a_folder_of_another_campaign_is_refused(tmp_path, capsys):
     assert (tmp_path / "runs.csv").read_text() == before
 
 
+@pytest.mark.slow
 def test_compare_lists_changes_and_fails_on_a_new_collision(tmp_path, capsys):
     _campaign(tmp_path / "a")
     shutil.copytree(tmp_path / "a", tmp_path / "b")
@@ -453,6 +466,7 @@ def test_compare_lists_changes_and_fails_on_a_new_collision(tmp_path, capsys):
     assert main(["campaign", "compare", str(tmp_path / "a"), str(tmp_path / "c")]) == 2
 
 
+@pytest.mark.slow
 def test_summary_splits_and_plots(tmp_path):
     # the paper's occlusion avoidance alone: failures to draw (the shipped `both` fails
     # none of these 40 draws, and a gallery of no failures is not drawn)
@@ -491,6 +505,7 @@ def test_upper_bound_is_the_exact_clopper_pearson_bound():
         assert cdf == pytest.approx(0.05, abs=1e-9)
 
 
+@pytest.mark.slow
 def test_a_line_cut_by_a_crash_is_redone_on_resume(tmp_path):
     _campaign(tmp_path / "c", n=30)
     runs = tmp_path / "c" / "runs.csv"
@@ -505,6 +520,7 @@ def test_a_line_cut_by_a_crash_is_redone_on_resume(tmp_path):
     assert _rows(tmp_path / "c") == whole
 
 
+@pytest.mark.slow
 def test_a_worker_that_dies_once_is_retried_and_its_run_kept(tmp_path, monkeypatch):
     markers = tmp_path / "markers"
     markers.mkdir()
@@ -518,6 +534,7 @@ def test_a_worker_that_dies_once_is_retried_and_its_run_kept(tmp_path, monkeypat
     assert all(r["attempts"] == "1" for i, r in ran.items() if i not in died)
 
 
+@pytest.mark.slow
 def test_a_run_past_its_timeout_is_killed_retried_then_recorded(tmp_path):
     camp = Campaign(Spec(str(resolve_family("isolated")), 0, 12, None, "tests.fake_drivers:HangingDriver"),
                     tmp_path)
@@ -586,6 +603,7 @@ def test_ray_backend_without_ray_writes_nothing(tmp_path, monkeypatch, capsys):
     assert not out.exists()
 
 
+@pytest.mark.slow
 def test_control_overrides_run_the_same_scenarios_with_another_controller(tmp_path, capsys):
     """``--control clutter=paper``: the same drawn scenarios (comparable scenario by
     scenario), run by the paper's law alone; the folder remembers its controller

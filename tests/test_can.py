@@ -274,6 +274,7 @@ def _short(sc, duration):
     return replace(sc, duration=duration)
 
 
+@pytest.mark.slow
 def test_hil_closes_the_loop_through_the_bus(tmp_path):
     """Kinematic world driven only by the motor node's feedback; the run's can.log
     passes check-frames against its trace."""
@@ -299,6 +300,7 @@ def test_hil_closes_the_loop_through_the_bus(tmp_path):
     assert float(rows[-1]["l"]) > 0.3
 
 
+@pytest.mark.slow
 def test_a_hil_run_opens_its_bus_after_the_slow_set_up_and_starts_the_schedule_last(tmp_path, monkeypatch):
     """The order a bus run is prepared in: OpenCV's import, then the world, then the
     bus, then the perception, then the command schedule (link.start). Heavy set-up
@@ -472,6 +474,8 @@ def test_check_frames_places_reused_counters_and_long_gaps_and_finds_a_foreign_c
     assert rep["commands"]["PanCommand"]["repeats"] == 2 and not rep["ok"]
 
 
+@pytest.mark.pybullet
+@pytest.mark.slow
 def test_rendered_hil_paper_mission_matches_direct_pybullet(tmp_path):
     """The full rendered mission with the commands going through the bus and the motor
     node (in-process bus): it succeeds, and the camera ends within 2 cm and 0.01 rad
@@ -496,6 +500,7 @@ def test_rendered_hil_paper_mission_matches_direct_pybullet(tmp_path):
     assert rep["trace"]["max_abs_diff_rad_s"] <= 0.0005 + 1e-7
 
 
+@pytest.mark.slow
 def test_send_buffer_full_mid_run_is_reported(tmp_path, capsys, monkeypatch):
     """The bus refusing command frames mid-run (ENOBUFS: the transmit queue full): a
     clear driver error, zero commanded again, exit 3, a complete log and the outputs.
@@ -551,6 +556,7 @@ def _backlogged_link(tmp_path, monkeypatch, name, handle):
     return link, board
 
 
+@pytest.mark.slow
 def test_can_log_waits_for_a_backlogged_receiving_thread(tmp_path, monkeypatch):
     """The receiving thread 6 s behind the bus when the run ends (an overloaded
     machine): close() waits while it makes progress, so can.log still ends with the
@@ -638,6 +644,7 @@ def test_the_log_flushes_each_frame_while_current_and_at_most_every_flush_s_behi
     every.stop()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("use_bcm", [False, True], ids=["thread", "cyclic-task"])
 def test_counters_advance_when_the_receiving_thread_is_behind(tmp_path, monkeypatch, use_bcm):
     """The receiving thread handles no frame (far behind the bus): the counters then

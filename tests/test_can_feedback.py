@@ -136,6 +136,7 @@ def test_a_stale_frame_fails_while_wheel_speeds_keep_arriving(bus_pair, stale):
         assert f"{NAMES[fid]} (0x" not in msg
 
 
+@pytest.mark.slow
 def test_a_stale_position_frame_ends_the_run_with_exit_3(tmp_path, capsys, monkeypatch):
     """The whole route: the motor node (in a thread) stops sending its wheel positions
     2 s in; the run ends with exit 3 and one line naming the frame and its age."""
@@ -161,6 +162,7 @@ def test_a_stale_position_frame_ends_the_run_with_exit_3(tmp_path, capsys, monke
     assert "Traceback" not in err
 
 
+@pytest.mark.slow
 def test_feedback_a_receiving_thread_runs_behind_is_old(bus_pair, monkeypatch):
     """Frames handled 1.5 s after they were on the bus (the receiving thread starved
     behind a backlog) are 1.5 s old, not fresh: their age is the bus time's, on the
@@ -337,6 +339,7 @@ def test_a_node_still_stopped_by_its_watchdog_at_the_start_is_no_trip_of_this_ru
 
 
 # -- where the counters come from -------------------------------------------------------------
+@pytest.mark.slow
 def test_a_quiet_bus_is_not_taken_for_a_receiving_thread_behind_it(bus_pair):
     """No feedback on the bus at all (a controller at 20 Hz or slower leaves 50 ms and
     more between frames): the receiving thread is current, the echo of our own frames

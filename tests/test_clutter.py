@@ -233,6 +233,8 @@ def _ring(cx: float, cy: float, radius: float, n: int, rho: float, height: float
                         rho, height) for k in range(n)]
 
 
+@pytest.mark.pybullet
+@pytest.mark.slow
 def test_paper_mission_trace_is_the_same_with_the_extension_on_and_off_in_pybullet():
     """The same on PyBullet, with exact and with rendered sensors (camera, ArUco,
     sonar ring and its tracker): the barrier never binds on the paper mission."""
@@ -243,6 +245,8 @@ def test_paper_mission_trace_is_the_same_with_the_extension_on_and_off_in_pybull
         assert len(rows["paper"]) > 300 and all(row[BARRIER] == "0" for row in rows["barrier"]), sensors
 
 
+@pytest.mark.pybullet
+@pytest.mark.slow
 def test_a_robot_ringed_in_ends_blocked_without_collision():
     """A ring of low cylinders around the start with gaps of 5 cm (the footprint is
     0.52 m wide): the target, seen over them, cannot be reached. The paper's law
@@ -291,6 +295,7 @@ def test_a_d_safe_inside_the_footprint_is_a_configuration_error(tmp_path):
             load_scenario(tmp_path / "s.yaml")
 
 
+@pytest.mark.pybullet
 def test_a_far_target_is_detected_in_the_rendered_image():
     """Item 5, detection range: the shipped 0.30 m marker 8.5 m away (18 px, 3 px a
     cell) was found in 1 of 5 rendered frames, and a campaign run then failed as

@@ -64,7 +64,19 @@ class Backend:
         return drivers.create(self.name, sc, **self.options)
 
 
-@pytest.fixture(params=BACKENDS)
+# the backends that need PyBullet (the robot's: its camera fake is a video PyBullet renders),
+# and those that run in real time (a motion test waits its periods out)
+NEEDS_PYBULLET = {"pybullet", "impaired:pybullet", "robot"}
+REAL_TIME = {"hil", "robot"}
+
+
+def _backends(slow=frozenset()) -> list:
+    return [pytest.param(b, id=b, marks=[m for m, on in ((pytest.mark.pybullet, b in NEEDS_PYBULLET),
+                                                         (pytest.mark.slow, b in slow)) if on])
+            for b in BACKENDS]
+
+
+@pytest.fixture(params=_backends())
 def backend(request):
     with contextlib.ExitStack() as stack:
         yield Backend(request.param, stack, request)
@@ -196,6 +208,7 @@ def test_same_seed_same_run(backend, noisy):
         assert np.max(np.abs(a[:, px] - c[:, px])) > 0.3
 
 
+@pytest.mark.parametrize("backend", _backends(slow=REAL_TIME), indirect=True)
 def test_commands_move_the_robot_as_eq1(backend, nominal):
     """Driving straight at v for n periods advances l by n·v·Ts (odometry)."""
     with backend.make(nominal) as d:
@@ -223,6 +236,7 @@ def test_ground_truth_matches_the_start_pose(backend, nominal):
         assert not gt.collision and gt.occluded == 0 and gt.out_of_view == 0
 
 
+@pytest.mark.parametrize("backend", _backends(slow=REAL_TIME), indirect=True)
 def test_odometry_heading_follows_omega(backend, nominal):
     """Turning on the spot at ω for n periods turns the odometry heading by n·ω·Ts
     (r(φ_R − φ_L)/s from the wheels); the sonar track moves with it."""

@@ -207,6 +207,7 @@ def paper():
     return load_scenario(SCENARIO_DIR / "paper.yaml")
 
 
+@pytest.mark.pybullet
 def test_kinematic_and_pybullet_agree_on_grazing_poses(paper, fp):
     sc = replace(paper, start=StartCfg(8.0, 8.0, 0.0, 0.0), obstacles=CYLINDERS)
     poses = _grazing_poses(np.random.default_rng(12), 300)
@@ -225,6 +226,7 @@ def test_kinematic_and_pybullet_agree_on_grazing_poses(paper, fp):
           f"{np.max(np.abs(kin - pb)) * 1e3:.3f} mm, {np.max(np.abs(kin - pb)[tall]) * 1e3:.4f} mm by the tall one")
 
 
+@pytest.mark.pybullet
 def test_pan_link_geometry_agrees_with_pybullet(paper, tmp_path):
     path = _urdf_with(tmp_path, "pan_link", PAN_BAR)
     fp = load_robot_description(path).footprint

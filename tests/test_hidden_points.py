@@ -78,6 +78,7 @@ def _pan_states(nominal):
     return sc, [world.RobotState(3.5, 0.0, 0.0, phi) for phi in np.linspace(0.0, 0.75, 40)]
 
 
+@pytest.mark.pybullet
 @pytest.mark.parametrize("layout", ["posts", "pan"])
 def test_every_backend_hides_the_same_points_period_by_period(nominal, layout):
     sc, states = _posts_states() if layout == "posts" else _pan_states(nominal)
@@ -204,7 +205,8 @@ def test_a_start_with_a_marker_partly_hidden_is_out_of_scope(nominal):
         check_scope(sc)
 
 
-@pytest.mark.parametrize("driver,opts", [("kinematic", {}), ("pybullet", {"sensors": "geometric"})])
+@pytest.mark.parametrize("driver,opts", [("kinematic", {}),
+                                         pytest.param("pybullet", {"sensors": "geometric"}, marks=pytest.mark.pybullet)])
 def test_a_start_with_a_marker_partly_hidden_servos_on_the_estimate(nominal, driver, opts):
     """The issue's layout, run without the scope check: point 3 is never measured until
     its marker clears the cylinder; it is estimated from the board meanwhile, and the

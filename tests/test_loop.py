@@ -84,6 +84,7 @@ def test_realtime_loop_sleeps_to_absolute_deadlines_and_counts_misses(nominal):
     assert all(s > 0 for s in slept)
 
 
+@pytest.mark.slow
 def test_a_loop_too_slow_for_its_period_says_so(tmp_path, capsys):
     """Every period 50 ms late: the run ends stopped_by overrun (not a control
     failure), the warnings and the final line say how late."""

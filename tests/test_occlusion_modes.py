@@ -28,7 +28,9 @@ def _cells(rows, col: str) -> np.ndarray:
     return np.array([float(r[COL[col]]) if r[COL[col]] != "" else np.nan for r in rows])
 
 
-@pytest.mark.parametrize("driver,sensors", [("kinematic", None), ("pybullet", "geometric"), ("pybullet", "rendered")])
+@pytest.mark.parametrize("driver,sensors", [
+    ("kinematic", None), pytest.param("pybullet", "geometric", marks=pytest.mark.pybullet),
+    pytest.param("pybullet", "rendered", marks=[pytest.mark.pybullet, pytest.mark.slow])])
 def test_an_unavoidable_occlusion_fails_with_avoid_and_succeeds_with_both(driver, sensors):
     """Rendered: the four-marker board loses the markers behind a post one by one, and
     the detector's points are what the estimate starts from."""
@@ -121,6 +123,7 @@ def test_accept_never_avoids_occlusions():
     assert avoid.summary["mu_oa_max"] > 0.5                    # the paper's law does act on this mission
 
 
+@pytest.mark.slow
 def test_both_carries_the_hil_loop_through_the_occlusion(tmp_path):
     """The same mission through the CAN bus (python-can's virtual interface, the
     motor node in a thread, the kinematic world behind it, on the wall clock): the

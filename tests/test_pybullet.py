@@ -18,6 +18,7 @@ from harness.scenario import SCENARIO_DIR, CylinderCfg, StartCfg, load_scenario
 from harness.urdf import load_robot_description
 
 REPO = SCENARIO_DIR.parent.parent
+pytestmark = pytest.mark.pybullet
 
 
 @pytest.fixture(scope="module")
@@ -361,6 +362,7 @@ def test_geometric_sensors_agree_with_the_kinematic_backend(tmp_path, name):
         assert a["mu_peak"] == pytest.approx(b["mu_peak"], abs=0.1)
 
 
+@pytest.mark.slow
 def test_same_seed_same_rendered_run(tmp_path, paper):
     from harness.run import run_scenario
 
@@ -372,6 +374,7 @@ def test_same_seed_same_rendered_run(tmp_path, paper):
     assert a != c          # the sonar noise comes from the seed
 
 
+@pytest.mark.slow
 def test_paper_mission_rendered_through_the_cli(tmp_path):
     """The main job: the paper mission in PyBullet with the rendered camera, the real
     detector and the sonar ring, end to end, with its video."""
@@ -425,6 +428,7 @@ def test_sonar_at_a_pose_is_the_ring_of_a_robot_started_there(paper):
     np.testing.assert_array_equal(moved, fresh)
 
 
+@pytest.mark.slow
 def test_the_bench_replays_a_rendered_mission_on_its_own_frames(paper):
     """``harness bench``'s replayed-frames figures: the mission run again on the frames
     it rendered renders nothing and follows the same trajectory; served one period

@@ -63,6 +63,7 @@ def test_bad_calibration_names_file_key_and_reason(tmp_path, text, key, reason):
 
 # -- lens distortion -----------------------------------------------------------------------
 
+@pytest.mark.pybullet
 def test_distorted_image_gives_the_pinhole_points(nominal):
     """A rendered image warped through a real lens model (k1 = −0.25): with the
     calibration's coefficients the detector returns the exact (pinhole) projection;
@@ -101,6 +102,8 @@ def _options(channel, video):
             "calibration": str(calibration_path(video))}
 
 
+@pytest.mark.pybullet
+@pytest.mark.slow
 def test_robot_run_over_the_bus_with_its_fakes(nominal, video, tmp_path):
     """The loop on the robot backend: commands leave as frames that check-frames finds
     valid and equal to the trace; the sonar frames give the fake obstacle's d_av."""
@@ -136,6 +139,8 @@ def test_robot_run_over_the_bus_with_its_fakes(nominal, video, tmp_path):
     assert rep["trace"]["compared"] >= 10 and rep["trace"]["max_abs_diff_rad_s"] <= 0.0005 + 1e-7
 
 
+@pytest.mark.pybullet
+@pytest.mark.slow
 def test_target_lost_commands_zero_and_is_counted(nominal, tmp_path):
     """A video where the marker disappears for a second: those periods command zero,
     the summary counts them, and the frames on the bus carry the zeros."""
@@ -170,6 +175,8 @@ def test_target_lost_commands_zero_and_is_counted(nominal, tmp_path):
     assert rep["ok"], rep["violations"]
 
 
+@pytest.mark.pybullet
+@pytest.mark.slow
 def test_no_sonar_board_is_a_clear_error(nominal, video, tmp_path, capsys):
     from harness.cli import main
 
@@ -185,6 +192,7 @@ def test_no_sonar_board_is_a_clear_error(nominal, video, tmp_path, capsys):
     assert not [t for t in threading.enumerate() if t.name == "camera" and t.is_alive()]
 
 
+@pytest.mark.pybullet
 def test_camera_size_other_than_the_calibration_is_a_clear_error(nominal, video, tmp_path, capsys):
     from harness.cli import main
 
@@ -212,6 +220,7 @@ def test_bad_camera_and_calibration_exit_2_before_the_run(tmp_path, capsys):
     assert "need --driver robot" in capsys.readouterr().err
 
 
+@pytest.mark.pybullet
 def test_summary_records_the_calibrated_camera(nominal, video, tmp_path):
     """The calibration, not the scenario, sets the run's intrinsics and so s*."""
     from harness.run import run_scenario

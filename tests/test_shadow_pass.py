@@ -58,6 +58,8 @@ def _spread(g: np.ndarray) -> float:
     return float(p95 - p5)
 
 
+@pytest.mark.pybullet
+@pytest.mark.slow
 def test_the_pass_off_leaves_the_floor_one_shade_and_on_brings_its_artifacts_back(paper):
     """The shadow pass with the scene's grazing light shades the flat floor unevenly
     (73 gray levels between its 5th and 95th percentiles here); without it the floor
@@ -77,6 +79,7 @@ def test_the_pass_off_leaves_the_floor_one_shade_and_on_brings_its_artifacts_bac
     assert not np.array_equal(frames[0][2], frames[1][2])
 
 
+@pytest.mark.pybullet
 def test_one_renderer_switched_both_ways_renders_what_each_setting_renders(paper):
     d = _egl_driver(paper, shadow_pass="on")
     try:
@@ -92,6 +95,7 @@ def test_one_renderer_switched_both_ways_renders_what_each_setting_renders(paper
         d.close()
 
 
+@pytest.mark.pybullet
 def test_auto_switches_the_pass_off_where_it_can(paper):
     d = _egl_driver(paper)
     try:
@@ -100,6 +104,7 @@ def test_auto_switches_the_pass_off_where_it_can(paper):
         d.close()
 
 
+@pytest.mark.pybullet
 def test_bad_shadow_pass_values_are_refused(paper):
     d = drivers.create("pybullet", paper, sensors="rendered", shadow_pass="sometimes")
     with pytest.raises(DriverConfigurationError, match="shadow_pass must be auto, on or off"):
@@ -107,6 +112,7 @@ def test_bad_shadow_pass_values_are_refused(paper):
     d.close()
 
 
+@pytest.mark.pybullet
 def test_tinyrenderer_has_no_shadow_pass_to_switch(paper):
     d = drivers.create("pybullet", paper, sensors="rendered", renderer="tiny", shadow_pass="off")
     try:
@@ -167,6 +173,7 @@ def test_a_plugin_not_loaded_in_this_process_is_refused(tmp_path):
         shadow.locate(str(f))
 
 
+@pytest.mark.pybullet
 def test_the_flag_found_is_the_byte_the_symbol_table_names(paper):
     """Independent of the code's own arithmetic: binutils' readelf gives the symbol's
     value, /proc/self/maps the plugin's lowest mapping (the load address: the
@@ -189,6 +196,8 @@ def test_the_flag_found_is_the_byte_the_symbol_table_names(paper):
         d.close()
 
 
+@pytest.mark.pybullet
+@pytest.mark.slow
 def test_a_shared_clients_renderer_takes_each_drivers_setting(paper):
     """Campaign workers keep one client, and its renderer, for every run: a run with
     the pass on, then one with the default, render as drivers of their own do."""

@@ -65,6 +65,9 @@ def _scenario(tmp: Path, duration: float) -> Path:
 
 # -- the group's runner ----------------------------------------------------------------
 
+@pytest.mark.vm
+@pytest.mark.slow
+@pytest.mark.pybullet           # the group's robot run records its camera video with PyBullet
 def test_socketcan_suite(tmp_path):
     """Runs the socketcan group inside one VM when this kernel has no vcan."""
     if INSIDE or host_has_vcan0():
@@ -116,7 +119,9 @@ def _group_ids() -> list[str]:
 
 # -- the group ---------------------------------------------------------------------------
 
-socketcan = pytest.mark.socketcan
+def socketcan(test):
+    """The group: needs vcan0, and its processes on the bus take seconds."""
+    return pytest.mark.slow(pytest.mark.socketcan(test))
 
 
 def _figures(update: dict) -> None:
@@ -642,6 +647,7 @@ def _robot_video(tmp: Path, sc_file: Path) -> Path:
 
 
 @socketcan
+@pytest.mark.pybullet
 def test_robot_driver_on_vcan0_with_its_fakes(tmp_path, motor_node):
     """--driver robot on vcan0: a recorded video as the camera, the motor-node and a
     sonar-node process as the boards. The frames are valid and candump sees the same;

@@ -16,6 +16,8 @@ from harness import world
 from harness.perception import ObstacleTracker
 from harness.scenario import SCENARIO_DIR, CylinderCfg, StartCfg, load_scenario
 
+pytestmark = pytest.mark.pybullet
+
 D_PLUS = 0.70
 #: d_av against the exact cylinder: the worst over the six drives below was 3.9 cm
 #: (p95 1.0 cm; a low wide cylinder seen by its cones' edge rays), with 1 cm range
@@ -70,6 +72,7 @@ def _drives():
     return out
 
 
+@pytest.mark.slow
 def test_every_cylinder_within_d_plus_is_tracked_with_a_stable_identity(paper):
     """Six drives (straight and on arcs of 2.5 m radius) past two or three cylinders,
     low (0.4 m) and tall, radius 0.25–0.4 m, passed at 0.36–0.40 m, 0.4–0.9 m apart.

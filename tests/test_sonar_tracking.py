@@ -86,6 +86,8 @@ def test_another_object_drops_the_track(layout):
     assert not trk(beam_ranges(layout, [b]), 0.0, None).tracked and trk.x is None
 
 
+@pytest.mark.pybullet
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", [0, 1, 2, 3])
 def test_tracking_holds_the_obstacle_model_on_the_pybullet_ring(paper, seed):
     """Driving past a cylinder, PyBullet's ring (5 rays a cone, 1 cm noise) through

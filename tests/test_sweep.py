@@ -37,6 +37,7 @@ def _docs(camp: Campaign) -> dict[int, dict]:
     return {d.index: scenario_to_dict(d.scenario) for d in camp.draws() if d.scenario is not None}
 
 
+@pytest.mark.slow
 def test_control_levels_equal_plain_campaigns_with_that_control(tmp_path):
     out = tmp_path / "sweep"
     assert main(["campaign", "posts", *SMALL, "--out", str(out), "--sweep", "control.occlusion=avoid,both"]) == 0
@@ -56,6 +57,7 @@ def test_control_levels_equal_plain_campaigns_with_that_control(tmp_path):
     assert "| level |" in (out / "sweep.md").read_text()
 
 
+@pytest.mark.slow
 def test_an_impairment_level_is_the_family_on_an_edited_base_scenario(tmp_path):
     """Level 0 of a dead-time sweep gives the workers the documents, and runs.csv the
     rows, of a campaign whose base scenario states that dead time itself."""
@@ -117,6 +119,7 @@ def test_the_first_level_below_90_percent_and_the_rates_follow_from_the_counts()
     assert "below 90 % at level 2 (impairments.timing.dead_time_s = 0.3)" in format_sweep(sw)
 
 
+@pytest.mark.slow
 def test_the_same_sweep_again_resumes_every_level(tmp_path, capsys):
     args = ["campaign", "isolated", *SMALL, "--out", str(tmp_path), "--sweep", "control.max_estimate_age_s=10,5"]
     assert main(args) == 0
@@ -160,6 +163,7 @@ def test_a_sweep_key_also_given_by_control_is_refused(tmp_path, capsys):
     assert "control.occlusion: also given by --control" in capsys.readouterr().err and not out.exists()
 
 
+@pytest.mark.slow
 def test_a_sweep_on_ray_gives_the_local_levels(tmp_path):
     if os.environ.get("HARNESS_CI") != "1":
         pytest.importorskip("ray", reason="Ray is the [cluster] extra: pip install '.[cluster]'")

@@ -69,6 +69,7 @@ def test_the_committed_texture_is_the_generators():
     assert np.array_equal(shipped, board.render_texture())
 
 
+@pytest.mark.pybullet
 def test_the_board_body_is_as_large_as_its_texture(paper):
     """The collision box (what the sonar and the ground-truth rays hit) spans the
     visual board: the layout's side × target.size."""
@@ -82,6 +83,7 @@ def test_the_board_body_is_as_large_as_its_texture(paper):
 
 # ---- (a) all four found ------------------------------------------------------------------
 
+@pytest.mark.pybullet
 @pytest.mark.parametrize("pose", [(0.0, 1.0, 0.0, -0.16), (3.0, 0.4, 0.0, -0.05), (4.5, -0.3, 0.3, -0.25),
                                   (5.0, 0.05, 0.0, 0.0)])
 def test_each_point_is_its_markers_centre(paper, pose):
@@ -107,6 +109,7 @@ LEFT_SHORT = CylinderCfg(4.5, 0.075, 0.03, 0.6)     # below the top markers' lin
 RIGHT_SHORT = CylinderCfg(4.5, -0.075, 0.03, 0.6)
 
 
+@pytest.mark.pybullet
 @pytest.mark.parametrize("pose, obstacles, hidden, why", [
     (AHEAD, [LEFT_TALL], {0, 3}, "occluded"),
     (AHEAD, [LEFT_SHORT], {3}, "occluded"),
@@ -129,6 +132,7 @@ def test_hidden_markers_lose_only_their_points(paper, pose, obstacles, hidden, w
     assert (gt.occluded, gt.out_of_view) == ((len(hidden), 0) if why == "occluded" else (0, len(hidden)))
 
 
+@pytest.mark.pybullet
 def test_the_pipeline_runs_on_the_points_found(paper):
     """A cylinder hides the left markers: perception gives NaN (X, Y, z) for them, the
     exact values for the others, and the occluder's borders from the depth image
@@ -159,6 +163,7 @@ def test_the_pipeline_runs_on_the_points_found(paper):
                                        rel=0.05)
 
 
+@pytest.mark.pybullet
 def test_a_marker_that_reappears_is_found_again(paper):
     """One detector over frames: all four, the left column hidden, all four again
     (the window holds only the markers last seen; the whole image finds the rest)."""

@@ -138,6 +138,7 @@ def test_a_failed_encoder_leaves_no_video(tmp_path):
     assert list(tmp_path.iterdir()) == []
 
 
+@pytest.mark.pybullet
 def test_a_run_whose_encoder_fails_keeps_everything_else(tmp_path, monkeypatch):
     """The video is an output: a rendered run whose encoder fails at its fourth frame
     runs to its end, writes its trace and summary, and says why it has no video."""
