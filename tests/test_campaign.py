@@ -303,6 +303,7 @@ def test_a_rendered_campaign_records_its_shadow_pass_and_holds_resumes_to_it(tmp
     assert not (tmp_path / "bad").exists() and not (tmp_path / "kin").exists()
 
 
+@pytest.mark.slow
 def test_a_run_that_raises_is_recorded_not_fatal(tmp_path):
     s = _campaign(tmp_path, family="isolated", n=12, driver="tests.fake_drivers:RaisingDriver")
     rows = _rows(tmp_path)
@@ -409,6 +410,7 @@ def test_a_stop_signal_waits_until_a_worker_has_started():
     assert signal.getsignal(signal.SIGINT) is not signal.SIG_IGN
 
 
+@pytest.mark.slow
 def test_sigterm_stops_a_campaign_like_ctrl_c(tmp_path):
     # stopped as the first worker starts (the rejected rows come first): no traceback from its start
     _stopped_midway(tmp_path, signal.SIGTERM, 143, runs_first=0)

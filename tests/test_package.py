@@ -22,6 +22,7 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
+pytestmark = pytest.mark.slow           # a wheel built and installed by pip, and runs from it
 # the dependencies the fresh venv borrows: this environment's own site-packages
 DEPS = sysconfig.get_paths()["purelib"]
 # what only simulation, plots, campaigns and tests import (pyproject.toml's extras)
@@ -127,7 +128,6 @@ def test_installed_wheel_runs_the_paper_mission_from_elsewhere(venv, tmp_path):
     assert Path(s["scenario_file"]).resolve().is_relative_to(venv.resolve())
 
 
-@pytest.mark.slow
 def test_installed_wheel_runs_a_shipped_campaign_from_elsewhere(venv, tmp_path):
     out = tmp_path / "campaign"
     done = _run(venv, ["harness", "campaign", "isolated", "--n", "3", "--driver", "kinematic", "--workers", "1",
@@ -167,7 +167,6 @@ def _near_the_goal(sc, lateral_m: float):
 
 
 @pytest.mark.pybullet
-@pytest.mark.slow
 def test_robot_path_runs_on_the_core_dependencies_alone(venv, nominal, tmp_path):
     """The shipped unit's ``harness run --driver robot`` on its fakes (a video as the
     camera, the motor and sonar nodes on the in-process bus), from the installed wheel,

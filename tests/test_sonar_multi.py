@@ -16,7 +16,7 @@ from harness import world
 from harness.perception import ObstacleTracker
 from harness.scenario import SCENARIO_DIR, CylinderCfg, StartCfg, load_scenario
 
-pytestmark = pytest.mark.pybullet
+pytestmark = [pytest.mark.pybullet, pytest.mark.slow]
 
 D_PLUS = 0.70
 #: d_av against the exact cylinder: the worst over the six drives below was 3.9 cm
@@ -72,7 +72,6 @@ def _drives():
     return out
 
 
-@pytest.mark.slow
 def test_every_cylinder_within_d_plus_is_tracked_with_a_stable_identity(paper):
     """Six drives (straight and on arcs of 2.5 m radius) past two or three cylinders,
     low (0.4 m) and tall, radius 0.25–0.4 m, passed at 0.36–0.40 m, 0.4–0.9 m apart.
