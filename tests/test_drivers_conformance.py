@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 import drivers
-from drivers.conformance import CHECKS, ConformanceError, check_driver, run_check
+from drivers.conformance import (CHECKS, ConformanceError, check_driver, commands_move_the_robot_as_eq1,
+                                 odometry_heading_follows_omega, run_check)
 from drivers.kinematic import KinematicDriver
 
 # and the simulated backends behind the impairments wrapper (drivers.impaired), which
@@ -63,7 +64,31 @@ class Backend:
         return drivers.create(self.name, sc, **self.options)
 
 
-@pytest.fixture(params=BACKENDS)
+# the backends that need PyBullet (the robot's: its camera fake is a video PyBullet renders),
+# and those that run in real time (a motion test waits its periods out)
+NEEDS_PYBULLET = {"pybullet", "impaired:pybullet", "robot"}
+REAL_TIME = {"hil", "robot"}
+
+
+def _backends(slow=frozenset()) -> list:
+    return [pytest.param(b, id=b, marks=[m for m, on in ((pytest.mark.pybullet, b in NEEDS_PYBULLET),
+                                                         (pytest.mark.slow, b in slow)) if on])
+            for b in BACKENDS]
+
+
+# the checks that wait their periods out on a real-time backend
+WAITS = {commands_move_the_robot_as_eq1, odometry_heading_follows_omega}
+
+
+def _cases() -> list:
+    """(backend, check) for every backend and every check, marked as they need."""
+    return [pytest.param(b.values[0], check, id=f"{b.id}-{check.__name__}",
+                         marks=list(b.marks) + ([pytest.mark.slow] if check in WAITS and b.values[0] in REAL_TIME
+                                                else []))
+            for b in _backends() for check in CHECKS]
+
+
+@pytest.fixture
 def backend(request):
     with contextlib.ExitStack() as stack:
         yield Backend(request.param, stack, request)
@@ -103,7 +128,7 @@ def test_unknown_backend_is_a_clear_error(nominal):
         drivers.create("nope", nominal)
 
 
-@pytest.mark.parametrize("check", CHECKS, ids=lambda c: c.__name__)
+@pytest.mark.parametrize("backend,check", _cases(), indirect=["backend"])
 def test_the_backend_keeps_the_protocol(backend, check, nominal, noisy):
     """drivers.conformance's checks (the public ``check_driver``), one at a time."""
     run_check(check, backend.make, nominal, noisy)

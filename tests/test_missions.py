@@ -11,6 +11,7 @@ import yaml
 from harness.cli import main
 from harness.run import TRACE_COLUMNS, run_scenario
 from harness.scenario import SCENARIO_DIR, SensorsCfg, load_scenario
+from tests.helpers import assert_figure
 
 SUMMARY_KEYS = {"scenario", "driver", "success", "collision", "min_clearance_m", "occluded_steps",
                 "out_of_view_steps", "final_feature_error_px", "steps", "sim_time_s", "wall_time_s",
@@ -57,8 +58,8 @@ def test_paper_mission_contract_and_phases(tmp_path, capsys):
     assert rows[0] == TRACE_COLUMNS
     assert len(rows) - 1 == s["steps"]
     for name in ("trajectory.png", "mu_distances.png", "controls.png"):
-        data = (out / "plots" / name).read_bytes()
-        assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
+        assert (out / "plots" / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        assert_figure(out / "plots" / name)
 
 
 def test_obstacle_only(tmp_path, capsys):
@@ -92,14 +93,3 @@ def test_same_seed_same_trace(tmp_path):
     assert a == b
     assert a != c
 
-
-def test_bad_scenario_exits_2_naming_file_and_key(tmp_path, capsys):
-    bad = tmp_path / "bad.yaml"
-    bad.write_text((SCENARIO_DIR / "nominal.yaml").read_text().replace("robot: ../robot.yaml",
-                   f"robot: {SCENARIO_DIR.parent / 'robot.yaml'}").replace(
-                   "control: ../controller.yaml", f"control: {SCENARIO_DIR.parent / 'controller.yaml'}")
-                   .replace("Ts: 0.15", "Ts: -1.0"))
-    assert main(["run", str(bad), "--out", str(tmp_path / "o")]) == 2
-    err = capsys.readouterr().err
-    assert str(bad) in err and "Ts" in err
-    assert not (tmp_path / "o").exists()

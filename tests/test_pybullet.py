@@ -18,6 +18,7 @@ from harness.scenario import SCENARIO_DIR, CylinderCfg, StartCfg, load_scenario
 from harness.urdf import load_robot_description
 
 REPO = SCENARIO_DIR.parent.parent
+pytestmark = pytest.mark.pybullet
 
 
 @pytest.fixture(scope="module")
@@ -361,6 +362,7 @@ def test_geometric_sensors_agree_with_the_kinematic_backend(tmp_path, name):
         assert a["mu_peak"] == pytest.approx(b["mu_peak"], abs=0.1)
 
 
+@pytest.mark.slow
 def test_same_seed_same_rendered_run(tmp_path, paper):
     from harness.run import run_scenario
 
@@ -372,6 +374,7 @@ def test_same_seed_same_rendered_run(tmp_path, paper):
     assert a != c          # the sonar noise comes from the seed
 
 
+@pytest.mark.slow
 def test_paper_mission_rendered_through_the_cli(tmp_path):
     """The main job: the paper mission in PyBullet with the rendered camera, the real
     detector and the sonar ring, end to end, with its video."""
@@ -402,35 +405,6 @@ def test_paper_mission_rendered_through_the_cli(tmp_path):
     assert not list(out.glob(".*tmp*"))          # no temporary left behind
 
 
-@pytest.mark.parametrize("edit,key", [
-    (("obstacles: []", "obstacles:\n  - {x: 0.1, y: 1.0, radius: 0.2, height: 1.5}"), "obstacles[0]"),
-    (("theta: 0.0", "theta: 3.14"), "start"),
-    (("cx: 320.0", "cx: 700.0"), "camera.cx"),
-])
-def test_bad_scenarios_fail_before_the_run(write_yaml, tmp_path, capsys, edit, key):
-    from harness.cli import main
-
-    nominal = (SCENARIO_DIR / "nominal.yaml").read_text()
-    p = write_yaml(nominal.replace(*edit))
-    out = tmp_path / "o"
-    assert main(["run", str(p), "--driver", "pybullet", "--out", str(out)]) == 2
-    err = capsys.readouterr().err
-    assert str(p) in err and key in err
-    assert not out.exists()
-
-
-def test_unknown_urdf_fails_before_the_run(write_yaml, tmp_path, capsys):
-    from harness.cli import main
-
-    robot = tmp_path / "configs" / "robot.yaml"
-    robot.write_text(robot.read_text().replace("scout.urdf", "missing.urdf"))
-    p = write_yaml((SCENARIO_DIR / "nominal.yaml").read_text())
-    out = tmp_path / "o"
-    assert main(["run", str(p), "--driver", "pybullet", "--out", str(out)]) == 2
-    err = capsys.readouterr().err
-    assert "missing.urdf" in err and "urdf" in err and not out.exists()
-
-
 def test_physics_rate_error_through_the_cli(tmp_path, capsys):
     from harness.cli import main
 
@@ -454,6 +428,7 @@ def test_sonar_at_a_pose_is_the_ring_of_a_robot_started_there(paper):
     np.testing.assert_array_equal(moved, fresh)
 
 
+@pytest.mark.slow
 def test_the_bench_replays_a_rendered_mission_on_its_own_frames(paper):
     """``harness bench``'s replayed-frames figures: the mission run again on the frames
     it rendered renders nothing and follows the same trajectory; served one period

@@ -16,6 +16,8 @@ from harness import world
 from harness.perception import ObstacleTracker
 from harness.scenario import SCENARIO_DIR, CylinderCfg, StartCfg, load_scenario
 
+pytestmark = [pytest.mark.pybullet, pytest.mark.slow]
+
 D_PLUS = 0.70
 #: d_av against the exact cylinder: the worst over the six drives below was 3.9 cm
 #: (p95 1.0 cm; a low wide cylinder seen by its cones' edge rays), with 1 cm range
