@@ -34,14 +34,16 @@ from harness.scenario import SCENARIO_DIR, load_scenario
 GOLDEN = Path(__file__).parent / "golden"
 RTOL = ATOL = 1e-6
 
-MISSIONS = [(name, "kinematic", None) for name in
-            ("paper", "nominal", "obstacle_only", "occlusion_only", "posts", "paper_dead_time")]
-MISSIONS += [("paper", "pybullet", "geometric"), ("posts", "pybullet", "geometric")]
-
 
 def _id(m) -> str:
     name, driver, sensors = m
     return f"{name}-{driver}" + (f"-{sensors}" if sensors else "")
+
+
+MISSIONS = [(name, "kinematic", None) for name in
+            ("paper", "nominal", "obstacle_only", "occlusion_only", "posts", "paper_dead_time")]
+MISSIONS += [pytest.param(m, marks=[pytest.mark.pybullet, pytest.mark.slow], id=_id(m))
+             for m in (("paper", "pybullet", "geometric"), ("posts", "pybullet", "geometric"))]
 
 
 def _trace(tmp_path: Path, name: str, driver: str, sensors: str | None) -> str:
