@@ -222,9 +222,9 @@ def _cmd_sweep(args, spec) -> int:
 
 
 def _cmd_bench(args) -> int:
-    from harness.bench import run_bench
+    from harness.tools.bench import run_bench
 
-    from harness.bench import WORKER_MEMORY_WARMUP
+    from harness.tools.bench import WORKER_MEMORY_WARMUP
     if args.worker_memory and args.worker_memory <= WORKER_MEMORY_WARMUP + 1:
         print(f"harness bench: error: --worker-memory {args.worker_memory}: must be more than "
               f"{WORKER_MEMORY_WARMUP + 1} (runs after the first {WORKER_MEMORY_WARMUP} give the growth)",

@@ -630,7 +630,7 @@ def write_outputs(out: Path, run: Run, res: RunResult, plots: bool = True) -> No
             print("harness: plots not written: matplotlib is not installed (the core install; the sim extra "
                   "has it, or pass --no-plots)", file=sys.stderr)
             return
-        from harness.plots import write_plots
+        from harness.run_plots import write_plots
         write_plots(out / "plots", run.sc, out / "trace.csv")
 
 

@@ -525,7 +525,7 @@ def test_a_perception_fault_stops_the_robot_for_that_period_and_the_run_goes_on(
 
 
 def test_bench_worker_memory_needs_runs_past_the_warm_up(capsys):
-    from harness.bench import WORKER_MEMORY_WARMUP
+    from harness.tools.bench import WORKER_MEMORY_WARMUP
     from harness.cli import main
 
     assert main(["bench", "--worker-memory", str(WORKER_MEMORY_WARMUP + 1)]) == 2

@@ -479,7 +479,7 @@ def test_rendered_hil_paper_mission_matches_direct_pybullet(tmp_path):
     platform the camera pose does not fix it (the two runs differ there by ~0.5 rad).
     Without the sonar track (docs/reference.md, "The PyBullet backend": obstacle tracking) it lost the target in 1 of
     16 runs; with it, 16 of 16 succeeded (BENCHMARKS.md)."""
-    from harness.bench import final_camera_pose
+    from harness.tools.bench import final_camera_pose
     from harness.canlog import check_frames
     from harness.run import run_scenario
 

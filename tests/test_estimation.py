@@ -111,7 +111,7 @@ def test_the_estimate_along_the_paper_mission_against_its_true_poses(paper_trace
     mission: the estimate scored against the projection from the trace's true poses.
     The kinematic world applies each command exactly over the period, so RK4's error
     is its truncation error alone; Euler's grows with the age."""
-    from harness.estimation_bench import hidden_errors
+    from harness.tools.estimation_bench import hidden_errors
 
     sc, rows = paper_trace
     errs = hidden_errors(sc, rows)

@@ -77,3 +77,14 @@ def test_no_import_cycle_between_the_projects_modules():
     graph = {n: _imports(n, p, mods) for n, p in mods.items()}
     assert "harness.campaign.runner" in graph["harness.campaign.report"]     # the graph sees the imports
     assert _cycles(graph) == []
+
+
+def test_only_the_cli_and_the_tools_import_the_tools():
+    """harness.tools (bench, placement search) is for developers: the runtime, the
+    drivers and the campaign never import it; the CLI imports a tool when its command runs."""
+    mods = _modules()
+    assert "harness.tools.bench" in mods
+    importers = {n for n, p in mods.items()
+                 if any(m == "harness.tools" or m.startswith("harness.tools.") for m in _imports(n, p, mods))}
+    assert "harness.cli" in importers                                           # the check sees the CLI's
+    assert importers - {"harness.cli"} == {n for n in importers if n.startswith("harness.tools")}

@@ -172,7 +172,7 @@ def test_run_control_overrides_are_checked_before_anything_is_written(tmp_path, 
 
 
 def test_placement_control_overrides_are_checked(tmp_path, capsys):
-    from harness.placement import main
+    from harness.tools.placement import main
 
     rep = tmp_path / "rep.json"
     assert main([str(SCENARIO_DIR / "paper.yaml"), "--report", str(rep), "--control", "occlusion=sometimes"]) == 2

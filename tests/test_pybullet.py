@@ -460,7 +460,7 @@ def test_the_bench_replays_a_rendered_mission_on_its_own_frames(paper):
     late, the same frames give another (so the bench's comparison can fail); with a
     render between periods whose image is thrown away, it renders and still follows
     the recorded trajectory."""
-    from harness.bench import record_frames, replay_frames, replayed_frames
+    from harness.tools.bench import record_frames, replay_frames, replayed_frames
 
     sc = replace(paper, duration=1.5)
     ref, frames = record_frames(sc)

@@ -55,7 +55,7 @@ def test_trace_streams_to_disk_while_the_run_goes(tmp_path):
 
 
 def test_plots_do_not_import_the_runner():
-    code = "import sys, harness.plots; assert 'harness.run' not in sys.modules, 'import cycle'"
+    code = "import sys, harness.run_plots; assert 'harness.run' not in sys.modules, 'import cycle'"
     subprocess.run([sys.executable, "-c", code], check=True)
 
 

@@ -1,5 +1,5 @@
 # The mission of the paper's section IV: two cylindrical obstacles between the robot
-# and the target. Placement from `python -m harness.placement` (see docs/reference.md, "The paper
+# and the target. Placement from `python -m harness.tools.placement` (see docs/reference.md, "The paper
 # mission"), with the shared gains of configs/controller.yaml.
 name: paper
 seed: 0

@@ -1,7 +1,7 @@
 """Systematic search of obstacle placements that show the phases of the paper's
 section IV, with the shipped gains (never tuned per scenario).
 
-    python -m harness.placement configs/scenarios/paper.yaml --report placement.json
+    python -m harness.tools.placement configs/scenarios/paper.yaml --report placement.json
 
 Obstacle 0 is searched first (bypassed with μ_ob = 1 while μ_oa stays 0), then
 obstacle 1 with obstacle 0 fixed (μ_oa and μ_ob both reach 1, then μ_ob rises again
@@ -94,10 +94,10 @@ def main(argv=None) -> int:
         sc = load_scenario(a.scenario, check=False)
         if a.control:
             from harness.campaign.campaign import control_overrides, with_control
-            sc = with_control(sc, control_overrides(tuple(a.control), "harness.placement"),
-                              "harness.placement --control")
+            sc = with_control(sc, control_overrides(tuple(a.control), "harness.tools.placement"),
+                              "harness.tools.placement --control")
     except ConfigError as exc:
-        print(f"harness.placement: error: {exc}", file=sys.stderr)
+        print(f"harness.tools.placement: error: {exc}", file=sys.stderr)
         return 2
     if a.start is not None:
         sc = replace(sc, start=StartCfg(*a.start))

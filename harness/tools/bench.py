@@ -355,7 +355,7 @@ def estimation_accuracy(pybullet: bool = True) -> dict:
     (starts where μ_ob > 0: the paper mission's and obstacle_only's), on the kinematic
     backend (the command applied exactly: integration error alone) and on pybullet
     (wheel dynamics: the model's error too)."""
-    from harness.estimation_bench import hidden_errors, summary
+    from harness.tools.estimation_bench import hidden_errors, summary
 
     res = {}
     scenarios = {n: load_scenario(SCENARIO_DIR / f"{n}.yaml") for n in ("paper", "obstacle_only")}
