@@ -25,6 +25,13 @@ def _folder(text: str) -> str:
     return text
 
 
+def _file(text: str) -> str:
+    """An output file argument: an empty one (an unset shell variable) is refused."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("an empty path (an unset shell variable?): name a file")
+    return text
+
+
 def _on_sigterm(*_):
     raise Terminated()
 
@@ -221,18 +228,49 @@ def _cmd_sweep(args, spec) -> int:
     return 0
 
 
-def _cmd_bench(args) -> int:
-    from harness.tools.bench import run_bench
+def _bench_command(args) -> str:
+    """The ``harness bench`` command line that ``args`` stand for (written into the
+    Markdown, which that command regenerates)."""
+    parts = ["harness bench"]
+    for flag, value in (("--quick", args.quick), ("--no-pybullet", args.no_pybullet), ("--estimation", args.estimation),
+                        ("--impairments", args.impairments)):
+        if value:
+            parts.append(flag)
+    for flag, value, default in (("--hil-runs", args.hil_runs, None), ("--seeds", args.seeds, 0),
+                                 ("--campaign", args.campaign, 0), ("--worker-memory", args.worker_memory, 0)):
+        if value != default:
+            parts.append(f"{flag} {value}")
+    parts.append("--markdown" if args.markdown == "-" else f"--markdown {args.markdown}")
+    return " ".join(parts)
 
-    from harness.tools.bench import WORKER_MEMORY_WARMUP
+
+def _cmd_bench(args) -> int:
+    from harness.tools.bench import WORKER_MEMORY_WARMUP, run_bench
+
     if args.worker_memory and args.worker_memory <= WORKER_MEMORY_WARMUP + 1:
         print(f"harness bench: error: --worker-memory {args.worker_memory}: must be more than "
               f"{WORKER_MEMORY_WARMUP + 1} (runs after the first {WORKER_MEMORY_WARMUP} give the growth)",
               file=sys.stderr)
         return 2
+    if args.markdown == "-" and args.json:
+        print("harness bench: error: --markdown without a PATH prints the Markdown; --json would print over it "
+              "(give --markdown a PATH to write the file and print the JSON)", file=sys.stderr)
+        return 2
+    if args.markdown not in (None, "-") and not Path(args.markdown).resolve().parent.is_dir():
+        print(f"harness bench: error: --markdown {args.markdown}: its folder does not exist", file=sys.stderr)
+        return 2
     res = run_bench(quick=args.quick, pybullet=not args.no_pybullet, hil_runs=args.hil_runs, seeds=args.seeds,
                     campaign=args.campaign, estimation=args.estimation, worker_memory_runs=args.worker_memory,
                     impairments=args.impairments)
+    if args.markdown is not None:
+        from harness.tools.bench_markdown import render
+
+        md = render(res, _bench_command(args))
+        if args.markdown == "-":
+            print(md, end="")
+            return 0
+        Path(args.markdown).write_text(md, encoding="utf-8")
+        print(f"harness bench: wrote {args.markdown}", file=sys.stderr)
     if args.json:
         print(json.dumps(res, indent=2))
     else:
@@ -350,6 +388,9 @@ def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     c.set_defaults(func=_cmd_campaign)
     b = sub.add_parser("bench", help="measure the control core, the kinematic and the pybullet missions")
     b.add_argument("--json", action="store_true")
+    b.add_argument("--markdown", nargs="?", const="-", default=None, type=_file, metavar="PATH",
+                   help="print the figures as Markdown tables, each against its goal, with the machine and the "
+                        "date; with PATH, write them to PATH (and print the figures as without it): BENCHMARKS.md is this")
     b.add_argument("--quick", action="store_true", help="fewer repetitions")
     b.add_argument("--no-pybullet", action="store_true", help="skip the pybullet missions")
     b.add_argument("--hil-runs", type=int, default=None, metavar="N",
