@@ -259,13 +259,15 @@ def _cmd_bench(args) -> int:
     if args.markdown not in (None, "-") and not Path(args.markdown).resolve().parent.is_dir():
         print(f"harness bench: error: --markdown {args.markdown}: its folder does not exist", file=sys.stderr)
         return 2
+    if args.markdown is not None:
+        from harness.tools.bench_markdown import machine, render
+
+        host = machine()                   # before the bench loads the machine itself
     res = run_bench(quick=args.quick, pybullet=not args.no_pybullet, hil_runs=args.hil_runs, seeds=args.seeds,
                     campaign=args.campaign, estimation=args.estimation, worker_memory_runs=args.worker_memory,
                     impairments=args.impairments)
     if args.markdown is not None:
-        from harness.tools.bench_markdown import render
-
-        md = render(res, _bench_command(args))
+        md = render(res, _bench_command(args), host)
         if args.markdown == "-":
             print(md, end="")
             return 0

@@ -15,7 +15,7 @@ from harness.tools import bench_markdown as BM
 
 REPO = Path(__file__).resolve().parents[1]
 HOST = {"cpu": "Test CPU 9000", "cores": "7", "os": "Linux 6.1 x86_64", "python": "3.11.9", "numpy": "2.0.1",
-        "pybullet": "3.2.6"}
+        "pybullet": "3.2.6", "load": "1.5"}
 FIGURES = {
     "machine": "x86_64", "python": "3.11.9",                        # stated by the header line, not rows
     "control_tick_median_us": 40.0,                                # goal ≤ 100 µs: met
@@ -89,9 +89,11 @@ def test_the_header_names_the_machine_the_date_and_the_command():
     md = BM.render(FIGURES, "harness bench --quick --markdown BENCHMARKS.md", HOST, "2027-01-02")
     (line,) = [ln for ln in md.splitlines() if ln.startswith("Measured ")]
     for part in ("2027-01-02", "Test CPU 9000", "7 cores", "Linux 6.1 x86_64", "Python 3.11.9", "numpy 2.0.1",
-                 "pybullet 3.2.6"):
+                 "pybullet 3.2.6", "load average 1.5"):
         assert part in line, part
     assert "```\nharness bench --quick --markdown BENCHMARKS.md\n```" in md
+    assert "With `--quick`" in line
+    assert "With `--quick`" not in BM.render(FIGURES, "harness bench --markdown B.md", HOST, "2027-01-02")
     host = BM.machine()
     assert host.keys() == HOST.keys() and all(host.values())
 

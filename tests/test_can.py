@@ -478,7 +478,7 @@ def test_rendered_hil_paper_mission_matches_direct_pybullet(tmp_path):
     of the direct PyBullet run's. The base heading is left free: with the pan
     platform the camera pose does not fix it (the two runs differ there by ~0.5 rad).
     Without the sonar track (docs/reference.md, "The PyBullet backend": obstacle tracking) it lost the target in 1 of
-    16 runs; with it, 16 of 16 succeeded (BENCHMARKS.md)."""
+    16 runs; with it, 16 of 16 succeeded (`harness bench --hil-runs 16`)."""
     from harness.tools.bench import final_camera_pose
     from harness.canlog import check_frames
     from harness.run import run_scenario

@@ -126,7 +126,7 @@ class PyBulletClient:
     plugin keeps each run's decoded board texture (``loadTexture``) after
     ``resetSimulation``, about 1.3 MB a run, which a fresh connection frees (a
     rendered worker grew 1.3-1.5 MB a run without it, 0.4 MB with it: ``harness bench
-    --worker-memory 100``, BENCHMARKS.md).
+    --worker-memory 100``).
     A run sees the same world either way: each starts from ``resetSimulation``."""
 
     RECYCLE_AFTER = 10        # runs; a reconnect costs about 0.4 s with the EGL plugin

@@ -23,7 +23,7 @@ RATED = OUTCOMES[:6]      # the controller's outcomes, the ones a rate counts (n
 _CLIENT = None                 # this worker's PyBullet connection
 # A worker process is replaced after this many runs: PyBullet keeps every obstacle
 # mesh it has loaded (one file a shape) for the life of the process, reconnects or
-# not, so a rendered worker still grows about 0.4 MB a run (BENCHMARKS.md); a fresh
+# not, so a rendered worker still grows about 0.4 MB a run (harness bench --worker-memory); a fresh
 # process every 200 runs bounds that at some 80 MB for a few seconds of start-up.
 # Scenario i is a pure function of its inputs, so which process runs it changes nothing.
 WORKER_MAX_RUNS = 200

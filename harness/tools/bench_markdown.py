@@ -76,7 +76,8 @@ LABELS = {
     "local_w1": "1 local worker process", "local_w2": "2 local worker processes",
     "ray_w2": "Ray tasks on a local 2-CPU instance",
     "recycled": "reconnected every 10 runs (shipped)", "kept": "one connection kept throughout",
-    "ideal": "no impairments", "impaired": "impaired", "compensated": "impaired and compensated",
+    "ideal": "no impairments", "impaired": "every timing and actuator model on",
+    "compensated": "every timing and actuator model on, and the controller's compensations",
     "ideal_camera": "camera at its defaults", "camera": "every camera model on",
 }
 
@@ -188,7 +189,7 @@ _row(S, "estimation_(kinematic|pybullet)_(paper|avoidance)_starts", "", "{0}, {1
 
 S = "Impairments' cost (--impairments)"
 _row(S, "impairments_kinematic_(ideal|impaired|compensated)_tick_us", "µs",
-     "kinematic tick, {0} (impaired: every timing and actuator model on)")
+     "kinematic tick, {0}")
 _row(S, "impairments_kinematic_ratio", "×", "impaired kinematic tick over the ideal one")
 _row(S, "impairments_kinematic_compensated_ratio", "×", "compensated kinematic tick over the ideal one")
 _row(S, "impairments_rendered_(ideal_camera|camera)_tick_ms", "ms",
@@ -197,12 +198,12 @@ _row(S, "impairments_rendered_camera_added_ms", "ms", "what the camera models ad
 _row(S, "impairments_rendered_camera_model_stage_ms", "ms", "the camera model's own stage")
 
 S = "A rendered campaign worker's memory (--worker-memory N: N short runs on one PyBullet client)"
-_row(S, "worker_memory_runs", "", "runs")
+_row(S, "worker_memory_runs", "", "short rendered runs (0.6 s) on one client, each way")
 _row(S, "worker_memory_(recycled|kept)_reconnect_every", "", "{0}: runs a connection (none: never reconnected)")
 _row(S, "worker_memory_(recycled|kept)_rss_mb", "MB", "{0}: resident set after the warm-up and at the end")
 _row(S, "worker_memory_(recycled|kept)_growth_mb_per_run", "MB", "{0}: resident set's growth a run")
 _row(S, "worker_memory_(recycled|kept)_s_per_run", "s", "{0}: wall time a run")
-_row(S, "worker_memory_(recycled|kept)", "", "{0}")
+_row(S, "worker_memory_(recycled|kept)", "", "{0}: the resident set (where /proc has none)")
 
 #: run_bench's keys that the header line states instead of a row
 HEADER_KEYS = ("machine", "python")
@@ -245,8 +246,9 @@ def verdict(key: str, v, figures: dict) -> str:
 
 
 def machine() -> dict[str, str]:
-    """The machine the figures were measured on: CPU model, cores, OS, Python and the
-    versions of numpy and pybullet."""
+    """The machine the figures were measured on: CPU model, cores, OS, Python, the
+    versions of numpy and pybullet, and its 1-minute load average now (taken before the
+    bench starts, it says how busy others kept a shared machine)."""
     from importlib import metadata
 
     cpu = ""
@@ -261,15 +263,20 @@ def machine() -> dict[str, str]:
             versions[dist] = metadata.version(dist)
         except metadata.PackageNotFoundError:
             versions[dist] = "not installed"
+    try:
+        load = f"{os.getloadavg()[0]:.1f}"
+    except (AttributeError, OSError):
+        load = "unknown"
     return {"cpu": cpu or platform.processor() or platform.machine(), "cores": str(os.cpu_count()),
             "os": f"{platform.system()} {platform.release()} {platform.machine()}",
-            "python": platform.python_version(), **versions}
+            "python": platform.python_version(), **versions, "load": load}
 
 
 def render(figures: dict, command: str, host: dict[str, str] | None = None, date: str | None = None) -> str:
     """BENCHMARKS.md: the intro, the machine and the date, then one table a section of
     ``figures`` (run_bench's result, in its order). ``command``: the exact command
-    line that measured them, which regenerates the file."""
+    line that measured them, which regenerates the file; ``host``: ``machine()`` as it
+    was when the bench started."""
     host = host if host is not None else machine()
     date = date or datetime.date.today().isoformat()
     lines = [
@@ -296,7 +303,10 @@ def render(figures: dict, command: str, host: dict[str, str] | None = None, date
         "vcan0 (in a VM) come from `pytest -s tests/test_socketcan.py` (its `figures.json`).",
         "",
         f"Measured {date} on {host['cpu']}, {host['cores']} cores, {host['os']}; Python {host['python']}, "
-        f"numpy {host['numpy']}, pybullet {host['pybullet']}.",
+        f"numpy {host['numpy']}, pybullet {host['pybullet']}; load average {host['load']} when it started."
+        + (" With `--quick`: one run of each mission where the full bench takes the median of three, so these "
+           "figures are noisier (the full bench takes several minutes on two cores)."
+           if "--quick" in command.split() else ""),
     ]
     sections: dict[str, list[str]] = {}
     for key, v in figures.items():
