@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
+import shlex
 import sys
 from pathlib import Path
 
@@ -240,7 +242,7 @@ def _bench_command(args) -> str:
                                  ("--campaign", args.campaign, 0), ("--worker-memory", args.worker_memory, 0)):
         if value != default:
             parts.append(f"{flag} {value}")
-    parts.append("--markdown" if args.markdown == "-" else f"--markdown {args.markdown}")
+    parts.append("--markdown" if args.markdown == "-" else f"--markdown {shlex.quote(args.markdown)}")
     return " ".join(parts)
 
 
@@ -256,9 +258,15 @@ def _cmd_bench(args) -> int:
         print("harness bench: error: --markdown without a PATH prints the Markdown; --json would print over it "
               "(give --markdown a PATH to write the file and print the JSON)", file=sys.stderr)
         return 2
-    if args.markdown not in (None, "-") and not Path(args.markdown).resolve().parent.is_dir():
-        print(f"harness bench: error: --markdown {args.markdown}: its folder does not exist", file=sys.stderr)
-        return 2
+    if args.markdown not in (None, "-"):       # refused now, not after minutes of measuring
+        target = Path(args.markdown)
+        why = ("its folder does not exist" if not target.resolve().parent.is_dir() else
+               "a folder" if target.is_dir() else
+               "not writable" if not os.access(target if target.exists() else target.resolve().parent, os.W_OK)
+               else None)
+        if why:
+            print(f"harness bench: error: --markdown {args.markdown}: {why}", file=sys.stderr)
+            return 2
     if args.markdown is not None:
         from harness.tools.bench_markdown import machine, render
 

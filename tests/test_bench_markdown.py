@@ -114,6 +114,9 @@ def test_the_cli_prints_writes_and_names_its_command(tmp_path, monkeypatch, caps
     assert _rows(written) == _rows(out)
     assert '"control_tick_median_us": 40.0' in capsys.readouterr().out          # --json still printed
     assert seen[1]["campaign"] == 100 and seen[1]["hil_runs"] == 2 and seen[0]["quick"] is True
+    spaced = tmp_path / "a b.md"
+    assert main(["bench", "--markdown", str(spaced)]) == 0
+    assert f"harness bench --markdown '{spaced}'\n" in spaced.read_text(encoding="utf-8")     # quoted: it runs
 
 
 def test_the_cli_refuses_before_measuring(tmp_path, monkeypatch, capsys):
@@ -124,6 +127,8 @@ def test_the_cli_refuses_before_measuring(tmp_path, monkeypatch, capsys):
     assert "--json would print over it" in capsys.readouterr().err
     assert main(["bench", "--markdown", str(tmp_path / "no" / "B.md")]) == 2
     assert f"--markdown {tmp_path / 'no' / 'B.md'}: its folder does not exist" in capsys.readouterr().err
+    assert main(["bench", "--markdown", str(tmp_path)]) == 2
+    assert f"--markdown {tmp_path}: a folder" in capsys.readouterr().err
     with pytest.raises(SystemExit) as exc:
         main(["bench", "--markdown", ""])
     assert exc.value.code == 2 and "an empty path" in capsys.readouterr().err
