@@ -93,9 +93,9 @@ LAYERS = (
     ("scenario", ("harness.scenario",)),            # a run's typed configuration: model and control keys
     ("perception", ("harness.perception",)),
     ("drivers", ("drivers",)),
-    ("runtime", ("harness.loop", "harness.run", "harness.summary", "harness.video", "harness.run_plots", "harness.plots")),
-    ("tools", ("drivers.conformance", "harness.campaign", "harness.tools", "harness.canlog", "harness.cli", "harness.__main__",
-               "harness.bench", "harness.estimation_bench", "harness.placement")),
+    ("runtime", ("harness.loop", "harness.run", "harness.summary", "harness.video", "harness.run_plots")),
+    ("tools", ("drivers.conformance", "harness.campaign", "harness.tools", "harness.canlog", "harness.cli",
+               "harness.__main__")),
 )
 _RANK = {prefix: i for i, (_, prefixes) in enumerate(LAYERS) for prefix in prefixes}
 
@@ -135,3 +135,14 @@ def test_modules_import_only_their_own_layer_and_those_below():
     graph = {n: _imports(n, p, mods) for n, p in mods.items()}
     assert "harness.messages" in graph["drivers.base"]          # the graph sees the imports
     assert _upward(graph) == []
+
+
+def test_only_the_cli_and_the_tools_import_the_tools():
+    """harness.tools (bench, placement search) is for developers: the runtime, the
+    drivers and the campaign never import it; the CLI imports a tool when its command runs."""
+    mods = _modules()
+    assert "harness.tools.bench" in mods
+    importers = {n for n, p in mods.items()
+                 if any(m == "harness.tools" or m.startswith("harness.tools.") for m in _imports(n, p, mods))}
+    assert "harness.cli" in importers                                           # the check sees the CLI's
+    assert importers - {"harness.cli"} == {n for n in importers if n.startswith("harness.tools")}
