@@ -1,4 +1,9 @@
-"""``harness`` command line."""
+"""``harness`` command line: the parser and each subcommand's handler.
+
+Over 500 lines on purpose: every handler is a few lines that call the library
+(run, campaign, bench, the CAN nodes, check-frames, replay) and they share the
+backends' flags, the error exits and the SIGTERM rule; one file is the command
+line's one place."""
 
 from __future__ import annotations
 

@@ -1,4 +1,8 @@
-"""``harness bench``: measured figures, printed (never asserted in tests)."""
+"""``harness bench``: measured figures, printed (never asserted in tests).
+
+Over 500 lines on purpose: one function per measured figure (the loop's tick,
+real-time factors, the harness's share, HIL against direct, the campaign rate,
+estimation drift, worker memory, the impairments' cost), each short and alone."""
 
 from __future__ import annotations
 

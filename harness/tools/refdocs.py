@@ -1,4 +1,5 @@
-"""The reference pages under ``docs/reference/``, generated from the code.
+"""The reference pages under ``docs/reference/``, generated from the code (over 500
+lines on purpose: one short section per page, CLI, keys, outputs, CAN frames).
 
     python -m harness.tools.refdocs            # write the pages
     python -m harness.tools.refdocs --check    # exit 1 naming each page the code no longer gives
