@@ -219,11 +219,13 @@ def load_yaml(path: str | Path) -> Any:
 def resolve_shipped(name: str, folder: Path, what: str) -> Path:
     """A path, or the name of a file shipped in ``folder`` (``paper`` → folder/paper.yaml)."""
     p = Path(name)
-    if p.suffix in (".yaml", ".yml") or p.exists():
+    if p.suffix in (".yaml", ".yml") or p.is_file():
         return p
     cand = folder / f"{name}.yaml"
     if cand.exists():
-        return cand
+        return cand             # a shipped name, even where a folder of that name is here (results of it)
+    if p.exists():
+        return p                # a folder: its loader says so
     known = ", ".join(sorted(q.stem for q in folder.glob("*.yaml")))
     raise ConfigError(p, "", f"no such {what} file or shipped {what} (shipped: {known})")
 

@@ -107,3 +107,15 @@ def test_resolve_shipped_names():
     assert resolve_scenario("nominal") == SCENARIO_DIR / "nominal.yaml"
     with pytest.raises(ConfigError, match="shipped: .*nominal"):
         resolve_scenario("no_such_scenario")
+
+
+def test_a_shipped_name_is_not_shadowed_by_a_folder_of_that_name(tmp_path, monkeypatch):
+    """`harness run posts --out posts`, then `harness run posts` from the same folder: the
+    name is still the shipped scenario, not the results folder; a file of that name wins."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "posts").mkdir()
+    assert resolve_scenario("posts") == SCENARIO_DIR / "posts.yaml"
+    (tmp_path / "mine").mkdir()
+    assert resolve_scenario("mine") == tmp_path.joinpath("mine").relative_to(tmp_path)    # its loader says "folder"
+    (tmp_path / "nominal").write_text("name: x\n")
+    assert resolve_scenario("nominal") == tmp_path.joinpath("nominal").relative_to(tmp_path)

@@ -139,3 +139,16 @@ def test_a_trace_column_without_its_entry_is_an_error_naming_it(monkeypatch):
     monkeypatch.setattr(trace, "TRACE_COLUMN_DOCS", {**docs, "gone": ("m", "no such column")})
     with pytest.raises(refdocs.RefdocsError, match="no entry for d_av2_m; no such column gone"):
         refdocs.outputs_page()
+
+
+def test_every_figure_under_docs_img_has_its_command():
+    """Each figure in docs/img is one harness command's output (harness.tools.figures),
+    a command the CLI accepts, and every figure there is one of them."""
+    from harness.cli import build_parser
+    from harness.tools.figures import FIGURES
+
+    img = Path(__file__).resolve().parents[1] / "docs" / "img"
+    assert sorted(p.name for p in img.glob("*.png")) == sorted(FIGURES)
+    for name, fig in FIGURES.items():
+        args = build_parser(list(fig.command)).parse_args([*fig.command, "--out", "x"])
+        assert args.func is not None, name
