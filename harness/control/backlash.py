@@ -3,8 +3,7 @@
 Between the pan motor (its encoder) and the platform there is play b: after the motor
 reverses, it turns b before the platform follows. The image loop sees the platform
 stand still, asks for more, and once the play is taken up the platform overshoots:
-with a dead time in the loop, b = 0.4° of play held robot-like runs hunting 1.5-2 px
-about s*. The compensation is the play's inverse: when the command's sign changes, the
+with a dead time in the loop, the robot hunts about s*. The compensation is the play's inverse: when the command's sign changes, the
 motor is sent b more (b/2 on the first command, the motor's place in the play being
 unknown), at up to the pan's speed bound, spread over as many periods as that takes.
 The prediction over the dead time (harness.control.predictor) is given the command

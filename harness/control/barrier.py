@@ -11,8 +11,8 @@ unchanged):
     ḋ_i = v cos n_i,         n_i: direction of Q_i→M in the robot frame.
 
 The barrier keeps every d_i at or above a safety distance d_s inside ξ− (the
-paper's own law already enters ξ− on the shipped paper mission, down to 0.43 m
-for d− = 0.45 m, so a barrier at d− would change it) and beyond the footprint's
+paper's own law already enters ξ− on the shipped paper mission, so a barrier at
+d− would change it) and beyond the footprint's
 reach from M by a margin (configuration: ``d_safe``, 0.36 m for a reach of
 0.26 m, so the body keeps 10 cm):
 

@@ -164,8 +164,8 @@ class Controller:
         ratio = float((np.abs(q) / self._vmax).max())
         if ratio > 1.0:
             q = q / ratio
-        # np.clip's value, without its wrapper (a tenth of the period's control time): q is
-        # finite and the bounds non-zero, so min(max(·)) picks the same values
+        # np.clip's value, without its wrapper (whose dispatch costs more than the clip of
+        # three values): q is finite and the bounds non-zero, so min(max(·)) picks the same values
         return self.prev_command + np.minimum(np.maximum(q - self.prev_command, -self._amax), self._amax)
 
     def _leave_condition(self, phi: float) -> bool:
@@ -349,9 +349,9 @@ class Controller:
             # h_occ keeps the target off both the occluder and the image side (target
             # loss): the paper's 1/d_occ when only one exists; with both, a p-norm of the
             # two barriers. Their max (p = ∞) switches the gradient's sign where they
-            # cross and the pan then bangs the target between them (it came within 23 px
-            # of the side, and was lost with the HIL's latency); p = 8 stays smooth and
-            # keeps nearly the max's value
+            # cross and the pan then bangs the target between them, near enough to the
+            # side to lose it under a latency; p = 8 stays smooth and keeps nearly the
+            # max's value
             g = laws.g_occ(og, J, self.d_min)
             if og.occluder:
                 og_b = laws.occlusion_geometry(Y_img, z, None, self.intr.Y_min, self.intr.Y_max)

@@ -4,12 +4,11 @@ whole quanta of the slowest speed they turn at.
 A motor whose reference stays below its deadband d does not turn (harness.motor's
 model: stiction holds the shaft until the reference exceeds d, then it follows the
 reference). Near the goal eq. 7's command is proportional to the error, so the robot
-stops where the command falls below d, at an error of about d/λ: 0.026 rad/s at the
-pan with λ_vs = 0.3 left a robot-like run 41 px from s*.
+stops where the command falls below d, at an error of about d/λ.
 
 Lifting each slow request to ±d (the dead zone's inverse) reaches the goal but is a
 relay: its gain d/|x| grows without bound as the request x shrinks, and with a dead
-time in the loop it held robot-like runs in a limit cycle 1.5-2.5 px about s*. Here
+time in the loop it holds the robot in a limit cycle about s*. Here
 a shaft asked for less than d rests, and the motion it was asked for is owed: a
 period's request adds x·Ts to the shaft's debt, and once the debt reaches half a
 quantum (d·Ts/2) the shaft turns at ±d for that period and the quantum is paid off.

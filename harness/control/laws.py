@@ -41,7 +41,7 @@ def combination_matrix(mode: str, X, Y, z, X_star, Y_star, z_star, damping: floa
     desired pose): L_red⁺ multiplies the pixel noise along that direction by 1/0.038,
     and with a dead time and motor lags in the loop the robot hunts about s*. The
     damped inverse's gain there is σ/(σ² + μ²): the direction converges more slowly,
-    the others (σ ≫ μ) as before."""
+    the others (σ ≫ μ) nearly as undamped."""
     if mode == "desired":
         L = L_red(X_star, Y_star, z_star)
     elif mode == "current":

@@ -3,7 +3,7 @@
 A command computed from the sensors read at t reaches the motors at t + d (camera
 capture, compute, the CAN lead: controller.yaml ``dead_time_s``). Computed from the
 state at t, it acts on a state the robot has already left; with d near two periods
-the loop of eq. 18 loses its margin (issue 29's sweep). As a Smith predictor does,
+the loop of eq. 18 loses its margin. As a Smith predictor does,
 the controller therefore acts on the state at t + d, predicted from the reading at t
 and the commands already sent that take effect over [t, t + d]:
 
