@@ -11,7 +11,7 @@ def rgba_parent(image: np.ndarray) -> np.ndarray | None:
     """The (h, w, 4) view over the same pixels when ``image`` is the RGB part of an
     RGBA buffer (what the PyBullet renderer returns: ``rgba[:, :, :3]``), else None.
     OpenCV copies such a 3-channel view with a 4-byte pixel stride before converting
-    it (0.28 ms for the detector's window against 0.02 ms from the RGBA pixels)."""
+    it, so the RGBA pixels are converted directly."""
     if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8 or image.strides[1:] != (4, 1):
         return None
     base = image.base
@@ -52,8 +52,9 @@ def to_gray(cv2, image: np.ndarray) -> np.ndarray:
 
 def to_bgr(cv2, image: np.ndarray) -> np.ndarray:
     """RGB (or the RGB part of RGBA) → a new contiguous BGR image, OpenCV's channel
-    order. From the renderer's RGBA buffer directly: numpy's copy of the reversed,
-    4-byte-strided view took about 2 ms a 640×480 frame, OpenCV's shuffle 0.06 ms."""
+    order. From the renderer's RGBA buffer directly: OpenCV's channel shuffle reads
+    the 4-byte stride as it is, and numpy's copy of the reversed, strided view costs
+    many times more."""
     rgba = rgba_parent(image)
     if rgba is not None:
         return cv2.cvtColor(rgba, cv2.COLOR_RGBA2BGR)

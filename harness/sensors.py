@@ -68,8 +68,9 @@ def camera_matrix(intr: Intrinsics) -> np.ndarray:
     return np.array([[intr.fx, 0.0, intr.cx], [0.0, intr.fy, intr.cy], [0.0, 0.0, 1.0]])
 
 
-# OpenCV's default runs 5 fixed-point iterations: 0.08 px short at the corners of a
-# strong webcam barrel (k1 = -0.35); to 1e-9 px in at most 50 (16 points a frame)
+# OpenCV's default runs 5 fixed-point iterations, which stop short of the point at the
+# corners of a strong webcam barrel (k1 = -0.35); these run to 1e-9 in at most 50
+# (16 points a frame)
 UNDISTORT_CRITERIA = (3, 50, 1e-9)      # cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS
 
 
@@ -121,10 +122,9 @@ def _predicted_ranges(layout: SonarLayout, idx: np.ndarray, c: np.ndarray, rho, 
     gets ``no_echo``, or for the fit a surrogate continuous with the grazing echo:
     the distance along the cone's edge ray to its closest approach plus
     ``_MISS_SLOPE`` times the miss distance, so an echo the circle does not explain
-    pulls it into that cone. (The circle's centre distance less ρ, used before,
-    pushed it away: on the paper mission the fit then missed by up to 0.8 rad; with
-    slope 1 a circle beside the cone could still explain the echo, a false minimum
-    that 40 of 144 noise-free test circles fell into.) ``beams``: ``_beams(layout,
+    pulls it into that cone. (The circle's centre distance less ρ would push it away
+    from the cone instead; and with a slope of 1 a circle beside the cone could still
+    explain the echo, a false minimum: hence a slope well above 1.) ``beams``: ``_beams(layout,
     idx)``, when the caller evaluates the same sensors many times.
 
     The centre's bearing ψ off the axis is never computed as an angle: the centre is

@@ -67,7 +67,8 @@ def depths_at(depth: np.ndarray, px: np.ndarray) -> np.ndarray:
 def _median(a: np.ndarray) -> float:
     """``float(np.median(a))`` of a non-empty float array by np.median's own steps (a
     partition that also puts the largest value, or a NaN, last, then the mean of
-    the middle one or two), without its wrapper's 15–20 µs."""
+    the middle one or two), without its wrapper's overhead, which outweighs the
+    partition on the few values of a box."""
     sz = a.size
     kth = [sz // 2 - 1, sz // 2, -1] if sz % 2 == 0 else [(sz - 1) // 2, -1]
     part = np.partition(a, kth, axis=None)
@@ -97,7 +98,7 @@ def _candidate_depth(u_t: np.ndarray, z_t: np.ndarray | None, target_depth: floa
         return target_depth
     inv = [p[1] for p in pts]
     u_mean, inv_mean = _row_sum(u) / len(u), _row_sum(inv) / len(inv)
-    # the least-squares line, without np.polyfit's 50 µs; the dot products stay
+    # the least-squares line, without np.polyfit's overhead; the dot products stay
     # numpy's (fused multiply-adds, which plain floats cannot reproduce bit for bit)
     du = np.array([x - u_mean for x in u])
     b = float(du @ np.array([y - inv_mean for y in inv]) / (du @ du))

@@ -48,8 +48,8 @@ def _echo_rows(beams: list, half_cos: float, cx: float, cy: float, lr: float, r:
     """The fit's range residuals (predicted − measured, over the noise) at x = (cx,
     cy, log ρ) and their analytic Jacobian rows, on the model of ``_predicted_ranges``
     (the same three pieces: on the axis, grazing an edge, missing the cone). Plain
-    floats: for the 1-6 echoes of one object, 4-8 times cheaper than numpy's
-    per-call cost (this is the sonar fit's inner loop)."""
+    floats: for the 1-6 echoes of one object, numpy's per-call cost outweighs the
+    arithmetic (this is the sonar fit's inner loop)."""
     rho = math.exp(lr) if lr < 700.0 else math.inf
     res, jac = [], []
     for (sx, sy, ca, sa, cp, sp, cm, sm), rk in zip(beams, r):
@@ -111,8 +111,7 @@ def _inv3_spd(M: list) -> list | None:
     """The inverse of a symmetric 3×3 matrix (nested lists) by its cofactors, or None
     unless it is positive definite and well conditioned: leading minors above 1e-6 of
     the products of their diagonals. Cofactors lose accuracy faster than LU as the
-    condition grows (about 40 × cond × 2.2e-16 at cond 1e6, against numpy's 0.2 ×);
-    beyond that the caller goes to LAPACK."""
+    condition grows; beyond that bound the caller goes to LAPACK."""
     (a, b, c), (_, d, e), (_, _, f) = M
     c00, c01, c02 = d * f - e * e, c * e - b * f, b * e - c * d
     det = a * c00 + b * c01 + c * c02

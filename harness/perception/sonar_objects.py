@@ -18,7 +18,7 @@ from harness.perception.sonar_fit import _EPS, _PROBE, CirclePrior, _fit_circle
 class SonarObject(NamedTuple):
     """One object the ring echoes in one period: its model and where the model came
     from (section III-C's local model, one per object). A named tuple: one is made
-    per echo group per period, four times cheaper than a frozen dataclass."""
+    per echo group per period, and it is cheaper to make than a frozen dataclass."""
 
     model: ObstacleModel
     sensors: tuple                     # the ring's sensors whose echoes are this object's
@@ -46,9 +46,8 @@ def _plausible(layout: SonarLayout, cx: float, cy: float, rho: float, sigma: int
     """A circle the robot can stand beside: a convex obstacle (σ = +1) contains neither
     M nor any sensor (the body would be inside it, and a sensor cannot echo from
     behind its own face); a concave one (σ = −1, a curved wall around the robot)
-    contains M and every sensor. The issue-12 outlier (d_av = −0.58 m between
-    readings of 0.64 and 0.53 m) was a convex circle containing M. Plain floats:
-    this runs on every fit."""
+    contains M and every sensor. A convex circle containing M would give a negative
+    d_av from echoes well clear of the robot. Plain floats: this runs on every fit."""
     rc = math.hypot(cx, cy)
     if sigma > 0 and rc - rho > layout._reach:
         return True                     # the circle clears the disc that holds M and every sensor
@@ -102,7 +101,7 @@ def obstacle_from_sonar(ranges: np.ndarray, layout: SonarLayout, max_radius: flo
     with it as one object, and stay one if that tracked fit is consistent. Beyond
     about 0.9 m an object's echoes on adjacent sensors lie farther apart than
     ``join_gap`` (the axes diverge by 22.5°), so one cylinder arrives as two
-    single-echo groups; fitted apart they made two tracks of one cylinder.
+    single-echo groups; fitted apart they would make two tracks of one cylinder.
     """
     return _estimate(_sonar_objects(ranges, layout, max_radius, join_gap, fit_within, prior, gate_m, priors, bounds,
                                     merge))
@@ -256,8 +255,8 @@ def _split_by_tracks(layout: SonarLayout, groups: list[list[int]], r: np.ndarray
     (the nearest such), as another object's where a track's circle lies in its cone
     but farther from it, and unknown otherwise; a group is cut between two echoes of
     different known labels. Two cylinders side by side give echo points closer than ``join_gap``;
-    as one group their circle fit straddled both and was rejected, and both tracks
-    lost their object."""
+    as one group their circle fit straddles both and is rejected, and both tracks
+    lose their object."""
     every = np.array([i for g in groups if len(g) > 1 for i in g], dtype=np.intp)
     if every.size == 0:
         return groups
@@ -288,11 +287,11 @@ def _scores(layout: SonarLayout, groups: list[list[int]], r: np.ndarray, prior: 
     ``n_sigma``·spread) of the range the circle predicts (spread: the innovation's,
     H P Hᵀ + σ²), inf where one does not. 0.2 m admits an echo grazing a cone's
     edge, whose range moves with the circle far more than a linearised spread says;
-    section III-C's obstacles stand at least 2 d+ apart, so it never confused two of
+    section III-C's obstacles stand at least 2 d+ apart, so it cannot confuse two of
     them. ``need_echo`` (several tracks): inf also where the circle lies in none of the
     group's cones. A cone the circle misses has the fit's surrogate range, whose
-    spread (its slope is ``_MISS_SLOPE``) gates nearly any echo: alone, a track took
-    a single far echo of another cylinder over its own cylinder's three."""
+    spread (its slope is ``_MISS_SLOPE``) gates nearly any echo: alone, it would let a
+    track take a single far echo of another cylinder over its own cylinder's three."""
     eps = _EPS
     X = prior.mean[None, :] + _PROBE
     P = np.linalg.inv(prior.S.T @ prior.S) if prior.P is None else prior.P

@@ -84,18 +84,18 @@ class TargetDetector:
         dic = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, self.layout.dictionary))
         self.detector = cv2.aruco.ArucoDetector(dic, params)
         # One adaptive-threshold window (3 px) first, ArUco's three (3, 13, 23) only
-        # where it finds nothing: one window costs a third less, and it keeps a
-        # cylinder's edge apart from the marker's border, which the wider windows merge
-        # into one contour, bending a corner by 6-7 px (BENCHMARKS.md). The three
-        # windows are for images (a real camera's lighting) that one window misses.
+        # where it finds nothing: one window is cheaper, and it keeps a cylinder's
+        # edge apart from the marker's border, which the wider windows merge into one
+        # contour, bending a corner by pixels. The three windows are for images (a real
+        # camera's lighting) that one window misses.
         self.detectors = (self._one_window(dic, params, 3), self.detector)
         self._one = self.detectors[0]
         self._one_params = self._one.getDetectorParameters()
         self._default_perimeter_rate = self._perimeter_rate = self._one_params.minMarkerPerimeterRate
         # Upsampled ×2 (far markers, a cell 2-3 px), each pass adds the markers the one
         # before missed: a 7 px window (about the 3 px one at the finer scale), then the
-        # three. In 90 rendered frames at 6-9 m, alone, the 3 px window missed most
-        # markers, the three windows 12 (at 8.6-8.8 m), the 7 px one 3; both: 1 (8.8 m).
+        # three. At that scale the 3 px window alone misses most far markers, and the 7 px
+        # window and the three each find far markers the other misses.
         self.double_detectors = (self._one_window(dic, params, 7), self.detector)
         self.last = _NOTHING                     # the markers last found (raw pixels): where to look
         self.last_size: float | None = None      # the widest marker last detected (px), kept while lost

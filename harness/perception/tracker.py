@@ -66,15 +66,15 @@ class ObstacleTracker:
     are static), so each fit starts from everything the earlier echoes said.
 
     A single period's fit rests on 2–4 echoes from 30° beams: its centre, and so the
-    normal at Q, can be off by 0.8 rad from one period to the next (measured on the
-    paper mission), and the avoidance law turns the base with it. Each track's
+    normal at Q, can swing from one period to the next, and the avoidance law turns
+    the base with it. Each track's
     circle is moved through the odometry's motion since its last fit (an arc of
     length Δl turning by Δθ), its covariance grown by the odometry's error,
     and used as the prior of the next fit of the object that agrees with it: a MAP
     update, the iterated-EKF step for a static landmark.
 
-    Several obstacles (issue 12: section III-C assumes one at a time, clutter has
-    several within d+). A track is born from every plausible convex fit of an
+    Several obstacles (section III-C assumes one at a time; clutter has several
+    within d+). A track is born from every plausible convex fit of an
     object within ``within`` of M (d+), and of the closest object wherever it is
     fitted (the paper's law uses it, and its track must be settled before it
     enters ξ+). Each track keeps an integer identity for its life. Echo groups and
@@ -88,8 +88,9 @@ class ObstacleTracker:
     by at most the path M drove, |Δl| (the chord of an arc is no longer than the
     arc), since its track's last fit. A tracked object's d_av outside d_last ± (|Δl|
     + ``D_SLACK``) is rejected. ``D_SLACK`` = 0.1 m is twice the worst single-scan
-    d_av error on PyBullet's ring (4.4 cm, low and wide cylinders at 0.3–0.7 m) and
-    a twelfth of the issue's outlier jump (0.64 → −0.58 m).
+    d_av error on PyBullet's ring (4.4 cm, low and wide cylinders at 0.3–0.7 m), and
+    small against the jump to an implausible fit (a convex circle containing M, whose
+    d_av is negative).
 
     ``within=None``: only the closest object's track, dropped as soon as that object
     gets no fit (section III-C's one obstacle).
@@ -131,8 +132,8 @@ class ObstacleTracker:
     def _moved(self, x: np.ndarray, info: np.ndarray, odo: tuple, l: float, heading: float) -> CirclePrior:
         """A track's circle (x, info at odometry ``odo``) in the current robot frame:
         the mean moved by the base's rigid motion, the covariance A P Aᵀ grown by the
-        odometry's error. In plain floats (3 × 3: numpy's per-call cost was 0.17 ms
-        of the rendered tick's 0.5 ms sonar fit); ``_moved_np``, numpy's LAPACK, where
+        odometry's error. In plain floats (3 × 3: numpy's per-call cost outweighs the
+        arithmetic, and this runs for every track every period); ``_moved_np``, numpy's LAPACK, where
         a matrix is not safely positive definite, for its exact outcome."""
         dl, dth, (dx, dy) = _motion(odo, l, heading)
         c, s = math.cos(dth), math.sin(dth)
