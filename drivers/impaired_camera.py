@@ -105,8 +105,8 @@ def padded_maps(cv2, map1: np.ndarray, map2: np.ndarray, width: int, height: int
     for a source padded by one column and one row (whose pixels get weight 0): the
     same bytes as BORDER_REPLICATE on the unpadded image (a sample off the image
     reads its edge pixel, the weights sum exactly: 1/32 px steps of a 2^15 scale),
-    all on remap's inner path (with a webcam's barrel a fifth of the pixels see
-    beyond the render, and took remap's per-pixel border path)."""
+    all on remap's inner path (with a webcam's barrel many pixels see beyond the
+    render, and would take remap's per-pixel border path)."""
     tab = cv2.INTER_TAB_SIZE
     x = map1[..., 0].astype(np.int32) * tab + (map2 & (tab - 1))
     y = map1[..., 1].astype(np.int32) * tab + (map2 >> int(round(math.log2(tab))))
@@ -261,8 +261,8 @@ class CameraModel:
     # -- rendered sensors --------------------------------------------------------------
     def _image(self, image: np.ndarray, driver, rng) -> np.ndarray:
         """The camera's image: blurred, through the lens, drifted and noisy. A monochrome
-        sensor's (the luminance the detector reads, in all three channels): the colour
-        pipeline cost 3× the 2 ms budget (drivers/impaired_camera.py's report). Each
+        sensor's (the luminance the detector reads, in all three channels): the
+        detector reads nothing else, and a colour pipeline would triple the work. Each
         step writes into a buffer of the run's (no frame-sized temporaries); only the
         RGB frame returned is new."""
         cv2 = self.cv2

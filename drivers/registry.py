@@ -26,8 +26,8 @@ def register(name: str, target: str) -> None:
 @functools.cache
 def _plugins() -> tuple[tuple[str, str], ...]:
     """The ``harness.drivers`` entry points, read once a process: the scan of every
-    installed distribution costs about 10 ms, and each run looks a backend up twice
-    (a tenth of a short kinematic run in a campaign)."""
+    installed distribution is slow against a short kinematic run, and each run looks
+    a backend up twice."""
     return tuple((ep.name, ep.value) for ep in entry_points(group="harness.drivers"))
 
 

@@ -45,9 +45,9 @@ def _crc8_table(spec) -> bytes:
 
 class FrameCrc:
     """Byte 7 of a frame (see the module): ``crc(frame_id, data)``, through a table built
-    from crccheck's definition of CRC-8/SAE-J1850. crccheck's bitwise loop (6.5 µs a
-    frame) made the receive path 10-15 µs a feedback frame; with the table it is about
-    4 µs (``harness bench``), which matters at the bus's ~330 frames/s."""
+    from crccheck's definition of CRC-8/SAE-J1850. crccheck's bitwise loop costs several
+    times the table's one look-up a byte, and the receive path checks every frame on
+    the bus (``harness bench`` measures the path)."""
 
     def __init__(self):
         from crccheck.crc import Crc8SaeJ1850

@@ -71,8 +71,8 @@ class HilDriver(Driver):
         self.inner = drivers.create(world, sc, **inner_opts)
         self.inner.stages = self.stages        # one breakdown for the run: the world's stages and the bus's
         self.inner.configure()
-        # the bus opens once the world is built (PyBullet's world loads in seconds in the
-        # emulated VM): from here on its receiving thread must keep up with the feedback
+        # the bus opens once the world is built (loading PyBullet's world can take
+        # seconds): from here on its receiving thread must keep up with the feedback
         self.link.open()
         if o.get("motor_node") == "thread":
             self._start_node_thread()

@@ -209,7 +209,7 @@ class CanLink:
         out, so a payload replaced before its transmission hands its counter on.
 
         What went out comes from the echo while the receiving thread keeps up. When it
-        runs behind (a loaded machine: seconds in the emulated VM), a stale echo would
+        runs behind (a loaded machine, by as much as seconds), a stale echo would
         hand out one counter for many periods, and the motor node would refuse all
         but the first as repeats. Then the sender decides (``latest_sent``); when
         unsure, the counter again: a repeat rather than a jump.
@@ -293,7 +293,7 @@ class CanLink:
         """Let the receiving thread reach the stop frames' echoes before the log closes:
         when it lags (a loaded machine) the frames still queued in the socket would
         otherwise be missing from the end of can.log. It waits as long as that thread
-        makes progress (a backlog of seconds in an emulated guest), and says so when
+        makes progress (on a loaded machine the backlog can be seconds long), and says so when
         the log stops short."""
         if not self._last_stop:
             time.sleep(0.1)

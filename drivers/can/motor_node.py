@@ -208,8 +208,8 @@ class MotorNode:
                                          "RejectedFrames": rej, "Mode": mode}),
                          (WHEEL_POSITION, {"LeftWheelPosition": pos[0], "RightWheelPosition": pos[1]})):
             # every value within its DBC range already, so cantools' range check is skipped:
-            # it was a third of the node's work, which in the emulated VM left the node
-            # short of its 10 ms feedback period
+            # it is a large share of the node's work, enough on a slow machine to make the
+            # node miss its feedback period
             data = self.codec.encode(fid, self.saturated(fid, sig), self.counters[fid], strict=False)
             self.counters[fid] = e2e.next_counter(self.counters[fid])
             out.append(can.Message(arbitration_id=fid, data=data, is_extended_id=False))

@@ -196,7 +196,7 @@ class PeriodicSender:
             time.sleep(delay)
         # created under the lock that stop() takes: a stop that comes while the tasks are
         # being created finds them and ends them, one that came before is seen here;
-        # without it the kernel went on sending run frames after the stop frames
+        # without it the kernel could go on sending run frames after the stop frames
         with self._bcm_lock:
             if gen != self._bcm_gen or self._stop.is_set():
                 return
@@ -289,9 +289,9 @@ class FlushingLogger(can.Listener):
     this frame, at most ``CURRENT_S``) every frame is flushed as it is written, so that
     a run killed outright leaves every frame it had handled on disk; an interrupted
     run's close() flushes the rest. A thread that has fallen behind flushes at most
-    every ``FLUSH_S``: a flush is a write(2), about 1 ms in the emulated VM (3x the rest
-    of a frame's handling there, so flushing each frame kept that thread from ever
-    catching up), and a kill then loses the frames still queued in the socket anyway.
+    every ``FLUSH_S``: a flush is a write(2), which on a slow machine costs more than the
+    rest of a frame's handling, so flushing each frame would keep that thread from ever
+    catching up; and a kill then loses the frames still queued in the socket anyway.
     ``behind``: the link's feedback listener's measure (monotonic, robust to a stepped
     or foreign stamping clock); without it every frame is flushed."""
 

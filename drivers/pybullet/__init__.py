@@ -175,7 +175,7 @@ class PyBulletDriver(Driver):
         p.resetSimulation(physicsClientId=cid)
         p.setGravity(0, 0, -9.81, physicsClientId=cid)
         # Dantzig LCP: Bullet's iterative PGS solver lets slowly rolling wheels creep
-        # (the base moved at a tenth of the encoders' speed below 1 mm/s), which leaves
+        # (at low speed the base moves much slower than the encoders turn), which leaves
         # a steady-state feature error; the exact LCP solve costs about the same here.
         with quiet_stdout():
             p.setPhysicsEngineParameter(fixedTimeStep=1.0 / self.hz, numSolverIterations=solver_iterations,
@@ -190,8 +190,8 @@ class PyBulletDriver(Driver):
             cs = p.createCollisionShape(p.GEOM_CYLINDER, radius=c.radius, height=c.height, physicsClientId=cid)
             # the camera sees a fine mesh of the true cylinder (128 sides, vertices on the
             # circle): PyBullet's own cylinder visual is a coarse polygon whose silhouette,
-            # near the camera, fell short of the collision cylinder's tangents by up to
-            # 12 px (0.33 m radius, 0.43 m away), and the occluder with it
+            # near the camera, falls short of the collision cylinder's tangents by pixels,
+            # and the occluder with it
             drawn = self.renderer is not None or self.options.get("gui")      # else geometric sensors only
             with cylinder_mesh(c.radius, c.height) if drawn else contextlib.nullcontext() as mesh:
                 vs = (p.createVisualShape(p.GEOM_MESH, fileName=str(mesh), rgbaColor=[0.75, 0.45, 0.2, 1],
@@ -396,8 +396,8 @@ class PyBulletDriver(Driver):
     @_bullet_errors
     def _advance(self, dt: float) -> None:
         """``dt`` of physics under Bullet's velocity motors (implicit, so stiff at any
-        wheel inertia). Bullet's solver leaves their targets short by up to ~2e-3 rad/s
-        and stalls below that, which would show as pixels of steady-state error; each
+        wheel inertia). Bullet's solver leaves their targets a little short and stalls
+        at the lowest speeds, which would show as pixels of steady-state error; each
         motor drive therefore adds an integral term on its encoder, updated once per
         period from the measured mean velocity, as a real drive's PI loop would."""
         n = int(round(dt * self.hz))

@@ -18,7 +18,7 @@ from drivers.pybullet import shadow
 NEAR = 0.05
 FAR = 30.0
 # A low light: the EGL renderer's shadow-map pass costs in proportion to the floor
-# area the light sees (33 ms a frame with light from above on llvmpipe, 20 ms grazing).
+# area the light sees, and a grazing light sees less of it than one from above.
 LIGHT_DIRECTION = (1.0, 0.4, 0.03)
 
 
@@ -56,8 +56,8 @@ class LinearDepth:
     """The linear depth image (m) of a depth buffer, computed for the pixels read:
     indexing linearises just that slice, with the same float32 arithmetic as
     ``linear_depth`` on the whole image (perception reads two dozen rows and a patch
-    of it; the whole 640×480 image costs about 0.17 ms a frame). ``np.asarray``
-    gives the whole image."""
+    of it, so linearising the rest would be wasted work). ``np.asarray`` gives the
+    whole image."""
 
     def __init__(self, buf: np.ndarray, near: float = NEAR, far: float = FAR):
         self.buf, self.near, self.far = buf, near, far

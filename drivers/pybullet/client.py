@@ -27,9 +27,9 @@ def cylinder_mesh(radius: float, height: float):
     """The OBJ file of a cylinder of this size for one visual shape, removed once the
     shape is made (PyBullet has read it), in a directory of this process's own that
     goes at exit. Each shape gets a name never used before in the process: PyBullet's
-    renderers cache a mesh by its file name (a second size under one name was drawn
-    at the first one's), and the EGL renderer drew the target board untextured once a
-    mesh file had served two shapes."""
+    renderers cache a mesh by its file name (a second size under one name is drawn
+    at the first one's), and the EGL renderer draws the target board untextured once a
+    mesh file has served two shapes."""
     global _MESH_DIR
     if _MESH_DIR is None:
         _MESH_DIR = Path(tempfile.mkdtemp(prefix="harness-meshes-"))
@@ -70,12 +70,11 @@ class PyBulletClient:
 
     Every ``recycle_after`` runs the connection is closed and opened afresh: the EGL
     plugin keeps each run's decoded board texture (``loadTexture``) after
-    ``resetSimulation``, about 1.3 MB a run, which a fresh connection frees (a
-    rendered worker grew 1.3-1.5 MB a run without it, 0.4 MB with it: ``harness bench
-    --worker-memory 100``).
+    ``resetSimulation``, which a fresh connection frees (``harness bench
+    --worker-memory`` measures a rendered worker's growth with and without it).
     A run sees the same world either way: each starts from ``resetSimulation``."""
 
-    RECYCLE_AFTER = 10        # runs; a reconnect costs about 0.4 s with the EGL plugin
+    RECYCLE_AFTER = 10        # runs; not every run: a reconnect loads the EGL plugin again
 
     def __init__(self, recycle_after: int = RECYCLE_AFTER):
         if recycle_after < 1:

@@ -4,8 +4,8 @@ The EGL plugin renders every camera image twice: first the scene from the light 
 a 4096 × 4096 shadow map, then the image itself. PyBullet has no call that turns the
 first pass off in this renderer (``getCameraImage(shadow=0)`` and
 ``configureDebugVisualizer(COV_ENABLE_SHADOWS, 0)`` reach TinyRenderer and the GUI,
-not the plugin), and on Mesa's llvmpipe it is about half of each frame's cost
-(BENCHMARKS.md). The pass is decided by one global of the plugin's own code,
+not the plugin), and on Mesa's llvmpipe it is a large part of each frame's cost
+(``harness bench`` measures it). The pass is decided by one global of the plugin's own code,
 ``useShadowMap`` (a ``bool`` in GLInstancingRenderer.cpp, true unless a GUI turns it
 off), and this module finds that byte in the loaded plugin and sets it.
 
