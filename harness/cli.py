@@ -356,7 +356,7 @@ class _Parser(argparse.ArgumentParser):
 
 def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     """The parser. Given the command line, the backends' flags are loaded for ``run``
-    only (importing every backend costs a fifth of a second)."""
+    only (importing every backend would slow every other command)."""
     ap = _Parser(prog="harness", description="Occlusion/obstacle-avoiding visual servoing harness")
     sub = ap.add_subparsers(dest="command", required=True, parser_class=_Parser)
     r = sub.add_parser("run", help="run a scenario and write results/<scenario>/")

@@ -1,12 +1,12 @@
 """The robot's imperfections, as a scenario's ``impairments:`` block.
 
-A scenario without the block runs the ideal robot of every earlier release (the
-same traces byte for byte). With it, every simulated backend (kinematic, PyBullet
-geometric, PyBullet rendered) runs behind ``drivers.impaired.ImpairedDriver``, which
-applies the block between the loop and the backend: the loop and the controller
-are unchanged. Every key defaults to the ideal value (no impairment); the values
-that model the shipped robot are in ``configs/campaigns/*_robot_like.yaml``, each
-with its source.
+A scenario without the block runs the ideal robot on the backend alone: no
+wrapper, so its traces are the backend's own, byte for byte. With it, every
+simulated backend (kinematic, PyBullet geometric, PyBullet rendered) runs behind
+``drivers.impaired.ImpairedDriver``, which applies the block between the loop and
+the backend: the loop and the controller are unchanged. Every key defaults to the
+ideal value (no impairment); the values that model the shipped robot are in
+``configs/campaigns/*_robot_like.yaml``, each with its source.
 
 Units are SI (s, rad, m) unless the key says otherwise (``_px``, ``_dn``: 8-bit
 digital numbers of the camera image).

@@ -173,8 +173,8 @@ def build(sc: Scenario, driver_name: str | None = None, driver_options: dict | N
 def _prepare(driver, sc: Scenario, stages) -> Perception:
     """Configure the driver and build the perception, in the order that keeps a bus
     current: the detector's libraries load before the driver opens its bus (importing
-    OpenCV took 9 s in the emulated VM, while the receiving thread fell seconds behind
-    the feedback), and the perception is built before activate() starts the command
+    OpenCV can take seconds on a slow machine, and a receiving thread running meanwhile
+    falls behind the feedback), and the perception is built before activate() starts the command
     schedule and, with it, the motor node's watchdog."""
     Perception.load_libraries()
     try:

@@ -154,7 +154,7 @@ class SensorsCfg:
             raise ConfigError(None, "pixel_noise_px", "must be >= 0")
 
 
-MAX_DURATION_S = 86400.0       # a mission of a day; longer is a typo (1.0e+308 overflowed the step count)
+MAX_DURATION_S = 86400.0       # a mission of a day; longer is a typo (1.0e+308 would overflow the step count)
 MAX_PERIODS = 1e7
 
 
@@ -285,7 +285,7 @@ def scenario_to_dict(sc: Scenario) -> dict:
     d = to_dict(sc)
     d.pop("path")
     if d["impairments"] is None:
-        del d["impairments"]        # the ideal robot's document reads as it did before the block existed
+        del d["impairments"]        # the ideal robot's document holds no impairments key, as its file does
     return d
 
 

@@ -81,9 +81,9 @@ class Recorder:
     def settled_error_px(self) -> float:
         """The feature error of each point's mean over the periods of the last
         SETTLE_S it was measured in, NaN unless every point was measured in the last
-        period: one period's pixel noise no longer decides a run that holds the
-        desired pose (0.5 px of noise put a single frame's error above 1.5 px in 4 %
-        of the frames), and one dropout before the end does not either."""
+        period: one period's pixel noise does not decide a run that holds the
+        desired pose (a single frame's error can pass success_px where the mean's
+        does not), and one dropout before the end does not either."""
         if not self.last_px or not np.isfinite(self.last_px[-1]).all():
             return math.nan
         m = np.nanmean(np.stack(self.last_px), axis=0)

@@ -138,8 +138,8 @@ def _umask() -> int:
 
 def open_temp(path: Path):
     """A temporary file beside ``path`` (fd, name), with the mode a plain ``open``
-    would give ``path`` (0666 less the umask; mkstemp's own 0600 made summary.json
-    and trace.csv unreadable to the group where the plots were not)."""
+    would give ``path`` (0666 less the umask; mkstemp's own 0600 would make summary.json
+    and trace.csv unreadable to the group where the plots are not)."""
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
     os.fchmod(fd, 0o666 & ~_umask())
     return fd, tmp

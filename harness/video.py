@@ -28,8 +28,8 @@ ENCODER_QUEUE = 4
 
 class Encoder:
     """``writer.write`` (a cv2.VideoWriter) in a thread of its own, the frames in the
-    order given. OpenCV releases the GIL while it encodes (1.3 ms a 640×480 mp4v
-    frame here), so the loop goes on meanwhile; a full queue makes ``write`` wait.
+    order given. OpenCV releases the GIL while it encodes, so the loop goes on
+    meanwhile; a full queue makes ``write`` wait.
     The first exception the writer raises is raised again by the next ``write`` or
     by ``close``; the frames after it are dropped."""
 

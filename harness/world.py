@@ -109,7 +109,7 @@ def target_points(center, yaw: float, size: float) -> np.ndarray:
 
 def columns(*cols) -> np.ndarray:
     """``np.column_stack`` of 1-D arrays of one length: the same new (n, k) array,
-    without the wrapper that costs twice the copy (it runs several times a period)."""
+    without the wrapper, which costs more than the copy (it runs several times a period)."""
     out = np.empty((len(cols[0]), len(cols)), np.result_type(*cols))
     for k, c in enumerate(cols):
         out[:, k] = c

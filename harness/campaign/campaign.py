@@ -30,8 +30,8 @@ from harness.trace import TRACE_COLUMNS, atomic_write
 RUN_COLUMNS = ["index", "scenario", "scenario_seed", "outcome", "reason", "obstacles", "nearest_spacing_m",
                "spacing_over_2dplus", "final_error_px", "min_clearance_m", "mu_oa_max", "mu_ob_max", "episodes",
                "steps", "sim_time_s", "wall_time_s", "tick_ms", "harness_ms", "attempts"]
-# runs.csv as written before the timing columns: still read (by compare, against a
-# campaign of this version), with those cells empty
+# a runs.csv without the timing columns (an older campaign's): still read (by compare,
+# against a campaign with them), with those cells empty
 _BEFORE_TIMING = [c for c in RUN_COLUMNS if c not in ("tick_ms", "harness_ms")]
 MAX_DRAWS_PER_RUN = 50          # --in-scope N draws at most 50·N scenarios
 
@@ -165,7 +165,7 @@ class Campaign:
                      "family_digest": digest, "seed": spec.seed, "requested_n": spec.n,
                      "requested_in_scope": spec.in_scope, "driver": self.driver, "sensors": base.sensors.mode,
                      "control": self.control, "shadow_pass": shadow_pass, "code_digest": code_digest()}
-        if self.impairments:                # absent otherwise: a plain campaign's campaign.json as before
+        if self.impairments:                # absent otherwise: a plain campaign's campaign.json has no such key
             self.meta["impairments"] = self.impairments
         self._lock = None
 
@@ -187,7 +187,8 @@ class Campaign:
             old = read_meta(meta_path)
             keys = ("family_digest", "seed", "driver", "sensors", "control", "shadow_pass", "impairments",
                     "code_digest")
-            # a folder from before --shadow-pass does not record it (its code_digest differs anyway);
+            # a campaign.json without shadow_pass (an older one's) is not compared on it (its
+            # code_digest differs anyway);
             # impairments are recorded only where a campaign sets them
             new = {"impairments": {}, **self.meta}
             diff = [k for k in keys if old.get(k, {} if k == "impairments" else None) != new[k]

@@ -236,7 +236,8 @@ def family_digest(fam: Family, base: Scenario) -> str:
     base = replace(base, path="", driver="", sensors=replace(base.sensors, mode=None),
                    robot=replace(base.robot, urdf=urdf))
     doc, fam_doc = to_dict(base), to_dict(replace(fam, path="", description=""))
-    # a family of the ideal robot keeps the digest it had before the impairments blocks
+    # a family of the ideal robot has no impairments key in its digest: the block's
+    # schema does not change it, nor the campaign folders that record it
     for d in (doc, fam_doc):
         if d.get("impairments", 0) is None:
             del d["impairments"]

@@ -23,8 +23,8 @@ RATED = OUTCOMES[:6]      # the controller's outcomes, the ones a rate counts (n
 _USED: set = set()             # the backend classes this worker ran (their shared resources, closed at exit)
 # A worker process is replaced after this many runs: PyBullet keeps every obstacle
 # mesh it has loaded (one file a shape) for the life of the process, reconnects or
-# not, so a rendered worker still grows about 0.4 MB a run (harness bench --worker-memory); a fresh
-# process every 200 runs bounds that at some 80 MB for a few seconds of start-up.
+# not, so a rendered worker still grows with every run (harness bench --worker-memory measures
+# it); a fresh process every 200 runs bounds that growth for a few seconds of start-up.
 # Scenario i is a pure function of its inputs, so which process runs it changes nothing.
 WORKER_MAX_RUNS = 200
 
@@ -55,7 +55,7 @@ def outcome(summary: dict) -> str:
         return "blocked"
     if summary["stopped_by"] in ("target_lost", "target_unseen"):   # an estimate too old; a board unplaceable
         return "lost"
-    avoid = summary.get("control", {}).get("occlusion", "avoid") == "avoid"     # summaries from before issue 13: avoid
+    avoid = summary.get("control", {}).get("occlusion", "avoid") == "avoid"     # a summary without the key: avoid
     if summary["occluded_steps"] and avoid:
         return "occluded"
     if (summary["out_of_view_steps"] and avoid) or summary["lost_steps"]:

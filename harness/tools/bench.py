@@ -160,7 +160,7 @@ def replayed_frames(sc, repeats: int) -> dict:
     those frames, which must give the same trace (else this raises): the same work,
     without the render between periods. Then as many times again with a render
     between periods whose image is thrown away: the same work after a render, which
-    is what the render costs it (BENCHMARKS.md)."""
+    is what the render costs it."""
     ref, frames = record_frames(sc)
     med, render = _replayed(sc, ref, frames, repeats, render=False)
     after, again = _replayed(sc, ref, frames, repeats, render=True)

@@ -42,12 +42,12 @@ def _all(text: str) -> Goal:
 
 
 YES = Goal("yes", lambda v, _: v is True)
-# issue 11: 1,000 isolated kinematic scenarios on 2 local workers in ≤ 90 s, scaled to the bench's count
+# the goal: 1,000 isolated kinematic scenarios on 2 local workers in ≤ 90 s, scaled to the bench's count
 CAMPAIGN_WALL = Goal("≤ 0.09 s × runs (1,000 in ≤ 90 s)",
                      lambda v, f: v <= 0.09 * f["campaign_scaling_runs"])
-# issue 11: a rendered campaign is paid in render time; the harness's own share of a rendered tick under 10 %
+# a rendered campaign is paid in render time: the harness's own share of a rendered tick under 10 %
 RENDERED_SHARE = _below(10, "%")
-# issue 11: the geometric tick's harness share down from the 34 % it started at
+# the geometric tick's harness share below 34 %, its first measured value (the goal's text says so)
 GEOMETRIC_SHARE = _below(34, "%", " (down from the first 34 %)")
 
 STAGES = {

@@ -1,6 +1,6 @@
 """How far the feature estimate drifts while the target is fully hidden, scored
 against the exact projection of the target points from the robot's true pose
-(``harness bench --estimation``; BENCHMARKS.md).
+(``harness bench --estimation``).
 
 A recorded run's trace gives the true pose each period. From each start period the
 four points are taken as measured for the periods before it, then hidden: the
