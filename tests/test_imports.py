@@ -88,7 +88,7 @@ LAYERS = (
     # messages a driver and the loop exchange, the strict config loader, utilities
     ("model", ("harness", "harness.config", "harness.resources", "harness.world", "harness.urdf", "harness.board",
                "harness.sensors", "harness.pixels", "harness.messages", "harness.motor", "harness.timing",
-               "harness.trace", "harness.impairments", "drivers.errors")),
+               "harness.trace", "harness.impairments", "harness.sonar_ring", "drivers.errors")),
     ("control", ("harness.control",)),              # pure math: numpy in, numpy out
     ("scenario", ("harness.scenario",)),            # a run's typed configuration: model and control keys
     ("perception", ("harness.perception",)),
