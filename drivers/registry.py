@@ -54,7 +54,7 @@ def get_driver_class(name: str):
     module, _, cls = table[name].partition(":")
     try:
         found = getattr(importlib.import_module(module), cls)
-    except (ImportError, AttributeError) as exc:
+    except Exception as exc:        # a plugin's import may fail any way: it is that backend's fault alone
         raise DriverConfigurationError(f"driver {name!r} ({table[name]}) cannot be loaded: {exc}") from exc
     from drivers.base import Driver
     if not (isinstance(found, type) and issubclass(found, Driver)):

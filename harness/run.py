@@ -312,17 +312,25 @@ def _missing_dirs(out: Path) -> list[Path]:
     return missing
 
 
-def earlier_outputs() -> set[str]:
-    """The files a run may write beside summary.json: the video, the CLI's traceback
-    and every registered backend's own (``Driver.output_files``). One that an earlier
-    run in the same folder left and this run does not write again is removed."""
-    names = {"camera.mp4", "traceback.txt"}
-    for name in drivers.available():
-        try:
-            names.update(drivers.get_driver_class(name).output_files.values())
-        except drivers.DriverError:
-            pass            # a backend this install cannot load wrote nothing here
-    return names
+HARNESS_FILES = ("camera.mp4", "traceback.txt")       # the video; the CLI's traceback of an internal error
+
+
+def earlier_outputs(out: Path, produced: set[str]) -> list[Path]:
+    """The files in ``out`` an earlier run wrote that this one did not (``produced``):
+    the harness's own, and those a registered backend names (``Driver.output_files``).
+    The backends are looked up only for a file that is there to be judged, so a run
+    into a fresh folder loads none, and one that cannot be loaded wrote nothing."""
+    present = {p.name for p in out.iterdir() if p.is_file()} - produced - {"summary.json", "trace.csv"}
+    if not present:
+        return []
+    names = set(HARNESS_FILES)
+    if present - names:
+        for name in drivers.available():
+            try:
+                names.update(drivers.get_driver_class(name).output_files.values())
+            except Exception:       # a plugin that fails to import: it wrote nothing here
+                pass
+    return [out / n for n in sorted(present & names)]
 
 
 def write_outputs(out: Path, run: Run, res: RunResult, plots: bool = True) -> None:
@@ -341,10 +349,12 @@ def write_outputs(out: Path, run: Run, res: RunResult, plots: bool = True) -> No
             produced.add(path.name)
     if res.summary.get("video") is not None:
         produced.add("camera.mp4")
-    for name in earlier_outputs() - produced:
-        (out / name).unlink(missing_ok=True)
+    for path in earlier_outputs(out, produced):
+        path.unlink(missing_ok=True)
     atomic_write(out / "summary.json", lambda fh: json.dump(res.summary, fh, indent=2))
-    if plots and res.summary["steps"]:
+    if not (plots and res.summary["steps"]):
+        _remove_plots(out / "plots")        # an earlier run's: the folder holds one run
+    else:
         try:
             import matplotlib  # noqa: F401  (the sim extra's; the robot's core install has none)
         except ImportError:
@@ -353,6 +363,20 @@ def write_outputs(out: Path, run: Run, res: RunResult, plots: bool = True) -> No
             return
         from harness.run_plots import write_plots
         write_plots(out / "plots", run.sc, out / "trace.csv")
+
+
+def _remove_plots(folder: Path) -> None:
+    """An earlier run's plots (the PNGs ``write_plots`` writes), and the folder if that
+    leaves it empty."""
+    if not folder.is_dir():
+        return
+    from harness.run_plots import PLOTS
+    for name in PLOTS:
+        (folder / name).unlink(missing_ok=True)
+    try:
+        folder.rmdir()
+    except OSError:
+        pass                        # something else of the user's is in it
 
 
 def run_scenario(sc: Scenario, driver_name: str | None = None, out_dir: str | Path | None = None,

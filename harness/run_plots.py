@@ -10,6 +10,9 @@ from pathlib import Path
 from harness.trace import read_trace
 
 
+PLOTS = ("trajectory.png", "mu_distances.png", "controls.png")       # what write_plots writes
+
+
 def write_plots(folder: Path, sc, trace: Path) -> list[Path]:
     """The three figures of one run, from its trace.csv."""
     import matplotlib
@@ -47,7 +50,7 @@ def write_plots(folder: Path, sc, trace: Path) -> list[Path]:
     ax.set_title(f"{sc.name}: robot trajectory (fig. 5); arrows: pan direction")
     ax.legend(loc="best", fontsize=8)
     ax.grid(alpha=0.3)
-    written.append(folder / "trajectory.png")
+    written.append(folder / PLOTS[0])
     fig.savefig(written[-1], dpi=110, bbox_inches="tight")
     plt.close(fig)
 
@@ -70,7 +73,7 @@ def write_plots(folder: Path, sc, trace: Path) -> list[Path]:
     axs[2].set_ylim(0, 2 * p.d_plus)
     axs[2].legend()
     axs[2].set_xlabel("t (s)")
-    written.append(folder / "mu_distances.png")
+    written.append(folder / PLOTS[1])
     fig.savefig(written[-1], dpi=110, bbox_inches="tight")
     plt.close(fig)
 
@@ -82,7 +85,7 @@ def write_plots(folder: Path, sc, trace: Path) -> list[Path]:
         ax.grid(alpha=0.3)
     axs[0].set_title("control inputs (fig. 7)")
     axs[2].set_xlabel("t (s)")
-    written.append(folder / "controls.png")
+    written.append(folder / PLOTS[2])
     fig.savefig(written[-1], dpi=110, bbox_inches="tight")
     plt.close(fig)
     return written

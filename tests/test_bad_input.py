@@ -246,6 +246,16 @@ def test_a_can_bus_without_a_channel_says_none_was_given(monkeypatch):
     monkeypatch.setenv("HOME", "/nonexistent")          # no ~/.canrc naming one
     with pytest.raises(DriverConfigurationError, match="no CAN channel given: pass --channel"):
         open_bus(None, "socketcan")
+    # refused before opening: SocketCAN would open with no channel, bound to every interface
+    import can
+    opened = []
+    monkeypatch.setattr(can, "Bus", lambda **kw: opened.append(kw))
+    with pytest.raises(DriverConfigurationError, match="no CAN channel given"):
+        open_bus(None, "socketcan")
+    assert opened == []
+    monkeypatch.setenv("CAN_CHANNEL", "vcan7")           # python-can's configuration names one
+    open_bus(None, "socketcan")
+    assert opened[-1]["channel"] == "vcan7"
 
 
 def test_out_below_a_file(ws, capsys):
@@ -505,6 +515,37 @@ def test_a_new_run_into_an_earlier_folder_leaves_one_run(ws, capsys):
     assert cli.main(_run(ws, ws / "configs/scenarios/paper.yaml", "--driver", "kinematic")) == 0
     assert not (good / "can.log").exists() and not list(good.glob(".*partial*"))
     assert json.loads((good / "summary.json").read_text())["success"] is True
+
+
+def test_a_new_run_keeps_the_users_files_and_drops_the_earlier_plots(ws, capsys, monkeypatch):
+    """A file of the user's in the folder stays; a run without plots removes the earlier
+    run's; a backend that fails to import (any exception) does not break the run."""
+    from drivers import registry
+    good = ws / "results" / "good"
+    assert (good / "plots" / "trajectory.png").exists()
+    (good / "notes.txt").write_text("mine\n")
+    (ws / "broken_plugin.py").write_text("raise RuntimeError('this plugin cannot start')\n")
+    monkeypatch.syspath_prepend(str(ws))
+    monkeypatch.setitem(registry._extra, "broken", "broken_plugin:Driver")
+    assert cli.main(_run(ws, ws / "configs/scenarios/paper.yaml", "--driver", "kinematic", "--no-plots")) == 0
+    assert (good / "notes.txt").read_text() == "mine\n"
+    assert not (good / "plots").exists() and not (good / "can.log").exists()
+
+
+def test_a_run_into_a_fresh_folder_loads_no_other_backend(ws, monkeypatch):
+    """Which earlier outputs to remove is asked of the backends only for a file that is
+    there: a fresh folder's run looks up its own backend alone."""
+    import drivers
+    from harness.run import run_scenario
+    from harness.scenario import load_scenario
+    seen = []
+    real = drivers.get_driver_class
+    monkeypatch.setattr(drivers, "get_driver_class", lambda name: seen.append(name) or real(name))
+    sc = load_scenario(ws / "configs/scenarios/paper.yaml")
+    run_scenario(sc, "kinematic", ws / "results" / "fresh", plots=False, video=False)
+    assert set(seen) == {"kinematic"}, seen
+    run_scenario(sc, "kinematic", ws / "results" / "fresh", plots=False, video=False)    # the run's own files
+    assert set(seen) == {"kinematic"}, seen
 
 
 def test_a_perception_fault_stops_the_robot_for_that_period_and_the_run_goes_on():

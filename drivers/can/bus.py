@@ -45,21 +45,20 @@ def open_bus(channel: str | None, interface: str | None, bitrate: int | None = N
     import can
 
     interface = resolve_interface(interface, channel)
-    args = dict(kw, interface=interface)
-    if channel is not None:
-        args["channel"] = channel
+    if channel is None:
+        # refused before opening: SocketCAN opens with no channel too, bound to every
+        # interface at once, and the run would fail later for another reason
+        channel = _configured_channel(can, interface)
+        if channel is None:
+            raise DriverConfigurationError(
+                "no CAN channel given: pass --channel (vcan0, can0, ...) or name one in python-can's "
+                "configuration (~/.canrc or CAN_CHANNEL)")
+    args = dict(kw, interface=interface, channel=channel)
     if bitrate is not None:
         args["bitrate"] = bitrate
     try:
         return can.Bus(**args)
     except (can.CanError, OSError, ValueError, NotImplementedError, ImportError) as exc:
-        if channel is None:
-            channel = _configured_channel(can, interface)
-            if channel is None:
-                raise DriverConfigurationError(
-                    f"no CAN channel given: pass --channel (vcan0, can0, ...) or name one in python-can's "
-                    f"configuration (~/.canrc or CAN_CHANNEL); {interface} said: {explain(exc, interface, None)}"
-                ) from None
         raise DriverConfigurationError(f"cannot open CAN channel {channel!r} on {interface}: "
                                        f"{explain(exc, interface, channel)}") from None
 
