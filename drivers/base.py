@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 
-from drivers.errors import DriverStateError
+from drivers.errors import DriverConfigurationError, DriverStateError
 from harness.messages import Command, GroundTruth, Observation, OccluderPx, TargetFeatures
 from harness.timing import Stages
 
@@ -87,7 +87,6 @@ class Driver(ABC):
         if self.known_options is not None:
             unknown = set(options) - self.known_options
             if unknown:
-                from drivers.errors import DriverConfigurationError
                 raise DriverConfigurationError(f"{self.name}: unknown option(s) {sorted(unknown)} "
                                                f"(known: {sorted(self.known_options)})")
         self.scenario = scenario

@@ -81,8 +81,10 @@ def test_no_import_cycle_between_the_projects_modules():
 
 
 # Each module's layer, lowest first: a module imports its own layer and those below.
-# Matched by the longest prefix; a module no prefix names fails the test, so a new
-# module is placed on purpose.
+# Matched by the longest prefix (a module, or a package and everything in it);
+# "harness" itself names the package's __init__ only, so a new module of harness/
+# that no entry names fails the test and is placed on purpose. Every module of
+# drivers/ is a driver's.
 LAYERS = (
     # the model: geometry, the robot's description, the sensors' models, the
     # messages a driver and the loop exchange, the strict config loader, utilities
@@ -101,8 +103,10 @@ _RANK = {prefix: i for i, (_, prefixes) in enumerate(LAYERS) for prefix in prefi
 
 
 def _layer(module: str) -> int | None:
+    if module == "harness":
+        return _RANK["harness"]
     parts = module.split(".")
-    for n in range(len(parts), 0, -1):
+    for n in range(len(parts), 1 if parts[0] == "harness" else 0, -1):
         rank = _RANK.get(".".join(parts[:n]))
         if rank is not None:
             return rank
@@ -128,6 +132,8 @@ def test_the_layer_check_finds_an_upward_import():
 
 def test_every_module_has_a_layer():
     assert [m for m in _modules() if _layer(m) is None] == []
+    assert _layer("harness.a_new_module") is None and _layer("harness") == 0      # placed on purpose
+    assert _layer("drivers.a_new_backend") == _RANK["drivers"]
 
 
 def test_modules_import_only_their_own_layer_and_those_below():

@@ -17,6 +17,8 @@ from drivers.base import SENSORS_OPTION, Command, Driver, GroundTruth, Observati
 from drivers.errors import DriverConfigurationError
 from drivers.geometric import exact_obstacles, exact_sensors
 from harness import board, world
+from harness.scenario import min_target_height
+from harness.urdf import robot_footprint
 
 
 class KinematicDriver(Driver):
@@ -45,13 +47,11 @@ class KinematicDriver(Driver):
         # rendered detector sees it (the same definition on every backend)
         t = sc.target
         self.markers = board.markers(t.position, t.yaw, t.size)
-        from harness.scenario import min_target_height
         self.min_height = min_target_height(sc)
         # a sight line is nowhere below its lower end (the camera, or a marker's lowest
         # edge): a lower cylinder hides nothing, and is left out of the test
         low = min(sc.robot.camera_height, float(self.markers.corners[..., 2].min()))
         self.table = world.cylinder_table([c for c in self.cyl if c.height >= low])
-        from harness.urdf import robot_footprint
         self.footprint = robot_footprint(sc.robot)
         self.noise = float(sc.sensors.pixel_noise_px)
         self._reset()
