@@ -152,3 +152,18 @@ def test_only_the_cli_and_the_tools_import_the_tools():
                  if any(m == "harness.tools" or m.startswith("harness.tools.") for m in _imports(n, p, mods))}
     assert "harness.cli" in importers                                           # the check sees the CLI's
     assert importers - {"harness.cli"} == {n for n in importers if n.startswith("harness.tools")}
+
+
+def test_the_layout_page_names_every_module():
+    """docs/layout.md maps every module: by its path, or by its name in its package's row."""
+    page = (REPO / "docs" / "layout.md").read_text(encoding="utf-8")
+    missing = []
+    for name, path in _modules().items():
+        rel = path.relative_to(REPO).as_posix()
+        if path.name == "__init__.py":
+            pkg = path.parent.relative_to(REPO).as_posix()
+            if f"`{pkg}/`" not in page and f"`{path.parent.name}`" not in page and name != "harness":
+                missing.append(name)
+        elif f"`{rel}`" not in page and f"`{path.stem}`" not in page and f"`{name.partition('.')[2]}`" not in page:
+            missing.append(name)
+    assert missing == []
