@@ -1,7 +1,10 @@
-"""Issue 14, CAN logs: every bad input to ``check-frames`` and ``replay`` (the log,
+"""CAN logs: every bad input to ``check-frames`` and ``replay`` (the log,
 the trace, ``--ids``) is one clear line on stderr and exit 2, naming the file (and
 the line) or the option, with no traceback and nothing created. Each bad input is
-made here from a good log written by python-can's ``CanutilsLogWriter``."""
+made here from a good log written by python-can's ``CanutilsLogWriter``.
+
+Over 500 lines on purpose: one short test per bad input, side by side, so that a
+new kind of bad log has its obvious place."""
 
 from __future__ import annotations
 

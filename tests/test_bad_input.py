@@ -1,11 +1,14 @@
-"""Issue 14: every bad input gets one clear line and exit 2, and nothing a user already
+"""Every bad input gets one clear line and exit 2, and nothing a user already
 has is damaged. Each bad input is made here, in the test, from the shipped files (a
 key removed, a value changed, bytes corrupted, an option mistyped), and each is
 checked the same way (``_rejected``): the exit code, exactly one stderr line that
 starts ``harness`` and names the file and key or the option, no traceback, and the
 whole work folder, an earlier run's results included, byte for byte as it was.
 Malformed URDFs and CAN logs have their own modules (test_bad_urdf.py,
-test_bad_canlog.py); they check the same things."""
+test_bad_canlog.py); they check the same things.
+
+Over 500 lines on purpose: one short test per bad input, all through the one
+``_rejected`` check."""
 
 from __future__ import annotations
 

@@ -1,7 +1,10 @@
 """Campaigns: strict families, draws as a pure function of (family, seed, index),
 the same outcomes on any worker count and on Ray, resume after Ctrl-C, failures
 that `harness run` reproduces, runs that raise or kill their worker, compare, and
-the statistics against closed forms."""
+the statistics against closed forms.
+
+Over 500 lines on purpose: the campaign folder's contract (draws, resume, workers,
+Ray, failures) is one capability, tested in one place."""
 
 from __future__ import annotations
 

@@ -1,5 +1,8 @@
 """The CAN codec and the motor node's logic, on python-can's in-process ``virtual``
-bus; the loop closed through the bus (HIL) with the motor node in a thread."""
+bus; the loop closed through the bus (HIL) with the motor node in a thread.
+
+Over 500 lines on purpose: the frames' rules and the node's behaviour on them share
+the in-process bus and its fixtures."""
 
 from __future__ import annotations
 

@@ -2,7 +2,10 @@
 in-process ``virtual`` bus: each feedback frame's own freshness (a stale wheel-position
 or pan-angle frame fails the run, however many wheel-speed frames still arrive), the
 motor node's E2E rule applied to the feedback, the 24-bit wheel position's wrap, the
-sender's re-phase race and its error state, and the motor limits' single source."""
+sender's re-phase race and its error state, and the motor limits' single source.
+
+Over 500 lines on purpose: one fixture (the bus pair with a scripted board) serves
+every rule of the listener and the schedule."""
 
 from __future__ import annotations
 

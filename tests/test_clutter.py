@@ -1,4 +1,4 @@
-"""The clutter extension (issue 12): the barrier on every obstacle within d+, the
+"""The clutter extension: the barrier on every obstacle within d+, the
 supervisor inside ξ−, and the blocked outcome. The barrier's constraint is checked
 on the exact geometry of the robot's motion (the distance to each cylinder after
 a step of the unicycle), not on the barrier's own formula."""

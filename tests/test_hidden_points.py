@@ -1,4 +1,4 @@
-"""Hidden points (issue 29), each against independent evidence: one definition of a
+"""Hidden points, each against independent evidence: one definition of a
 hidden point on every backend (the rendered detector's detections on real frames
 are the reference), the exact segment test against the scalar one, the board-
 geometry estimate of a point never seen against its exact projection
@@ -208,9 +208,10 @@ def test_a_start_with_a_marker_partly_hidden_is_out_of_scope(nominal):
 @pytest.mark.parametrize("driver,opts", [("kinematic", {}),
                                          pytest.param("pybullet", {"sensors": "geometric"}, marks=pytest.mark.pybullet)])
 def test_a_start_with_a_marker_partly_hidden_servos_on_the_estimate(nominal, driver, opts):
-    """The issue's layout, run without the scope check: point 3 is never measured until
-    its marker clears the cylinder; it is estimated from the board meanwhile, and the
-    run converges (before: zero commands for the whole duration)."""
+    """A start with a marker partly hidden, run without the scope check: point 3 is
+    never measured until its marker clears the cylinder; it is estimated from the
+    board meanwhile, and the run converges (a robot that waited for it would send zero
+    commands for the whole duration)."""
     sc = _start_hidden(nominal)
     r = simulate(sc, driver, opts, trace=True)
     s = r.summary

@@ -147,7 +147,7 @@ def test_blurred_marker_centres_sit_at_mid_exposure(paper):
 
 # -- the lens ---------------------------------------------------------------------------------
 
-LENS = (-0.35, 0.15, 0.001, -0.001, -0.03)     # a strong webcam barrel (issue 29's robot-like range)
+LENS = (-0.35, 0.15, 0.001, -0.001, -0.03)     # a strong webcam barrel (the robot_like families' range)
 
 
 def test_distorted_render_undistorted_by_the_detector_gives_the_pinhole_points(paper):

@@ -171,7 +171,7 @@ def test_geometric_sensors_lose_a_point_with_part_of_its_marker(paper):
     """A thin post in front of marker 0's outer corner, clear of point 0 itself (and of
     the other points): the rendered detector cannot decode the markers it cuts, and
     the geometric sensors lose exactly those points, and so does the kinematic
-    backend: one definition of a hidden point on every backend (issue 29)."""
+    backend: one definition of a hidden point on every backend."""
     sc = _at(paper, 0.0, 0.0, 0.0, 0.0, [])
     with drivers.create("pybullet", sc, sensors="geometric") as d:
         _, C, _, _, _ = d._state()

@@ -2,7 +2,10 @@
 separate processes, the kernel's broadcast manager, can-utils interoperability,
 and the faults. Marked ``socketcan``: they run where vcan0 exists (this host, or the
 VM that ``test_socketcan_suite`` boots for the whole group); CI treats a skip of
-the group as a failure."""
+the group as a failure.
+
+Over 500 lines on purpose: every test here runs in the one VM boot of the group,
+and splitting the group would boot it more than once."""
 
 from __future__ import annotations
 

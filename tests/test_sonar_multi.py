@@ -1,4 +1,4 @@
-"""Several obstacles through the sonar (issue 12, items 2 and 5): every cylinder within
+"""Several obstacles through the sonar: every cylinder within
 d+ tracked with a stable identity, and implausible circle fits rejected, on ranges
 ray-cast by PyBullet's ring (5 rays a cone, 1–2 cm noise) against the exact cylinder
 geometry. The fitter's own beam model is never the reference."""
@@ -124,13 +124,10 @@ def test_every_cylinder_within_d_plus_is_tracked_with_a_stable_identity(paper):
 
 
 def test_implausible_fits_are_rejected_on_a_low_wide_cylinder(paper):
-    """The issue's rendered collision: a wide, low cylinder (radius 0.42 m, height
-    0.35 m). 40 drives towards and past it with 2 cm range noise, tracked: before
-    issue 12, two of these periods gave d_av = −0.70 and −0.51 m (concave circles of
-    0.2 m behind M; truth 0.74 and 0.53 m), the largest error 1.43 m. Now no
-    period within 0.75 m of the cylinder is off by more than 0.15 m (measured: 0.10
-    m) or puts the
-    obstacle inside the body (d_av below the body's 0.2 m radius). The drives stop at
+    """A wide, low cylinder (radius 0.42 m, height 0.35 m) on which an unchecked fit
+    finds concave circles behind M (d_av far below zero). 40 drives towards and past
+    it with 2 cm range noise, tracked: no period within 0.75 m of the cylinder is off
+    by more than 0.15 m or puts the obstacle inside the body (d_av below the body's 0.2 m radius). The drives stop at
     0.35 m: nearer, the sensors' ranges fall below range_min (0.15 m) and are
     clamped there, and no fit of them is exact (up to 0.36 m off at 0.28 m)."""
     cyl = CylinderCfg(2.0, 0.0, 0.42, 0.35)
@@ -160,7 +157,7 @@ def test_implausible_fits_are_rejected_on_a_low_wide_cylinder(paper):
 def test_a_circle_the_robot_would_stand_in_is_rejected(paper):
     """One scan (1 cm noise) of two overlapping circles 0.61 m away: the multi-start
     fit's best circle has a 1.7 mm radius, 3 cm behind M: concave (nearer M than the
-    echoes), d_av = −0.03 m, which before issue 12 was the estimate. A concave
+    echoes), d_av = −0.03 m, which an unchecked fit would give. A concave
     surface the robot is not inside is no surface at all, so the object is treated
     as flat through its echoes: d_av 0.51 m, positive and nearer the exact 0.61 m.
     (The scan is an input here, from the fitter's beam model, the one scene of the
