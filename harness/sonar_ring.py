@@ -74,30 +74,31 @@ class Beam:
     range_max: float        # m
 
 
-def _critical(sx: float, sy: float, ob, cutoff: float) -> list[float]:
-    """The bearings (rad, world) from sensor (sx, sy) where what a ray meets of ``ob``
-    can change: its nearest point, its silhouette's edges, and where the angle off its
-    normal reaches the cut-off. Between two such bearings of every obstacle (and the
-    cone's edges, and where outlines cross), the first surface a ray meets is one
-    obstacle's, wholly echoing or wholly not, and its range is unimodal with its
-    minimum at the nearest point: the ring's nearest echo lies on one of these
-    bearings."""
+def _critical(sx: np.ndarray, sy: np.ndarray, ob, cutoff: float) -> list[np.ndarray]:
+    """The bearings (rad, world) from each sensor (sx, sy arrays) where what a ray
+    meets of ``ob`` can change: its nearest point, its silhouette's edges, and where
+    the angle off its normal reaches the cut-off (NaN where there is none). Between
+    two such bearings of every obstacle (and the cone's edges, and where outlines
+    cross), the first surface a ray meets is one obstacle's, wholly echoing or wholly
+    not, and its range is unimodal with its minimum at the nearest point: the ring's
+    nearest echo lies on one of these bearings."""
     if isinstance(ob, Circle):
         wx, wy = ob.x - sx, ob.y - sy
-        dist = math.hypot(wx, wy)
-        if dist <= ob.radius:
-            return []
-        c = math.atan2(wy, wx)
-        edge, cut = math.asin(ob.radius / dist), math.asin(ob.radius * math.sin(cutoff) / dist)
+        dist = np.maximum(np.hypot(wx, wy), ob.radius)
+        c = np.arctan2(wy, wx)
+        edge, cut = np.arcsin(ob.radius / dist), np.arcsin(ob.radius * math.sin(cutoff) / dist)
         return [c, c - edge, c + edge, c - cut, c + cut]
     nx, ny = ob.normal
     length = math.hypot(ob.x1 - ob.x0, ob.y1 - ob.y0)
     ux, uy = (ob.x1 - ob.x0) / length, (ob.y1 - ob.y0) / length
     d_perp = (sx - ob.x0) * nx + (sy - ob.y0) * ny
     t_foot = (sx - ob.x0) * ux + (sy - ob.y0) * uy
-    w = abs(d_perp) * math.tan(cutoff)
-    ts = [0.0, length] + [t for t in (t_foot, t_foot - w, t_foot + w) if 0.0 < t < length]
-    return [math.atan2(ob.y0 + t * uy - sy, ob.x0 + t * ux - sx) for t in ts]
+    w = np.abs(d_perp) * math.tan(cutoff)
+    out = []
+    for t in (np.zeros_like(sx), np.full_like(sx, length), t_foot, t_foot - w, t_foot + w):
+        t = np.where((t >= 0.0) & (t <= length), t, np.nan)
+        out.append(np.arctan2(ob.y0 + t * uy - sy, ob.x0 + t * ux - sx))
+    return out
 
 
 def _crossings(obstacles) -> list[tuple[float, float]]:
@@ -194,28 +195,31 @@ def ring_ranges(x, y, yaw, z: float, beam: Beam, obstacles) -> np.ndarray:
     faces the sensor within the cut-off. A hit on an obstacle lower than the beam's
     lowest edge at its distance is looked past (the sound passes over it)."""
     x, y, yaw = (np.asarray(v, float) for v in (x, y, yaw))
-    out = np.full(len(x), np.inf)
-    cos_cut, tan_v = math.cos(beam.cutoff), math.tan(beam.half_vertical)
+    obstacles = list(obstacles)
+    n = len(x)
+    if not obstacles or not n:
+        return np.full(n, np.inf)
+    bearings = [yaw - beam.half_beam, yaw + beam.half_beam]
+    bearings += [np.arctan2(py - y, px - x) for px, py in _crossings(obstacles)]
+    for ob in obstacles:
+        bearings += _critical(x, y, ob, beam.cutoff)
+    rel = np.remainder(np.stack(bearings, axis=1) - yaw[:, None] + math.pi, 2 * math.pi) - math.pi
+    rel = np.concatenate([rel, rel - _EPS, rel + _EPS], axis=1)          # (sensors, candidates)
+    ok = np.abs(rel) <= beam.half_beam + _EPS                            # NaN: none there
+    sensor, col = np.nonzero(ok)
+    ang = yaw[sensor] + np.clip(rel[sensor, col], -beam.half_beam, beam.half_beam)
+    ox, oy, dx, dy = x[sensor], y[sensor], np.cos(ang), np.sin(ang)
     heights = np.array([ob.height for ob in obstacles], float)
-    crossings = _crossings(list(obstacles))
-    for i in range(len(x)):
-        sx, sy, a = float(x[i]), float(y[i]), float(yaw[i])
-        off = [a - beam.half_beam, a + beam.half_beam] + [math.atan2(py - sy, px - sx) for px, py in crossings]
-        for ob in obstacles:
-            off += _critical(sx, sy, ob, beam.cutoff)
-        rel = np.remainder(np.asarray(off) - a + math.pi, 2 * math.pi) - math.pi
-        rel = np.concatenate([rel, rel - _EPS, rel + _EPS])
-        rel = np.clip(rel[np.abs(rel) <= beam.half_beam + _EPS], -beam.half_beam, beam.half_beam)
-        dx, dy = np.cos(a + rel), np.sin(a + rel)
-        passed = np.zeros((len(dx), len(obstacles)), bool)
-        for _ in range(len(obstacles) + 1):
-            t, cos_inc, k = _first_hits(sx, sy, dx, dy, obstacles, passed)
-            # a hit under the beam's lowest edge there: that ray looks past the obstacle
-            low = np.isfinite(t) & (heights[np.maximum(k, 0)] < z - t * tan_v)
-            if not low.any():
-                break
-            passed[np.flatnonzero(low), k[low]] = True
-        echo = np.isfinite(t) & (cos_inc >= cos_cut - 1e-12)
-        r = float(t[echo].min()) if echo.any() else math.inf
-        out[i] = r if beam.range_min <= r < beam.range_max else math.inf
-    return out
+    tan_v = math.tan(beam.half_vertical)
+    passed = np.zeros((len(ang), len(obstacles)), bool)
+    for _ in range(len(obstacles) + 1):
+        t, cos_inc, k = _first_hits(ox, oy, dx, dy, obstacles, passed)
+        # a hit under the beam's lowest edge there: that ray looks past the obstacle
+        low = np.isfinite(t) & (heights[np.maximum(k, 0)] < z - t * tan_v)
+        if not low.any():
+            break
+        passed[np.flatnonzero(low), k[low]] = True
+    echo = np.isfinite(t) & (cos_inc >= math.cos(beam.cutoff) - 1e-12)
+    out = np.full(n, np.inf)
+    np.minimum.at(out, sensor[echo], t[echo])
+    return np.where((out >= beam.range_min) & (out < beam.range_max), out, np.inf)
