@@ -39,6 +39,8 @@ def write_yaml(tmp_path: Path):
 
 
 def pytest_configure(config):
+    config.addinivalue_line("markers", "slow: takes more than a few seconds (the fast tier: -m 'not slow')")
+    config.addinivalue_line("markers", "pybullet: runs the PyBullet backend")
     config.addinivalue_line("markers", "socketcan: needs vcan0 (run on the host when it has it, else in the VM "
                                        "that tests/test_socketcan.py::test_socketcan_suite boots)")
 

@@ -65,6 +65,11 @@ def _scenario(tmp: Path, duration: float) -> Path:
 
 # -- the group's runner ----------------------------------------------------------------
 
+# the files that hold socketcan tests (tests/test_guides.py: the vcan guide's block),
+# this one first: its module's motor node is off vcan0 before the guide starts its own
+GROUP_FILES = ("tests/test_socketcan.py", "tests/test_guides.py")
+
+
 def test_socketcan_suite(tmp_path):
     """Runs the socketcan group inside one VM when this kernel has no vcan."""
     if INSIDE or host_has_vcan0():
@@ -79,7 +84,7 @@ def test_socketcan_suite(tmp_path):
     results = tmp_path / "junit.xml"
     started = Path(f"{results}.started")
     for attempt in (1, 2):
-        proc = run_in_vm(["-m", "socketcan", "tests/test_socketcan.py", "-o", "addopts=-ra"], timeout=900,
+        proc = run_in_vm(["-m", "socketcan", *GROUP_FILES, "-o", "addopts=-ra"], timeout=900,
                          results=results, rwdir=tmp_path, verbose=attempt == 2)
         if started.exists() or attempt == 2:
             break
@@ -107,9 +112,9 @@ def test_socketcan_suite(tmp_path):
 def _group_ids() -> list[str]:
     """The ids of the socketcan group, as pytest collects them where vcan0 exists."""
     proc = subprocess.run([PY, "-m", "pytest", "--collect-only", "-q", "-p", "no:cacheprovider", "-m", "socketcan",
-                           "tests/test_socketcan.py"], cwd=REPO, capture_output=True, text=True,
+                           *GROUP_FILES], cwd=REPO, capture_output=True, text=True,
                           env=dict(os.environ, HARNESS_SOCKETCAN="vm"))
-    ids = sorted(line for line in proc.stdout.splitlines() if line.startswith("tests/test_socketcan.py::"))
+    ids = sorted(line for line in proc.stdout.splitlines() if line.split("::")[0] in GROUP_FILES)
     assert proc.returncode == 0 and ids, proc.stdout + proc.stderr
     return ids
 
