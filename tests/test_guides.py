@@ -356,8 +356,9 @@ def test_robot_guide_check_before_driving(tmp_path):
     assert run[:2] == ["harness", "run"] and check[:2] == ["harness", "check-frames"], (run, check)
     work = _checkout_dir(tmp_path)
     sc = load_scenario(work / run[2])
-    # the camera: 30 s of the start view, 10 frames a second (a period is 150 ms)
-    video = record_camera_video(sc, tmp_path / "camera.avi", frames=300, fps=10.0)
+    # the camera: the start view for the whole mission (its duration at 10 frames a
+    # second; a period is 150 ms), so that the stream outlasts a slow machine's start
+    video = record_camera_video(sc, tmp_path / "camera.avi", frames=int(10 * sc.duration) + 10, fps=10.0)
     # the sonar node's obstacles: the scenario's, in the robot's frame at the start
     st, cos, sin = sc.start, math.cos(sc.start.theta), math.sin(sc.start.theta)
     circles = [(cos * (o.x - st.x) + sin * (o.y - st.y), -sin * (o.x - st.x) + cos * (o.y - st.y), o.radius)

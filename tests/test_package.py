@@ -21,6 +21,8 @@ from pathlib import Path
 
 import pytest
 
+from harness.run_plots import PLOTS
+
 REPO = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.slow           # a wheel built and installed by pip, and runs from it
 # the dependencies the fresh venv borrows: this environment's own site-packages
@@ -120,9 +122,9 @@ def test_installed_wheel_not_the_checkout_is_what_runs(venv, tmp_path):
 
 def test_installed_wheel_runs_the_paper_mission_from_elsewhere(venv, tmp_path):
     out = tmp_path / "out"
-    done = _run(venv, ["harness", "run", "paper", "--driver", "kinematic", "--out", str(out), "--no-video",
-                       "--no-plots", "--quiet"], tmp_path)
+    done = _run(venv, ["harness", "run", "paper", "--driver", "kinematic", "--out", str(out), "--quiet"], tmp_path)
     assert done.returncode == 0, done.stdout + done.stderr
+    assert sorted(p.name for p in (out / "plots").iterdir()) == sorted(PLOTS)     # as a user's run writes them
     s = json.loads((out / "summary.json").read_text())
     assert s["success"] is True and s["driver"] == "kinematic"
     assert Path(s["scenario_file"]).resolve().is_relative_to(venv.resolve())

@@ -34,7 +34,7 @@ def inputs(draw):
 @given(st.lists(inputs(), min_size=1, max_size=6))
 def test_commands_are_finite_and_within_limits(seq):
     ctrl = make_controller(SC)
-    lim = SC.limits
+    lim = SC.robot.limits
     for inp in seq:
         out = ctrl.step(inp)
         assert np.all(np.isfinite(out.command))
