@@ -242,7 +242,7 @@ def _bench_command(args) -> str:
     Markdown, which that command regenerates)."""
     parts = ["harness bench"]
     for flag, value in (("--quick", args.quick), ("--no-pybullet", args.no_pybullet), ("--estimation", args.estimation),
-                        ("--impairments", args.impairments)):
+                        ("--impairments", args.impairments), ("--sonar-ring", args.sonar_ring)):
         if value:
             parts.append(flag)
     for flag, value, default in (("--hil-runs", args.hil_runs, None), ("--seeds", args.seeds, 0),
@@ -280,7 +280,7 @@ def _cmd_bench(args) -> int:
         host = machine()                   # before the bench loads the machine itself
     res = run_bench(quick=args.quick, pybullet=not args.no_pybullet, hil_runs=args.hil_runs, seeds=args.seeds,
                     campaign=args.campaign, estimation=args.estimation, worker_memory_runs=args.worker_memory,
-                    impairments=args.impairments)
+                    impairments=args.impairments, sonar_ring=args.sonar_ring)
     if args.markdown is not None:
         md = render(res, _bench_command(args), host)
         if args.markdown == "-":
@@ -428,6 +428,9 @@ def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
                    help="only the impairments' cost: the kinematic tick with the timing and actuator models "
                         "on (and the controller's compensations) against the ideal tick, and the rendered tick "
                         "with the camera models on against the camera at its defaults")
+    b.add_argument("--sonar-ring", action="store_true",
+                   help="only the sonar ring model's cost a period (harness.sonar_ring) on the paper mission's "
+                        "cylinders and on a cluttered room")
     b.set_defaults(func=_cmd_bench)
     m = sub.add_parser("motor-node", help="play the robot's motor controllers on a CAN bus")
     m.add_argument("--channel", required=True)

@@ -164,7 +164,8 @@ def _first_hits(ox, oy, dx, dy, obstacles, passed=None):
             with np.errstate(invalid="ignore"):
                 t = np.where(disc > 0.0, -b - np.sqrt(disc), np.inf)
             t = np.where(t > 0.0, t, np.inf)
-            cos_inc = -((fx + t * dx) * dx + (fy + t * dy) * dy) / ob.radius
+            hit = np.where(np.isfinite(t), t, 0.0)          # no hit: its cosine is never read
+            cos_inc = -((fx + hit * dx) * dx + (fy + hit * dy) * dy) / ob.radius
         else:
             ex, ey = ob.x1 - ob.x0, ob.y1 - ob.y0
             den = dx * ey - dy * ex

@@ -148,3 +148,16 @@ def test_benchmarks_md_is_the_renderers_output():
     command = re.search(r"```\n(harness bench [^\n]*)\n```", md).group(1)
     args = build_parser(command.split()[1:]).parse_args(command.split()[1:])
     assert args.markdown == "BENCHMARKS.md"
+
+
+def test_the_sonar_ring_figures_are_measured_and_described():
+    """``harness bench --sonar-ring``'s figures: both scenes timed (values not judged
+    here), their obstacle counts those the scenes hold, each a row the renderer knows."""
+    from harness.scenario import SCENARIO_DIR, load_scenario
+    from harness.tools.bench import sonar_ring_cost
+
+    sc = load_scenario(SCENARIO_DIR / "paper.yaml")
+    res = sonar_ring_cost(sc, 1)
+    assert res["sonar_ring_paper_obstacles"] == len(sc.obstacles) and res["sonar_ring_room_obstacles"] == 6 + 4 * 3
+    assert res["sonar_ring_paper_ms"] > 0 and res["sonar_ring_room_ms"] > 0
+    assert all(BM.describe(k) is not None for k in res)

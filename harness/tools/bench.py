@@ -491,13 +491,53 @@ def camera_impairments_cost(sc, repeats: int) -> dict:
             f"{pre}_camera_model_stage_ms": round(float(np.median(stage)), 3)}
 
 
+def sonar_ring_cost(sc, repeats: int) -> dict:
+    """harness.sonar_ring's cost a period: the shipped ring (the URDF's 16 sensors, the
+    scenario's beam) at the paper mission's start, on the mission's cylinders and on a
+    cluttered room (six cylinders, two boxes and a wall), medians of ``repeats`` rounds
+    of 200 rings."""
+    import math
+
+    from harness.sonar_ring import Beam, Circle, box_faces, ring_ranges
+    from harness.urdf import load_robot_description
+
+    frames = load_robot_description(sc.robot.urdf).sonar_frames
+    cfg = sc.sensors.sonar
+    beam = Beam(math.radians(cfg.beam_deg) / 2, math.radians(20.0), math.radians(cfg.beam_vertical_deg) / 2,
+                cfg.range_min, cfg.range_max)
+    st = sc.start
+    c, s = math.cos(st.theta), math.sin(st.theta)
+    x = st.x + c * frames[:, 0, 3] - s * frames[:, 1, 3]
+    y = st.y + s * frames[:, 0, 3] + c * frames[:, 1, 3]
+    yaw = st.theta + np.arctan2(frames[:, 1, 0], frames[:, 0, 0])
+    z = float(frames[0, 2, 3])
+    paper = [Circle(o.x, o.y, o.radius, o.height) for o in sc.obstacles]
+    room = [Circle(st.x + 0.9 * math.cos(a), st.y + 0.9 * math.sin(a), 0.15) for a in np.linspace(0, 6, 6)]
+    room += box_faces(st.x + 1.5, st.y - 1.0, 0.6, 0.4, 0.3) + box_faces(st.x - 1.2, st.y + 1.4, 0.8, 0.5, 1.0)
+    room += box_faces(st.x, st.y + 2.5, 6.0, 0.1, 0.0)
+    out = {}
+    for name, obs in (("paper", paper), ("room", room)):
+        times = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            for _ in range(200):
+                ring_ranges(x, y, yaw, z, beam, obs)
+            times.append((time.perf_counter() - t0) / 200)
+        out[f"sonar_ring_{name}_ms"] = round(1e3 * float(np.median(times)), 3)
+        out[f"sonar_ring_{name}_obstacles"] = len(obs)
+    return out
+
+
 def run_bench(quick: bool = False, pybullet: bool = True, hil_runs: int | None = None, seeds: int = 0,
               campaign: int = 0, estimation: bool = False, worker_memory_runs: int = 0,
-              impairments: bool = False) -> dict:
+              impairments: bool = False, sonar_ring: bool = False) -> dict:
     sc = load_scenario(SCENARIO_DIR / "paper.yaml")
     res = {"machine": f"{platform.machine()} {platform.processor() or ''}".strip(),
            "python": platform.python_version()}
-    if estimation:                     # its own figures: the rest of the bench is not re-run
+    if sonar_ring:                     # its own figures: the rest of the bench is not re-run
+        res.update(sonar_ring_cost(sc, 3 if quick else 9))
+        return res
+    if estimation:                     # likewise
         res.update(estimation_accuracy(pybullet))
         return res
     if impairments:                    # likewise
