@@ -20,6 +20,7 @@ transducer's blanking time) are no echo, as are those at or beyond ``range_max``
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -74,33 +75,6 @@ class Beam:
     range_max: float        # m
 
 
-def _critical(sx: np.ndarray, sy: np.ndarray, ob, cutoff: float) -> list[np.ndarray]:
-    """The bearings (rad, world) from each sensor (sx, sy arrays) where what a ray
-    meets of ``ob`` can change: its nearest point, its silhouette's edges, and where
-    the angle off its normal reaches the cut-off (NaN where there is none). Between
-    two such bearings of every obstacle (and the cone's edges, and where outlines
-    cross), the first surface a ray meets is one obstacle's, wholly echoing or wholly
-    not, and its range is unimodal with its minimum at the nearest point: the ring's
-    nearest echo lies on one of these bearings."""
-    if isinstance(ob, Circle):
-        wx, wy = ob.x - sx, ob.y - sy
-        dist = np.maximum(np.hypot(wx, wy), ob.radius)
-        c = np.arctan2(wy, wx)
-        edge, cut = np.arcsin(ob.radius / dist), np.arcsin(ob.radius * math.sin(cutoff) / dist)
-        return [c, c - edge, c + edge, c - cut, c + cut]
-    nx, ny = ob.normal
-    length = math.hypot(ob.x1 - ob.x0, ob.y1 - ob.y0)
-    ux, uy = (ob.x1 - ob.x0) / length, (ob.y1 - ob.y0) / length
-    d_perp = (sx - ob.x0) * nx + (sy - ob.y0) * ny
-    t_foot = (sx - ob.x0) * ux + (sy - ob.y0) * uy
-    w = np.abs(d_perp) * math.tan(cutoff)
-    out = []
-    for t in (np.zeros_like(sx), np.full_like(sx, length), t_foot, t_foot - w, t_foot + w):
-        t = np.where((t >= 0.0) & (t <= length), t, np.nan)
-        out.append(np.arctan2(ob.y0 + t * uy - sy, ob.x0 + t * ux - sx))
-    return out
-
-
 def _crossings(obstacles) -> list[tuple[float, float]]:
     """Where two obstacles' outlines cross (obstacles may overlap: a post against a
     wall): a ray's first surface changes there too."""
@@ -149,39 +123,86 @@ def _circle_seg(c: Circle, f: Segment) -> list:
     return [(f.x0 + t * dx, f.y0 + t * dy) for t in ((-b - sq) / (2 * a), (-b + sq) / (2 * a)) if 0.0 <= t <= 1.0]
 
 
-def _first_hits(ox, oy, dx, dy, obstacles, passed=None):
+@dataclass(frozen=True)
+class _Scene:
+    """The obstacles as arrays, built once for a world that does not move: circles
+    (x, y, ρ), faces (x0, y0, x1, y1, their unit direction, length and outward
+    normal), every height in the order circles then faces, and where outlines cross."""
+
+    circ: np.ndarray        # (m, 3)
+    face: np.ndarray        # (q, 9): x0, y0, x1, y1, ux, uy, length, nx, ny
+    heights: np.ndarray     # (m + q,)
+    crossings: np.ndarray   # (p, 2)
+
+
+@functools.lru_cache(maxsize=64)
+def _scene(obstacles: tuple) -> _Scene:
+    circles = [o for o in obstacles if isinstance(o, Circle)]
+    faces = [o for o in obstacles if not isinstance(o, Circle)]
+    circ = np.array([(o.x, o.y, o.radius) for o in circles], float).reshape(-1, 3)
+    rows = []
+    for o in faces:
+        length = math.hypot(o.x1 - o.x0, o.y1 - o.y0)
+        ux, uy = (o.x1 - o.x0) / length, (o.y1 - o.y0) / length
+        rows.append((o.x0, o.y0, o.x1, o.y1, ux, uy, length, uy, -ux))
+    face = np.array(rows, float).reshape(-1, 9)
+    heights = np.array([o.height for o in circles + faces], float)
+    return _Scene(circ, face, heights, np.array(_crossings(circles + faces), float).reshape(-1, 2))
+
+
+def _critical(sx: np.ndarray, sy: np.ndarray, sc: _Scene, cutoff: float) -> np.ndarray:
+    """The bearings (rad, world; sensors × candidates) from each sensor where what a
+    ray meets can change: each obstacle's nearest point, its silhouette's edges, where
+    the angle off its normal reaches the cut-off, and where outlines cross (NaN where
+    there is none). Between two such bearings (and the cone's edges) the first surface
+    a ray meets is one obstacle's, wholly echoing or wholly not, and its range is
+    unimodal with its minimum at the nearest point: the ring's nearest echo lies on
+    one of these bearings."""
+    sx, sy = sx[:, None], sy[:, None]
+    out = [np.arctan2(sc.crossings[:, 1] - sy, sc.crossings[:, 0] - sx)]
+    cx, cy, rho = sc.circ.T
+    wx, wy = cx - sx, cy - sy
+    dist = np.maximum(np.hypot(wx, wy), rho)
+    c = np.arctan2(wy, wx)
+    edge, cut = np.arcsin(rho / dist), np.arcsin(rho * math.sin(cutoff) / dist)
+    out += [c, c - edge, c + edge, c - cut, c + cut]
+    x0, y0, _, _, ux, uy, length, nx, ny = sc.face.T
+    d_perp = (sx - x0) * nx + (sy - y0) * ny
+    t_foot = (sx - x0) * ux + (sy - y0) * uy
+    w = np.abs(d_perp) * math.tan(cutoff)
+    for t in (np.zeros_like(t_foot), np.broadcast_to(length, t_foot.shape), t_foot, t_foot - w, t_foot + w):
+        t = np.where((t >= 0.0) & (t <= length), t, np.nan)
+        out.append(np.arctan2(y0 + t * uy - sy, x0 + t * ux - sx))
+    return np.concatenate(out, axis=1)
+
+
+def _first_hits(ox, oy, dx, dy, sc: _Scene, passed):
     """Each ray's (from (ox, oy) along unit (dx, dy), arrays) first hit: its distance
     (inf: none), the cosine of the angle off the hit surface's normal back along the
-    ray (negative on a face's back) and the obstacle's index. ``passed`` (rays ×
-    obstacles, bool): the obstacles each ray looks past."""
-    n = len(dx)
-    best_t, best_cos, best_k = np.full(n, np.inf), np.full(n, -1.0), np.full(n, -1)
-    for k, ob in enumerate(obstacles):
-        if isinstance(ob, Circle):
-            fx, fy = ox - ob.x, oy - ob.y
-            b = fx * dx + fy * dy
-            disc = b * b - (fx * fx + fy * fy - ob.radius * ob.radius)
-            with np.errstate(invalid="ignore"):
-                t = np.where(disc > 0.0, -b - np.sqrt(disc), np.inf)
-            t = np.where(t > 0.0, t, np.inf)
-            hit = np.where(np.isfinite(t), t, 0.0)          # no hit: its cosine is never read
-            cos_inc = -((fx + hit * dx) * dx + (fy + hit * dy) * dy) / ob.radius
-        else:
-            ex, ey = ob.x1 - ob.x0, ob.y1 - ob.y0
-            den = dx * ey - dy * ex
-            with np.errstate(divide="ignore", invalid="ignore"):
-                t = ((ob.x0 - ox) * ey - (ob.y0 - oy) * ex) / den
-                u = ((ob.x0 - ox) * dy - (ob.y0 - oy) * dx) / den
-            t = np.where((t > 0.0) & (u >= 0.0) & (u <= 1.0) & np.isfinite(t), t, np.inf)
-            nx, ny = ob.normal
-            cos_inc = -(nx * dx + ny * dy)
-        if passed is not None:
-            t = np.where(passed[:, k], np.inf, t)
-        nearer = t < best_t
-        best_t = np.where(nearer, t, best_t)
-        best_cos = np.where(nearer, cos_inc, best_cos)
-        best_k = np.where(nearer, k, best_k)
-    return best_t, best_cos, best_k
+    ray (negative on a face's back) and the obstacle's index (circles, then faces).
+    ``passed`` (rays × obstacles, bool): the obstacles each ray looks past."""
+    ox, oy, dx, dy = ox[:, None], oy[:, None], dx[:, None], dy[:, None]
+    cx, cy, rho = sc.circ.T
+    fx, fy = ox - cx, oy - cy
+    b = fx * dx + fy * dy
+    disc = b * b - (fx * fx + fy * fy - rho * rho)
+    with np.errstate(invalid="ignore"):
+        tc = np.where(disc > 0.0, -b - np.sqrt(np.maximum(disc, 0.0)), np.inf)
+    tc = np.where(tc > 0.0, tc, np.inf)
+    hit = np.where(np.isfinite(tc), tc, 0.0)          # no hit: its cosine is never read
+    cos_c = -((fx + hit * dx) * dx + (fy + hit * dy) * dy) / rho
+    x0, y0, x1, y1, _, _, _, nx, ny = sc.face.T
+    ex, ey = x1 - x0, y1 - y0
+    den = dx * ey - dy * ex
+    with np.errstate(divide="ignore", invalid="ignore"):
+        tf = ((x0 - ox) * ey - (y0 - oy) * ex) / den
+        u = ((x0 - ox) * dy - (y0 - oy) * dx) / den
+    tf = np.where((tf > 0.0) & (u >= 0.0) & (u <= 1.0) & np.isfinite(tf), tf, np.inf)
+    cos_f = np.broadcast_to(-(nx * dx + ny * dy), tf.shape)
+    t = np.where(passed, np.inf, np.concatenate([tc, tf], axis=1))
+    k = np.argmin(t, axis=1)
+    rows = np.arange(len(t))
+    return t[rows, k], np.concatenate([cos_c, cos_f], axis=1)[rows, k], k
 
 
 # the bearings either side of a critical one a ray is also cast at: a silhouette's
@@ -196,27 +217,25 @@ def ring_ranges(x, y, yaw, z: float, beam: Beam, obstacles) -> np.ndarray:
     faces the sensor within the cut-off. A hit on an obstacle lower than the beam's
     lowest edge at its distance is looked past (the sound passes over it)."""
     x, y, yaw = (np.asarray(v, float) for v in (x, y, yaw))
-    obstacles = list(obstacles)
+    obstacles = tuple(obstacles)
     n = len(x)
     if not obstacles or not n:
         return np.full(n, np.inf)
-    bearings = [yaw - beam.half_beam, yaw + beam.half_beam]
-    bearings += [np.arctan2(py - y, px - x) for px, py in _crossings(obstacles)]
-    for ob in obstacles:
-        bearings += _critical(x, y, ob, beam.cutoff)
-    rel = np.remainder(np.stack(bearings, axis=1) - yaw[:, None] + math.pi, 2 * math.pi) - math.pi
+    sc = _scene(obstacles)
+    edges = np.stack([yaw - beam.half_beam, yaw + beam.half_beam], axis=1)
+    rel = np.concatenate([edges, _critical(x, y, sc, beam.cutoff)], axis=1) - yaw[:, None]
+    rel = np.remainder(rel + math.pi, 2 * math.pi) - math.pi
     rel = np.concatenate([rel, rel - _EPS, rel + _EPS], axis=1)          # (sensors, candidates)
     ok = np.abs(rel) <= beam.half_beam + _EPS                            # NaN: none there
     sensor, col = np.nonzero(ok)
     ang = yaw[sensor] + np.clip(rel[sensor, col], -beam.half_beam, beam.half_beam)
     ox, oy, dx, dy = x[sensor], y[sensor], np.cos(ang), np.sin(ang)
-    heights = np.array([ob.height for ob in obstacles], float)
     tan_v = math.tan(beam.half_vertical)
-    passed = np.zeros((len(ang), len(obstacles)), bool)
-    for _ in range(len(obstacles) + 1):
-        t, cos_inc, k = _first_hits(ox, oy, dx, dy, obstacles, passed)
+    passed = np.zeros((len(ang), len(sc.heights)), bool)
+    for _ in range(len(sc.heights) + 1):
+        t, cos_inc, k = _first_hits(ox, oy, dx, dy, sc, passed)
         # a hit under the beam's lowest edge there: that ray looks past the obstacle
-        low = np.isfinite(t) & (heights[np.maximum(k, 0)] < z - t * tan_v)
+        low = np.isfinite(t) & (sc.heights[k] < z - t * tan_v)
         if not low.any():
             break
         passed[np.flatnonzero(low), k[low]] = True
