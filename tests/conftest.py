@@ -14,6 +14,19 @@ def nominal():
 
 
 @pytest.fixture(scope="session")
+def paper():
+    return load_scenario(SCENARIO_DIR / "paper.yaml")
+
+
+@pytest.fixture(scope="session")
+def sonar_layout(paper):
+    """The shipped sonar ring: the URDF's sensor frames and the paper mission's beam."""
+    from harness.sensors import SonarLayout
+    from harness.urdf import load_robot_description
+    return SonarLayout.from_frames(load_robot_description(paper.robot.urdf).sonar_frames, paper.sensors.sonar)
+
+
+@pytest.fixture(scope="session")
 def noisy(nominal):
     return replace(nominal, sensors=SensorsCfg(mode="geometric", pixel_noise_px=0.5), seed=7)
 

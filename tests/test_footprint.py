@@ -202,11 +202,6 @@ def _agreement(sc, fp, poses):
     return np.array(rows, dtype=float)
 
 
-@pytest.fixture(scope="module")
-def paper():
-    return load_scenario(SCENARIO_DIR / "paper.yaml")
-
-
 @pytest.mark.pybullet
 def test_kinematic_and_pybullet_agree_on_grazing_poses(paper, fp):
     sc = replace(paper, start=StartCfg(8.0, 8.0, 0.0, 0.0), obstacles=CYLINDERS)

@@ -31,11 +31,6 @@ def nominal():
     return load_scenario(SCENARIO_DIR / "nominal.yaml")
 
 
-@pytest.fixture(scope="module")
-def paper():
-    return load_scenario(SCENARIO_DIR / "paper.yaml")
-
-
 def _with(sc, **camera):
     return replace(sc, impairments=Impairments(camera=CameraImp(**camera)))
 

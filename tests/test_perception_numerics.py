@@ -19,22 +19,9 @@ from harness.perception import occluder as O
 from harness.perception import sonar_fit as F
 from harness.perception import sonar_objects as SO
 from harness.pixels import rgba_parent, to_gray
-from harness.scenario import SCENARIO_DIR, load_scenario
-from harness.sensors import SonarLayout
-from harness.urdf import load_robot_description
 
 
-@pytest.fixture(scope="module")
-def paper():
-    return load_scenario(SCENARIO_DIR / "paper.yaml")
-
-
-@pytest.fixture(scope="module")
-def layout(paper):
-    return SonarLayout.from_frames(load_robot_description(paper.robot.urdf).sonar_frames, paper.sensors.sonar)
-
-
-def test_fit_jacobian_is_the_beam_models(layout):
+def test_fit_jacobian_is_the_beam_models(sonar_layout):
     """The fit's residuals equal the beam model's ranges (``_predicted_ranges``, the
     numpy implementation), and its analytic Jacobian their central differences, on
     every piece (inside the cone, grazing an edge, missing it); points within 1e-4
@@ -47,26 +34,26 @@ def test_fit_jacobian_is_the_beam_models(layout):
         idx = np.sort(rng.choice(16, n, replace=False))
         x = np.array([*rng.uniform(-2.5, 2.5, 2), rng.uniform(-2.5, 0.5)])
         r = rng.uniform(0.1, 2.0, n)
-        beams = list(zip(*(b.tolist() for b in S._beams(layout, idx))))
-        res, jac = F._echo_rows(beams, math.cos(layout.half_beam), *x, r.tolist(), 0.01)
+        beams = list(zip(*(b.tolist() for b in S._beams(sonar_layout, idx))))
+        res, jac = F._echo_rows(beams, math.cos(sonar_layout.half_beam), *x, r.tolist(), 0.01)
 
         def model(x):
-            return (S._predicted_ranges(layout, idx, x[None, :2], np.exp(x[None, 2]))[0] - r) / 0.01
+            return (S._predicted_ranges(sonar_layout, idx, x[None, :2], np.exp(x[None, 2]))[0] - r) / 0.01
 
         assert np.allclose(res, model(x), rtol=0, atol=1e-9)
         fd = np.column_stack([(model(x + h * e) - model(x - h * e)) / (2 * h) for e in np.eye(3)])
         # the kinks: the cone's boundary (cos ψ = cos half-beam), the grazing circle (perp = ρ)
-        w = x[:2] - np.column_stack([layout.x[idx], layout.y[idx]])
+        w = x[:2] - np.column_stack([sonar_layout.x[idx], sonar_layout.y[idx]])
         dist = np.hypot(w[:, 0], w[:, 1])
-        cos_psi = (np.cos(layout.yaw[idx]) * w[:, 0] + np.sin(layout.yaw[idx]) * w[:, 1]) / dist
-        smooth = np.abs(cos_psi - math.cos(layout.half_beam)) > 1e-4
-        edge = layout.yaw[idx] + np.where(np.sin(layout.yaw[idx]) * -w[:, 0] + np.cos(layout.yaw[idx]) * w[:, 1] >= 0,
-                                          layout.half_beam, -layout.half_beam)
+        cos_psi = (np.cos(sonar_layout.yaw[idx]) * w[:, 0] + np.sin(sonar_layout.yaw[idx]) * w[:, 1]) / dist
+        smooth = np.abs(cos_psi - math.cos(sonar_layout.half_beam)) > 1e-4
+        edge = sonar_layout.yaw[idx] + np.where(np.sin(sonar_layout.yaw[idx]) * -w[:, 0] + np.cos(sonar_layout.yaw[idx]) * w[:, 1] >= 0,
+                                          sonar_layout.half_beam, -sonar_layout.half_beam)
         perp = np.abs(np.cos(edge) * w[:, 1] - np.sin(edge) * w[:, 0])
         rho = math.exp(x[2])
         smooth &= np.abs(perp - rho) > 1e-3 * max(rho, 1.0)
         for k in np.flatnonzero(smooth):
-            piece = "inside" if cos_psi[k] >= math.cos(layout.half_beam) else "edge" if perp[k] < rho else "miss"
+            piece = "inside" if cos_psi[k] >= math.cos(sonar_layout.half_beam) else "edge" if perp[k] < rho else "miss"
             pieces.add(piece)
             assert np.allclose(jac[k], fd[k], rtol=1e-5, atol=1e-4), (piece, jac[k], fd[k])
     assert pieces == {"inside", "edge", "miss"}

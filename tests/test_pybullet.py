@@ -21,11 +21,6 @@ REPO = SCENARIO_DIR.parent.parent
 pytestmark = pytest.mark.pybullet
 
 
-@pytest.fixture(scope="module")
-def paper():
-    return load_scenario(SCENARIO_DIR / "paper.yaml")
-
-
 def _at(sc, x, y, theta, pan, obstacles=None):
     sc = replace(sc, start=StartCfg(x, y, theta, pan))
     return sc if obstacles is None else replace(sc, obstacles=obstacles)

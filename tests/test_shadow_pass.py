@@ -20,12 +20,6 @@ import drivers
 from drivers import DriverConfigurationError
 from drivers.pybullet import shadow
 from drivers.pybullet.camera import linear_depth
-from harness.scenario import SCENARIO_DIR, load_scenario
-
-
-@pytest.fixture(scope="module")
-def paper():
-    return load_scenario(SCENARIO_DIR / "paper.yaml")
 
 
 def _egl_driver(sc, **options):

@@ -14,7 +14,7 @@ import pytest
 import drivers
 from harness import world
 from harness.perception import ObstacleTracker
-from harness.scenario import SCENARIO_DIR, CylinderCfg, StartCfg, load_scenario
+from harness.scenario import CylinderCfg, StartCfg
 
 pytestmark = [pytest.mark.pybullet, pytest.mark.slow]
 
@@ -23,11 +23,6 @@ D_PLUS = 0.70
 #: (p95 1.0 cm; a low wide cylinder seen by its cones' edge rays), with 1 cm range
 #: noise; 6 cm is that worst case with half again as margin
 TOL_D = 0.06
-
-
-@pytest.fixture(scope="module")
-def paper():
-    return load_scenario(SCENARIO_DIR / "paper.yaml")
 
 
 def _path(omega: float, n: int = 100) -> list[world.RobotState]:

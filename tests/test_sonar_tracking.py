@@ -14,19 +14,8 @@ import drivers
 from drivers import Command
 from harness import world
 from harness.perception import ObstacleTracker, obstacle_from_sonar
-from harness.sensors import SonarLayout, beam_ranges
-from harness.scenario import SCENARIO_DIR, CylinderCfg, StartCfg, load_scenario
-from harness.urdf import load_robot_description
-
-
-@pytest.fixture(scope="module")
-def paper():
-    return load_scenario(SCENARIO_DIR / "paper.yaml")
-
-
-@pytest.fixture(scope="module")
-def layout(paper):
-    return SonarLayout.from_frames(load_robot_description(paper.robot.urdf).sonar_frames, paper.sensors.sonar)
+from harness.sensors import beam_ranges
+from harness.scenario import CylinderCfg, StartCfg
 
 
 def _in_robot_frame(st: world.RobotState, x: float, y: float) -> np.ndarray:
@@ -36,12 +25,12 @@ def _in_robot_frame(st: world.RobotState, x: float, y: float) -> np.ndarray:
 
 
 @pytest.mark.parametrize("v,omega", [(0.2, 0.0), (0.2, 0.6), (-0.15, -0.4), (0.0, 1.0)])
-def test_track_prediction_is_the_rigid_motion_of_the_base(layout, v, omega):
+def test_track_prediction_is_the_rigid_motion_of_the_base(sonar_layout, v, omega):
     """The predicted circle is the static circle seen from where eq. 1 took the base
     (exact arc), from the odometry's Δl and Δθ alone."""
     st0 = world.RobotState(0.3, -0.2, 0.7, 0.0, 1.5)
     cx, cy, rho = 1.1, 0.4, 0.3
-    trk = ObstacleTracker(layout)
+    trk = ObstacleTracker(sonar_layout)
     trk.x = np.r_[_in_robot_frame(st0, cx, cy), math.log(rho)]
     trk.info = np.eye(3) * 1e4
     trk.odo = (st0.l, st0.theta)
@@ -54,7 +43,7 @@ def test_track_prediction_is_the_rigid_motion_of_the_base(layout, v, omega):
     assert np.all(np.linalg.eigvalsh(P1) > 1e-4 - 1e-12)
 
 
-def test_one_scan_fit_recovers_circles_all_around_the_ring(layout):
+def test_one_scan_fit_recovers_circles_all_around_the_ring(sonar_layout):
     """Noise-free beam-model ranges (the sonar fake's) of a cylinder at any bearing and
     distance within ξ+ (beyond the sensors' 15 cm blind range): the multi-start fit
     recovers d_av and the normal. A single start on the nearest echo's axis fell into
@@ -64,27 +53,27 @@ def test_one_scan_fit_recovers_circles_all_around_the_ring(layout):
         for d_av in (0.4, 0.5, 0.65):
             for rho in (0.25, 0.4):
                 c = (d_av + rho) * np.array([math.cos(bearing), math.sin(bearing)])
-                r = beam_ranges(layout, [(c[0], c[1], rho)])
-                m = obstacle_from_sonar(r, layout).model
+                r = beam_ranges(sonar_layout, [(c[0], c[1], rho)])
+                m = obstacle_from_sonar(r, sonar_layout).model
                 worst_n = max(worst_n, abs(math.remainder(m.normal_angle - (bearing + math.pi), math.tau)))
                 worst_d = max(worst_d, abs(m.d_av - d_av))
     assert worst_n < 0.02 and worst_d < 0.005
 
 
-def test_another_object_drops_the_track(layout):
+def test_another_object_drops_the_track(sonar_layout):
     """A track of one cylinder is not forced onto another: the second is fitted afresh,
     and tracked from the next period on."""
-    trk = ObstacleTracker(layout)
+    trk = ObstacleTracker(sonar_layout)
     a, b = (0.8, 0.5, 0.25), (-0.3, -0.75, 0.4)
     for _ in range(3):
-        est = trk(beam_ranges(layout, [a]), 0.0, 0.0)
+        est = trk(beam_ranges(sonar_layout, [a]), 0.0, 0.0)
     assert est.tracked
-    est = trk(beam_ranges(layout, [b]), 0.0, 0.0)
+    est = trk(beam_ranges(sonar_layout, [b]), 0.0, 0.0)
     assert not est.tracked
     assert est.model.d_av == pytest.approx(math.hypot(b[0], b[1]) - b[2], abs=0.005)
-    assert trk(beam_ranges(layout, [b]), 0.0, 0.0).tracked
+    assert trk(beam_ranges(sonar_layout, [b]), 0.0, 0.0).tracked
     # no odometry heading: nothing is carried
-    assert not trk(beam_ranges(layout, [b]), 0.0, None).tracked and trk.x is None
+    assert not trk(beam_ranges(sonar_layout, [b]), 0.0, None).tracked and trk.x is None
 
 
 @pytest.mark.pybullet

@@ -15,14 +15,9 @@ import pytest
 import drivers
 from harness import board, world
 from harness.perception import Perception, TargetDetector, occluder_from_depth, target_depth_from_image
-from harness.scenario import SCENARIO_DIR, CylinderCfg, StartCfg, load_scenario
+from harness.scenario import CylinderCfg, StartCfg
 
 PX_TOL = 1.0          # px: sub-pixel corners, so the diagonals' intersection is well within
-
-
-@pytest.fixture(scope="module")
-def paper():
-    return load_scenario(SCENARIO_DIR / "paper.yaml")
 
 
 def _at(sc, pose, obstacles=()):
