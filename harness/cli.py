@@ -139,7 +139,8 @@ def _cmd_run(args) -> int:
     _sigterm_raises()
     sc = load_scenario(resolve_scenario(args.scenario))
     if args.control:
-        from harness.campaign.campaign import control_overrides, with_control
+        from harness.campaign.campaign import control_overrides
+        from harness.scenario import with_control
         sc = with_control(sc, control_overrides(tuple(args.control), "harness run"), "harness run --control")
     driver = args.driver or sc.driver
     out = args.out or f"results/{sc.name}"

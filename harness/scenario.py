@@ -320,6 +320,18 @@ def check_period(control: ControlParams, Ts: float, where, prefix: str = "") -> 
         raise ConfigError(where, f"{prefix}{e.name}", e.reason) from None
 
 
+def with_control(sc: Scenario, control: dict, where, prefix: str = "") -> Scenario:
+    """``sc`` with these controller.yaml keys replaced, checked as controller.yaml is
+    (errors name ``where`` and the key under ``prefix``)."""
+    if not control:
+        return sc
+    merged = {**to_dict(sc.control), **control}
+    sc = replace(sc, control=from_dict(ControlParams, merged, where, prefix.rstrip(".")))
+    check_period(sc.control, sc.Ts, where, prefix)
+    _check_d_minus(sc, where, f"{prefix}d_minus")     # and d_safe: the footprint's reach
+    return sc
+
+
 D_MINUS_MARGIN = 0.05      # m between ξ− and the robot's farthest point from M
 
 

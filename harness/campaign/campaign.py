@@ -22,9 +22,8 @@ from harness.campaign.family import Drawn, draw_scenario, family_digest, load_fa
 from harness.campaign.impdraw import set_key
 from harness.campaign.report import write_report
 from harness.campaign.runner import OUTCOMES, Task, local_results, ray_results
-from harness.config import ConfigError, StrictLoader, from_dict, to_dict
-from harness.control import ControlParams
-from harness.scenario import REPO, _check_d_minus, check_period, scenario_to_dict
+from harness.config import ConfigError, StrictLoader
+from harness.scenario import REPO, scenario_to_dict, with_control
 from harness.trace import TRACE_COLUMNS, atomic_write
 
 RUN_COLUMNS = ["index", "scenario", "scenario_seed", "outcome", "reason", "obstacles", "nearest_spacing_m",
@@ -114,17 +113,6 @@ def _under(prefix: str, overrides) -> dict:
     return {k[len(prefix):]: v for k, v in overrides if k.startswith(prefix)}
 
 
-def with_control(base, control: dict, where: str = "harness campaign --control"):
-    """The scenario with controller.yaml keys replaced, checked as controller.yaml is."""
-    if not control:
-        return base
-    merged = {**to_dict(base.control), **control}
-    base = replace(base, control=from_dict(ControlParams, merged, where, ""))
-    check_period(base.control, base.Ts, where)
-    _check_d_minus(base, where, "d_minus")     # and d_safe: the footprint's reach
-    return base
-
-
 class Campaign:
     """One campaign folder: ``campaign.json`` (what it is), ``runs.csv``,
     ``scenarios/`` (every run that did not succeed), ``summary.json``, ``plots/``."""
@@ -156,7 +144,7 @@ class Campaign:
         digest = family_digest(self.family, base)      # the scenarios drawn; the controller may differ
         self.control = {**control_overrides(spec.control), **_under("control.", spec.overrides)}
         self.impairments = _under("impairments.", spec.overrides)
-        base = with_control(base, self.control)
+        base = with_control(base, self.control, "harness campaign --control")
         self._impair(base.impairments, base.Ts)      # a bad value is an error before anything is written
         self.base = base
         self.d_plus = base.control.d_plus

@@ -26,7 +26,7 @@ from harness.campaign.dist import Dist, Value, draw
 from harness.campaign.impdraw import ImpairmentsDraw, check_block, draw_block
 from harness.config import ConfigError, from_dict, load_yaml, resolve_shipped, to_dict
 from harness.control import ControlParams
-from harness.scenario import (CylinderCfg, Scenario, StartCfg, TargetCfg, _check_d_minus, check_period, check_scope,
+from harness.scenario import (CylinderCfg, Scenario, StartCfg, TargetCfg, check_scope, with_control,
                               load_scenario, resolve_scenario)
 from harness.world import wrap
 
@@ -173,7 +173,7 @@ def _load(path: Path, chain: tuple[Path, ...]) -> tuple[Family, Scenario, dict]:
     if fam.impairments is not None:
         check_block(fam.impairments, base.impairments, base.Ts, path)
     if fam.control:
-        base = _with_control(base, fam.control, path)
+        base = with_control(base, fam.control, path, "control.")
     return fam, base, data
 
 
@@ -185,15 +185,6 @@ def _included(path: Path, name: str) -> dict:
     if not isinstance(block, dict):
         raise ConfigError(inc, "", f"must be a mapping (the impairments block of {path}), got {type(block).__name__}")
     return block
-
-
-def _with_control(base: Scenario, control: dict, path: Path) -> Scenario:
-    """The base with the family's controller.yaml keys, checked as controller.yaml is."""
-    merged = {**to_dict(base.control), **control}
-    base = replace(base, control=from_dict(ControlParams, merged, path, "control"))
-    check_period(base.control, base.Ts, path, "control.")
-    _check_d_minus(base, path, "control.d_minus")
-    return base
 
 
 def _extend(path: Path, data: dict, chain: tuple[Path, ...]) -> dict:

@@ -13,11 +13,12 @@ from pathlib import Path
 
 import yaml
 
-from harness.campaign.campaign import Campaign, Spec, control_overrides, with_control
+from harness.campaign.campaign import Campaign, Spec, control_overrides
 from harness.campaign.impdraw import set_key
 from harness.campaign.runner import RATED
 from harness.campaign.stats import rate
 from harness.config import ConfigError, StrictLoader
+from harness.scenario import with_control
 from harness.trace import atomic_write
 
 OPTION = "harness campaign --sweep"

@@ -93,7 +93,8 @@ def main(argv=None) -> int:
     try:
         sc = load_scenario(a.scenario, check=False)
         if a.control:
-            from harness.campaign.campaign import control_overrides, with_control
+            from harness.campaign.campaign import control_overrides
+            from harness.scenario import with_control
             sc = with_control(sc, control_overrides(tuple(a.control), "harness.tools.placement"),
                               "harness.tools.placement --control")
     except ConfigError as exc:
