@@ -498,19 +498,20 @@ def sonar_ring_cost(sc, repeats: int) -> dict:
     of 200 rings."""
     import math
 
+    from harness.sensors import SonarLayout
     from harness.sonar_ring import Beam, Circle, box_faces, ring_ranges
     from harness.urdf import load_robot_description
 
     frames = load_robot_description(sc.robot.urdf).sonar_frames
     cfg = sc.sensors.sonar
-    beam = Beam(math.radians(cfg.beam_deg) / 2, math.radians(20.0), math.radians(cfg.beam_vertical_deg) / 2,
-                cfg.range_min, cfg.range_max)
+    ring = SonarLayout.from_frames(frames, cfg)
+    # the cut-off: the ~20° beyond which issue 31 says a flat surface gives no echo
+    beam = Beam(ring.half_beam, math.radians(20.0), math.radians(cfg.beam_vertical_deg) / 2,
+                ring.range_min, ring.range_max)
     st = sc.start
     c, s = math.cos(st.theta), math.sin(st.theta)
-    x = st.x + c * frames[:, 0, 3] - s * frames[:, 1, 3]
-    y = st.y + s * frames[:, 0, 3] + c * frames[:, 1, 3]
-    yaw = st.theta + np.arctan2(frames[:, 1, 0], frames[:, 0, 0])
-    z = float(frames[0, 2, 3])
+    x, y = st.x + c * ring.x - s * ring.y, st.y + s * ring.x + c * ring.y       # into the world frame
+    yaw, z = st.theta + ring.yaw, float(frames[0, 2, 3])
     paper = [Circle(o.x, o.y, o.radius, o.height) for o in sc.obstacles]
     room = [Circle(st.x + 0.9 * math.cos(a), st.y + 0.9 * math.sin(a), 0.15) for a in np.linspace(0, 6, 6)]
     room += box_faces(st.x + 1.5, st.y - 1.0, 0.6, 0.4, 0.3) + box_faces(st.x - 1.2, st.y + 1.4, 0.8, 0.5, 1.0)
