@@ -144,7 +144,7 @@ def _scene(obstacles: tuple) -> _Scene:
     for o in faces:
         length = math.hypot(o.x1 - o.x0, o.y1 - o.y0)
         ux, uy = (o.x1 - o.x0) / length, (o.y1 - o.y0) / length
-        rows.append((o.x0, o.y0, o.x1, o.y1, ux, uy, length, uy, -ux))
+        rows.append((o.x0, o.y0, o.x1, o.y1, ux, uy, length, *o.normal))
     face = np.array(rows, float).reshape(-1, 9)
     heights = np.array([o.height for o in circles + faces], float)
     return _Scene(circ, face, heights, np.array(_crossings(circles + faces), float).reshape(-1, 2))
