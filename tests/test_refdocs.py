@@ -152,3 +152,13 @@ def test_every_figure_under_docs_img_has_its_command():
     for name, fig in FIGURES.items():
         args = build_parser(list(fig.command)).parse_args([*fig.command, "--out", "x"])
         assert args.func is not None, name
+
+
+def test_an_unknown_figure_is_refused_naming_the_figures(capsys):
+    from harness.tools.figures import main as figures_main
+
+    with pytest.raises(SystemExit) as e:
+        figures_main(["no_such.png"])
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert "no such figure: no_such.png" in err and "estimated_points.png" in err
