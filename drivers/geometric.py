@@ -13,6 +13,8 @@ import numpy as np
 from drivers.base import OccluderPx, TargetFeatures
 from harness import world
 from harness.control import ObstacleModel
+from harness.sensors import SonarLayout
+from harness.sonar_ring import SimulatedRing
 from harness.world import wrap
 
 
@@ -47,3 +49,27 @@ def exact_obstacles(st: world.RobotState, cylinders, within: float) -> tuple:
             normal = wrap(math.atan2(dy, dx) - st.theta)
             out.append(ObstacleModel(d_av, normal, c.radius))
     return tuple(sorted(out, key=lambda o: o.d_av))
+
+
+SONAR_STREAM = 0x5050      # the ring's own random stream beside the seed's (pixel noise keeps its draws)
+
+
+def simulated_ring(sc, desc) -> tuple[SimulatedRing, SonarLayout]:
+    """The scenario's ultrasonic ring on the URDF ``desc``'s sonar frames (its layout
+    for the sonar fit, and the ring that fires in the simulated world), seeded from
+    the scenario's seed on a stream of its own."""
+    cfg = sc.sensors.sonar
+    F = np.asarray(desc.sonar_frames, float)
+    layout = SonarLayout.from_frames(F, cfg)
+    z = desc.base_height + float(F[:, 2, 3].mean())
+    ring = SimulatedRing(layout.x, layout.y, layout.yaw, z, cfg, sc.sonar_obstacles,
+                         np.random.default_rng([sc.seed, SONAR_STREAM]))
+    return ring, layout
+
+
+def ring_info(cfg, sensors: int) -> dict:
+    """The ring's description for summary.json's driver info."""
+    return {"model": "analytic ring (harness.sonar_ring)", "sensors": sensors, "beam_deg": cfg.beam_deg,
+            "cutoff_deg": cfg.cutoff_deg, "range_m": [cfg.range_min, cfg.range_max], "groups": cfg.groups,
+            "fire_interval_s": cfg.fire_interval_s, "noise_m": cfg.noise_m, "noise_per_m": cfg.noise_per_m,
+            "dropout": cfg.dropout, "crosstalk": cfg.crosstalk, "multipath": cfg.multipath}

@@ -278,11 +278,14 @@ class ImpairedDriver(Driver):
         return obs
 
     def _stale_sonar(self, obs: Observation) -> Observation:
-        """The obstacle readings ``sonar_age_s`` old."""
+        """The obstacle readings ``sonar_age_s`` old. Their firing times are shifted by
+        the age: the receiver cannot know how long they took to reach it."""
         if self.sonar_periods:
-            self.sonar_past.append((obs.sonar, obs.obstacle, obs.obstacles))
-            sonar, obstacle, obstacles = self.sonar_past[0]
-            obs = replace(obs, sonar=sonar, obstacle=obstacle, obstacles=obstacles)
+            self.sonar_past.append((obs.t, obs.sonar, obs.sonar_t, obs.obstacle, obs.obstacles))
+            t, sonar, sonar_t, obstacle, obstacles = self.sonar_past[0]
+            if sonar_t is not None:
+                sonar_t = sonar_t + (obs.t - t)
+            obs = replace(obs, sonar=sonar, sonar_t=sonar_t, obstacle=obstacle, obstacles=obstacles)
         return obs
 
     # -- truth and reports -----------------------------------------------------------------

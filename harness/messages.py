@@ -57,7 +57,8 @@ class Observation:
     obstacle: Any = None            # harness.control.ObstacleModel or None (nothing within range)
     image: np.ndarray | None = None
     depth_image: np.ndarray | None = None     # linear depth (m); may be lazy (index it, or np.asarray)
-    sonar: np.ndarray | None = None
+    sonar: np.ndarray | None = None           # each sensor's latest range (m; inf: no echo)
+    sonar_t: np.ndarray | None = None         # each reading's firing time (s, the clock of ``t``); None: at ``t``
     heading: float | None = None    # odometry: base heading turned since activation, r(φ_R − φ_L)/s (rad)
     obstacles: tuple = ()           # every obstacle's ObstacleModel, closest first (``obstacle`` is the first)
 

@@ -13,6 +13,7 @@ from harness import board, resources, world
 from harness.config import ConfigError, from_dict, load_yaml, resolve_shipped, to_dict
 from harness.control import ControlParams, Intrinsics, Limits, ParameterError, RobotGeometry
 from harness.impairments import Impairments
+from harness.sonar_ring import Beam, Circle, box_faces
 from harness.urdf import load_robot_description
 from harness.urdf import robot_footprint
 from harness.control.laws import occlusion_geometry
@@ -23,6 +24,12 @@ from harness.control import Occluder
 REPO = resources.ROOT
 SCENARIO_DIR = resources.path("configs/scenarios")
 
+
+# the target board's mount, as drivers/pybullet builds it: a slab BOARD_SLAB thick
+# behind the board's face, on a post of POST_RADIUS whose axis is POST_SETBACK behind it
+BOARD_SLAB = 0.02
+POST_RADIUS = 0.025
+POST_SETBACK = 0.05
 
 GEOMETRY_KEYS = ("Dx", "a", "b", "camera_height", "body_radius", "wheel_radius", "wheel_separation")
 
@@ -113,17 +120,32 @@ class CylinderCfg:
             raise ConfigError(None, "height", "must be > 0")
 
 
+SPEED_OF_SOUND = 343.0      # m/s in air at 20 °C
+
+
 @dataclass(frozen=True)
 class SonarCfg:
-    """The ultrasonic ring: each sensor is a cone of ``beam_deg`` × ``beam_vertical_deg``
-    sampled by ``rays`` rays, echoing the nearest surface with Gaussian range noise."""
+    """The ultrasonic ring as a Polaroid-class ring behaves (harness.sonar_ring): each
+    sensor echoes the nearest surface inside its cone of ``beam_deg`` ×
+    ``beam_vertical_deg`` that faces it within ``cutoff_deg``; the sensors fire in
+    ``groups`` in turn, each reading stamped with its firing time; range noise grows
+    with the range; dropouts, crosstalk and multipath are drawn per reading (seeded).
+    ``model: exact`` has no ring: the simulator hands the controller each obstacle's
+    exact model (the paper's idealised mission, the control tests)."""
 
-    range_min: float = 0.15         # m: nearer echoes are not measured
-    range_max: float = 3.0          # m: farther ones neither
+    model: Literal["ring", "exact"] = "ring"    # ring: echoes through the sonar fit and tracker; exact: no sonar
+    range_min: float = 0.15         # m: the blanking range, nearer gives no echo (Polaroid 6500 ranging module: 6 in)
+    range_max: float = 3.0          # m: farther gives no echo
     beam_deg: float = 25.0          # °: the cone's horizontal opening
-    beam_vertical_deg: float = 8.0  # °: its vertical opening
-    rays: int = 5                   # rays sampling each cone
-    noise_m: float = 0.01           # m: the range noise's standard deviation (seeded)
+    beam_vertical_deg: float = 8.0  # °: its vertical opening (a lower obstacle is heard only inside it)
+    cutoff_deg: float = 22.5        # °: a surface seen farther off its normal gives no echo (Webots' sonar model)
+    noise_m: float = 0.01           # m: the range noise's standard deviation at zero range (seeded)
+    noise_per_m: float = 0.01       # m/m: and its growth with range (Polaroid 6500: ±1 % of the reading)
+    groups: int = 4                 # firing groups: sensor k fires in group k mod groups (90° apart for 16)
+    fire_interval_s: float = 0.0375     # s between two groups' firings (4 × 37.5 ms: the whole ring each 0.15 s)
+    dropout: float = 0.0            # probability a reading gives no echo (no data sheet rate: campaigns draw it)
+    crosstalk: float = 0.0          # probability of a spurious short echo, uniform below the true one
+    multipath: float = 0.0          # probability of a spurious long echo, uniform beyond the true one
 
     def validate(self) -> None:
         if not 0 < self.range_min < self.range_max:
@@ -132,10 +154,29 @@ class SonarCfg:
             raise ConfigError(None, "beam_deg", "must be in (0, 180)")
         if not 0 <= self.beam_vertical_deg < 90:
             raise ConfigError(None, "beam_vertical_deg", "must be in [0, 90)")
-        if self.rays < 1:
-            raise ConfigError(None, "rays", "must be >= 1")
-        if self.noise_m < 0:
-            raise ConfigError(None, "noise_m", "must be >= 0")
+        if not 0 < self.cutoff_deg <= 90:
+            raise ConfigError(None, "cutoff_deg", "must be in (0, 90]")
+        for k in ("noise_m", "noise_per_m"):
+            if getattr(self, k) < 0:
+                raise ConfigError(None, k, "must be >= 0")
+        if self.groups < 1:
+            raise ConfigError(None, "groups", "must be >= 1")
+        round_trip = 2.0 * self.range_max / SPEED_OF_SOUND
+        if self.fire_interval_s < round_trip:
+            raise ConfigError(None, "fire_interval_s", f"{self.fire_interval_s} s is shorter than an echo's round "
+                              f"trip at range_max ({round_trip * 1e3:.1f} ms at {SPEED_OF_SOUND:.0f} m/s): the next "
+                              "group would fire before the last echo returns")
+        for k in ("dropout", "crosstalk", "multipath"):
+            if not 0 <= getattr(self, k) < 1:
+                raise ConfigError(None, k, "must be a probability in [0, 1)")
+        if self.dropout + self.crosstalk + self.multipath >= 1:
+            raise ConfigError(None, "dropout", "dropout + crosstalk + multipath must be < 1")
+
+    @property
+    def beam(self):
+        """The ring's cone (harness.sonar_ring.Beam)."""
+        return Beam(math.radians(self.beam_deg) / 2, math.radians(self.cutoff_deg),
+                    math.radians(self.beam_vertical_deg) / 2, self.range_min, self.range_max)
 
 
 @dataclass(frozen=True)
@@ -214,6 +255,36 @@ class Scenario:
     @property
     def cylinders(self) -> list[world.Cylinder]:
         return [world.Cylinder(o.x, o.y, o.radius, o.height) for o in self.obstacles]
+
+    @property
+    def board_side(self) -> float:
+        """m: the board's side (its markers' square ``target.size`` with the margins
+        of harness.board's layout)."""
+        return board.layout(board.TEXTURE).board_side * self.target.size
+
+    @property
+    def post(self) -> world.Cylinder | None:
+        """The post the board stands on (none when the board rests on the floor)."""
+        t = self.target
+        height = t.position[2] - self.board_side / 2
+        if height <= 0:
+            return None
+        return world.Cylinder(t.position[0] - POST_SETBACK * math.cos(t.yaw),
+                              t.position[1] - POST_SETBACK * math.sin(t.yaw), POST_RADIUS, height)
+
+    @property
+    def sonar_obstacles(self) -> tuple:
+        """What the ultrasonic ring can hear (harness.sonar_ring): the cylinders, the
+        target board (a 2 cm slab whose lower edge is ``board_side``/2 below its
+        centre) and its post."""
+        out = [Circle(c.x, c.y, c.radius, c.height) for c in self.cylinders]
+        if self.post is not None:
+            out.append(Circle(self.post.x, self.post.y, self.post.radius, self.post.height))
+        t, side = self.target, self.board_side
+        n = (math.cos(t.yaw), math.sin(t.yaw))
+        out += box_faces(t.position[0] - BOARD_SLAB / 2 * n[0], t.position[1] - BOARD_SLAB / 2 * n[1], BOARD_SLAB,
+                         side, t.yaw, t.position[2] + side / 2, t.position[2] - side / 2)
+        return tuple(out)
 
     @property
     def n_steps(self) -> int:
@@ -363,6 +434,7 @@ def check_scope(sc: Scenario) -> None:
     cyl = sc.cylinders
     st = sc.start_state()
     fp = robot_footprint(sc.robot)
+    blind = ring_blind_zone(sc)
     for i, c in enumerate(cyl):
         clearance = world.footprint_clearance(st, [c], fp)
         if clearance <= 0:
@@ -373,6 +445,11 @@ def check_scope(sc: Scenario) -> None:
             raise ConfigError(path, f"obstacles[{i}]", f"is {d_av:.3f} m from M at the start, within the robot's "
                               f"reach ({fp.reach:.2f} m) plus {D_MINUS_MARGIN} m: it could not turn on the spot "
                               "without touching it")
+        if blind is not None and d_av < blind:
+            raise ConfigError(path, f"obstacles[{i}]", f"is {d_av:.3f} m from M at the start, inside the sonar "
+                              f"ring's blind zone ({blind:.2f} m: the sensors' {blind - BLIND_MARGIN - sc.sensors.sonar.range_min:.2f} m "
+                              f"from M, the blanking range {sc.sensors.sonar.range_min} m and {BLIND_MARGIN} m): "
+                              "the ring cannot hear it")
     pts = sc.points
     Cs, Rs = sc.desired_camera()
     reach = sc.control.d_plus + abs(sc.robot.Dx) + abs(sc.robot.a) + abs(sc.robot.b)
@@ -414,6 +491,20 @@ def check_scope(sc: Scenario) -> None:
             raise ConfigError(path, f"obstacles[{occ.index}]",
                               f"is {g.d_occ * intr.fx:.1f} px from the target at the start, within D- = "
                               f"{sc.control.D_minus} px (outside the paper's scope)")
+
+
+BLIND_MARGIN = 0.05     # m beyond the blanking range: an echo there is heard through the noise
+
+
+def ring_blind_zone(sc: Scenario) -> float | None:
+    """m from M within which the ultrasonic ring hears nothing (its sensors' distance
+    from M, the blanking range and ``BLIND_MARGIN``); None without a ring."""
+    if sc.sensors.sonar.model != "ring" or not sc.robot.urdf:
+        return None
+    F = load_robot_description(sc.robot.urdf).sonar_frames
+    if not len(F):
+        return None
+    return float(np.hypot(F[:, 0, 3], F[:, 1, 3]).max()) + sc.sensors.sonar.range_min + BLIND_MARGIN
 
 
 def _indices(mask) -> str:

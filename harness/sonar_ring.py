@@ -33,6 +33,7 @@ class Circle:
     y: float
     radius: float       # m
     height: float = math.inf    # m: its top above the floor
+    bottom: float = 0.0         # m: its lowest edge above the floor (a board on a post)
 
 
 @dataclass(frozen=True)
@@ -45,6 +46,7 @@ class Segment:
     x1: float
     y1: float
     height: float = math.inf
+    bottom: float = 0.0
 
     @property
     def normal(self) -> tuple[float, float]:
@@ -54,13 +56,13 @@ class Segment:
 
 
 def box_faces(cx: float, cy: float, size_x: float, size_y: float, yaw: float,
-              height: float = math.inf) -> list[Segment]:
+              height: float = math.inf, bottom: float = 0.0) -> list[Segment]:
     """The four faces of a box centred at (cx, cy), ``size_x`` along its own x axis
     (at ``yaw``) and ``size_y`` across, counter-clockwise (normals out)."""
     c, s = math.cos(yaw), math.sin(yaw)
     hx, hy = 0.5 * size_x, 0.5 * size_y
     corners = [(cx + c * u - s * v, cy + s * u + c * v) for u, v in ((hx, -hy), (hx, hy), (-hx, hy), (-hx, -hy))]
-    return [Segment(*corners[k], *corners[(k + 1) % 4], height) for k in range(4)]
+    return [Segment(*corners[k], *corners[(k + 1) % 4], height, bottom) for k in range(4)]
 
 
 @dataclass(frozen=True)
@@ -132,6 +134,7 @@ class _Scene:
     circ: np.ndarray        # (m, 3)
     face: np.ndarray        # (q, 9): x0, y0, x1, y1, ux, uy, length, nx, ny
     heights: np.ndarray     # (m + q,)
+    bottoms: np.ndarray     # (m + q,)
     crossings: np.ndarray   # (p, 2)
 
 
@@ -147,7 +150,8 @@ def _scene(obstacles: tuple) -> _Scene:
         rows.append((o.x0, o.y0, o.x1, o.y1, ux, uy, length, *o.normal))
     face = np.array(rows, float).reshape(-1, 9)
     heights = np.array([o.height for o in circles + faces], float)
-    return _Scene(circ, face, heights, np.array(_crossings(circles + faces), float).reshape(-1, 2))
+    bottoms = np.array([o.bottom for o in circles + faces], float)
+    return _Scene(circ, face, heights, bottoms, np.array(_crossings(circles + faces), float).reshape(-1, 2))
 
 
 def _critical(sx: np.ndarray, sy: np.ndarray, sc: _Scene, cutoff: float) -> np.ndarray:
@@ -215,7 +219,8 @@ def ring_ranges(x, y, yaw, z: float, beam: Beam, obstacles) -> np.ndarray:
     Segments), the sensors at (x[i], y[i]) looking along yaw[i], at height ``z``: the
     nearest of the first hits, along the bearings ``_critical`` gives, whose surface
     faces the sensor within the cut-off. A hit on an obstacle lower than the beam's
-    lowest edge at its distance is looked past (the sound passes over it)."""
+    lowest edge at its distance is looked past (the sound passes over it), as is one
+    whose bottom is above the beam's highest edge there (under it)."""
     x, y, yaw = (np.asarray(v, float) for v in (x, y, yaw))
     obstacles = tuple(obstacles)
     n = len(x)
@@ -232,14 +237,119 @@ def ring_ranges(x, y, yaw, z: float, beam: Beam, obstacles) -> np.ndarray:
     ox, oy, dx, dy = x[sensor], y[sensor], np.cos(ang), np.sin(ang)
     tan_v = math.tan(beam.half_vertical)
     passed = np.zeros((len(ang), len(sc.heights)), bool)
-    for _ in range(len(sc.heights) + 1):
-        t, cos_inc, k = _first_hits(ox, oy, dx, dy, sc, passed)
-        # a hit under the beam's lowest edge there: that ray looks past the obstacle
-        low = np.isfinite(t) & (sc.heights[k] < z - t * tan_v)
+    t, cos_inc, k = _first_hits(ox, oy, dx, dy, sc, passed)
+    rows = np.arange(len(ang))
+    for _ in range(len(sc.heights)):
+        # a hit under the beam's lowest edge there, or above its highest: that ray
+        # looks past the obstacle, and only those rays are cast again
+        tr, kr = t[rows], k[rows]
+        low = np.isfinite(tr) & ((sc.heights[kr] < z - tr * tan_v) | (sc.bottoms[kr] > z + tr * tan_v))
         if not low.any():
             break
-        passed[np.flatnonzero(low), k[low]] = True
+        rows = rows[low]
+        passed[rows, kr[low]] = True
+        t[rows], cos_inc[rows], k[rows] = _first_hits(ox[rows], oy[rows], dx[rows], dy[rows], sc, passed[rows])
     echo = np.isfinite(t) & (cos_inc >= math.cos(beam.cutoff) - 1e-12)
     out = np.full(n, np.inf)
     np.minimum.at(out, sensor[echo], t[echo])
     return np.where((out >= beam.range_min) & (out < beam.range_max), out, np.inf)
+
+
+class SimulatedRing:
+    """The ring as its firmware runs it: the sensors fire in groups, in turn, one
+    group every ``fire_interval_s`` (sensor k in group k mod ``groups``), each
+    reading taken from the pose of its own firing time and kept, with that time,
+    until its sensor fires again. Each reading then meets the transducer's
+    imperfections: range noise of σ = noise_m + noise_per_m · r, a dropout (no
+    echo), crosstalk (a spurious echo nearer than the true one: another sensor's
+    sound) or multipath (a farther one: the sound came back by another surface).
+
+    ``x``, ``y``, ``yaw``: the sensors in the base frame (M at the origin, x ahead),
+    ``z`` their height above the floor; ``cfg``: the scenario's ``sensors.sonar``;
+    ``obstacles``: Circles and Segments in the world."""
+
+    def __init__(self, x, y, yaw, z: float, cfg, obstacles, rng: np.random.Generator):
+        self.bx, self.by, self.byaw = (np.asarray(v, float) for v in (x, y, yaw))
+        self.z, self.cfg, self.beam = float(z), cfg, cfg.beam
+        self.obstacles = tuple(obstacles)
+        # each obstacle's bounding circle (centre, radius): those beyond the ring's
+        # reach from a batch of firings are left out of its evaluation
+        bound = [(o.x, o.y, o.radius) if isinstance(o, Circle) else
+                 (0.5 * (o.x0 + o.x1), 0.5 * (o.y0 + o.y1), 0.5 * math.hypot(o.x1 - o.x0, o.y1 - o.y0))
+                 for o in self.obstacles]
+        self._bound = np.array(bound, float).reshape(-1, 3)
+        self.rng = rng
+        n = len(self.bx)
+        self.n_groups = max(1, min(int(cfg.groups), n))
+        self.members = [np.arange(g, n, self.n_groups) for g in range(self.n_groups)]
+        self.ranges = np.full(n, np.inf)
+        self.stamps = np.full(n, np.nan)
+        self._next = 0          # the index of the next firing: it happens at _next · interval
+
+    def start(self, x: float, y: float, theta: float) -> None:
+        """A whole cycle fired from the start pose, its last group at t = 0 (the
+        ring runs before the mission does)."""
+        self.ranges[:] = np.inf
+        self.stamps[:] = np.nan
+        self.fire_all([(n, x, y, theta) for n in range(1 - self.n_groups, 1)])
+        self._next = 1
+
+    def due(self, t: float) -> list[tuple[int, float]]:
+        """The firings (index, time) up to time ``t``, not yet fired, in order."""
+        dt = self.cfg.fire_interval_s
+        out = []
+        while self._next * dt <= t + 1e-9:
+            out.append((self._next, self._next * dt))
+            self._next += 1
+        return out
+
+    def fire(self, n: int, x: float, y: float, theta: float) -> None:
+        """Firing ``n``: its group's readings from the base pose (x, y, θ)."""
+        self.fire_all([(n, x, y, theta)])
+
+    def fire_all(self, firings) -> None:
+        """Several firings ``(n, x, y, θ)``, each from its own pose, in one evaluation
+        of the ring (its cost is mostly per evaluation, not per sensor)."""
+        if not firings:
+            return
+        n, x, y, theta = (np.array(col, float) for col in zip(*firings))
+        groups = [self.members[int(k) % self.n_groups] for k in n]
+        idx = np.concatenate(groups)
+        per = np.repeat(np.arange(len(groups)), [len(g) for g in groups])      # each sensor's firing
+        c, s = np.cos(theta)[per], np.sin(theta)[per]
+        bx, by = self.bx[idx], self.by[idx]
+        px, py = x[per] + c * bx - s * by, y[per] + s * bx + c * by
+        r = ring_ranges(px, py, theta[per] + self.byaw[idx], self.z, self.beam, self._near(px, py))
+        # a sensor fired twice in one batch keeps its later reading, as it would have
+        self.ranges[idx] = self._imperfect(r)
+        self.stamps[idx] = (n * self.cfg.fire_interval_s)[per]
+
+    def _near(self, px: np.ndarray, py: np.ndarray) -> tuple:
+        """The obstacles some sensor at (px, py) may hear: those whose bounding
+        circle comes within range_max of the sensors' bounding circle."""
+        cx, cy = 0.5 * (px.min() + px.max()), 0.5 * (py.min() + py.max())
+        spread = 0.5 * math.hypot(px.max() - px.min(), py.max() - py.min())
+        b = self._bound
+        keep = np.hypot(b[:, 0] - cx, b[:, 1] - cy) - b[:, 2] <= self.beam.range_max + spread
+        return self.obstacles if keep.all() else tuple(o for o, k in zip(self.obstacles, keep) if k)
+
+    def _imperfect(self, r: np.ndarray) -> np.ndarray:
+        """The transducer's readings of true first echoes ``r`` (inf: none). Three
+        draws per reading whatever its outcome, so that one reading's fate never
+        shifts another's."""
+        cfg, b = self.cfg, self.beam
+        u, w = self.rng.random((2, len(r)))
+        g = self.rng.standard_normal(len(r))
+        true = np.minimum(r, b.range_max)
+        out = r + g * (cfg.noise_m + cfg.noise_per_m * true)          # inf stays inf: no echo
+        if cfg.dropout or cfg.crosstalk or cfg.multipath:
+            k1, k2 = cfg.dropout, cfg.dropout + cfg.crosstalk
+            k3 = k2 + cfg.multipath
+            out = np.where(u < k1, np.inf, out)
+            out = np.where((u >= k1) & (u < k2), b.range_min + w * (true - b.range_min), out)
+            out = np.where((u >= k2) & (u < k3), true + w * (b.range_max - true), out)
+        return np.where((out >= b.range_min) & (out < b.range_max), out, np.inf)
+
+    def reading(self) -> tuple[np.ndarray, np.ndarray]:
+        """Every sensor's latest reading (m; inf: no echo) and its firing time (s)."""
+        return self.ranges.copy(), self.stamps.copy()

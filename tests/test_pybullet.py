@@ -26,6 +26,11 @@ def _at(sc, x, y, theta, pan, obstacles=None):
     return sc if obstacles is None else replace(sc, obstacles=obstacles)
 
 
+def _ring(sc, **sonar):
+    """``sc`` heard through the ultrasonic ring (the paper scenario's obstacles are exact)."""
+    return replace(sc, sensors=replace(sc.sensors, sonar=replace(sc.sensors.sonar, model="ring", **sonar)))
+
+
 def test_urdf_is_the_geometry(paper):
     d = load_robot_description(REPO / "urdf" / "scout.urdf")
     assert (d.Dx, d.a, d.b) == pytest.approx((paper.robot.Dx, paper.robot.a, paper.robot.b))
@@ -260,7 +265,7 @@ def test_sonar_estimates_the_local_obstacle_model(paper, bearing, d_av):
     rad = 0.3
     rho = d_av + rad
     cyl = CylinderCfg(rho * math.cos(bearing), rho * math.sin(bearing), rad, 1.5)
-    sc = _at(paper, 0.0, 0.0, 0.0, 0.0, [cyl])
+    sc = _ring(_at(paper, 0.0, 0.0, 0.0, 0.0, [cyl]))
     with drivers.create("pybullet", sc) as d:
         ranges = d.read().sonar
         layout = d.sonar_layout
@@ -273,7 +278,7 @@ def test_sonar_estimates_the_local_obstacle_model(paper, bearing, d_av):
 
 
 def test_sonar_sees_nothing_in_an_empty_world(paper):
-    with drivers.create("pybullet", _at(paper, 0.0, 0.0, math.pi, 0.0, [])) as d:   # target behind
+    with drivers.create("pybullet", _ring(_at(paper, 0.0, 0.0, math.pi, 0.0, []))) as d:   # target behind
         assert np.all(np.isinf(d.read().sonar))
 
 
@@ -412,7 +417,7 @@ def test_physics_rate_error_through_the_cli(tmp_path, capsys):
 def test_sonar_at_a_pose_is_the_ring_of_a_robot_started_there(paper):
     """``sonar_at`` (the bench's sweep over recorded poses) puts the robot where a fresh
     driver would start it: the same ranges, noise off."""
-    quiet = replace(paper, sensors=replace(paper.sensors, sonar=replace(paper.sensors.sonar, noise_m=0.0)))
+    quiet = _ring(paper, noise_m=0.0, noise_per_m=0.0)
     st = world.RobotState(0.6, 0.9, -0.3, 0.0, 0.0)
     with drivers.create("pybullet", _at(quiet, st.x, st.y, st.theta, 0.0)) as d:
         fresh = d.read().sonar

@@ -15,3 +15,6 @@ start: {x: 0.0, y: 1.0, theta: 0.0, pan: -0.16}
 obstacles:
   - {x: 1.0, y: 1.5, radius: 0.25, height: 1.5}
   - {x: 3.5, y: 1.25, radius: 0.40, height: 1.5}
+# the paper's idealised mission: every obstacle's exact model, no sonar ring (the
+# other scenarios hear obstacles through the ring, the sonar fit and the tracker)
+sensors: {sonar: {model: exact}}

@@ -4,8 +4,10 @@ It is the reference every other backend is compared with: features are the
 projections of the 4 target points (hidden, as the rendered detector loses them,
 while any part of the point's marker is occluded or outside the image),
 the occluder is the exact silhouette of the closest cylinder in front of the
-target, and the obstacle model is the exact (d_av, normal, radius) of the nearest
-cylinder. Clearance and collision are measured from the URDF's collision geometry,
+target, and the obstacles are heard by the ultrasonic ring (harness.sonar_ring:
+its readings go through the sonar fit and tracker, as the robot's do), or with
+``sensors.sonar.model: exact`` handed over as the exact (d_av, normal, radius) of
+each cylinder. Clearance and collision are measured from the URDF's collision geometry,
 as PyBullet measures them. Optional Gaussian pixel noise comes from the scenario's seed.
 """
 
@@ -15,10 +17,10 @@ import numpy as np
 
 from drivers.base import SENSORS_OPTION, Command, Driver, GroundTruth, Observation
 from drivers.errors import DriverConfigurationError
-from drivers.geometric import exact_obstacles, exact_sensors
+from drivers.geometric import exact_obstacles, exact_sensors, ring_info, simulated_ring
 from harness import board, world
 from harness.scenario import min_target_height
-from harness.urdf import robot_footprint
+from harness.urdf import load_robot_description, robot_footprint
 
 
 class KinematicDriver(Driver):
@@ -54,6 +56,12 @@ class KinematicDriver(Driver):
         self.table = world.cylinder_table([c for c in self.cyl if c.height >= low])
         self.footprint = robot_footprint(sc.robot)
         self.noise = float(sc.sensors.pixel_noise_px)
+        self.ring = self.sonar_layout = None
+        if sc.sensors.sonar.model == "ring":
+            if not sc.robot.urdf:
+                raise DriverConfigurationError(f"{sc.path}: sensors.sonar.model: the ring needs the sonar frames "
+                                               "of robot.urdf (give the URDF, or model: exact)")
+            self.ring, self.sonar_layout = simulated_ring(sc, load_robot_description(sc.robot.urdf))
         self._reset()
 
     def _reset(self) -> None:
@@ -62,6 +70,8 @@ class KinematicDriver(Driver):
         self.t = 0.0
         self.cmd = Command.zero()
         self._view_cache = None
+        if self.ring is not None:
+            self.ring.start(self.st.x, self.st.y, self.st.theta)
 
     def _on_activate(self) -> None:
         self._reset()
@@ -80,8 +90,12 @@ class KinematicDriver(Driver):
         C, R, view = self._view()
         feats, occ, obstacle = exact_sensors(self.intr, self.cyl, self.st, C, R, view, self.rng, self.noise,
                                              self.min_height)
-        return Observation(self.t, self.st.phi, self.st.l, feats, occ, obstacle,
-                           heading=self.st.theta - self.scenario.start.theta,
+        heading = self.st.theta - self.scenario.start.theta
+        if self.ring is not None:
+            ranges, stamps = self.ring.reading()
+            return Observation(self.t, self.st.phi, self.st.l, feats, occ, sonar=ranges, sonar_t=stamps,
+                               heading=heading)
+        return Observation(self.t, self.st.phi, self.st.l, feats, occ, obstacle, heading=heading,
                            obstacles=exact_obstacles(self.st, self.cyl, self.scenario.control.d_plus))
 
     def _write(self, cmd: Command) -> None:
@@ -89,6 +103,12 @@ class KinematicDriver(Driver):
 
     def _advance(self, dt: float) -> None:
         c = self.cmd
+        if self.ring is not None:       # each group fires from the pose of its own time
+            firings = []
+            for n, tau in self.ring.due(self.t + dt):
+                at = world.integrate(self.st, c.v, c.omega, c.varpi, tau - self.t)
+                firings.append((n, at.x, at.y, at.theta))
+            self.ring.fire_all(firings)
         self.st = world.integrate(self.st, c.v, c.omega, c.varpi, dt)
         self.t += dt
 
@@ -104,4 +124,7 @@ class KinematicDriver(Driver):
                            int(np.count_nonzero(~view.in_image)), world.columns(view.u, view.v))
 
     def info(self) -> dict:
-        return {"plant": "exact unicycle + pan kinematics (eq. 1)", "sensors": "exact geometric"}
+        out = {"plant": "exact unicycle + pan kinematics (eq. 1)", "sensors": "exact geometric"}
+        if getattr(self, "ring", None) is not None:       # configured
+            out["sonar"] = ring_info(self.scenario.sensors.sonar, len(self.sonar_layout.x))
+        return out

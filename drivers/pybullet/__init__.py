@@ -1,7 +1,9 @@
 """PyBullet backend: the URDF robot on a floor with the scenario's cylinders and a
 fiducial target board, driven by velocity motors, sensed by a rendered camera
-(RGB + depth) and a ray-cast ultrasonic ring — or, with ``sensors: geometric``, by
-the exact sensors computed from the simulator's state.
+(RGB + depth) — or, with ``sensors: geometric``, by the exact camera sensors
+computed from the simulator's state — and in both by the ultrasonic ring of
+harness.sonar_ring on the world's shapes (``sensors.sonar.model: exact``: each
+obstacle's exact model instead).
 
 Every PyBullet call passes this client's ``physicsClientId``. The control period
 must be a whole number of physics steps. The robot's geometry (Dx, a, b, wheel
@@ -21,15 +23,15 @@ import numpy as np
 
 from drivers.base import SENSORS_OPTION, Command, Driver, GroundTruth, Observation, Option
 from drivers.errors import DriverConfigurationError, DriverOperationError
-from drivers.geometric import exact_obstacles, exact_sensors
+from drivers.geometric import exact_obstacles, exact_sensors, ring_info, simulated_ring
 from drivers.pybullet import shadow
 from drivers.pybullet.camera import quiet_stdout
 from drivers.pybullet.client import PyBulletClient, cylinder_mesh
 from harness import board, resources, world
+from harness.control import ObstacleModel
 from harness.world import wrap
-from harness.sensors import SonarLayout
 from harness.urdf import load_robot_description
-from harness.scenario import min_target_height
+from harness.scenario import BOARD_SLAB, min_target_height
 
 ASSETS = resources.path("urdf")
 BOARD_MESH = ASSETS / "target_board.obj"
@@ -203,21 +205,19 @@ class PyBulletDriver(Driver):
         t = sc.target
         side = self.board_side
         q = p.getQuaternionFromEuler([0, 0, t.yaw])
-        cs = p.createCollisionShape(p.GEOM_BOX, halfExtents=[0.01, side / 2, side / 2],
-                                    collisionFramePosition=[-0.011, 0, 0], physicsClientId=cid)
+        cs = p.createCollisionShape(p.GEOM_BOX, halfExtents=[BOARD_SLAB / 2, side / 2, side / 2],
+                                    collisionFramePosition=[-BOARD_SLAB / 2, 0, 0], physicsClientId=cid)
         vs = p.createVisualShape(p.GEOM_MESH, fileName=str(BOARD_MESH), meshScale=[1, side, side],
                                  rgbaColor=[1, 1, 1, 1], physicsClientId=cid)
         self.board = p.createMultiBody(0, cs, vs, list(t.position), q, physicsClientId=cid)
         self.texture = p.loadTexture(str(BOARD_TEXTURE), physicsClientId=cid)
         p.changeVisualShape(self.board, -1, textureUniqueId=self.texture, physicsClientId=cid)
-        post_h = t.position[2] - side / 2
-        if post_h > 0:
-            n = np.array([math.cos(t.yaw), math.sin(t.yaw)])
-            base = np.array(t.position[:2]) - 0.05 * n
-            cs = p.createCollisionShape(p.GEOM_CYLINDER, radius=0.025, height=post_h, physicsClientId=cid)
-            vs = p.createVisualShape(p.GEOM_CYLINDER, radius=0.025, length=post_h, rgbaColor=[0.3, 0.3, 0.3, 1],
-                                     physicsClientId=cid)
-            self.post = p.createMultiBody(0, cs, vs, [base[0], base[1], post_h / 2], physicsClientId=cid)
+        post = sc.post
+        if post is not None:
+            cs = p.createCollisionShape(p.GEOM_CYLINDER, radius=post.radius, height=post.height, physicsClientId=cid)
+            vs = p.createVisualShape(p.GEOM_CYLINDER, radius=post.radius, length=post.height,
+                                     rgbaColor=[0.3, 0.3, 0.3, 1], physicsClientId=cid)
+            self.post = p.createMultiBody(0, cs, vs, [post.x, post.y, post.height / 2], physicsClientId=cid)
         # the implicit cylinder is the URDF's body; by default Bullet loads a convex
         # hull inscribed in it and grown by a 1 mm margin, so the ground truth's
         # clearance would depend on the heading by up to 1 mm
@@ -248,22 +248,14 @@ class PyBulletDriver(Driver):
 
 
     def _sonar_setup(self) -> None:
-        cfg = self.scenario.sensors.sonar
-        F = self.desc.sonar_frames
-        self.sonar_layout = None
-        if len(F) == 0:
+        self.ring = self.sonar_layout = None
+        if self.scenario.sensors.sonar.model == "exact":
             return
-        self.sonar_layout = SonarLayout.from_frames(F, cfg)
-        h, vv = math.radians(cfg.beam_deg) / 2, math.radians(cfg.beam_vertical_deg) / 2
-        k = np.arange(cfg.rays - 1) * 2 * math.pi / max(cfg.rays - 1, 1)
-        az = np.concatenate([[0.0], h * np.cos(k)])
-        el = np.concatenate([[0.0], vv * np.sin(k)])
-        d = np.column_stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])  # sensor frame
-        # per sensor, ray directions and origins in the base frame
-        self._ray_dirs = np.einsum("sij,rj->sri", F[:, :3, :3], d)          # (S, rays, 3)
-        self._ray_orig = F[:, :3, 3]
-        self._ray_orig_each = np.repeat(self._ray_orig, cfg.rays, axis=0)        # each ray's origin
-        self._ray_start = 0.002
+        if len(self.desc.sonar_frames) == 0:
+            raise DriverConfigurationError(f"{self.scenario.path}: sensors.sonar.model: the ring needs sonar frames "
+                                           f"in {self.desc.path} (or model: exact)")
+        # the ring's exact cone test on the world's own shapes (the scenario builds both)
+        self.ring, self.sonar_layout = simulated_ring(self.scenario, self.desc)
 
     def _on_activate(self) -> None:
         sc = self.scenario
@@ -273,6 +265,8 @@ class PyBulletDriver(Driver):
         self._integral = np.zeros(3)
         self.t = 0.0
         self._write(Command.zero())
+        if self.ring is not None:
+            self.ring.start(st.x, st.y, st.theta)
         if self.renderer is not None:           # the first frame sets up the renderer: not in the loop's time
             st, C, R, _, _ = self._state()
             self.renderer.render(self.intr, C, R, self.proj)
@@ -291,12 +285,14 @@ class PyBulletDriver(Driver):
         self._marker_cache = None
 
     def sonar_at(self, st: world.RobotState) -> np.ndarray:
-        """The ring's ranges with the robot put at ``st`` (a sweep over recorded poses,
-        as ``harness bench`` does; the wheel encoders restart at zero). Active only."""
+        """The whole ring's readings with the robot put at ``st`` (a sweep over
+        recorded poses, as ``harness bench`` does; the wheel encoders restart at
+        zero). Active only."""
         self._require_active("sonar_at")
         self._place(st)
-        _, _, _, bpos, bR = self._state()
-        return self._sonar(bpos, bR)
+        x, y, yaw = self._base_pose()
+        self.ring.fire_all([(g, x, y, yaw) for g in range(self.ring.n_groups)])
+        return self.ring.reading()[0]
 
     def _on_close(self) -> None:
         if self.client is not None:             # the shared connection outlives the run
@@ -335,40 +331,37 @@ class PyBulletDriver(Driver):
         self._state_cache = (st, C, R, np.asarray(pos), np.reshape(p.getMatrixFromQuaternion(orn), (3, 3)))
         return self._state_cache
 
-    def _sonar(self, base_pos, base_R) -> np.ndarray:
-        cfg = self.scenario.sensors.sonar
-        S, n = self._ray_dirs.shape[:2]
-        dirs = (self._ray_dirs.reshape(-1, 3)) @ base_R.T
-        orig = self._ray_orig_each @ base_R.T + base_pos
-        start = orig + self._ray_start * dirs
-        end = orig + cfg.range_max * dirs
-        t0 = time.perf_counter()
-        hits = self.p.rayTestBatch(start.tolist(), end.tolist(), numThreads=0, physicsClientId=self.cid)
-        self.stages.add("pb_sonar_rays", time.perf_counter() - t0)
-        robot = self.robot
-        frac = np.array([h[2] if h[0] >= 0 and h[0] != robot else 1.0 for h in hits]).reshape(S, n)
-        near = frac.min(axis=1)     # the affine map to metres is increasing: its min is the nearest's
-        r = self._ray_start + near * (cfg.range_max - self._ray_start)
-        echo = near < 1.0
-        if cfg.noise_m > 0:
-            r = r + self.rng.normal(0.0, cfg.noise_m, S)
-        r = np.maximum(r, cfg.range_min)
-        return np.where(echo & (r < cfg.range_max), r, np.inf)
+    def _base_pose(self) -> tuple[float, float, float]:
+        """M's (x, y) and the base's heading, without the joints' and the pan's queries."""
+        p, cid = self.p, self.cid
+        com = p.getBasePositionAndOrientation(self.robot, physicsClientId=cid)
+        pos, orn = p.multiplyTransforms(com[0], com[1], *self._com_to_link)
+        return pos[0], pos[1], p.getEulerFromQuaternion(orn)[2]
+
+    def _obstacle_fields(self, st: world.RobotState) -> dict:
+        """The observation's obstacle fields: the ring's readings, or each obstacle's
+        exact model (``sensors.sonar.model: exact``)."""
+        if self.ring is not None:
+            ranges, stamps = self.ring.reading()
+            return {"sonar": ranges, "sonar_t": stamps}
+        near = world.nearest_obstacle(st, self.cyl)
+        return {"obstacle": None if near is None else ObstacleModel(*near[:3]),
+                "obstacles": exact_obstacles(st, self.cyl, self.scenario.control.d_plus)}
 
     # -- I/O --------------------------------------------------------------------------
     @_bullet_errors
     def _read(self) -> Observation:
-        st, C, R, bpos, bR = self._state()
+        st, C, R, _, _ = self._state()
         if self.mode == "geometric":
             view = self._marker_view()
             t0 = time.perf_counter()
             # each point seen as the rendered camera's detector sees it: with its whole
             # marker in view and unhidden (harness.world.observe_target, as on kinematic)
-            feats, occ, obstacle = exact_sensors(self.intr, self.cyl, st, C, R, view, self.rng,
-                                                 float(self.scenario.sensors.pixel_noise_px), self.min_height)
+            feats, occ, _ = exact_sensors(self.intr, self.cyl, st, C, R, view, self.rng,
+                                          float(self.scenario.sensors.pixel_noise_px), self.min_height)
             self.stages.add("geometric_sensors", time.perf_counter() - t0)
-            return Observation(self.t, st.phi, st.l, feats, occ, obstacle, heading=self._odo_heading,
-                               obstacles=exact_obstacles(st, self.cyl, self.scenario.control.d_plus))
+            return Observation(self.t, st.phi, st.l, feats, occ, heading=self._odo_heading,
+                               **self._obstacle_fields(st))
         from drivers.pybullet.camera import LinearDepth
         t0 = time.perf_counter()
         rgb, dbuf = self.renderer.render(self.intr, C, R, self.proj)
@@ -377,14 +370,8 @@ class PyBulletDriver(Driver):
         t2 = time.perf_counter()
         self.stages.add("pb_render", t1 - t0)
         self.stages.add("depth_linearise", t2 - t1)
-        sonar = None
-        if self.sonar_layout is not None:
-            rays_before = self.stages.total.get("pb_sonar_rays", 0.0)
-            sonar = self._sonar(bpos, bR)
-            self.stages.add("sonar_model", time.perf_counter() - t2
-                            - (self.stages.total["pb_sonar_rays"] - rays_before))
-        return Observation(self.t, st.phi, st.l, image=rgb, depth_image=depth, sonar=sonar,
-                           heading=self._odo_heading)
+        return Observation(self.t, st.phi, st.l, image=rgb, depth_image=depth, heading=self._odo_heading,
+                           **self._obstacle_fields(st))
 
     def _write(self, cmd: Command) -> None:
         left, right = world.wheel_speeds(cmd.v, cmd.omega, self.desc.wheel_radius, self.desc.wheel_separation)
@@ -410,8 +397,19 @@ class PyBulletDriver(Driver):
         target = np.clip(np.asarray(self._target) + self._integral, -self._vmax, self._vmax)
         p.setJointMotorControlArray(self.robot, self._joints, p.VELOCITY_CONTROL, targetVelocities=target.tolist(),
                                     forces=self._effort, velocityGains=[1.0, 1.0, 1.0], physicsClientId=cid)
-        for _ in range(n):
+        due = self.ring.due(self.t + dt) if self.ring is not None else []
+        firings, fired = [], 0.0
+        for j in range(n):
             p.stepSimulation(physicsClientId=cid)
+            # each group fires from the pose of the first physics step at or after its time
+            while due and due[0][1] <= self.t + (j + 1) * self.time_step + 1e-9:
+                f0 = perf()
+                firings.append((due.pop(0)[0], *self._base_pose()))
+                fired += perf() - f0
+        if firings:
+            f0 = perf()
+            self.ring.fire_all(firings)
+            fired += perf() - f0
         q1 = [s[0] for s in p.getJointStates(self.robot, self._joints, physicsClientId=cid)]
         t1 = perf()
         measured = (np.asarray(q1) - q0) / dt
@@ -419,7 +417,9 @@ class PyBulletDriver(Driver):
         ki = MOTOR_KI if dt == self.scenario.Ts else MOTOR_KI * dt / self.scenario.Ts
         self._integral = np.clip(self._integral + ki * (np.asarray(self._target) - measured),
                                  -MOTOR_I_MAX, MOTOR_I_MAX)
-        self.stages.add("pb_physics", t1 - t0)
+        self.stages.add("pb_physics", t1 - t0 - fired)
+        if self.ring is not None:
+            self.stages.add("sonar_model", fired)
         self.stages.add("motor_pi", perf() - t1)
         self._state_cache = None
         self._marker_cache = None
@@ -489,8 +489,6 @@ class PyBulletDriver(Driver):
             out["renderer"] = self.renderer.name
             out["renderer_reason"] = self.renderer.reason
             out["shadow_pass"] = self._shadow_info
-        if self.sonar_layout is not None:
-            c = self.scenario.sensors.sonar
-            out["sonar"] = {"sensors": len(self.sonar_layout.x), "rays_per_sensor": c.rays,
-                            "beam_deg": c.beam_deg, "range_m": [c.range_min, c.range_max], "noise_m": c.noise_m}
+        if self.ring is not None:
+            out["sonar"] = ring_info(self.scenario.sensors.sonar, len(self.sonar_layout.x))
         return out

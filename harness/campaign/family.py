@@ -110,6 +110,37 @@ class NoiseDraw:
 
 
 @dataclass(frozen=True)
+class SonarDraw:
+    """The ultrasonic ring's keys (a scenario's ``sensors.sonar``), each drawn or set;
+    null: the base scenario's. Drawn from a stream of its own, so the layouts stay
+    those drawn without it."""
+
+    model: Literal["ring", "exact"] | None = None   # ring or exact; null: the base scenario's
+    cutoff_deg: Value | None = None     # °: the specular cut-off
+    beam_deg: Value | None = None       # °: the cone's horizontal opening
+    noise_per_m: Value | None = None    # m/m: the range noise's growth with range
+    fire_interval_s: Value | None = None    # s between two groups' firings
+    groups: Value | None = None         # firing groups (whole)
+    dropout: Value | None = None        # probability of no echo
+    crosstalk: Value | None = None      # probability of a spurious short echo
+    multipath: Value | None = None      # probability of a spurious long echo
+
+    DRAWN = ("cutoff_deg", "beam_deg", "noise_per_m", "fire_interval_s", "groups", "dropout", "crosstalk",
+             "multipath")
+
+    def validate(self) -> None:
+        for k in self.DRAWN:
+            _check(getattr(self, k), k, 0.0, integer=k == "groups")
+
+    def apply(self, sonar, rng: np.random.Generator):
+        """``sonar`` (a SonarCfg) with this block's keys drawn into it."""
+        vals = {k: draw(rng, getattr(self, k), k == "groups") for k in self.DRAWN if getattr(self, k) is not None}
+        if self.model is not None:
+            vals["model"] = self.model
+        return replace(sonar, **vals)
+
+
+@dataclass(frozen=True)
 class Family:
     """A family file. ``extends: FAMILY`` (a family file relative to this one, or a
     shipped name) takes that family's keys, this file's replacing them whole; its
@@ -122,6 +153,7 @@ class Family:
     start: StartDraw = field(default_factory=StartDraw)     # the start's draws
     obstacles: list[ObstaclesDraw] = field(default_factory=list)   # groups, drawn in order
     noise: NoiseDraw = field(default_factory=NoiseDraw)     # the sensors' noise draws
+    sonar: SonarDraw = field(default_factory=SonarDraw)     # the ring's keys, drawn or set
     duration: float | None = None               # s; the base scenario's when left out
     impairments: ImpairmentsDraw | None = None  # the robot's imperfections, drawn (harness.campaign.impdraw)
     control: dict[str, Any] = field(default_factory=dict)  # controller.yaml keys for every scenario (as --control)
@@ -172,9 +204,22 @@ def _load(path: Path, chain: tuple[Path, ...]) -> tuple[Family, Scenario, dict]:
         raise ConfigError(path, "base", f"{exc}") from None
     if fam.impairments is not None:
         check_block(fam.impairments, base.impairments, base.Ts, path)
+    _check_sonar(fam.sonar, base.sensors.sonar, path)
     if fam.control:
         base = with_control(base, fam.control, path, "control.")
     return fam, base, data
+
+
+def _check_sonar(block: SonarDraw, sonar, path: Path) -> None:
+    """Each value the block can draw, in the base scenario's ring, checked as the
+    scenario's ``sensors.sonar`` is."""
+    for k in block.DRAWN:
+        v = getattr(block, k)
+        for x in (v.values() if isinstance(v, Dist) else [] if v is None else [v]):
+            try:
+                replace(sonar, **{k: int(x) if k == "groups" else float(x)}).validate()
+            except ConfigError as exc:
+                raise ConfigError(path, f"sonar.{k}", f"{x}: {exc.reason}") from None
 
 
 def _included(path: Path, name: str) -> dict:
@@ -296,6 +341,9 @@ def draw_scenario(fam: Family, base: Scenario, seed: int, index: int) -> Drawn:
     if fam.noise.sonar_noise_m is not None:
         sensors = replace(sensors, sonar=replace(sensors.sonar, noise_m=draw(rng, fam.noise.sonar_noise_m)))
     sc_seed = int(rng.integers(2 ** 31))
+    if fam.sonar != SonarDraw():                # a stream of its own, as the impairments' (spawn key 1)
+        sonar_rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(index, 2)))
+        sensors = replace(sensors, sonar=fam.sonar.apply(sensors.sonar, sonar_rng))
     imp = base.impairments
     if fam.impairments is not None:             # a stream of its own: the layouts stay those drawn without it
         imp = draw_block(fam.impairments, imp, base.Ts, seed, index, fam.path)

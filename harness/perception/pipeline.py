@@ -4,6 +4,7 @@ paper's normalized (X, Y) for the controller."""
 
 from __future__ import annotations
 
+import collections
 import math
 import time
 from typing import NamedTuple
@@ -14,9 +15,14 @@ from harness.control import ControlInput, Intrinsics, ObstacleModel, Occluder
 from harness.messages import Observation, OccluderPx, TargetFeatures
 from harness.perception.occluder import depths_at, occluder_from_depth, target_depth_from_image
 from harness.perception.target import TargetDetector
-from harness.perception.tracker import ObstacleTracker
+from harness.perception.tracker import ObstacleTracker, layout_at
 from harness.perception.sonar_objects import SonarEstimate
 from harness.sensors import SonarLayout
+
+
+# observations whose odometry places the sonar's readings: a ring cycle of up to
+# this many periods (np.interp holds the oldest's for anything older)
+ODOMETRY_KEPT = 16
 
 
 class Percept(NamedTuple):
@@ -72,6 +78,7 @@ class Perception:
         self.sonar_layout = sonar_layout
         self.tracker = ObstacleTracker(sonar_layout, within=track_within) if sonar_layout is not None else None
         self.stages = stages
+        self._odometry = collections.deque(maxlen=ODOMETRY_KEPT)     # (t, l, heading) of recent observations
         cv_error = (self.detector.cv2.error,) if self.detector is not None else ()
         self._faults = (ArithmeticError, np.linalg.LinAlgError, ValueError) + cv_error
 
@@ -88,6 +95,24 @@ class Perception:
         return cls(sc.camera, sc.target.size, sc.robot.camera_height,
                    getattr(driver, "sonar_layout", None), stages, getattr(driver, "distortion", None),
                    sc.control.d_plus)      # every obstacle the clutter barrier may need: those within d+
+
+    def _fired_from(self, obs: Observation) -> SonarLayout | None:
+        """Where each sonar reading was taken from, in the robot frame of now, when
+        they carry their firing times: the odometry at each time, interpolated between
+        the observations' (the base moves little within a period, on an arc), carried
+        to now (``layout_at``). None when every reading is of now."""
+        hist = self._odometry
+        if obs.heading is None:
+            hist.clear()
+            return None
+        hist.append((obs.t, obs.l, obs.heading))
+        if obs.sonar_t is None:
+            return None
+        stamps = np.where(np.isfinite(obs.sonar_t), obs.sonar_t, obs.t)
+        if np.all(stamps >= obs.t):
+            return None
+        t, l, h = (np.array(col, float) for col in zip(*hist))
+        return layout_at(self.sonar_layout, np.interp(stamps, t, l), np.interp(stamps, t, h), obs.l, obs.heading)
 
     def _t(self, name: str, t0: float) -> float:
         t1 = time.perf_counter()
@@ -125,7 +150,7 @@ class Perception:
                                                point_depths=depths_at(obs.depth_image, features.points_px))
             t0 = self._t("occluder", t0)
         if obs.sonar is not None and obstacle is None and self.sonar_layout is not None:
-            sonar = self.tracker(obs.sonar, obs.l, obs.heading)
+            sonar = self.tracker(obs.sonar, obs.l, obs.heading, self._fired_from(obs))
             obstacle, obstacles = sonar.model, tuple(sonar.models)
             t0 = self._t("sonar_fit", t0)
         return Percept(features, occluder, obstacle, obstacles, sonar)

@@ -4,12 +4,14 @@ sonar fit starts from everything the earlier echoes said."""
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from harness.perception.sonar_fit import CirclePrior, _cholesky3, _inv3_spd
-from harness.perception.sonar_objects import SonarEstimate, _estimate, _sonar_objects, obstacle_from_sonar
+from harness.control import ObstacleModel
+from harness.perception.sonar_objects import (SonarEstimate, SonarObject, _estimate, _sonar_objects,
+                                              obstacle_from_sonar)
 from harness.sensors import SonarLayout
 
 
@@ -23,6 +25,7 @@ class _Track:
     odo: tuple                         # (l, heading) of the odometry at that fit
     d_av: float                        # d_av then (the odometry gate's reference)
     misses: int = 0                    # periods since, without a fit
+    unheard: bool = False              # no echo this period, where the ring cannot hear it (``_unheard``)
 
 
 def _motion(odo: tuple, l: float, heading: float) -> tuple:
@@ -59,6 +62,21 @@ def _disjoint(tracks: list, l: float, heading: float) -> list:
         if all(math.hypot(xk - circles[j][0], yk - circles[j][1]) >= rk + circles[j][2] for j in keep):
             keep.append(k)
     return [tracks[k] for k in sorted(keep)]
+
+
+def layout_at(layout: SonarLayout, l_then: np.ndarray, heading_then: np.ndarray, l: float,
+              heading: float) -> SonarLayout:
+    """The ring's sensors where each took its reading, in the current robot frame:
+    sensor i fired at odometry (l_then[i], heading_then[i]), and the base has moved
+    since by the arc ``_motion`` gives (the frame of then → now: Rt (p − d))."""
+    dl, dth = l - np.asarray(l_then, float), heading - np.asarray(heading_then, float)
+    half = 0.5 * dth
+    with np.errstate(invalid="ignore", divide="ignore"):
+        sinc = np.where(np.abs(dth) > 1e-9, np.sin(half) / half, 1.0)
+    chord = dl * sinc
+    px, py = layout.x - chord * np.cos(half), layout.y - chord * np.sin(half)
+    c, s = np.cos(dth), np.sin(dth)
+    return replace(layout, x=c * px + s * py, y=-s * px + c * py, yaw=layout.yaw - dth)
 
 
 class ObstacleTracker:
@@ -107,6 +125,9 @@ class ObstacleTracker:
     SIGMA_LOG_RADIUS = 0.02
     #: the odometry gate's allowance for the fit's own d_av error (m)
     D_SLACK = 0.1
+    #: a track the ring cannot hear (between two cones, under the blanking range) is
+    #: carried on the odometry alone while the odometry's error stays within this (m)
+    COAST_SIGMA = 0.05
     #: obstacle_from_sonar's fit_within: no object farther is fitted, so no track is kept there
     FIT_WITHIN = 1.2
 
@@ -178,21 +199,58 @@ class ObstacleTracker:
         """The odometry's position error over a motion (Δl, Δθ), at a centre rc from M."""
         return self.SIGMA_FIXED + self.SIGMA_PER_M * abs(dl) + self.SIGMA_PER_RAD * abs(dth) * rc
 
-    def __call__(self, ranges: np.ndarray, l: float, heading: float | None) -> SonarEstimate:
+    def __call__(self, ranges: np.ndarray, l: float, heading: float | None,
+                 layout: SonarLayout | None = None) -> SonarEstimate:
+        """One period's estimate from the ring's ``ranges`` at odometry (l, heading);
+        ``layout``: where each reading was taken from in the current robot frame
+        (``layout_at``), when the readings were not all taken now."""
+        layout = self.layout if layout is None else layout
         if heading is None:
             self.reset()
-            return obstacle_from_sonar(ranges, self.layout)
+            return obstacle_from_sonar(ranges, layout)
         l, heading = float(l), float(heading)
         if self.within is not None:     # a track carried beyond fit_within cannot be fitted again: it goes
             self.tracks = [t for t in self.tracks if _d_carried(t, l, heading) <= self.FIT_WITHIN]
         priors = [self._moved(t.x, t.info, t.odo, l, heading) for t in self.tracks]
         bounds = [(t.d_av - abs(l - t.odo[0]) - self.D_SLACK, t.d_av + abs(l - t.odo[0]) + self.D_SLACK)
                   for t in self.tracks]
-        objects = _sonar_objects(ranges, self.layout, fit_within=self.FIT_WITHIN, priors=priors, bounds=bounds,
+        objects = _sonar_objects(ranges, layout, fit_within=self.FIT_WITHIN, priors=priors, bounds=bounds,
                                  merge=self.within is not None)
-        return _estimate(objects, self._update(objects, l, heading))
+        ids = self._update(objects, l, heading, ranges, layout)
+        for t in self.tracks:                   # tracks the ring cannot hear now: their carried circle
+            if t.unheard:
+                cx, cy, rho = _carried(t, l, heading)
+                objects.append(SonarObject(ObstacleModel(math.hypot(cx, cy) - rho, math.atan2(-cy, -cx), rho, 1),
+                                           (), np.array([cx, cy]), coasted=True))
+                ids.append(t.id)
+        return _estimate(objects, ids)
 
-    def _update(self, objects: list, l: float, heading: float) -> list:
+    def _unheard(self, t: _Track, ranges: np.ndarray, layout: SonarLayout, l: float, heading: float) -> bool:
+        """Whether a track that got no echo this period lies where the ring cannot hear
+        it: no sensor faces its carried circle (its centre inside the cone) well
+        within range (not within the fit's error of the blanking range or of
+        range_max), or every sensor that does reads a nearer echo (something in front
+        of it). An echo
+        expected and missing (a reading farther than the circle, or none) is evidence
+        that the object is not there. Kept so only while the odometry's error since
+        the track's last fit stays within ``COAST_SIGMA``."""
+        cx, cy, rho = _carried(t, l, heading)
+        dl, dth, _ = _motion(t.odo, l, heading)
+        if self._odometry_sigma(dl, dth, math.hypot(cx, cy)) > self.COAST_SIGMA:
+            return False
+        # the sensors facing the circle's centre (it lies inside their cone): their
+        # echo would come from its nearest point, whatever its fitted radius; a cone
+        # that only grazes a circle whose radius is uncertain proves nothing
+        wx, wy = cx - layout.x, cy - layout.y
+        dist = np.hypot(wx, wy)
+        facing = np.cos(layout.yaw) * wx + np.sin(layout.yaw) * wy >= math.cos(layout.half_beam) * dist
+        expected = np.where(facing, dist - rho, np.inf)
+        # an echo expected within D_SLACK (the fit's error) of a range limit may lie
+        # beyond it: its absence says nothing
+        hears = (expected - self.D_SLACK >= layout.range_min) & (expected + self.D_SLACK < layout.range_max)
+        return not np.any(hears & ~(np.asarray(ranges, float) < expected - self.D_SLACK))
+
+    def _update(self, objects: list, l: float, heading: float, ranges: np.ndarray, layout: SonarLayout) -> list:
         """Tracks updated, born and dropped from one period's objects; each object's
         track identity (None: untracked)."""
         if not objects and not self.tracks:
@@ -223,9 +281,16 @@ class ObstacleTracker:
             ids[k] = t
             if k == closest:
                 primary = t
+        for t in keep:
+            t.unheard = False
         if self.within is not None:
             for t, s in zip(old, seen):
-                if not s and t.misses < self.max_misses:
+                if s:
+                    continue
+                t.unheard = self._unheard(t, ranges, layout, l, heading)
+                if t.unheard:
+                    keep.append(t)
+                elif t.misses < self.max_misses:
                     t.misses += 1
                     keep.append(t)
         if len(keep) > 1:
