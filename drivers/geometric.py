@@ -2,7 +2,7 @@
 backend: the projections of the 4 target points (hidden as the rendered detector
 loses them: while any part of the point's marker is occluded or outside the image,
 ``harness.world.observe_target`` with the board's markers), the exact silhouette of the occluder and the exact local model of the
-nearest cylinder."""
+nearest obstacle (a cylinder or a box)."""
 
 from __future__ import annotations
 
@@ -17,10 +17,10 @@ from harness.world import wrap
 
 
 def exact_sensors(intr, cyl: list[world.Cylinder], st: world.RobotState, C, R, view: world.View,
-                  rng: np.random.Generator, noise_px: float, min_height: float):
+                  rng: np.random.Generator, noise_px: float, min_height: float, boxes: list[world.Box] = ()):
     """(TargetFeatures, OccluderPx | None, ObstacleModel | None) of one instant, for the
-    scenario's intrinsics and cylinders (which the backend holds: the scenario builds
-    them afresh at each look-up)."""
+    scenario's intrinsics, cylinders and boxes (which the backend holds: the scenario
+    builds them afresh at each look-up)."""
     seen = view.in_image & ~view.occluded
     px = world.columns(view.u, view.v)
     if noise_px > 0:
@@ -28,17 +28,19 @@ def exact_sensors(intr, cyl: list[world.Cylinder], st: world.RobotState, C, R, v
     px[~seen] = np.nan
     depths = np.where(seen, view.z, np.nan)
     occ = None
-    sil = world.select_occluder(view, C, R, cyl, intr, min_height)
+    sil = world.select_occluder(view, C, R, cyl, intr, min_height, boxes)
     if sil is not None:
         occ = OccluderPx(intr.cx - intr.fx * sil.Y_plus, intr.cx - intr.fx * sil.Y_minus, sil.z_plus, sil.z_minus)
-    near = world.nearest_obstacle(st, cyl)
+    near = world.nearest_obstacle(st, cyl, boxes)
     obstacle = None if near is None else ObstacleModel(near[0], near[1], near[2])
     return TargetFeatures(px, depths), occ, obstacle
 
 
-def exact_obstacles(st: world.RobotState, cylinders, within: float) -> tuple:
-    """The exact local model (d_av, normal, radius) of every cylinder whose surface
-    lies within ``within`` of M, closest first: what a perfect obstacle tracker gives."""
+def exact_obstacles(st: world.RobotState, cylinders, within: float, boxes=()) -> tuple:
+    """The exact local model (d_av, normal, radius) of every cylinder and box whose
+    surface lies within ``within`` of M, closest first: what a perfect obstacle tracker
+    gives. A box's radius is inf: its faces are flat (at a corner too, whose outline
+    is no circle: the local model stays a wall's)."""
     out = []
     for c in cylinders:
         dx, dy = st.x - c.x, st.y - c.y
@@ -46,4 +48,8 @@ def exact_obstacles(st: world.RobotState, cylinders, within: float) -> tuple:
         if d_av <= within:
             normal = wrap(math.atan2(dy, dx) - st.theta)
             out.append(ObstacleModel(d_av, normal, c.radius))
+    for b in boxes:
+        d_av, normal = world.box_model(st, b)
+        if d_av <= within:
+            out.append(ObstacleModel(d_av, normal, math.inf))
     return tuple(sorted(out, key=lambda o: o.d_av))

@@ -13,13 +13,27 @@ from harness.trace import read_trace
 PLOTS = ("trajectory.png", "mu_distances.png", "controls.png")       # what write_plots writes
 
 
+def box_outline(box, grow: float = 0.0, arc: int = 8) -> list[tuple[float, float]]:
+    """The outline of a ``harness.world.Box`` grown by ``grow`` (the points within
+    ``grow`` of it: its corners rounded, ``arc`` points each), counter-clockwise."""
+    if grow <= 0:
+        return list(box.corners)
+    out = []
+    for k, (x, y) in enumerate(box.corners):
+        # corner k lies between the faces whose outward normals point at yaw + (k − 1)·π/2 and yaw + k·π/2
+        a0 = box.yaw + (k - 1) * 0.5 * math.pi
+        out += [(x + grow * math.cos(a0 + j * 0.5 * math.pi / arc), y + grow * math.sin(a0 + j * 0.5 * math.pi / arc))
+                for j in range(arc + 1)]
+    return out
+
+
 def write_plots(folder: Path, sc, trace: Path) -> list[Path]:
     """The three figures of one run, from its trace.csv."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from matplotlib.patches import Circle
+    from matplotlib.patches import Circle, Polygon
 
     folder.mkdir(parents=True, exist_ok=True)
     c = read_trace(trace)
@@ -39,6 +53,10 @@ def write_plots(folder: Path, sc, trace: Path) -> list[Path]:
         ax.add_patch(Circle((o.x, o.y), o.radius, color="0.4"))
         for d, style, name in ((p.d_plus, ":", "ξ+"), (p.d_0, "--", "ξ0"), (p.d_minus, "-.", "ξ−")):
             ax.add_patch(Circle((o.x, o.y), o.radius + d, fill=False, ls=style, color="k", lw=0.8))
+    for b in sc.boxes_world:
+        ax.add_patch(Polygon(box_outline(b), color="0.4"))
+        for d, style in ((p.d_plus, ":"), (p.d_0, "--"), (p.d_minus, "-.")):
+            ax.add_patch(Polygon(box_outline(b, d), fill=False, ls=style, color="k", lw=0.8))
     pts = sc.points
     ax.plot(pts[:2, 0], pts[:2, 1], "g-", lw=4, label="target")
     Cs, _ = sc.desired_camera()

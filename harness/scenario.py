@@ -114,6 +114,23 @@ class CylinderCfg:
 
 
 @dataclass(frozen=True)
+class BoxCfg:
+    """An obstacle: an upright box on the floor (a wall is a thin one)."""
+
+    x: float                # m: its centre in the world, on the floor
+    y: float                # m
+    yaw: float              # rad: the direction of the box's own x axis
+    size_x: float           # m: along its own x axis
+    size_y: float           # m: across it
+    height: float           # m: a low one blocks the base, not the view
+
+    def validate(self) -> None:
+        for k in ("size_x", "size_y", "height"):
+            if getattr(self, k) <= 0:
+                raise ConfigError(None, k, "must be > 0")
+
+
+@dataclass(frozen=True)
 class SonarCfg:
     """The ultrasonic ring: each sensor is a cone of ``beam_deg`` × ``beam_vertical_deg``
     sampled by ``rays`` rays, echoing the nearest surface with Gaussian range noise."""
@@ -181,6 +198,7 @@ class Scenario:
     desired: DesiredCfg     # the desired camera pose: s* and z* follow from it
     start: StartCfg         # the robot's pose at the start
     obstacles: list[CylinderCfg] = field(default_factory=list)     # the cylinders on the floor
+    boxes: list[BoxCfg] = field(default_factory=list)               # the boxes and walls on the floor
     sensors: SensorsCfg = field(default_factory=SensorsCfg)         # simulated sensors
     success_px: float = 1.5     # px: success: the feature error of the last second's mean points within it
     converged_px: float = 0.25  # px: the run ends once the error is below it and the mission settled (μ = 0)
@@ -214,6 +232,11 @@ class Scenario:
     @property
     def cylinders(self) -> list[world.Cylinder]:
         return [world.Cylinder(o.x, o.y, o.radius, o.height) for o in self.obstacles]
+
+    @property
+    def boxes_world(self) -> list[world.Box]:
+        """The boxes as ``harness.world`` measures them (``cylinders``' counterpart)."""
+        return [world.Box(b.x, b.y, b.yaw, b.size_x, b.size_y, b.height) for b in self.boxes]
 
     @property
     def n_steps(self) -> int:
@@ -286,6 +309,8 @@ def scenario_to_dict(sc: Scenario) -> dict:
     d.pop("path")
     if d["impairments"] is None:
         del d["impairments"]        # the ideal robot's document holds no impairments key, as its file does
+    if not d["boxes"]:
+        del d["boxes"]              # nor a world of cylinders a boxes key
     return d
 
 
@@ -360,31 +385,33 @@ def check_scope(sc: Scenario) -> None:
     """Reject what lies outside the paper's assumptions before running it."""
     path = sc.path
     intr = sc.camera
-    cyl = sc.cylinders
+    cyl, boxes = sc.cylinders, sc.boxes_world
     st = sc.start_state()
     fp = robot_footprint(sc.robot)
-    for i, c in enumerate(cyl):
-        clearance = world.footprint_clearance(st, [c], fp)
+    solids = _solids(sc)
+    for key, c in solids:
+        cyl_c, box_c = _split([c])
+        clearance = world.footprint_clearance(st, cyl_c, fp, box_c)
         if clearance <= 0:
-            raise ConfigError(path, f"obstacles[{i}]", f"overlaps the robot at the start (clearance {clearance:.3f} m "
+            raise ConfigError(path, key, f"overlaps the robot at the start (clearance {clearance:.3f} m "
                               "from its collision geometry)")
-        d_av = math.hypot(st.x - c.x, st.y - c.y) - c.radius
+        d_av = world.outline_distance(c, st.x, st.y)
         if d_av < fp.reach + D_MINUS_MARGIN:
-            raise ConfigError(path, f"obstacles[{i}]", f"is {d_av:.3f} m from M at the start, within the robot's "
+            raise ConfigError(path, key, f"is {d_av:.3f} m from M at the start, within the robot's "
                               f"reach ({fp.reach:.2f} m) plus {D_MINUS_MARGIN} m: it could not turn on the spot "
                               "without touching it")
     pts = sc.points
     Cs, Rs = sc.desired_camera()
     reach = sc.control.d_plus + abs(sc.robot.Dx) + abs(sc.robot.a) + abs(sc.robot.b)
-    for i, c in enumerate(cyl):
-        gap = math.hypot(Cs[0] - c.x, Cs[1] - c.y) - c.radius
+    for key, c in solids:
+        gap = world.outline_distance(c, Cs[0], Cs[1])
         if gap < reach:
-            raise ConfigError(path, f"obstacles[{i}]", f"is {gap:.2f} m from the desired camera pose: the robot "
+            raise ConfigError(path, key, f"is {gap:.2f} m from the desired camera pose: the robot "
                               f"could not stand there outside ξ+ (needs {reach:.2f} m; the paper assumes no "
                               "obstacle in a close neighbourhood of the target)")
         for j, p in enumerate(pts):
-            if math.hypot(p[0] - c.x, p[1] - c.y) <= c.radius:
-                raise ConfigError(path, f"obstacles[{i}]", f"contains target point {j}")
+            if world.outline_distance(c, p[0], p[1]) <= 0:
+                raise ConfigError(path, key, f"contains target point {j}")
     # a point is seen only with its whole marker in the image and unhidden, as the
     # detector sees it and every backend's exact sensors count it
     marks = board.markers(sc.target.position, sc.target.yaw, sc.target.size)
@@ -396,7 +423,7 @@ def check_scope(sc: Scenario) -> None:
         raise ConfigError(path, "desired", "the target does not fit in the image at the desired pose (the "
                           f"markers of points {_indices(~desired.in_image)} not wholly in it)")
     C, R = world.camera_pose(st, sc.robot.Dx, sc.robot.a, sc.robot.b, sc.robot.camera_height)
-    view = world.observe_target(pts, C, R, cyl, intr, marks)
+    view = world.observe_target(pts, C, R, cyl, intr, marks, boxes)
     if np.any(view.z <= 0):
         raise ConfigError(path, "start", "the target is behind the camera at the start")
     if not np.all(view.in_image):
@@ -404,16 +431,26 @@ def check_scope(sc: Scenario) -> None:
                           f"points {_indices(~view.in_image)} not wholly in it; outside the paper's scope)")
     if np.any(view.occluded):
         raise ConfigError(path, "start", f"the target is occluded at the start (the markers of points "
-                          f"{_indices(view.occluded)} partly hidden behind a cylinder; outside the paper's scope: "
+                          f"{_indices(view.occluded)} partly hidden behind a cylinder or a box; outside the paper's scope: "
                           "only avoidable occlusions are handled)")
-    occ = world.select_occluder(view, C, R, cyl, intr, min_target_height(sc))
+    occ = world.select_occluder(view, C, R, cyl, intr, min_target_height(sc), boxes)
     if occ is not None:
         g = occlusion_geometry(view.Y, view.z, Occluder(occ.Y_minus, occ.Y_plus, occ.z_minus, occ.z_plus),
                                intr.Y_min, intr.Y_max)
         if g.d_occ * intr.fx < sc.control.D_minus:
-            raise ConfigError(path, f"obstacles[{occ.index}]",
+            raise ConfigError(path, f"{'boxes' if occ.kind == 'box' else 'obstacles'}[{occ.index}]",
                               f"is {g.d_occ * intr.fx:.1f} px from the target at the start, within D- = "
                               f"{sc.control.D_minus} px (outside the paper's scope)")
+
+
+def _solids(sc: Scenario) -> list[tuple[str, world.Cylinder | world.Box]]:
+    """Every obstacle of the world, with the key that names it in the scenario file."""
+    return ([(f"obstacles[{i}]", c) for i, c in enumerate(sc.cylinders)]
+            + [(f"boxes[{k}]", b) for k, b in enumerate(sc.boxes_world)])
+
+
+def _split(solids) -> tuple[list[world.Cylinder], list[world.Box]]:
+    return [c for c in solids if isinstance(c, world.Cylinder)], [b for b in solids if isinstance(b, world.Box)]
 
 
 def _indices(mask) -> str:
@@ -439,4 +476,14 @@ def spacing_warnings(sc: Scenario) -> list[str]:
             if gap < 2 * sc.control.d_plus:
                 out.append(f"obstacles {i} and {j} are {gap:.2f} m apart, less than 2 d+ = "
                            f"{2 * sc.control.d_plus:.2f} m (section III-C assumes more)")
+    boxes = sc.boxes_world
+    pairs = [(f"boxes[{k}] and obstacles[{i}]", world.outline_distance(b, c.x, c.y) - c.radius)
+             for k, b in enumerate(boxes) for i, c in enumerate(cyl)]
+    # boxes that touch or overlap are one outline (the walls of a room, a box against one)
+    pairs += [(f"boxes[{k}] and boxes[{m}]", gap) for k in range(len(boxes)) for m in range(k + 1, len(boxes))
+              if (gap := world.box_gap(boxes[k], boxes[m])) > 0]
+    for names, gap in pairs:
+        if gap < 2 * sc.control.d_plus:
+            out.append(f"{names} are {gap:.2f} m apart, less than 2 d+ = {2 * sc.control.d_plus:.2f} m "
+                       "(section III-C assumes more)")
     return out

@@ -1,5 +1,6 @@
 """Exact geometry of the paper's world: unicycle + pan kinematics (eq. 1), the
-hand-eye camera, the 4-point target, cylinders as occluders and obstacles.
+hand-eye camera, the 4-point target, cylinders and boxes (a wall is a thin box)
+as occluders and obstacles.
 
 Shared by the kinematic backend, the geometric sensors of simulators, the
 ground truth and the scenario checks. Pure numpy.
@@ -41,6 +42,47 @@ class Cylinder:
     y: float
     radius: float
     height: float
+
+
+@dataclass(frozen=True)
+class Box:
+    """An upright box on the floor (a wall is a thin one): its centre (x, y), the
+    direction ``yaw`` of its own x axis, ``size_x`` along that axis, ``size_y`` across."""
+
+    x: float
+    y: float
+    yaw: float
+    size_x: float
+    size_y: float
+    height: float
+
+    @functools.cached_property
+    def corners(self) -> tuple[tuple[float, float], ...]:
+        """The four corners, counter-clockwise from (+x, −y) in the box's own frame
+        (``harness.sonar_ring.box_faces``'s order: its faces' normals point out)."""
+        c, s = math.cos(self.yaw), math.sin(self.yaw)
+        hx, hy = 0.5 * self.size_x, 0.5 * self.size_y
+        return tuple((self.x + c * u - s * v, self.y + s * u + c * v)
+                     for u, v in ((hx, -hy), (hx, hy), (-hx, hy), (-hx, -hy)))
+
+    def nearest_point(self, px: float, py: float) -> tuple[float, float, float]:
+        """(qx, qy, d): the point Q of the box's outline nearest to (px, py) and the
+        signed distance to it (< 0 inside)."""
+        c, s = math.cos(self.yaw), math.sin(self.yaw)
+        dx, dy = px - self.x, py - self.y
+        u, v = c * dx + s * dy, -s * dx + c * dy            # in the box's frame
+        hx, hy = 0.5 * self.size_x, 0.5 * self.size_y
+        ex, ey = abs(u) - hx, abs(v) - hy
+        if ex <= 0 and ey <= 0:          # inside: the nearer face
+            if ex >= ey:
+                u = math.copysign(hx, u)
+            else:
+                v = math.copysign(hy, v)
+            d = max(ex, ey)
+        else:
+            u, v = min(max(u, -hx), hx), min(max(v, -hy), hy)
+            d = math.hypot(max(ex, 0.0), max(ey, 0.0))
+        return self.x + c * u - s * v, self.y + s * u + c * v, d
 
 
 def integrate(st: RobotState, v: float, omega: float, varpi: float, dt: float) -> RobotState:
@@ -161,7 +203,17 @@ def cylinder_table(cylinders) -> np.ndarray:
     return np.array([(c.x, c.y, c.radius, c.height) for c in cylinders], float).reshape(-1, 4)
 
 
-def segments_hidden(C: np.ndarray, points: np.ndarray, table: np.ndarray) -> np.ndarray:
+def segments_hidden(C: np.ndarray, points: np.ndarray, table: np.ndarray,
+                    boxes: np.ndarray | None = None) -> np.ndarray:
+    """(N,) bool: whether the segment C→p of each point p passes through a cylinder of
+    ``table`` (``cylinder_table``) or a box of ``boxes`` (``box_table``)."""
+    hidden = segments_hit_cylinders(C, points, table)
+    if boxes is not None and len(boxes):
+        hidden |= segments_hit_boxes(C, points, boxes)
+    return hidden
+
+
+def segments_hit_cylinders(C: np.ndarray, points: np.ndarray, table: np.ndarray) -> np.ndarray:
     """(N,) bool: whether the segment C→p of each point p passes through a cylinder's
     volume, for the cylinders of ``table`` (``cylinder_table``). The test of
     ``segment_hits_cylinder``, every segment against every cylinder in one pass:
@@ -191,16 +243,51 @@ def segments_hidden(C: np.ndarray, points: np.ndarray, table: np.ndarray) -> np.
     return (cross & (lo < hi) & (z_lo <= table[:, 3])).any(axis=1)
 
 
+def box_table(boxes) -> np.ndarray:
+    """(K, 7) rows (x, y, cos yaw, sin yaw, size_x / 2, size_y / 2, height) of the
+    boxes: the arrays ``segments_hit_boxes`` tests a probe grid against at once."""
+    return np.array([(b.x, b.y, math.cos(b.yaw), math.sin(b.yaw), 0.5 * b.size_x, 0.5 * b.size_y, b.height)
+                     for b in boxes], float).reshape(-1, 7)
+
+
+def segments_hit_boxes(C: np.ndarray, points: np.ndarray, table: np.ndarray) -> np.ndarray:
+    """(N,) bool: whether the segment C→p of each point p passes through a box's
+    volume, for the boxes of ``table`` (``box_table``): in each box's frame, the
+    segment's parameters t ∈ [0, 1] inside both slabs |u| < size_x / 2 and
+    |v| < size_y / 2, then its lowest height there (linear in t: at one end of the
+    interval) against the box's; every segment against every box in one pass."""
+    n = len(points)
+    if not len(table):
+        return np.zeros(n, bool)
+    c, s = table[:, 2], table[:, 3]
+    w = C[:2] - table[:, :2]                                   # (K, 2): C from each centre
+    d = points[:, :2] - C[:2]                                  # (N, 2)
+    lo, hi = np.zeros((n, len(table))), np.ones((n, len(table)))
+    for p0, dp, h in ((c * w[:, 0] + s * w[:, 1], np.outer(d[:, 0], c) + np.outer(d[:, 1], s), table[:, 4]),
+                      (c * w[:, 1] - s * w[:, 0], np.outer(d[:, 1], c) - np.outer(d[:, 0], s), table[:, 5])):
+        # a segment parallel to a slab lies in it for every t, or for none
+        par = dp == 0.0
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t1, t2 = (-h - p0) / dp, (h - p0) / dp
+        inside = np.abs(p0) < h
+        lo = np.maximum(lo, np.where(par, np.where(inside, -np.inf, np.inf), np.minimum(t1, t2)))
+        hi = np.minimum(hi, np.where(par, np.where(inside, np.inf, -np.inf), np.maximum(t1, t2)))
+    dz = (points[:, 2] - C[2])[:, None]
+    z_lo = C[2] + np.minimum(lo * dz, hi * dz)
+    return ((lo < hi) & (z_lo <= table[:, 6])).any(axis=1)
+
+
 @dataclass(frozen=True)
 class Silhouette:
-    """A cylinder's image in normalized ordinates, clipped to the image sides."""
+    """An obstacle's image in normalized ordinates, clipped to the image sides."""
 
-    index: int
+    index: int          # in the scenario's list of its kind
     Y_minus: float
     Y_plus: float
     z_minus: float
     z_plus: float
-    range: float        # distance from C to the closest point of the cylinder
+    range: float        # distance from C to the closest point of the obstacle (horizontal)
+    kind: str = "cylinder"      # or "box"
 
 
 def silhouette(C: np.ndarray, R: np.ndarray, cyl: Cylinder, index: int, Y_min: float, Y_max: float) -> Silhouette | None:
@@ -235,9 +322,70 @@ def silhouette(C: np.ndarray, R: np.ndarray, cyl: Cylinder, index: int, Y_min: f
     return Silhouette(index, Ym, Yp, zm, zp, d - cyl.radius)
 
 
-def nearest_obstacle(st: RobotState, cylinders: list[Cylinder]):
-    """(d_av, normal_angle, radius, index) of the closest cylinder to M, or None.
-    normal_angle is the direction of Q→M in the robot frame."""
+def _border(angle: float, depth: float, Y_min: float, Y_max: float, z_clip: float) -> tuple[float, float]:
+    """(Y, z) of a silhouette's border at bearing ``angle`` from the optical axis and
+    depth ``depth``; beyond an image side (or ±π/2, behind the image plane) it is
+    clipped to that side, at depth ``z_clip``."""
+    Y = math.tan(angle) if abs(angle) < 0.5 * math.pi else math.copysign(math.inf, angle)
+    if Y <= Y_min:
+        return Y_min, z_clip
+    if Y >= Y_max:
+        return Y_max, z_clip
+    return Y, depth
+
+
+def box_silhouette(C: np.ndarray, R: np.ndarray, box: Box, index: int, Y_min: float, Y_max: float) -> Silhouette | None:
+    """Borders of the box's silhouette in the horizontal model (as a cylinder's): the
+    corners of extreme bearing from C, at their depths along the optical axis; a
+    border beyond an image side is clipped to it, at the depth of the box's outline
+    seen along that side. None when C is inside the box, or the box is behind the
+    camera or outside the horizontal field of view."""
+    rng = box.nearest_point(C[0], C[1])[2]
+    if rng <= 0:
+        return None
+    zc = np.array([(x - C[0]) * R[2, 0] + (y - C[1]) * R[2, 1] for x, y in box.corners])
+    yc = np.array([(x - C[0]) * R[1, 0] + (y - C[1]) * R[1, 1] for x, y in box.corners])
+    beta = math.atan2((box.y - C[1]) * R[1, 1] + (box.x - C[0]) * R[1, 0],
+                      (box.x - C[0]) * R[2, 0] + (box.y - C[1]) * R[2, 1])
+    # seen from outside a convex outline, every corner lies within π/2 of the centre's bearing
+    rel = np.array([wrap(math.atan2(y, z) - beta) for y, z in zip(yc, zc)])
+    k_lo, k_hi = int(np.argmin(rel)), int(np.argmax(rel))
+    lo, hi = beta + rel[k_lo], beta + rel[k_hi]
+    if lo >= 0.5 * math.pi or hi <= -0.5 * math.pi:
+        return None
+    Ym, zm = _border(lo, float(zc[k_lo]), Y_min, Y_max, _side_depth(C, R, box, Y_min))
+    Yp, zp = _border(hi, float(zc[k_hi]), Y_min, Y_max, _side_depth(C, R, box, Y_max))
+    if Yp <= Ym:          # entirely beyond one side of the image
+        return None
+    return Silhouette(index, Ym, Yp, zm, zp, rng, "box")
+
+
+def _side_depth(C: np.ndarray, R: np.ndarray, box: Box, Y: float) -> float:
+    """Depth along the optical axis where the horizontal ray of ordinate Y (an image
+    side) first meets the box's outline (slab test in its frame); the centre's depth
+    where it misses it (the border is then not on that side)."""
+    ray = R[2, :2] + Y * R[1, :2]                      # the ray's direction, unit depth
+    c, s = math.cos(box.yaw), math.sin(box.yaw)
+    w = (C[0] - box.x, C[1] - box.y)
+    lo, hi = 0.0, math.inf
+    for p0, dp, h in ((c * w[0] + s * w[1], c * ray[0] + s * ray[1], 0.5 * box.size_x),
+                      (c * w[1] - s * w[0], c * ray[1] - s * ray[0], 0.5 * box.size_y)):
+        if dp == 0.0:
+            if abs(p0) >= h:
+                lo, hi = math.inf, 0.0
+            continue
+        t1, t2 = sorted(((-h - p0) / dp, (h - p0) / dp))
+        lo, hi = max(lo, t1), min(hi, t2)
+    if lo < hi:
+        return max(lo, 1e-3)
+    return max((box.x - C[0]) * R[2, 0] + (box.y - C[1]) * R[2, 1], 1e-3)
+
+
+def nearest_obstacle(st: RobotState, cylinders: list[Cylinder], boxes: list[Box] = ()):
+    """(d_av, normal_angle, radius, index) of the closest obstacle to M, or None.
+    normal_angle is the direction of Q→M in the robot frame; a box's radius is inf
+    (its faces are flat; at a corner too, where its outline's curvature is not a
+    circle's); index counts the cylinders, then the boxes."""
     best = None
     for i, c in enumerate(cylinders):
         dx, dy = st.x - c.x, st.y - c.y
@@ -246,7 +394,28 @@ def nearest_obstacle(st: RobotState, cylinders: list[Cylinder]):
         if best is None or d_av < best[0]:
             normal = math.atan2(dy, dx) - st.theta
             best = (d_av, wrap(normal), c.radius, i)
+    for k, b in enumerate(boxes):
+        d_av, normal = box_model(st, b)
+        if best is None or d_av < best[0]:
+            best = (d_av, normal, math.inf, len(cylinders) + k)
     return best
+
+
+def outline_distance(obstacle: Cylinder | Box, x: float, y: float) -> float:
+    """Signed horizontal distance from (x, y) to a cylinder's or a box's outline (< 0 inside)."""
+    if isinstance(obstacle, Box):
+        return obstacle.nearest_point(x, y)[2]
+    return math.hypot(x - obstacle.x, y - obstacle.y) - obstacle.radius
+
+
+def box_model(st: RobotState, box: Box) -> tuple[float, float]:
+    """(d_av, normal_angle) of a box: the distance from M to the nearest point Q of
+    its outline (< 0 inside) and the direction Q→M in the robot frame."""
+    qx, qy, d = box.nearest_point(st.x, st.y)
+    dx, dy = st.x - qx, st.y - qy
+    if d < 0:
+        dx, dy = -dx, -dy           # M inside: Q→M points in; the face's outward normal
+    return d, wrap(math.atan2(dy, dx) - st.theta)
 
 
 @dataclass(frozen=True)
@@ -305,23 +474,90 @@ def _part_clearance(part: FootprintPart, px: float, py: float, cyl: Cylinder) ->
     """Signed distance between one part and a solid cylinder standing on the floor whose
     axis is at (px, py) in the part's frame: exact while apart (3-D, so that a part
     above a low cylinder's top keeps its gap), penetration depth when they overlap."""
-    dh = _polygon_distance(px, py, part.vertices) - cyl.radius
+    return _prism_clearance(part, _polygon_distance(px, py, part.vertices) - cyl.radius, cyl.height)
+
+
+def _prism_clearance(part: FootprintPart, dh: float, top: float) -> float:
+    """Signed distance between one part and a solid vertical prism standing on the
+    floor up to ``top``, from ``dh``: the signed horizontal distance between the
+    prism's outline and the part's polygon, before the part's radius."""
     if part.sphere:
-        # the centre against the solid cylinder, less the sphere's radius
+        # the centre against the solid prism, less the sphere's radius
         zc = 0.5 * (part.z_min + part.z_max)
-        dz = zc - cyl.height
+        dz = zc - top
         if dh <= 0 and dz <= 0:
             return max(dh, dz) - part.radius
         return math.hypot(max(dh, 0.0), max(dz, 0.0)) - part.radius
     dh -= part.radius
-    dz = part.z_min - cyl.height
+    dz = part.z_min - top
     return dh if dz <= 0 else math.hypot(max(dh, 0.0), dz)
 
 
-def footprint_clearance(st: RobotState, cylinders: list[Cylinder], fp: Footprint) -> float:
+def _convex_distance(P, Q) -> float:
+    """Signed distance between two convex polygons (vertex lists in either turning
+    sense; P may be a single point): while apart, the least distance from a vertex of
+    one to an edge of the other; overlapping, minus the penetration depth, the least
+    overlap along the polygons' edge normals (separating-axis theorem)."""
+    if len(P) == 1:
+        return _polygon_distance(P[0][0], P[0][1], list(Q))
+    gap = max(_axis_gap(P, Q), _axis_gap(Q, P))
+    if gap <= 0:
+        return gap
+    return min(_segment_distance(v, a, b) for A, B in ((P, Q), (Q, P)) for v in A for a, b in _edges(B))
+
+
+def box_gap(a: Box, b: Box) -> float:
+    """Signed horizontal distance between two boxes' outlines (< 0: they overlap)."""
+    return _convex_distance(a.corners, b.corners)
+
+
+def _edges(P):
+    P = list(P)
+    return list(zip(P, P[1:] + P[:1]))
+
+
+def _axis_gap(P, Q) -> float:
+    """The largest gap between the polygons along the outward normals of P's edges."""
+    area = sum(ax * by - bx * ay for (ax, ay), (bx, by) in _edges(P))
+    sense = -1.0 if area < 0 else 1.0          # a counter-clockwise edge turned clockwise points out
+    best = -math.inf
+    for (ax, ay), (bx, by) in _edges(P):
+        nx, ny = sense * (by - ay), -sense * (bx - ax)
+        n = math.hypot(nx, ny)
+        best = max(best, min(((qx - ax) * nx + (qy - ay) * ny) / n for qx, qy in Q))
+    return best
+
+
+def _segment_distance(p, a, b) -> float:
+    ex, ey, wx, wy = b[0] - a[0], b[1] - a[1], p[0] - a[0], p[1] - a[1]
+    t = min(max((wx * ex + wy * ey) / (ex * ex + ey * ey), 0.0), 1.0)
+    return math.hypot(wx - t * ex, wy - t * ey)
+
+
+def footprint_clearance(st: RobotState, cylinders: list[Cylinder], fp: Footprint, boxes: list[Box] = ()) -> float:
     """Distance between the robot's collision geometry in pose ``st`` (pan angle
-    included) and the nearest cylinder; < 0: collision. It is what PyBullet's closest
-    points give over every link of the same URDF."""
+    included) and the nearest cylinder or box; < 0: collision. It is what PyBullet's
+    closest points give over every link of the same URDF."""
+    best = _cylinders_clearance(st, cylinders, fp)
+    for box in boxes:
+        best = min(best, _box_clearance(st, box, fp))
+    return best
+
+
+def _box_clearance(st: RobotState, box: Box, fp: Footprint) -> float:
+    """The least signed distance between the footprint's parts and one box: its
+    corners in each part's frame, against the part's polygon."""
+    c, s = math.cos(st.theta), math.sin(st.theta)
+    cp, sp = math.cos(st.phi), math.sin(st.phi)
+    ox, oy = fp.pan_origin
+    base = [(c * (x - st.x) + s * (y - st.y), -s * (x - st.x) + c * (y - st.y)) for x, y in box.corners]
+    pan = [(cp * (x - ox) + sp * (y - oy), -sp * (x - ox) + cp * (y - oy)) for x, y in base]
+    return min(_prism_clearance(part, _convex_distance(part.vertices, pan if part.on_pan else base), box.height)
+               for part in fp.parts)
+
+
+def _cylinders_clearance(st: RobotState, cylinders: list[Cylinder], fp: Footprint) -> float:
+    """The least signed distance between the footprint's parts and the cylinders."""
     best = math.inf
     c, s = math.cos(st.theta), math.sin(st.theta)
     cp, sp = math.cos(st.phi), math.sin(st.phi)
@@ -369,7 +605,7 @@ class View:
     u: np.ndarray
     v: np.ndarray
     in_image: np.ndarray      # bool per point (with markers: its whole marker)
-    occluded: np.ndarray      # bool per point (ground truth: a segment from C blocked by a cylinder)
+    occluded: np.ndarray      # bool per point (ground truth: a segment from C blocked by a cylinder or a box)
 
 
 def in_image(u, v, z, intr) -> np.ndarray:
@@ -378,40 +614,44 @@ def in_image(u, v, z, intr) -> np.ndarray:
     return (z > 0) & (u >= 0) & (u <= intr.width) & (v >= 0) & (v <= intr.height)
 
 
-def observe_target(points: np.ndarray, C, R, cylinders, intr, markers: Markers | None = None) -> View:
+def observe_target(points: np.ndarray, C, R, cylinders, intr, markers: Markers | None = None, boxes=()) -> View:
     """The exact view of the target points from (C, R) among ``cylinders`` (a list of
-    ``Cylinder`` or their ``cylinder_table``). With ``markers`` (the board's), point i
-    is seen as the detector sees it: in the image only with its whole marker (its 4
-    corners: the marker is a convex plane square), hidden when the segment from C to
-    any probe of its grid is blocked; without, the point alone (the paper's 4-point
-    target)."""
+    ``Cylinder`` or their ``cylinder_table``) and ``boxes`` (a list of ``Box`` or their
+    ``box_table``). With ``markers`` (the board's), point i is seen as the detector
+    sees it: in the image only with its whole marker (its 4 corners: the marker is a
+    convex plane square), hidden when the segment from C to any probe of its grid is
+    blocked; without, the point alone (the paper's 4-point target)."""
     table = cylinders if isinstance(cylinders, np.ndarray) else cylinder_table(cylinders)
+    solids = boxes if isinstance(boxes, np.ndarray) else box_table(boxes)
     if markers is None:
         X, Y, z = project(points, C, R)
         u, v = intr.to_pixels(X, Y)
-        return View(X, Y, z, u, v, in_image(u, v, z, intr), segments_hidden(C, points, table))
+        return View(X, Y, z, u, v, in_image(u, v, z, intr), segments_hidden(C, points, table, solids))
     n = len(points)
     # the points and the markers' corners in one projection
     X, Y, z = project(np.concatenate([points, markers.corners.reshape(-1, 3)]), C, R)
     u, v = intr.to_pixels(X, Y)
     whole = in_image(u[n:], v[n:], z[n:], intr).reshape(n, -1).all(axis=1)
-    hidden = segments_hidden(C, markers.flat, table).reshape(n, -1).any(axis=1)
+    hidden = segments_hidden(C, markers.flat, table, solids).reshape(n, -1).any(axis=1)
     return View(X[:n], Y[:n], z[:n], u[:n], v[:n], whole, hidden)
 
 
-def select_occluder(view: View, C, R, cylinders: list[Cylinder], intr, min_height: float) -> Silhouette | None:
-    """The occluding object O of section III-B: among the cylinders in the image,
-    nearer than the target and taller than ``min_height`` (so that they can hide
-    it: cylinders are treated by their 2-D silhouette), the one closest in the
-    image to the features."""
+def select_occluder(view: View, C, R, cylinders: list[Cylinder], intr, min_height: float,
+                    boxes: list[Box] = ()) -> Silhouette | None:
+    """The occluding object O of section III-B: among the cylinders and boxes in the
+    image, nearer than the target and taller than ``min_height`` (so that they can
+    hide it: they are treated by their 2-D silhouette), the one closest in the image
+    to the features (on a tie, the first: cylinders before boxes)."""
     if not (view.z > 0).all():
         return None
     dist_target = float(view.z.min())
     best, best_d = None, math.inf
-    for i, c in enumerate(cylinders):
+    candidates = [(silhouette, c, i) for i, c in enumerate(cylinders)] + \
+                 [(box_silhouette, b, k) for k, b in enumerate(boxes)]
+    for shape, c, i in candidates:
         if c.height < min_height:
             continue
-        sil = silhouette(C, R, c, i, intr.Y_min, intr.Y_max)
+        sil = shape(C, R, c, i, intr.Y_min, intr.Y_max)
         if sil is None or sil.range >= dist_target:
             continue
         Y = view.Y

@@ -3,9 +3,9 @@
 It is the reference every other backend is compared with: features are the
 projections of the 4 target points (hidden, as the rendered detector loses them,
 while any part of the point's marker is occluded or outside the image),
-the occluder is the exact silhouette of the closest cylinder in front of the
-target, and the obstacle model is the exact (d_av, normal, radius) of the nearest
-cylinder. Clearance and collision are measured from the URDF's collision geometry,
+the occluder is the exact silhouette of the closest cylinder or box in front of
+the target, and the obstacle model is the exact (d_av, normal, radius) of the
+nearest one. Clearance and collision are measured from the URDF's collision geometry,
 as PyBullet measures them. Optional Gaussian pixel noise comes from the scenario's seed.
 """
 
@@ -42,6 +42,7 @@ class KinematicDriver(Driver):
             raise DriverConfigurationError(f"{sc.path}: sensors.mode: the kinematic backend has no renderer "
                                            "(use geometric, or --driver pybullet)")
         self.cyl = sc.cylinders
+        self.boxes = sc.boxes_world
         self.points = sc.points
         # a point is seen only with its whole marker in view and unhidden, as the
         # rendered detector sees it (the same definition on every backend)
@@ -49,9 +50,10 @@ class KinematicDriver(Driver):
         self.markers = board.markers(t.position, t.yaw, t.size)
         self.min_height = min_target_height(sc)
         # a sight line is nowhere below its lower end (the camera, or a marker's lowest
-        # edge): a lower cylinder hides nothing, and is left out of the test
+        # edge): a lower cylinder or box hides nothing, and is left out of the test
         low = min(sc.robot.camera_height, float(self.markers.corners[..., 2].min()))
         self.table = world.cylinder_table([c for c in self.cyl if c.height >= low])
+        self.box_table = world.box_table([b for b in self.boxes if b.height >= low])
         self.footprint = robot_footprint(sc.robot)
         self.noise = float(sc.sensors.pixel_noise_px)
         self._reset()
@@ -73,16 +75,16 @@ class KinematicDriver(Driver):
             r = self.scenario.robot
             C, R = world.camera_pose(self.st, self.geom.Dx, self.geom.a, self.geom.b, r.camera_height)
             self._view_cache = (self.st, C, R, world.observe_target(self.points, C, R, self.table, self.intr,
-                                                                  self.markers))
+                                                                  self.markers, self.box_table))
         return self._view_cache[1:]
 
     def _read(self) -> Observation:
         C, R, view = self._view()
         feats, occ, obstacle = exact_sensors(self.intr, self.cyl, self.st, C, R, view, self.rng, self.noise,
-                                             self.min_height)
+                                             self.min_height, self.boxes)
         return Observation(self.t, self.st.phi, self.st.l, feats, occ, obstacle,
                            heading=self.st.theta - self.scenario.start.theta,
-                           obstacles=exact_obstacles(self.st, self.cyl, self.scenario.control.d_plus))
+                           obstacles=exact_obstacles(self.st, self.cyl, self.scenario.control.d_plus, self.boxes))
 
     def _write(self, cmd: Command) -> None:
         self.cmd = cmd
@@ -98,7 +100,7 @@ class KinematicDriver(Driver):
 
     def ground_truth(self) -> GroundTruth:
         _, _, view = self._view()
-        clearance = world.footprint_clearance(self.st, self.cyl, self.footprint)
+        clearance = world.footprint_clearance(self.st, self.cyl, self.footprint, self.boxes)
         return GroundTruth(self.st.x, self.st.y, self.st.theta, self.st.theta_pl, clearance, clearance < 0,
                            int(np.count_nonzero(view.occluded & view.in_image)),
                            int(np.count_nonzero(~view.in_image)), world.columns(view.u, view.v))

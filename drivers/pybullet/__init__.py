@@ -1,5 +1,5 @@
-"""PyBullet backend: the URDF robot on a floor with the scenario's cylinders and a
-fiducial target board, driven by velocity motors, sensed by a rendered camera
+"""PyBullet backend: the URDF robot on a floor with the scenario's cylinders, boxes
+and a fiducial target board, driven by velocity motors, sensed by a rendered camera
 (RGB + depth) and a ray-cast ultrasonic ring — or, with ``sensors: geometric``, by
 the exact sensors computed from the simulator's state.
 
@@ -124,6 +124,7 @@ class PyBulletDriver(Driver):
         self.mode = mode
         self.intr = sc.camera
         self.cyl = sc.cylinders
+        self.boxes = sc.boxes_world
         self.points = sc.points
         t = sc.target
         lay = board.layout(BOARD_TEXTURE)
@@ -200,6 +201,13 @@ class PyBulletDriver(Driver):
                 # made while the mesh file exists: the renderer reads it with the body
                 self.obstacle_ids.append(p.createMultiBody(0, cs, vs, [c.x, c.y, 0.5 * c.height],
                                                            physicsClientId=cid))
+        for b in self.boxes:
+            half = [0.5 * b.size_x, 0.5 * b.size_y, 0.5 * b.height]
+            cs = p.createCollisionShape(p.GEOM_BOX, halfExtents=half, physicsClientId=cid)
+            # Bullet's box visual is the exact box (its 8 corners): the rendered silhouette is the true one
+            vs = p.createVisualShape(p.GEOM_BOX, halfExtents=half, rgbaColor=[0.35, 0.5, 0.7, 1], physicsClientId=cid)
+            self.obstacle_ids.append(p.createMultiBody(0, cs, vs, [b.x, b.y, half[2]],
+                                                       p.getQuaternionFromEuler([0, 0, b.yaw]), physicsClientId=cid))
         t = sc.target
         side = self.board_side
         q = p.getQuaternionFromEuler([0, 0, t.yaw])
@@ -365,10 +373,11 @@ class PyBulletDriver(Driver):
             # each point seen as the rendered camera's detector sees it: with its whole
             # marker in view and unhidden (harness.world.observe_target, as on kinematic)
             feats, occ, obstacle = exact_sensors(self.intr, self.cyl, st, C, R, view, self.rng,
-                                                 float(self.scenario.sensors.pixel_noise_px), self.min_height)
+                                                 float(self.scenario.sensors.pixel_noise_px), self.min_height,
+                                                 self.boxes)
             self.stages.add("geometric_sensors", time.perf_counter() - t0)
             return Observation(self.t, st.phi, st.l, feats, occ, obstacle, heading=self._odo_heading,
-                               obstacles=exact_obstacles(st, self.cyl, self.scenario.control.d_plus))
+                               obstacles=exact_obstacles(st, self.cyl, self.scenario.control.d_plus, self.boxes))
         from drivers.pybullet.camera import LinearDepth
         t0 = time.perf_counter()
         rgb, dbuf = self.renderer.render(self.intr, C, R, self.proj)
@@ -435,20 +444,21 @@ class PyBulletDriver(Driver):
         return self._marker_view_cached()[4]
 
     def _marker_view_cached(self):
-        """A point is hidden when a cylinder stands between the camera and any probe
+        """A point is hidden when a cylinder or a box stands between the camera and any probe
         of its marker, and in view only with its whole marker: the detector needs the
         marker whole, and the point is lost with it. The one definition every
         backend's exact sensors use (``harness.world.observe_target`` with the board's
-        markers, exact segments against the scenario's cylinders), from the camera
+        markers, exact segments against the scenario's cylinders and boxes), from the camera
         pose the simulator gives."""
         if self._marker_cache is not None:
             return self._marker_cache
         _, C, R, _, _ = self._state()
         if getattr(self, "_sight", None) is None:          # built once per configuration
             t = self.scenario.target
-            self._sight = (board.markers(t.position, t.yaw, t.size, BOARD_TEXTURE), world.cylinder_table(self.cyl))
+            self._sight = (board.markers(t.position, t.yaw, t.size, BOARD_TEXTURE), world.cylinder_table(self.cyl),
+                           world.box_table(self.boxes))
         t0 = time.perf_counter()
-        view = world.observe_target(self.points, C, R, self._sight[1], self.intr, self._sight[0])
+        view = world.observe_target(self.points, C, R, self._sight[1], self.intr, self._sight[0], self._sight[2])
         self.stages.add("pb_ground_truth", time.perf_counter() - t0)
         self._marker_cache = (view.occluded, view.in_image, view.u, view.v, view)
         return self._marker_cache

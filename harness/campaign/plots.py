@@ -91,7 +91,10 @@ def write_campaign_plots(out: Path, rows: list[dict], summary: dict, d_plus: flo
 
 
 def _gallery(plt, out: Path, fails: list[dict], path: Path, title: str, d_plus: float) -> Path:
-    from matplotlib.patches import Circle
+    from matplotlib.patches import Circle, Polygon
+
+    from harness.run_plots import box_outline
+    from harness.world import Box
 
     cols = min(6, len(fails))
     rows = math.ceil(len(fails) / cols)
@@ -104,6 +107,10 @@ def _gallery(plt, out: Path, fails: list[dict], path: Path, title: str, d_plus: 
         for o in sc["obstacles"]:
             ax.add_patch(Circle((o["x"], o["y"]), o["radius"], color="0.35" if o["height"] > 1.0 else "0.65"))
             ax.add_patch(Circle((o["x"], o["y"]), o["radius"] + d_plus, fill=False, ls=":", lw=0.6, color="k"))
+        for o in sc.get("boxes", []):
+            b = Box(o["x"], o["y"], o["yaw"], o["size_x"], o["size_y"], o["height"])
+            ax.add_patch(Polygon(box_outline(b), color="0.35" if b.height > 1.0 else "0.65"))
+            ax.add_patch(Polygon(box_outline(b, d_plus), fill=False, ls=":", lw=0.6, color="k"))
         trace = stem.parent / f"{stem.name}.trace.csv"
         if trace.exists():
             c = read_trace(trace)

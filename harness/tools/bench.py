@@ -288,7 +288,7 @@ def sonar_tracking(sc, seeds: int) -> dict:
                 r = d.sonar_at(st)
                 ests = {"tracked": trk(r, st.l, st.theta - sc.start.theta).model,
                         "one": obstacle_from_sonar(r, d.sonar_layout).model}
-                d_av, normal, _, _ = world.nearest_obstacle(st, sc.cylinders)
+                d_av, normal, _, _ = world.nearest_obstacle(st, sc.cylinders, sc.boxes_world)
                 if d_av > sc.control.d_plus:
                     continue
                 for k, m in ests.items():
