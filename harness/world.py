@@ -273,7 +273,8 @@ def segments_hit_boxes(C: np.ndarray, points: np.ndarray, table: np.ndarray) -> 
         lo = np.maximum(lo, np.where(par, np.where(inside, -np.inf, np.inf), np.minimum(t1, t2)))
         hi = np.minimum(hi, np.where(par, np.where(inside, np.inf, -np.inf), np.maximum(t1, t2)))
     dz = (points[:, 2] - C[2])[:, None]
-    z_lo = C[2] + np.minimum(lo * dz, hi * dz)
+    # where lo < hi both lie in [0, 1]; elsewhere the clip keeps ±inf · 0 out
+    z_lo = C[2] + np.minimum(np.clip(lo, 0.0, 1.0) * dz, np.clip(hi, 0.0, 1.0) * dz)
     return ((lo < hi) & (z_lo <= table[:, 6])).any(axis=1)
 
 
