@@ -350,3 +350,15 @@ def test_a_mission_round_a_box(paper, tmp_path, driver, sensors):
     assert min(world.outline_distance(sc.boxes_world[0], x, y) for x, y in zip(c["x"], c["y"])) < sc.control.d_plus
     assert summary["mu_ob_max"] == 1.0 and summary["mu_oa_max"] > 0.5
     assert (tmp_path / "plots" / "trajectory.png").is_file()
+
+
+def test_the_plots_grown_outline_lies_at_its_distance():
+    from harness.run_plots import box_outline
+    b = world.Box(1.0, -2.0, 0.7, 1.2, 0.3, 1.0)
+    assert box_outline(b) == list(b.corners)
+    pts = box_outline(b, 0.45)
+    assert len(pts) == 4 * 9
+    np.testing.assert_allclose([world.outline_distance(b, x, y) for x, y in pts], 0.45, atol=1e-12)
+    area = 0.5 * sum(x0 * y1 - x1 * y0 for (x0, y0), (x1, y1) in zip(pts, pts[1:] + pts[:1]))
+    # the rounded rectangle's area: the box, four side strips, four quarter discs
+    assert area == pytest.approx(1.2 * 0.3 + 2 * 0.45 * (1.2 + 0.3) + math.pi * 0.45 ** 2, rel=0.01)
