@@ -411,11 +411,12 @@ def outline_distance(obstacle: Cylinder | Box, x: float, y: float) -> float:
 
 def box_model(st: RobotState, box: Box) -> tuple[float, float]:
     """(d_av, normal_angle) of a box: the distance from M to the nearest point Q of
-    its outline (< 0 inside) and the direction Q→M in the robot frame."""
+    its outline (< 0 inside) and the direction Q→M in the robot frame (M inside: the
+    nearest face's outward normal, the way out)."""
     qx, qy, d = box.nearest_point(st.x, st.y)
     dx, dy = st.x - qx, st.y - qy
     if d < 0:
-        dx, dy = -dx, -dy           # M inside: Q→M points in; the face's outward normal
+        dx, dy = -dx, -dy
     return d, wrap(math.atan2(dy, dx) - st.theta)
 
 

@@ -208,9 +208,10 @@ class PyBulletDriver(Driver):
             vs = p.createVisualShape(p.GEOM_BOX, halfExtents=half, rgbaColor=[0.35, 0.5, 0.7, 1], physicsClientId=cid)
             body = p.createMultiBody(0, cs, vs, [b.x, b.y, half[2]], p.getQuaternionFromEuler([0, 0, b.yaw]),
                                      physicsClientId=cid)
-            # with its default 4 cm collision margin, Bullet's closest points stop 0.4 mm
-            # short of converging on a box's edges and corners; without, they are exact to
-            # microns (tests/test_boxes.py), and the ground truth's clearance with them
+            # with its default 4 cm collision margin, Bullet's closest points on a box come
+            # out up to 0.4 mm long (its GJK's tolerance on the margin-shrunk shapes);
+            # without, they are exact to microns (tests/test_boxes.py), and the ground
+            # truth's clearance with them
             p.changeDynamics(body, -1, collisionMargin=0.0, physicsClientId=cid)
             self.obstacle_ids.append(body)
         t = sc.target
