@@ -52,3 +52,9 @@ pan_backlash: 0.0
 # is taught by showing it the goal: the servo then ends at the desired pose whatever the
 # calibration's error. Simulated backends only (the camera's impairments block).
 desired_features: model
+# The occluder of eq. 8-13 (its borders Y_obs-, Y_obs+ and their depths): `depth` finds it in
+# the depth image (an RGB-D camera; the geometric backends give it exactly); `sonar`
+# projects the sonar ring's tracked obstacles into the image through the camera's pose
+# on the base (harness.perception.sonar_occluder), for a camera without depth. The
+# robot's service runs with `sonar` (configs/systemd/harness-robot.service).
+occluders: depth

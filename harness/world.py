@@ -406,7 +406,15 @@ def select_occluder(view: View, C, R, cylinders: list[Cylinder], intr, min_heigh
     image to the features."""
     if not (view.z > 0).all():
         return None
-    dist_target = float(view.z.min())
+    return nearest_silhouette(view.Y, float(view.z.min()), C, R, cylinders, intr, min_height)
+
+
+def nearest_silhouette(Y: np.ndarray, dist_target: float, C, R, cylinders: list[Cylinder], intr,
+                       min_height: float = 0.0) -> Silhouette | None:
+    """``select_occluder``'s rule on the features' ordinates ``Y`` and the target's
+    distance ``dist_target``: among the cylinders taller than ``min_height`` whose
+    silhouette is in the image and whose closest point is nearer than the target,
+    the one closest in the image to the features (0 where a feature lies inside)."""
     best, best_d = None, math.inf
     for i, c in enumerate(cylinders):
         if c.height < min_height:
@@ -414,7 +422,6 @@ def select_occluder(view: View, C, R, cylinders: list[Cylinder], intr, min_heigh
         sil = silhouette(C, R, c, i, intr.Y_min, intr.Y_max)
         if sil is None or sil.range >= dist_target:
             continue
-        Y = view.Y
         inside = ((Y >= sil.Y_minus) & (Y <= sil.Y_plus)).any()
         d = 0.0 if inside else float(min(np.abs(Y - sil.Y_minus).min(), np.abs(Y - sil.Y_plus).min()))
         if d < best_d:

@@ -93,7 +93,7 @@ LAYERS = (
                "harness.trace", "harness.impairments", "harness.sonar_ring", "drivers.errors")),
     ("control", ("harness.control",)),              # pure math: numpy in, numpy out
     ("scenario", ("harness.scenario",)),            # a run's typed configuration: model and control keys
-    ("perception", ("harness.perception",)),
+    ("perception", ("harness.perception", "harness.perception.sonar_occluder")),
     ("drivers", ("drivers",)),
     ("runtime", ("harness.loop", "harness.run", "harness.summary", "harness.video", "harness.run_plots")),
     ("tools", ("drivers.conformance", "harness.campaign", "harness.tools", "harness.canlog", "harness.cli",

@@ -64,6 +64,7 @@ CLUTTER = ("paper", "barrier")
 OCCLUSION = ("avoid", "accept", "both")
 ESTIMATORS = ("euler", "rk4", "abm", "bdf")      # harness.control.estimation.SCHEMES
 DESIRED_FEATURES = ("model", "taught")           # s* (harness.run.desired_features)
+OCCLUDERS = ("depth", "sonar")                   # the occluder's source (harness.perception.Perception)
 
 
 @dataclass(frozen=True)
@@ -108,6 +109,9 @@ class ControlParams:
     desired_features: Literal["model", "taught"] = "model"  # s*: the target projected at the desired pose
                                                             # (model), or as the camera measures it there
                                                             # (taught; simulated backends only)
+    occluders: Literal["depth", "sonar"] = "depth"  # the occluder's borders and depths (eq. 8-13) from the
+                                                    # depth image, or from the sonar's tracked obstacles
+                                                    # projected into the image (a camera without depth)
 
     def __post_init__(self) -> None:
         for n in ("lambda_vs", "lambda_oa", "lambda_ob", "beta_oa", "beta_ob", "k", "v_r",
@@ -142,6 +146,8 @@ class ControlParams:
                 raise ParameterError(n, f"must be >= 0, got {getattr(self, n)}")
         if self.desired_features not in DESIRED_FEATURES:
             raise ParameterError("desired_features", f"must be one of {DESIRED_FEATURES}, got {self.desired_features!r}")
+        if self.occluders not in OCCLUDERS:
+            raise ParameterError("occluders", f"must be one of {OCCLUDERS}, got {self.occluders!r}")
 
     def check_period(self, Ts: float) -> None:
         """The keys that depend on the sampling period ``Ts`` (s)."""

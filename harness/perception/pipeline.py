@@ -13,6 +13,7 @@ import numpy as np
 from harness.control import ControlInput, Intrinsics, ObstacleModel, Occluder
 from harness.messages import Observation, OccluderPx, TargetFeatures
 from harness.perception.occluder import depths_at, occluder_from_depth, target_depth_from_image
+from harness.perception.sonar_occluder import SonarOccluder
 from harness.perception.target import TargetDetector
 from harness.perception.tracker import ObstacleTracker
 from harness.perception.sonar_objects import SonarEstimate
@@ -62,11 +63,21 @@ def perceive(obs: Observation, intr: Intrinsics) -> ControlInput:
 
 class Perception:
     """Runs on each observation: detectors where the backend gave raw sensor data,
-    pass-through where it gave exact (geometric) data. Stage times go to ``stages``."""
+    pass-through where it gave exact (geometric) data. Stage times go to ``stages``.
+
+    ``occluders`` (controller.yaml): ``depth``, the occluder from the depth image
+    (or the backend's exact one); ``sonar``, from the sonar ring's tracked obstacles
+    projected into the image through the camera's pose on the base ``camera_pose``
+    (D_x, a, b), never from the depth image nor the backend (none without the ring's ranges)."""
 
     def __init__(self, intr: Intrinsics, target_size: float | None = None, camera_height: float | None = None,
-                 sonar_layout: SonarLayout | None = None, stages=None, distortion=None, track_within: float = 0.70):
+                 sonar_layout: SonarLayout | None = None, stages=None, distortion=None, track_within: float = 0.70,
+                 occluders: str = "depth", camera_pose: tuple | None = None):
         self.intr = intr
+        self.sonar_occluder = None
+        if occluders == "sonar" and sonar_layout is not None:
+            self.sonar_occluder = SonarOccluder(sonar_layout, intr, *camera_pose, camera_height)
+        self.occluders = occluders
         self.detector = TargetDetector(intr, target_size, distortion=distortion) if target_size is not None else None
         self.camera_height = camera_height
         self.sonar_layout = sonar_layout
@@ -87,7 +98,8 @@ class Perception:
     def for_run(cls, sc, driver, stages=None) -> "Perception":
         return cls(sc.camera, sc.target.size, sc.robot.camera_height,
                    getattr(driver, "sonar_layout", None), stages, getattr(driver, "distortion", None),
-                   sc.control.d_plus)      # every obstacle the clutter barrier may need: those within d+
+                   sc.control.d_plus,      # every obstacle the clutter barrier may need: those within d+
+                   sc.control.occluders, (sc.robot.Dx, sc.robot.a, sc.robot.b))
 
     def _t(self, name: str, t0: float) -> float:
         t1 = time.perf_counter()
@@ -110,13 +122,15 @@ class Perception:
         return seen, control_input(obs, seen, self.intr)
 
     def _perceive(self, obs: Observation) -> Percept:
-        features, occluder = obs.features, obs.occluder
+        by_sonar = self.occluders == "sonar"
+        features, occluder = obs.features, None if by_sonar else obs.occluder
         obstacle, obstacles, sonar = obs.obstacle, tuple(obs.obstacles), None
         t0 = time.perf_counter()
         if obs.image is not None and features is None and self.detector is not None:
             features = self.detector.detect(obs.image)
             t0 = self._t("detect_pnp", t0)
-            if features is not None and obs.depth_image is not None and self.camera_height is not None:
+            if features is not None and obs.depth_image is not None and self.camera_height is not None \
+                    and not by_sonar:
                 z_t = target_depth_from_image(obs.depth_image, features.points_px)
                 if not math.isfinite(z_t):
                     z_t = float(np.nanmin(features.depths))     # a detection has a finite depth
@@ -128,4 +142,7 @@ class Perception:
             sonar = self.tracker(obs.sonar, obs.l, obs.heading)
             obstacle, obstacles = sonar.model, tuple(sonar.models)
             t0 = self._t("sonar_fit", t0)
+        if self.sonar_occluder is not None and obs.sonar is not None:
+            occluder = self.sonar_occluder(obs.sonar, obs.l, obs.heading, obs.phi, features)
+            self._t("occluder", t0)
         return Percept(features, occluder, obstacle, obstacles, sonar)

@@ -121,8 +121,11 @@ def _estimate(objects: list, ids: list | None = None) -> SonarEstimate:
 
 def _sonar_objects(ranges: np.ndarray, layout: SonarLayout, max_radius: float = 5.0, join_gap: float = 0.35,
                    fit_within: float = 1.2, prior: CirclePrior | None = None, gate_m: float = 0.1,
-                   priors=(), bounds=(), merge: bool = False) -> list:
-    """Every object's ``SonarObject``, in ring order (``obstacle_from_sonar``)."""
+                   priors=(), bounds=(), merge: bool = False, join_spread: float = 0.0) -> list:
+    """Every object's ``SonarObject``, in ring order (``obstacle_from_sonar``).
+    ``join_spread`` (m per m of range): adjacent echoes join when their points lie
+    closer than ``join_gap`` plus it times the nearer range (the axes' divergence:
+    a far cylinder in two beams' overlap is one object)."""
     r = np.asarray(ranges, float)
     valid = np.isfinite(r) & (r < layout.range_max)
     if not valid.any():
@@ -136,12 +139,13 @@ def _sonar_objects(ranges: np.ndarray, layout: SonarLayout, max_radius: float = 
     groups: list[list[int]] = []
     fx, fy = px.tolist(), py.tolist()     # the same numbers as Python floats (cheaper one at a time)
     for i in ids.tolist():
-        if groups and groups[-1][-1] == i - 1 and math.hypot(fx[i] - fx[i - 1], fy[i] - fy[i - 1]) < join_gap:
+        if groups and groups[-1][-1] == i - 1 and math.hypot(fx[i] - fx[i - 1], fy[i] - fy[i - 1]) \
+                < join_gap + join_spread * min(rr[i], rr[i - 1]):
             groups[-1].append(int(i))
         else:
             groups.append([int(i)])
     if len(groups) > 1 and groups[0][0] == 0 and groups[-1][-1] == n - 1 \
-            and math.hypot(px[0] - px[n - 1], py[0] - py[n - 1]) < join_gap:
+            and math.hypot(px[0] - px[n - 1], py[0] - py[n - 1]) < join_gap + join_spread * min(rr[0], rr[n - 1]):
         groups[0] = groups.pop() + groups[0]
     noise = max(layout.noise_m, 1e-3)
     if prior is not None:

@@ -94,6 +94,14 @@ class ObstacleTracker:
 
     ``within=None``: only the closest object's track, dropped as soon as that object
     gets no fit (section III-C's one obstacle).
+    ``fit_within``: no object farther from M is fitted (``obstacle_from_sonar``), so
+    no track is kept beyond it. ``retain_sigma`` (m; None: none): a track dropped
+    (beyond ``fit_within``, or after its misses) is retained, carried on its
+    odometry alone, while the odometry's position error since its last fit stays
+    below it; ``circles`` reports the live and the retained tracks (occluders lie
+    farther than obstacles, ``harness.perception.sonar_occluder``). Retained
+    tracks take no part in the fits: ``models`` and ``model`` are those without
+    retention. ``join_spread``: ``_sonar_objects``'s (0: the echo groups of ``join_gap``).
     Without odometry heading (a backend that gives none) nothing is carried.
     ``x``, ``info``, ``odo``: the closest object's track (None when it has none),
     what ``predicted`` moves.
@@ -110,15 +118,20 @@ class ObstacleTracker:
     #: obstacle_from_sonar's fit_within: no object farther is fitted, so no track is kept there
     FIT_WITHIN = 1.2
 
-    def __init__(self, layout: SonarLayout, within: float | None = 0.70, max_misses: int = 2):
+    def __init__(self, layout: SonarLayout, within: float | None = 0.70, max_misses: int = 2,
+                 fit_within: float = FIT_WITHIN, retain_sigma: float | None = None, join_spread: float = 0.0):
         self.layout = layout
         self.within = within
         self.max_misses = max_misses if within is not None else 0
+        self.fit_within = fit_within
+        self.retain_sigma = retain_sigma
+        self.join_spread = join_spread
         self._next_id = 0
         self.reset()
 
     def reset(self) -> None:
         self.tracks: list[_Track] = []
+        self.retained: list[_Track] = []       # dropped tracks kept for ``circles`` (``retain_sigma``)
         self.x: np.ndarray | None = None       # (cx, cy, log ρ), robot frame at the last fit
         self.info: np.ndarray | None = None
         self.odo: tuple[float, float] | None = None
@@ -183,14 +196,43 @@ class ObstacleTracker:
             self.reset()
             return obstacle_from_sonar(ranges, self.layout)
         l, heading = float(l), float(heading)
+        before = self.tracks
         if self.within is not None:     # a track carried beyond fit_within cannot be fitted again: it goes
-            self.tracks = [t for t in self.tracks if _d_carried(t, l, heading) <= self.FIT_WITHIN]
+            self.tracks = [t for t in self.tracks if _d_carried(t, l, heading) <= self.fit_within]
         priors = [self._moved(t.x, t.info, t.odo, l, heading) for t in self.tracks]
         bounds = [(t.d_av - abs(l - t.odo[0]) - self.D_SLACK, t.d_av + abs(l - t.odo[0]) + self.D_SLACK)
                   for t in self.tracks]
-        objects = _sonar_objects(ranges, self.layout, fit_within=self.FIT_WITHIN, priors=priors, bounds=bounds,
-                                 merge=self.within is not None)
-        return _estimate(objects, self._update(objects, l, heading))
+        objects = _sonar_objects(ranges, self.layout, fit_within=self.fit_within, priors=priors, bounds=bounds,
+                                 merge=self.within is not None, join_spread=self.join_spread)
+        est = _estimate(objects, self._update(objects, l, heading))
+        if self.retain_sigma is not None:
+            self._retain(before, l, heading)
+        return est
+
+    def _sigma_since(self, t: _Track, l: float, heading: float) -> float:
+        """The odometry's position error of a track's centre since its last fit."""
+        dl, dth, _ = _motion(t.odo, l, heading)
+        cx, cy, _ = _carried(t, l, heading)
+        return self._odometry_sigma(dl, dth, math.hypot(cx, cy))
+
+    def _retain(self, before: list, l: float, heading: float) -> None:
+        """The tracks this period dropped join the retained ones; those whose
+        odometry error has grown past ``retain_sigma`` go."""
+        alive = {id(t) for t in self.tracks}
+        gone = [t for t in before if id(t) not in alive]
+        self.retained = [t for t in self.retained + gone if self._sigma_since(t, l, heading) <= self.retain_sigma]
+
+    def circles(self, l: float, heading: float) -> list[tuple]:
+        """Every tracked obstacle's circle (cx, cy, ρ) carried to the current odometry:
+        the live tracks', then the retained ones' (the least uncertain first) that
+        overlap none before them (one obstacle tracked twice: the live track, or the
+        later fit, stands)."""
+        out = [_carried(t, l, heading) for t in self.tracks]
+        for t in sorted(self.retained, key=lambda t: self._sigma_since(t, l, heading)):
+            x, y, r = _carried(t, l, heading)
+            if all(math.hypot(x - cx, y - cy) >= r + cr for cx, cy, cr in out):
+                out.append((x, y, r))
+        return out
 
     def _update(self, objects: list, l: float, heading: float) -> list:
         """Tracks updated, born and dropped from one period's objects; each object's
