@@ -9,8 +9,11 @@
   from an OpenCV calibration file, which is the camera's single source of truth:
   the run's intrinsics (and so s*) come from it, not from the scenario.
 
-The camera gives no depth, so there are no occluder borders: occlusion avoidance
-(eq. 8–13) stays inactive on this backend. Tested here against fakes (a recorded
+The camera gives no depth: with controller.yaml's ``occluders: sonar`` (the robot's
+service sets it) the occluder's borders of eq. 8–13 come from the sonar ring's
+tracked obstacles projected into the image (``harness.perception.sonar_occluder``)
+and occlusion avoidance runs; with ``occluders: depth`` there are none and it stays
+inactive. Tested here against fakes (a recorded
 video file as the camera, a motor node and a sonar node on vcan or the virtual
 bus): see ``drivers/robot/fakes.py``.
 """
@@ -148,12 +151,13 @@ class RobotDriver(Driver):
 
     def info(self) -> dict:
         cam = self.camera
+        occ = "occluders from the sonar" if self.use_sonar and self.scenario.control.occluders == "sonar" \
+            else "no depth: no occluder borders"
         return {"plant": "the physical robot over CAN", **(self.link.info() if self.link else {}),
                 "camera": str(cam.spec) if cam else None,
                 "camera_fps": round(cam.fps, 3) if cam and cam.cap is not None else None,
                 "calibration": self.cal.path, "distortion": [float(v) for v in self.cal.dist],
-                "sensors": "camera (no depth: no occluder borders), sonar ring" if self.use_sonar
-                else "camera (no depth: no occluder borders)"}
+                "sensors": f"camera ({occ}), sonar ring" if self.use_sonar else f"camera ({occ})"}
 
     def report(self) -> dict:
         if self.link is None:
