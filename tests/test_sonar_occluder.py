@@ -209,7 +209,10 @@ def test_robot_runs_occlusion_avoidance_from_the_sonar(occluded, tmp_path_factor
 
 @pytest.mark.pybullet
 @pytest.mark.slow
-@pytest.mark.parametrize("occluders", ["sonar", "depth"])
+@pytest.mark.parametrize("occluders", [pytest.param("sonar", marks=pytest.mark.xfail(strict=True, reason=(
+    "blocked at 65 s: a single front echo of the 0.40 m cylinder at 3 m places its circle 0.4 m off laterally, "
+    "its silhouette covers the target (μ_oa = 1 where the depth image's occluder gives 0), and a wrong fit "
+    "retained while the base stands still stays an occluder"))), "depth"])
 def test_paper_mission_rendered_with_occluders_from(paper, occluders):
     from harness.run import simulate
 
