@@ -646,7 +646,15 @@ def select_occluder(view: View, C, R, cylinders: list[Cylinder], intr, min_heigh
     to the features (on a tie, the first: cylinders before boxes)."""
     if not (view.z > 0).all():
         return None
-    dist_target = float(view.z.min())
+    return nearest_silhouette(view.Y, float(view.z.min()), C, R, cylinders, intr, min_height, boxes)
+
+
+def nearest_silhouette(Y: np.ndarray, dist_target: float, C, R, cylinders: list[Cylinder], intr,
+                       min_height: float = 0.0, boxes: list[Box] = ()) -> Silhouette | None:
+    """``select_occluder``'s rule on the features' ordinates ``Y`` and the target's
+    distance ``dist_target``: among the cylinders and boxes taller than ``min_height`` whose
+    silhouette is in the image and whose closest point is nearer than the target,
+    the one closest in the image to the features (0 where a feature lies inside)."""
     best, best_d = None, math.inf
     candidates = [(silhouette, c, i) for i, c in enumerate(cylinders)] + \
                  [(box_silhouette, b, k) for k, b in enumerate(boxes)]
@@ -656,7 +664,6 @@ def select_occluder(view: View, C, R, cylinders: list[Cylinder], intr, min_heigh
         sil = shape(C, R, c, i, intr.Y_min, intr.Y_max)
         if sil is None or sil.range >= dist_target:
             continue
-        Y = view.Y
         inside = ((Y >= sil.Y_minus) & (Y <= sil.Y_plus)).any()
         d = 0.0 if inside else float(min(np.abs(Y - sil.Y_minus).min(), np.abs(Y - sil.Y_plus).min()))
         if d < best_d:
