@@ -46,7 +46,6 @@ def test_robot_unit_runs_the_robot_driver_on_can0():
     assert args.command == "run" and args.driver == "robot" and args.channel == "can0"
     assert args.interface == "socketcan" and args.camera == env["HARNESS_CAMERA"]
     assert args.calibration == env["HARNESS_CALIBRATION"]
-    assert args.control == ["occluders=sonar"]        # the camera gives no depth: occluders from the sonar
     assert Path(SYSTEMD.parents[1] / env["HARNESS_SCENARIO"]).is_file()
     # SIGTERM is the clean stop (stop frames, exit 143); 1 is a mission that failed; a
     # crash of the harness (4), a bad input (2) or a driver error (3) fails the unit

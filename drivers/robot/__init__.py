@@ -9,8 +9,7 @@
   from an OpenCV calibration file, which is the camera's single source of truth:
   the run's intrinsics (and so s*) come from it, not from the scenario.
 
-The camera gives no depth: with controller.yaml's ``occluders: sonar`` (the robot's
-service sets it) the occluder's borders of eq. 8–13 come from the sonar ring's
+The camera gives no depth: with controller.yaml's ``occluders: sonar`` the occluder's borders of eq. 8–13 come from the sonar ring's
 tracked obstacles projected into the image (``harness.perception.sonar_occluder``)
 and occlusion avoidance runs; with ``occluders: depth`` there are none and it stays
 inactive. Tested here against fakes (a recorded
