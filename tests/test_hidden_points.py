@@ -186,7 +186,11 @@ def _low_cylinder_at_marker(sc, i: int, t: float = 0.5, radius: float = 0.04):
 
 
 def _start_hidden(nominal, markers=(3,), occlusion="both"):
-    sc = dataclasses.replace(nominal, start=StartCfg(0.0, 0.0, 0.0, 0.0))
+    # the estimate under test, on the obstacle's exact model: a 4 cm post straight
+    # ahead falls between the ring's cones within 0.5 m (tests/test_sonar_wiring.py)
+    sc = dataclasses.replace(nominal, start=StartCfg(0.0, 0.0, 0.0, 0.0),
+                             sensors=dataclasses.replace(nominal.sensors, sonar=dataclasses.replace(
+                                 nominal.sensors.sonar, model="exact")))
     sc = dataclasses.replace(sc, obstacles=[_low_cylinder_at_marker(sc, i) for i in markers],
                              control=dataclasses.replace(sc.control, occlusion=occlusion))
     C, R = _camera(sc, sc.start_state())

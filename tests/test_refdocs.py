@@ -83,7 +83,7 @@ def test_every_link_of_the_pages_and_to_them_resolves():
 
 def test_the_schema_pages_walk_the_nested_dataclasses():
     scenario = refdocs.pages()["scenario.md"]
-    for key in ("control.d_safe", "robot.limits.dvarpi_max", "obstacles[].radius", "sensors.sonar.rays",
+    for key in ("control.d_safe", "robot.limits.dvarpi_max", "obstacles[].radius", "sensors.sonar.cutoff_deg",
                 "impairments.camera.calibration_error.k1"):
         assert f"| `{key}` |" in scenario, key
     assert "`path`" not in scenario                 # the loader's own field is no key

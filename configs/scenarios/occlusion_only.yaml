@@ -14,3 +14,6 @@ desired: {distance: 1.0, lateral: 0.0}
 start: {x: 0.0, y: 2.5, theta: -0.45, pan: 0.055}
 obstacles:
   - {x: 4.25, y: 1.5, radius: 0.25, height: 1.5}
+# one controller alone, on each obstacle's exact model (no sonar ring: the ring's fit
+# is qualified by the campaigns)
+sensors: {sonar: {model: exact}}

@@ -20,3 +20,5 @@ impairments:
   timing: {dead_time_s: 0.3}
   actuators:
     motor: {}                  # the HIL motor node's: τ 10 ms, 25 and 12 rad/s²
+# as paper.yaml: each obstacle's exact model (no sonar ring)
+sensors: {sonar: {model: exact}}

@@ -19,3 +19,5 @@ obstacles:
   - {x: 2.281, y: 0.991, radius: 0.07, height: 1.5}
   - {x: 2.788, y: -0.168, radius: 0.081, height: 1.5}
   - {x: 3.293, y: 0.014, radius: 0.079, height: 1.5}
+# the estimation of hidden points on each obstacle's exact model (no sonar ring)
+sensors: {sonar: {model: exact}}

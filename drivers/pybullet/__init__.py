@@ -280,7 +280,7 @@ class PyBulletDriver(Driver):
         self.t = 0.0
         self._write(Command.zero())
         if self.ring is not None:
-            self.ring.start(st.x, st.y, st.theta)
+            self.ring.start(*self._base_pose())         # the pose PyBullet holds, as each firing reads it
         if self.renderer is not None:           # the first frame sets up the renderer: not in the loop's time
             st, C, R, _, _ = self._state()
             self.renderer.render(self.intr, C, R, self.proj)
