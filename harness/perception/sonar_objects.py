@@ -58,6 +58,26 @@ def _plausible(layout: SonarLayout, cx: float, cy: float, rho: float, sigma: int
     return inside == (sigma < 0)
 
 
+#: how far inside the ring's range limits a silent sensor's expected echo must lie to
+#: contradict a circle (m: the fit's d_av error, the tracker's D_SLACK)
+SILENCE_SLACK = 0.1
+
+
+def _silenced(layout: SonarLayout, r: np.ndarray, cx: float, cy: float, rho: float) -> bool:
+    """Whether a silent sensor contradicts a convex circle: one that heard nothing
+    though the circle's centre lies inside its cone (its nearest point would face it,
+    and echo) at a range well inside the ring's limits. One echo, or two on adjacent
+    sensors, fit a circle of almost any radius; a large one reaches into cones that
+    heard nothing, and is not the obstacle."""
+    wx, wy = cx - layout.x, cy - layout.y
+    dist = np.hypot(wx, wy)
+    facing = np.cos(layout.yaw) * wx + np.sin(layout.yaw) * wy >= math.cos(layout.half_beam) * dist
+    expected = dist - rho
+    silent = ~(np.asarray(r, float) < layout.range_max)
+    return bool(np.any(facing & silent & (expected - SILENCE_SLACK >= layout.range_min)
+                       & (expected + SILENCE_SLACK < layout.range_max)))
+
+
 def _predicted_model(layout: SonarLayout, prior: CirclePrior):
     """(model, centre) of a track's predicted circle, or None where the prediction is
     itself implausible (the robot has driven into it)."""
@@ -207,7 +227,8 @@ def _object_model(layout: SonarLayout, g: list[int], r: np.ndarray, pxy: np.ndar
         sigma = 1 if rc > float(np.mean(dist)) else -1
         d_av = rc - rho if sigma > 0 else rho - rc
         if _plausible(layout, float(c[0]), float(c[1]), rho, sigma) \
-                and (t is None or not len(bounds) or bounds[t][0] <= d_av <= bounds[t][1]):
+                and (t is None or not len(bounds) or bounds[t][0] <= d_av <= bounds[t][1]) \
+                and not (sigma > 0 and _silenced(layout, r, float(c[0]), float(c[1]), rho)):
             normal = math.atan2(-c[1], -c[0]) if sigma > 0 else math.atan2(c[1], c[0])
             model, centre = ObstacleModel(d_av, normal, rho, sigma), c
             fit = (np.array([c[0], c[1], math.log(rho)]), info) if sigma > 0 else None   # concave: no track
