@@ -61,13 +61,14 @@ def test_one_scan_fit_recovers_circles_all_around_the_ring(sonar_layout):
 
 
 def test_another_object_drops_the_track(sonar_layout):
-    """A track of one cylinder is not forced onto another: the second is fitted afresh,
-    and tracked from the next period on."""
+    """A track of one cylinder is not forced onto another: the second, once a second
+    firing confirms its echoes, is fitted afresh, and tracked from the next period on."""
     trk = ObstacleTracker(sonar_layout)
     a, b = (0.8, 0.5, 0.25), (-0.3, -0.75, 0.4)
     for _ in range(3):
         est = trk(beam_ranges(sonar_layout, [a]), 0.0, 0.0)
     assert est.tracked
+    assert trk(beam_ranges(sonar_layout, [b]), 0.0, 0.0).model is None     # one firing: held back
     est = trk(beam_ranges(sonar_layout, [b]), 0.0, 0.0)
     assert not est.tracked
     assert est.model.d_av == pytest.approx(math.hypot(b[0], b[1]) - b[2], abs=0.005)

@@ -164,7 +164,7 @@ class Perception:
                                                point_depths=depths_at(obs.depth_image, features.points_px))
             t0 = self._t("occluder", t0)
         if obs.sonar is not None and obstacle is None and self.sonar_layout is not None:
-            sonar = self.tracker(obs.sonar, obs.l, obs.heading, self._fired_from(obs))
+            sonar = self.tracker(obs.sonar, obs.l, obs.heading, self._fired_from(obs), obs.sonar_t)
             obstacle, obstacles = sonar.model, tuple(sonar.models)
             t0 = self._t("sonar_fit", t0)
         if self.sonar_occluder is not None and obs.sonar is not None:

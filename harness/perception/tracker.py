@@ -12,7 +12,7 @@ from harness.perception.sonar_fit import CirclePrior, _cholesky3, _inv3_spd
 from harness.control import ObstacleModel
 from harness.perception.sonar_objects import (SonarEstimate, SonarObject, _estimate, _sonar_objects,
                                               obstacle_from_sonar)
-from harness.sensors import SonarLayout
+from harness.sensors import SonarLayout, beam_ranges
 
 
 @dataclass(eq=False)
@@ -133,6 +133,9 @@ class ObstacleTracker:
     SIGMA_LOG_RADIUS = 0.02
     #: the odometry gate's allowance for the fit's own d_av error (m)
     D_SLACK = 0.1
+    #: two consecutive firings of a sensor confirm an echo when they agree within this
+    #: and the base's motion between them (m)
+    CONFIRM_M = 0.1
     #: a track the ring cannot hear (between two cones, under the blanking range) is
     #: carried on the odometry alone while the odometry's error stays within this (m)
     COAST_SIGMA = 0.05
@@ -156,6 +159,8 @@ class ObstacleTracker:
         self.x: np.ndarray | None = None       # (cx, cy, log ρ), robot frame at the last fit
         self.info: np.ndarray | None = None
         self.odo: tuple[float, float] | None = None
+        self._firing = None                    # each sensor's latest firing: stamp, range, l, heading
+        self._before = None                    # and the one before: range, l, heading (``_confirmed``)
 
     def predicted(self, l: float, heading: float) -> CirclePrior | None:
         """The closest object's track's circle in the current robot frame, as a prior."""
@@ -213,15 +218,18 @@ class ObstacleTracker:
         return self.SIGMA_FIXED + self.SIGMA_PER_M * abs(dl) + self.SIGMA_PER_RAD * abs(dth) * rc
 
     def __call__(self, ranges: np.ndarray, l: float, heading: float | None,
-                 layout: SonarLayout | None = None) -> SonarEstimate:
+                 layout: SonarLayout | None = None, stamps: np.ndarray | None = None) -> SonarEstimate:
         """One period's estimate from the ring's ``ranges`` at odometry (l, heading);
         ``layout``: where each reading was taken from in the current robot frame
-        (``layout_at``), when the readings were not all taken now."""
+        (``layout_at``), when the readings were not all taken now; ``stamps``: each
+        reading's firing time (None: every reading is a new firing)."""
         layout = self.layout if layout is None else layout
         if heading is None:
             self.reset()
             return obstacle_from_sonar(ranges, layout)
         l, heading = float(l), float(heading)
+        heard = np.asarray(ranges, float)
+        ranges = self._confirmed(heard, stamps, l, heading, layout)
         before = self.tracks
         if self.within is not None:     # a track carried beyond fit_within cannot be fitted again: it goes
             self.tracks = [t for t in self.tracks if _d_carried(t, l, heading) <= self.fit_within]
@@ -230,7 +238,7 @@ class ObstacleTracker:
                   for t in self.tracks]
         objects = _sonar_objects(ranges, layout, fit_within=self.fit_within, priors=priors, bounds=bounds,
                                  merge=self.within is not None, join_spread=self.join_spread)
-        ids = self._update(objects, l, heading, ranges, layout)
+        ids = self._update(objects, l, heading, heard, layout)
         for t in self.tracks:                   # tracks the ring cannot hear now: their carried circle
             if t.unheard:
                 cx, cy, rho = _carried(t, l, heading)
@@ -241,6 +249,33 @@ class ObstacleTracker:
         if self.retain_sigma is not None:
             self._retain(before, l, heading)
         return est
+
+    def _confirmed(self, r: np.ndarray, stamps, l: float, heading: float, layout: SonarLayout) -> np.ndarray:
+        """The readings with the unconfirmed echoes held back (as no echo): an echo
+        stands when its sensor's firing before agreed with it (within ``CONFIRM_M``
+        and the motion between the two firings), or when a track explains it. A
+        crosstalk or multipath echo is one firing's accident and rarely repeats; an
+        obstacle echoes firing after firing (the consecutive-readings test of rapid
+        firing schemes such as Borenstein and Koren's EERUF)."""
+        n = len(r)
+        if self._firing is None or len(self._firing[0]) != n:
+            self._firing = [np.full(n, np.nan), np.full(n, np.inf), np.full(n, np.nan), np.full(n, np.nan)]
+            self._before = [np.full(n, np.inf), np.full(n, np.nan), np.full(n, np.nan)]
+        t_f, r_f, l_f, h_f = self._firing
+        new = np.ones(n, bool) if stamps is None else ~(np.asarray(stamps, float) == t_f)
+        for b, f in zip(self._before, (r_f, l_f, h_f)):
+            b[new] = f[new]
+        t_f[new] = np.nan if stamps is None else np.asarray(stamps, float)[new]
+        r_f[new], l_f[new], h_f[new] = r[new], l, heading
+        r_b, l_b, h_b = self._before
+        with np.errstate(invalid="ignore"):
+            tol = self.CONFIRM_M + np.abs(l_f - l_b) + layout._reach * np.abs(h_f - h_b)
+            ok = np.abs(r - r_b) <= tol
+        if self.tracks:
+            expected = beam_ranges(layout, [_carried(t, l, heading) for t in self.tracks])
+            with np.errstate(invalid="ignore"):
+                ok |= np.abs(r - expected) <= self.D_SLACK
+        return np.where(np.isfinite(r) & ~ok, np.inf, r)
 
     def _sigma_since(self, t: _Track, l: float, heading: float) -> float:
         """The odometry's position error of a track's centre since its last fit."""
