@@ -253,7 +253,8 @@ class ObstacleTracker:
     def _confirmed(self, r: np.ndarray, stamps, l: float, heading: float, layout: SonarLayout) -> np.ndarray:
         """The readings with the unconfirmed echoes held back (as no echo): an echo
         stands when its sensor's firing before agreed with it (within ``CONFIRM_M``
-        and the motion between the two firings), or when a track explains it. A
+        and the motion between the two firings), when a neighbour on the ring hears
+        the same range (within ``CONFIRM_M``), or when a track explains it. A
         crosstalk or multipath echo is one firing's accident and rarely repeats; an
         obstacle echoes firing after firing (the consecutive-readings test of rapid
         firing schemes such as Borenstein and Koren's EERUF)."""
@@ -267,10 +268,13 @@ class ObstacleTracker:
             b[new] = f[new]
         t_f[new] = np.nan if stamps is None else np.asarray(stamps, float)[new]
         r_f[new], l_f[new], h_f[new] = r[new], l, heading
+        self._new = new
         r_b, l_b, h_b = self._before
         with np.errstate(invalid="ignore"):
             tol = self.CONFIRM_M + np.abs(l_f - l_b) + layout._reach * np.abs(h_f - h_b)
             ok = np.abs(r - r_b) <= tol
+            # or a neighbour's latest echo at the same range: one surface in two cones
+            ok |= (np.abs(r - np.roll(r, 1)) <= self.CONFIRM_M) | (np.abs(r - np.roll(r, -1)) <= self.CONFIRM_M)
         if self.tracks:
             expected = beam_ranges(layout, [_carried(t, l, heading) for t in self.tracks])
             with np.errstate(invalid="ignore"):
@@ -306,8 +310,8 @@ class ObstacleTracker:
         """Whether a track that got no echo this period lies where the ring cannot hear
         it: no sensor faces its carried circle (its centre inside the cone) well
         within range (not within the fit's error of the blanking range or of
-        range_max), or every sensor that does reads a nearer echo (something in front
-        of it). An echo
+        range_max) and fired anew this period, or every sensor that does reads a
+        nearer echo (something in front of it). An echo
         expected and missing (a reading farther than the circle, or none) is evidence
         that the object is not there. Kept so only while the odometry's error since
         the track's last fit stays within ``COAST_SIGMA``."""
@@ -325,6 +329,7 @@ class ObstacleTracker:
         # an echo expected within D_SLACK (the fit's error) of a range limit may lie
         # beyond it: its absence says nothing
         hears = (expected - self.D_SLACK >= layout.range_min) & (expected + self.D_SLACK < layout.range_max)
+        hears &= self._new              # a reading of an earlier firing, already weighed, is no news
         return not np.any(hears & ~(np.asarray(ranges, float) < expected - self.D_SLACK))
 
     def _update(self, objects: list, l: float, heading: float, ranges: np.ndarray, layout: SonarLayout) -> list:
