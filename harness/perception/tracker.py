@@ -138,7 +138,7 @@ class ObstacleTracker:
     CONFIRM_M = 0.1
     #: a track the ring cannot hear (between two cones, under the blanking range) is
     #: carried on the odometry alone while the odometry's error stays within this (m)
-    COAST_SIGMA = 0.05
+    COAST_SIGMA = 0.1
     #: obstacle_from_sonar's fit_within: no object farther is fitted, so no track is kept there
     FIT_WITHIN = 1.2
 
@@ -355,8 +355,8 @@ class ObstacleTracker:
                 else:
                     t.x, t.info = ob.fit
                     t.odo, t.d_av, t.misses = (l, heading), ob.model.d_av, 0
-            elif t is not None:
-                t.misses += 1
+            elif t is not None and not (self.within is not None and self._unheard(t, ranges, layout, l, heading)):
+                t.misses += 1           # (echoes it cannot have given, associated with it, are no miss)
             if t is None or t.misses > self.max_misses or (self.within is None and k != closest):
                 continue
             keep.append(t)
