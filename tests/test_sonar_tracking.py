@@ -61,20 +61,46 @@ def test_one_scan_fit_recovers_circles_all_around_the_ring(sonar_layout):
 
 
 def test_another_object_drops_the_track(sonar_layout):
-    """A track of one cylinder is not forced onto another: the second, once a second
-    firing confirms its echoes, is fitted afresh, and tracked from the next period on."""
+    """A track of one cylinder is not forced onto another: the second (its echoes on
+    neighbouring sensors confirm each other) is fitted afresh, and tracked from the
+    next period on."""
     trk = ObstacleTracker(sonar_layout)
     a, b = (0.8, 0.5, 0.25), (-0.3, -0.75, 0.4)
     for _ in range(3):
         est = trk(beam_ranges(sonar_layout, [a]), 0.0, 0.0)
     assert est.tracked
-    assert trk(beam_ranges(sonar_layout, [b]), 0.0, 0.0).model is None     # one firing: held back
     est = trk(beam_ranges(sonar_layout, [b]), 0.0, 0.0)
     assert not est.tracked
     assert est.model.d_av == pytest.approx(math.hypot(b[0], b[1]) - b[2], abs=0.005)
     assert trk(beam_ranges(sonar_layout, [b]), 0.0, 0.0).tracked
     # no odometry heading: nothing is carried
     assert not trk(beam_ranges(sonar_layout, [b]), 0.0, None).tracked and trk.x is None
+
+
+def test_a_lone_echo_stands_once_the_next_firing_repeats_it(sonar_layout):
+    """A lone echo (no neighbour at its range, no track explaining it) is held back
+    until its sensor's next firing agrees; one that does not repeat (crosstalk) is
+    never an obstacle; two neighbours at one range stand at once."""
+    lone = np.full(16, np.inf)
+    lone[3] = 0.45
+    trk = ObstacleTracker(sonar_layout)
+    assert trk(lone, 0.0, 0.0).model is None
+    est = trk(lone, 0.0, 0.0)
+    assert est.model is not None and est.model.d_av == pytest.approx(0.45 + 0.2, abs=0.01)
+    trk = ObstacleTracker(sonar_layout)
+    for k in range(6):                      # a spurious echo on another sensor each firing
+        spur = np.full(16, np.inf)
+        spur[(3 * k) % 16] = 0.3 + 0.05 * k
+        assert trk(spur, 0.0, 0.0).model is None
+    pair = np.full(16, np.inf)
+    pair[[5, 6]] = 0.5
+    assert ObstacleTracker(sonar_layout)(pair, 0.0, 0.0).model is not None
+    # a stamped reading of a firing already weighed is not a new firing
+    trk = ObstacleTracker(sonar_layout)
+    stamps = np.zeros(16)
+    assert trk(lone, 0.0, 0.0, stamps=stamps).model is None
+    assert trk(lone, 0.0, 0.0, stamps=stamps).model is None        # the same firing again: no news
+    assert trk(lone, 0.0, 0.0, stamps=stamps + 0.15).model is not None
 
 
 @pytest.mark.pybullet
