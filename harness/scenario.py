@@ -31,6 +31,15 @@ BOARD_SLAB = 0.02
 POST_RADIUS = 0.025
 POST_SETBACK = 0.05
 
+EDGE_RADIUS = 0.001     # m: a box's vertical edge, as the ring hears it (a line that diffracts)
+
+
+def _box_echoes(cx, cy, size_x, size_y, yaw, height, bottom=0.0) -> list:
+    """A box's faces and its vertical edges, as the ring hears them (``Scenario.sonar_obstacles``)."""
+    faces = box_faces(cx, cy, size_x, size_y, yaw, height, bottom)
+    return faces + [Circle(f.x0, f.y0, EDGE_RADIUS, height, bottom) for f in faces]
+
+
 GEOMETRY_KEYS = ("Dx", "a", "b", "camera_height", "body_radius", "wheel_radius", "wheel_separation")
 
 
@@ -293,17 +302,21 @@ class Scenario:
     @property
     def sonar_obstacles(self) -> tuple:
         """What the ultrasonic ring can hear (harness.sonar_ring): the cylinders, the
-        boxes' faces, the target board (a 2 cm slab whose lower edge is ``board_side``/2 below its
-        centre) and its post."""
+        boxes, the target board (a 2 cm slab whose lower edge is ``board_side``/2 below
+        its centre) and its post. A box is its four faces, which echo specularly, and
+        its four vertical edges, which diffract sound back from every direction
+        (Leonard and Durrant-Whyte, Directed Sonar Sensing for Mobile Robot Navigation,
+        1992: planes and edges are the sonar's targets): each edge a circle of
+        ``EDGE_RADIUS``."""
         out = [Circle(c.x, c.y, c.radius, c.height) for c in self.cylinders]
         for b in self.boxes:
-            out += box_faces(b.x, b.y, b.size_x, b.size_y, b.yaw, b.height)
+            out += _box_echoes(b.x, b.y, b.size_x, b.size_y, b.yaw, b.height)
         if self.post is not None:
             out.append(Circle(self.post.x, self.post.y, self.post.radius, self.post.height))
         t, side = self.target, self.board_side
         n = (math.cos(t.yaw), math.sin(t.yaw))
-        out += box_faces(t.position[0] - BOARD_SLAB / 2 * n[0], t.position[1] - BOARD_SLAB / 2 * n[1], BOARD_SLAB,
-                         side, t.yaw, t.position[2] + side / 2, t.position[2] - side / 2)
+        out += _box_echoes(t.position[0] - BOARD_SLAB / 2 * n[0], t.position[1] - BOARD_SLAB / 2 * n[1], BOARD_SLAB,
+                           side, t.yaw, t.position[2] + side / 2, t.position[2] - side / 2)
         return tuple(out)
 
     @property

@@ -27,3 +27,5 @@ obstacles:
     gap_min: 1.45
 noise:
   sonar_noise_m: {uniform: [0.005, 0.02]}
+# heard through the sonar ring (paper.yaml's own mission takes each obstacle's exact model)
+sonar: {model: ring}

@@ -26,7 +26,7 @@ from harness.campaign.dist import Dist, Value, draw
 from harness.campaign.impdraw import ImpairmentsDraw, check_block, draw_block
 from harness.config import ConfigError, from_dict, load_yaml, resolve_shipped, to_dict
 from harness.control import ControlParams
-from harness.scenario import (CylinderCfg, Scenario, StartCfg, TargetCfg, check_scope, with_control,
+from harness.scenario import (BoxCfg, CylinderCfg, Scenario, StartCfg, TargetCfg, check_scope, with_control,
                               load_scenario, resolve_scenario)
 from harness.world import wrap
 
@@ -53,6 +53,7 @@ class TargetDraw:
     z: Value | None = None              # m; null: the base scenario's
     size: Value | None = None           # m: its side; null: the base scenario's
     yaw_offset: Value = 0.0             # rad: its normal against the direction from the target to the start
+    yaw: Value | None = None            # rad: its normal in the world (a board on a wall); null: yaw_offset's
 
     def validate(self) -> None:
         _check(self.size, "size", 0.0, strict=True)
@@ -70,16 +71,23 @@ class StartDraw:
 
 @dataclass(frozen=True)
 class ObstaclesDraw:
-    """A group of cylinders; the groups are drawn in order. A cylinder that cannot be
-    placed within ``gap_min`` and ``gap_max`` in ``tries`` draws rejects the scenario."""
+    """A group of cylinders, or of boxes (``shape: box``); the groups are drawn in
+    order. An obstacle that cannot be placed within ``gap_min`` and ``gap_max`` of the
+    others drawn (a box by its circumscribed circle) in ``tries`` draws rejects the
+    scenario. The draws replace the base scenario's cylinders; its boxes (a room's
+    walls) are kept, and left to the scope check."""
 
-    count: Value = 0                    # cylinders in the group (whole numbers)
+    count: Value = 0                    # obstacles in the group (whole numbers)
+    shape: Literal["cylinder", "box"] = "cylinder"  # upright cylinders (radius) or boxes (size_x, size_y, yaw)
     placement: Literal["segment", "absolute"] = "segment"   # along the start→target segment, or at (x, y)
     along: Value = 0.5                  # segment: the fraction of the segment from the start
     lateral: Value = 0.0                # m, segment: to the segment's left
     x: Value | None = None              # m, absolute: in the world (required there)
     y: Value | None = None              # m, absolute: in the world (required there)
-    radius: Value = 0.25                # m
+    radius: Value = 0.25                # m: a cylinder's
+    size_x: Value = 0.6                 # m: a box's side along its own x axis
+    size_y: Value = 0.4                 # m: and across it
+    yaw: Value = 0.0                    # rad: a box's x axis against the start→target direction
     height: Value = 1.5                 # m: a low one blocks the base, not the view
     gap_min: float = 0.0                # m, surface to surface: every other obstacle at least this far
     gap_max: float | None = None        # m: the nearest other obstacle at most this far; null: no bound
@@ -88,6 +96,8 @@ class ObstaclesDraw:
     def validate(self) -> None:
         _check(self.count, "count", 0, integer=True)
         _check(self.radius, "radius", 0.0, strict=True)
+        _check(self.size_x, "size_x", 0.0, strict=True)
+        _check(self.size_y, "size_y", 0.0, strict=True)
         _check(self.height, "height", 0.0, strict=True)
         if self.placement == "absolute" and (self.x is None or self.y is None):
             raise ConfigError(None, "x" if self.x is None else "y", "required with placement: absolute")
@@ -295,30 +305,43 @@ def _gap(c: CylinderCfg, others: list[CylinderCfg]) -> float:
     return min((math.hypot(c.x - o.x, c.y - o.y) - c.radius - o.radius for o in others), default=math.inf)
 
 
-def _obstacles(rng, groups: list[ObstaclesDraw], start, target) -> tuple[list[CylinderCfg], str | None]:
+def _obstacles(rng, groups: list[ObstaclesDraw], start, target) -> tuple[list, list, str | None]:
+    """(cylinders, boxes, why not): the groups' obstacles, drawn in order."""
     seg = np.subtract(target, start)
     length = float(np.hypot(*seg))
     ux, uy = (float(u) for u in seg / length)
-    placed: list[CylinderCfg] = []
+    heading = math.atan2(uy, ux)
+    placed: list[tuple[float, float, float]] = []      # every drawn obstacle's circle (x, y, reach)
+    cylinders: list[CylinderCfg] = []
+    boxes: list[BoxCfg] = []
     for spec in groups:
         for _ in range(draw(rng, spec.count, integer=True)):
             k = len(placed)
             for _ in range(spec.tries):
-                r, h = draw(rng, spec.radius), draw(rng, spec.height)
+                if spec.shape == "box":
+                    sx, sy, yaw = draw(rng, spec.size_x), draw(rng, spec.size_y), draw(rng, spec.yaw)
+                    reach = 0.5 * math.hypot(sx, sy)
+                else:
+                    reach = draw(rng, spec.radius)
+                h = draw(rng, spec.height)
                 if spec.placement == "segment":
                     s, lat = draw(rng, spec.along) * length, draw(rng, spec.lateral)
                     x, y = start[0] + s * ux - lat * uy, start[1] + s * uy + lat * ux
                 else:
                     x, y = draw(rng, spec.x), draw(rng, spec.y)
-                gaps = [math.hypot(x - o.x, y - o.y) - r - o.radius for o in placed]
+                gaps = [math.hypot(x - ox, y - oy) - reach - orr for ox, oy, orr in placed]
                 if all(g >= spec.gap_min for g in gaps) and (spec.gap_max is None or not placed
                                                             or min(gaps) <= spec.gap_max):
-                    placed.append(CylinderCfg(float(x), float(y), r, h))
+                    placed.append((float(x), float(y), reach))
+                    if spec.shape == "box":
+                        boxes.append(BoxCfg(float(x), float(y), wrap(heading + yaw), sx, sy, h))
+                    else:
+                        cylinders.append(CylinderCfg(float(x), float(y), reach, h))
                     break
             else:
-                return [], (f"obstacles[{k}]: no placement in {spec.tries} draws keeps gap_min = {spec.gap_min} m"
-                            + (f" and gap_max = {spec.gap_max} m" if spec.gap_max is not None else ""))
-    return placed, None
+                return [], [], (f"obstacles[{k}]: no placement in {spec.tries} draws keeps gap_min = {spec.gap_min} m"
+                                + (f" and gap_max = {spec.gap_max} m" if spec.gap_max is not None else ""))
+    return cylinders, boxes, None
 
 
 def draw_scenario(fam: Family, base: Scenario, seed: int, index: int) -> Drawn:
@@ -334,7 +357,9 @@ def draw_scenario(fam: Family, base: Scenario, seed: int, index: int) -> Drawn:
     theta = bearing + draw(rng, s.heading_offset)
     theta_pl = bearing + draw(rng, s.pan_offset)
     yaw = _bearing((tx, ty), (sx, sy)) + draw(rng, t.yaw_offset)
-    obstacles, why = _obstacles(rng, fam.obstacles, (sx, sy), (tx, ty))
+    if t.yaw is not None:
+        yaw = draw(rng, t.yaw)
+    obstacles, boxes, why = _obstacles(rng, fam.obstacles, (sx, sy), (tx, ty))
     sensors = base.sensors
     if fam.noise.pixel_noise_px is not None:
         sensors = replace(sensors, pixel_noise_px=draw(rng, fam.noise.pixel_noise_px))
@@ -351,7 +376,8 @@ def draw_scenario(fam: Family, base: Scenario, seed: int, index: int) -> Drawn:
                  duration=fam.duration if fam.duration is not None else base.duration,
                  target=TargetCfg((tx, ty, tz), wrap(yaw), size),
                  start=StartCfg(sx, sy, wrap(theta), wrap(theta_pl - theta)),
-                 obstacles=obstacles, sensors=sensors, path=f"<{fam.name} seed {seed} #{index}>")
+                 obstacles=obstacles, boxes=list(base.boxes) + boxes, sensors=sensors,
+                 path=f"<{fam.name} seed {seed} #{index}>")
     if why is not None:
         return Drawn(index, None, why)
     try:
