@@ -69,11 +69,12 @@ def test_each_group_reads_from_the_pose_of_its_firing_time(nominal):
 
 @pytest.mark.pybullet
 def test_the_pybullet_world_rings_as_pybullets_own_ray_cast_hears_it(nominal):
-    """The ring on PyBullet's world (cylinders, a box, the target's post) against
+    """The ring on PyBullet's world (cylinders, a thin post, two boxes) against
     PyBullet's own rayTestBatch: 2,000 rays across each cone at the ring's height, each
     first hit echoing when the surface there (the chord through its neighbours' hits)
-    faces the ray within the cut-off;
-    a sensor's range is its nearest echoing ray. Same echoes, ranges within 2 mm."""
+    faces the ray within the cut-off, or lies within 2 mm of a box's vertical edge
+    (which diffracts); a sensor's range is its nearest echoing ray. Same echoes, ranges
+    within 3 mm (the edges' 2 mm window)."""
     import pybullet as p
 
     boxes = [BoxCfg(1.6, -0.5, 0.5, 1.2, 0.3, 1.0), BoxCfg(-0.4, 1.6, -0.2, 0.4, 0.4, 1.0)]
@@ -121,16 +122,16 @@ def test_the_pybullet_world_rings_as_pybullets_own_ray_cast_hears_it(nominal):
             normal = np.stack([tang[..., 1], -tang[..., 0]], axis=-1)
             normal /= np.maximum(np.linalg.norm(normal, axis=-1, keepdims=True), 1e-12)
             cos_inc = np.abs((normal * u[:, :2].reshape(16, m, 2)).sum(axis=-1))
-            # Bullet rounds a box's vertical edges by its margin (1 mm here): a ray that
-            # hits within 3 mm of one meets a rounded corner the exact box has not
+            # a box's vertical edge diffracts: a ray that hits within 2 mm of one echoes
+            # whatever the angle (Bullet rounds the edge by its 1 mm margin)
             corner = np.hypot(*(pts[:, :, None, :] - corners[None, None]).transpose(3, 0, 1, 2)).min(axis=-1)
-            hit = (body >= 0) & (body != d.robot) & same & (corner > 3e-3)
-            r = np.where(hit & (cos_inc >= math.cos(cfg.beam.cutoff)), 1e-3 + frac * (cfg.range_max - 1e-3),
-                         np.inf)[:, k:-k]
+            solid = (body >= 0) & (body != d.robot)
+            echo = solid & (corner <= 2e-3) | solid & same & (corner > 2e-3) & (cos_inc >= math.cos(cfg.beam.cutoff))
+            r = np.where(echo, 1e-3 + frac * (cfg.range_max - 1e-3), np.inf)[:, k:-k]
             bullet = r.min(axis=1)
             np.testing.assert_array_equal(np.isfinite(ours), np.isfinite(bullet))
             fin = np.isfinite(ours)
-            np.testing.assert_allclose(ours[fin], bullet[fin], rtol=0, atol=2e-3)
+            np.testing.assert_allclose(ours[fin], bullet[fin], rtol=0, atol=3e-3)
             agree += 1
             echoes += int(fin.sum())
     assert agree == len(poses) and echoes >= 30
