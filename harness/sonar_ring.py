@@ -154,30 +154,41 @@ def _scene(obstacles: tuple) -> _Scene:
     return _Scene(circ, face, heights, bottoms, np.array(_crossings(circles + faces), float).reshape(-1, 2))
 
 
-def _critical(sx: np.ndarray, sy: np.ndarray, sc: _Scene, cutoff: float) -> np.ndarray:
+#: a circle this thin is a point (a box's edge): the ray to its centre is the only one
+#: that can find its nearest echo
+POINT_RADIUS = 0.005
+
+
+def _critical(sx: np.ndarray, sy: np.ndarray, sc: _Scene, cutoff: float) -> tuple[np.ndarray, np.ndarray]:
     """The bearings (rad, world; sensors × candidates) from each sensor where what a
-    ray meets can change: each obstacle's nearest point, its silhouette's edges, where
-    the angle off its normal reaches the cut-off, and where outlines cross (NaN where
-    there is none). Between two such bearings (and the cone's edges) the first surface
+    ray meets can change (NaN where there is none): (smooth, jumps). Smooth: each
+    obstacle's nearest point and where the angle off its normal reaches the cut-off;
+    jumps, where the first surface a ray meets changes: silhouettes' edges and where
+    outlines cross. Between two such bearings (and the cone's edges) the first surface
     a ray meets is one obstacle's, wholly echoing or wholly not, and its range is
-    unimodal with its minimum at the nearest point: the ring's nearest echo lies on
-    one of these bearings."""
+    unimodal with its minimum at the nearest point: the ring's nearest echo lies on one
+    of them, or just either side of a jump."""
     sx, sy = sx[:, None], sy[:, None]
-    out = [np.arctan2(sc.crossings[:, 1] - sy, sc.crossings[:, 0] - sx)]
+    jumps = [np.arctan2(sc.crossings[:, 1] - sy, sc.crossings[:, 0] - sx)]
     cx, cy, rho = sc.circ.T
     wx, wy = cx - sx, cy - sy
     dist = np.maximum(np.hypot(wx, wy), rho)
     c = np.arctan2(wy, wx)
+    wide = rho > POINT_RADIUS
     edge, cut = np.arcsin(rho / dist), np.arcsin(rho * math.sin(cutoff) / dist)
-    out += [c, c - edge, c + edge, c - cut, c + cut]
+    smooth = [c, np.where(wide, c - cut, np.nan), np.where(wide, c + cut, np.nan)]
+    jumps += [np.where(wide, c - edge, np.nan), np.where(wide, c + edge, np.nan)]
     x0, y0, _, _, ux, uy, length, nx, ny = sc.face.T
     d_perp = (sx - x0) * nx + (sy - y0) * ny
     t_foot = (sx - x0) * ux + (sy - y0) * uy
     w = np.abs(d_perp) * math.tan(cutoff)
-    for t in (np.zeros_like(t_foot), np.broadcast_to(length, t_foot.shape), t_foot, t_foot - w, t_foot + w):
+
+    def bearing(t):
         t = np.where((t >= 0.0) & (t <= length), t, np.nan)
-        out.append(np.arctan2(y0 + t * uy - sy, x0 + t * ux - sx))
-    return np.concatenate(out, axis=1)
+        return np.arctan2(y0 + t * uy - sy, x0 + t * ux - sx)
+    jumps += [bearing(np.zeros_like(t_foot)), bearing(np.broadcast_to(length, t_foot.shape))]
+    smooth += [bearing(t_foot), bearing(t_foot - w), bearing(t_foot + w)]
+    return np.concatenate(smooth, axis=1), np.concatenate(jumps, axis=1)
 
 
 def _first_hits(ox, oy, dx, dy, sc: _Scene, passed):
@@ -214,23 +225,25 @@ def _first_hits(ox, oy, dx, dy, sc: _Scene, passed):
 _EPS = 1e-9
 
 
-def ring_ranges(x, y, yaw, z: float, beam: Beam, obstacles) -> np.ndarray:
+def ring_ranges(x, y, yaw, z: float, beam: Beam, obstacles, scene: _Scene | None = None) -> np.ndarray:
     """Each sensor's first echo (m; inf: none) from ``obstacles`` (Circles and
     Segments), the sensors at (x[i], y[i]) looking along yaw[i], at height ``z``: the
     nearest of the first hits, along the bearings ``_critical`` gives, whose surface
     faces the sensor within the cut-off. A hit on an obstacle lower than the beam's
     lowest edge at its distance is looked past (the sound passes over it), as is one
-    whose bottom is above the beam's highest edge there (under it)."""
+    whose bottom is above the beam's highest edge there (under it). ``scene``: the
+    obstacles already as arrays (``SimulatedRing``), instead of ``obstacles``."""
     x, y, yaw = (np.asarray(v, float) for v in (x, y, yaw))
-    obstacles = tuple(obstacles)
     n = len(x)
-    if not obstacles or not n:
+    sc = scene if scene is not None else _scene(tuple(obstacles)) if len(obstacles) else None
+    if sc is None or not len(sc.heights) or not n:
         return np.full(n, np.inf)
-    sc = _scene(obstacles)
     edges = np.stack([yaw - beam.half_beam, yaw + beam.half_beam], axis=1)
-    rel = np.concatenate([edges, _critical(x, y, sc, beam.cutoff)], axis=1) - yaw[:, None]
+    smooth, jumps = _critical(x, y, sc, beam.cutoff)
+    rel = np.concatenate([edges, smooth, jumps], axis=1) - yaw[:, None]
     rel = np.remainder(rel + math.pi, 2 * math.pi) - math.pi
-    rel = np.concatenate([rel, rel - _EPS, rel + _EPS], axis=1)          # (sensors, candidates)
+    rel_j = rel[:, 2 + smooth.shape[1]:]
+    rel = np.concatenate([rel, rel_j - _EPS, rel_j + _EPS], axis=1)      # (sensors, candidates)
     ok = np.abs(rel) <= beam.half_beam + _EPS                            # NaN: none there
     sensor, col = np.nonzero(ok)
     ang = yaw[sensor] + np.clip(rel[sensor, col], -beam.half_beam, beam.half_beam)
@@ -272,12 +285,16 @@ class SimulatedRing:
         self.bx, self.by, self.byaw = (np.asarray(v, float) for v in (x, y, yaw))
         self.z, self.cfg, self.beam = float(z), cfg, cfg.beam
         self.obstacles = tuple(obstacles)
-        # each obstacle's bounding circle (centre, radius): those beyond the ring's
-        # reach from a batch of firings are left out of its evaluation
-        bound = [(o.x, o.y, o.radius) if isinstance(o, Circle) else
-                 (0.5 * (o.x0 + o.x1), 0.5 * (o.y0 + o.y1), 0.5 * math.hypot(o.x1 - o.x0, o.y1 - o.y0))
-                 for o in self.obstacles]
+        # the whole world as arrays once (circles, then faces, as _Scene orders them),
+        # and each obstacle's bounding circle (centre, radius): a batch of firings is
+        # evaluated on the obstacles within the ring's reach whose surface can face it
+        circles = [o for o in self.obstacles if isinstance(o, Circle)]
+        faces = [o for o in self.obstacles if not isinstance(o, Circle)]
+        self._full = _scene(tuple(circles + faces)) if self.obstacles else None
+        bound = [(o.x, o.y, o.radius) for o in circles] + [
+            (0.5 * (o.x0 + o.x1), 0.5 * (o.y0 + o.y1), 0.5 * math.hypot(o.x1 - o.x0, o.y1 - o.y0)) for o in faces]
         self._bound = np.array(bound, float).reshape(-1, 3)
+        self._scenes: dict[bytes, _Scene] = {}
         self.rng = rng
         n = len(self.bx)
         self.n_groups = max(1, min(int(cfg.groups), n))
@@ -319,19 +336,39 @@ class SimulatedRing:
         c, s = np.cos(theta)[per], np.sin(theta)[per]
         bx, by = self.bx[idx], self.by[idx]
         px, py = x[per] + c * bx - s * by, y[per] + s * bx + c * by
-        r = ring_ranges(px, py, theta[per] + self.byaw[idx], self.z, self.beam, self._near(px, py))
+        sc = self._near(px, py)
+        r = ring_ranges(px, py, theta[per] + self.byaw[idx], self.z, self.beam, (), sc) if sc is not None \
+            else np.full(len(idx), np.inf)
         # a sensor fired twice in one batch keeps its later reading, as it would have
         self.ranges[idx] = self._imperfect(r)
         self.stamps[idx] = (n * self.cfg.fire_interval_s)[per]
 
-    def _near(self, px: np.ndarray, py: np.ndarray) -> tuple:
-        """The obstacles some sensor at (px, py) may hear: those whose bounding
-        circle comes within range_max of the sensors' bounding circle."""
+    def _near(self, px: np.ndarray, py: np.ndarray) -> _Scene | None:
+        """The world some sensor at (px, py) may hear: the obstacles whose bounding
+        circle comes within range_max of the sensors' bounding circle, less the faces
+        that turn their back on every sensor (a ray from outside a box meets a front
+        face first: a back face is never the first hit). Subsets are kept by their
+        members; where outlines cross is the whole world's (an extra crossing is only
+        an extra bearing to try)."""
+        full = self._full
+        if full is None:
+            return None
         cx, cy = 0.5 * (px.min() + px.max()), 0.5 * (py.min() + py.max())
         spread = 0.5 * math.hypot(px.max() - px.min(), py.max() - py.min())
         b = self._bound
         keep = np.hypot(b[:, 0] - cx, b[:, 1] - cy) - b[:, 2] <= self.beam.range_max + spread
-        return self.obstacles if keep.all() else tuple(o for o, k in zip(self.obstacles, keep) if k)
+        m = len(full.circ)
+        f = full.face
+        front = ((px[:, None] - f[:, 0]) * f[:, 7] + (py[:, None] - f[:, 1]) * f[:, 8] > 0.0).any(axis=0)
+        keep[m:] &= front
+        key = keep.tobytes()
+        sc = self._scenes.get(key)
+        if sc is None:
+            if len(self._scenes) > 256:
+                self._scenes.clear()
+            sc = self._scenes[key] = _Scene(full.circ[keep[:m]], f[keep[m:]], full.heights[keep],
+                                            full.bottoms[keep], full.crossings)
+        return sc
 
     def _imperfect(self, r: np.ndarray) -> np.ndarray:
         """The transducer's readings of true first echoes ``r`` (inf: none). Three

@@ -492,40 +492,36 @@ def camera_impairments_cost(sc, repeats: int) -> dict:
 
 
 def sonar_ring_cost(sc, repeats: int) -> dict:
-    """harness.sonar_ring's cost a period: the shipped ring (the URDF's 16 sensors, the
-    scenario's beam) at the paper mission's start, on the mission's cylinders and on a
-    cluttered room (six cylinders, two boxes and a wall), medians of ``repeats`` rounds
-    of 200 rings."""
+    """The ultrasonic ring's cost a period, as the simulated backends fire it
+    (drivers.geometric.simulated_ring: every group of the period from its own pose, one
+    evaluation), on the paper mission's world (two cylinders, the board and its post)
+    and on room_furnished's (walls, furniture boxes with their edges, a column), the
+    robot driving along its start heading: medians of ``repeats`` rounds of 200 periods."""
     import math
+    from dataclasses import replace as _replace
 
-    from harness.sensors import SonarLayout
-    from harness.sonar_ring import Beam, Circle, box_faces, ring_ranges
+    from drivers.geometric import simulated_ring
+    from harness.scenario import SCENARIO_DIR, load_scenario
     from harness.urdf import load_robot_description
 
-    frames = load_robot_description(sc.robot.urdf).sonar_frames
-    cfg = sc.sensors.sonar
-    ring = SonarLayout.from_frames(frames, cfg)
-    # the cut-off: the ~20° beyond which issue 31 says a flat surface gives no echo
-    beam = Beam(ring.half_beam, math.radians(20.0), math.radians(cfg.beam_vertical_deg) / 2,
-                ring.range_min, ring.range_max)
-    st = sc.start
-    c, s = math.cos(st.theta), math.sin(st.theta)
-    x, y = st.x + c * ring.x - s * ring.y, st.y + s * ring.x + c * ring.y       # into the world frame
-    yaw, z = st.theta + ring.yaw, float(frames[0, 2, 3])
-    paper = [Circle(o.x, o.y, o.radius, o.height) for o in sc.obstacles]
-    room = [Circle(st.x + 0.9 * math.cos(a), st.y + 0.9 * math.sin(a), 0.15) for a in np.linspace(0, 6, 6)]
-    room += box_faces(st.x + 1.5, st.y - 1.0, 0.6, 0.4, 0.3) + box_faces(st.x - 1.2, st.y + 1.4, 0.8, 0.5, 1.0)
-    room += box_faces(st.x, st.y + 2.5, 6.0, 0.1, 0.0)
     out = {}
-    for name, obs in (("paper", paper), ("room", room)):
+    room = load_scenario(SCENARIO_DIR / "room_furnished.yaml")
+    for name, world_sc in (("paper", sc), ("room", room)):
+        world_sc = _replace(world_sc, sensors=_replace(world_sc.sensors, sonar=_replace(world_sc.sensors.sonar,
+                                                                                         model="ring")))
+        ring, _ = simulated_ring(world_sc, load_robot_description(world_sc.robot.urdf))
+        st, cfg = world_sc.start, world_sc.sensors.sonar
+        per = max(1, int(round(world_sc.Ts / cfg.fire_interval_s)))
         times = []
         for _ in range(repeats):
             t0 = time.perf_counter()
-            for _ in range(200):
-                ring_ranges(x, y, yaw, z, beam, obs)
+            for k in range(200):
+                firings = [(k * per + g, st.x + 0.01 * (k * per + g) * math.cos(st.theta),
+                            st.y + 0.01 * (k * per + g) * math.sin(st.theta), st.theta) for g in range(per)]
+                ring.fire_all(firings)
             times.append((time.perf_counter() - t0) / 200)
         out[f"sonar_ring_{name}_ms"] = round(1e3 * float(np.median(times)), 3)
-        out[f"sonar_ring_{name}_obstacles"] = len(obs)
+        out[f"sonar_ring_{name}_obstacles"] = len(world_sc.sonar_obstacles)
     return out
 
 
