@@ -9,6 +9,7 @@ from __future__ import annotations
 import contextlib
 import platform
 import tempfile
+from dataclasses import replace
 import time
 
 import numpy as np
@@ -529,6 +530,9 @@ def run_bench(quick: bool = False, pybullet: bool = True, hil_runs: int | None =
               campaign: int = 0, estimation: bool = False, worker_memory_runs: int = 0,
               impairments: bool = False, sonar_ring: bool = False) -> dict:
     sc = load_scenario(SCENARIO_DIR / "paper.yaml")
+    # heard through the sonar ring, as the robot hears it (paper.yaml's own mission
+    # takes each obstacle's exact model)
+    sc = replace(sc, sensors=replace(sc.sensors, sonar=replace(sc.sensors.sonar, model="ring")))
     res = {"machine": f"{platform.machine()} {platform.processor() or ''}".strip(),
            "python": platform.python_version()}
     if sonar_ring:                     # its own figures: the rest of the bench is not re-run

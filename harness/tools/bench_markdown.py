@@ -285,7 +285,7 @@ def render(figures: dict, command: str, host: dict[str, str] | None = None, date
     lines = [
         "# Benchmarks",
         "",
-        "What `harness bench` measures on the shipped paper mission (`configs/scenarios/paper.yaml`): the",
+        "What `harness bench` measures on the shipped paper mission (`configs/scenarios/paper.yaml`, heard through the sonar ring): the",
         "controller's step, the kinematic, PyBullet (geometric and rendered sensors) and HIL loops, the CAN codec,",
         "the sonar obstacle model against the exact cylinders. Each figure is a median of repeated runs",
         "(`--quick`: fewer) and is never asserted by the tests: a shared machine's figures vary by tens of",
