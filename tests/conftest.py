@@ -19,6 +19,13 @@ def paper():
 
 
 @pytest.fixture(scope="session")
+def paper_ring(paper):
+    """The paper mission heard through the sonar ring (paper.yaml takes each obstacle's
+    exact model)."""
+    return replace(paper, sensors=replace(paper.sensors, sonar=replace(paper.sensors.sonar, model="ring")))
+
+
+@pytest.fixture(scope="session")
 def sonar_layout(paper):
     """The shipped sonar ring: the URDF's sensor frames and the paper mission's beam."""
     from harness.sensors import SonarLayout

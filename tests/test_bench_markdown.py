@@ -157,7 +157,10 @@ def test_the_sonar_ring_figures_are_measured_and_described():
     from harness.tools.bench import sonar_ring_cost
 
     sc = load_scenario(SCENARIO_DIR / "paper.yaml")
+    room = load_scenario(SCENARIO_DIR / "room_furnished.yaml")
     res = sonar_ring_cost(sc, 1)
-    assert res["sonar_ring_paper_obstacles"] == len(sc.obstacles) and res["sonar_ring_room_obstacles"] == 6 + 4 * 3
+    # each cylinder and the post a circle, each box (and the board) four faces and four edges
+    assert res["sonar_ring_paper_obstacles"] == len(sc.obstacles) + 1 + 8
+    assert res["sonar_ring_room_obstacles"] == len(room.obstacles) + 1 + 8 * (len(room.boxes) + 1)
     assert res["sonar_ring_paper_ms"] > 0 and res["sonar_ring_room_ms"] > 0
     assert all(BM.describe(k) is not None for k in res)

@@ -363,10 +363,10 @@ def test_geometric_sensors_agree_with_the_kinematic_backend(tmp_path, name):
 
 
 @pytest.mark.slow
-def test_same_seed_same_rendered_run(tmp_path, paper):
+def test_same_seed_same_rendered_run(tmp_path, paper_ring):
     from harness.run import run_scenario
 
-    sc = replace(paper, duration=1.5)
+    sc = replace(paper_ring, duration=1.5)
     for d, seed in (("a", 0), ("b", 0), ("c", 1)):
         run_scenario(replace(sc, seed=seed), "pybullet", tmp_path / d, plots=False, video=False)
     a, b, c = ((tmp_path / d / "trace.csv").read_text() for d in "abc")
@@ -376,8 +376,8 @@ def test_same_seed_same_rendered_run(tmp_path, paper):
 
 @pytest.mark.slow
 def test_paper_mission_rendered_through_the_cli(tmp_path):
-    """The main job: the paper mission in PyBullet with the rendered camera, the real
-    detector and the sonar ring, end to end, with its video."""
+    """The main job: the paper mission in PyBullet with the rendered camera and the
+    real detector, on each obstacle's exact model (paper.yaml), end to end, with its video."""
     import cv2
 
     from harness.cli import main
@@ -396,8 +396,8 @@ def test_paper_mission_rendered_through_the_cli(tmp_path):
     # machine, 323 on one without)
     assert ob[0]["obstacle"] == 0 and ob[0]["mu_peak"] == 1.0 and ob[0]["mu_oa_peak"] <= 0.01
     assert any(e["obstacle"] == 1 and e["mu_peak"] >= 0.95 for e in ob[1:])
-    assert {"pb_render", "pb_physics", "detect_pnp", "occluder", "sonar_fit", "control"} <= set(
-        s["timing_ms_per_tick"])
+    assert {"pb_render", "pb_physics", "detect_pnp", "occluder", "control"} <= set(s["timing_ms_per_tick"])
+    assert "sonar_fit" not in s["timing_ms_per_tick"]           # no ring: the obstacles' exact models
     cap = cv2.VideoCapture(str(out / "camera.mp4"))
     assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == s["steps"]
     ok, frame = cap.read()

@@ -42,19 +42,15 @@ def _beside(path, k: int, side: int, clear: float, radius: float, height: float)
 
 
 def _echo_bodies(d, st: world.RobotState) -> np.ndarray:
-    """The body each sensor's first ray echo comes from (-1: none), by the same rays as
-    the driver's ``_sonar``: which cylinder each range is truly of."""
-    d._place(st)
-    _, _, _, bpos, bR = d._state()
-    S, n = d._ray_dirs.shape[:2]
-    dirs = d._ray_dirs.reshape(-1, 3) @ bR.T
-    orig = np.repeat(d._ray_orig @ bR.T + bpos, n, axis=0)
-    hits = d.p.rayTestBatch((orig + d._ray_start * dirs).tolist(),
-                            (orig + d.scenario.sensors.sonar.range_max * dirs).tolist(), physicsClientId=d.cid)
-    frac = np.array([h[2] if h[0] >= 0 and h[0] != d.robot else 1.0 for h in hits]).reshape(S, n)
-    body = np.array([h[0] for h in hits]).reshape(S, n)
-    k = frac.argmin(axis=1)
-    return np.where(frac.min(axis=1) < 1.0, body[np.arange(S), k], -1)
+    """The cylinder each sensor's echo comes from (-1: none), from the ring alone on
+    each cylinder at the pose (noise-free): the nearest of them is the one heard."""
+    from harness.sonar_ring import Circle, ring_ranges
+    r = d.ring
+    c, s = math.cos(st.theta), math.sin(st.theta)
+    x, y = st.x + c * r.bx - s * r.by, st.y + s * r.bx + c * r.by
+    alone = np.array([ring_ranges(x, y, st.theta + r.byaw, r.z, r.beam, [Circle(o.x, o.y, o.radius, o.height)])
+                      for o in d.scenario.obstacles])
+    return np.where(np.isfinite(alone).any(axis=0), np.argmin(alone, axis=0), -1)
 
 
 def _drives():
@@ -67,7 +63,7 @@ def _drives():
     return out
 
 
-def test_every_cylinder_within_d_plus_is_tracked_with_a_stable_identity(paper):
+def test_every_cylinder_within_d_plus_is_tracked_with_a_stable_identity(paper_ring):
     """Six drives (straight and on arcs of 2.5 m radius) past two or three cylinders,
     low (0.4 m) and tall, radius 0.25–0.4 m, passed at 0.36–0.40 m, 0.4–0.9 m apart.
     Each period, each reported track's echoes are attributed to the cylinder their
@@ -82,14 +78,13 @@ def test_every_cylinder_within_d_plus_is_tracked_with_a_stable_identity(paper):
         gaps = [math.hypot(a.x - b.x, a.y - b.y) - a.radius - b.radius
                 for i, a in enumerate(cyls) for b in cyls[i + 1:]]
         assert min(gaps) > 0.4, name
-        sc = replace(paper, start=StartCfg(0.0, 0.0, 0.0, 0.0), obstacles=cyls)
+        sc = replace(paper_ring, start=StartCfg(0.0, 0.0, 0.0, 0.0), obstacles=cyls)
         ids_of = {i: [] for i in range(len(cyls))}
         with drivers.create("pybullet", sc, sensors="rendered") as d:
             trk = ObstacleTracker(d.sonar_layout, within=D_PLUS)
-            which = {b: i for i, b in enumerate(d.obstacle_ids)}
             for st in _path(w):
-                bodies = [which.get(int(b), -1) for b in _echo_bodies(d, st)]
-                est = trk(d._sonar(*d._state()[3:5]), st.l, st.theta)
+                bodies = [int(b) for b in _echo_bodies(d, st)]
+                est = trk(d.sonar_at(st), st.l, st.theta)
                 exact = [math.hypot(st.x - c.x, st.y - c.y) - c.radius for c in cyls]
                 assert min(exact) > 0.35, name                      # the drive never enters the sonar's blind range
                 track_of = dict(zip(map(id, est.models), est.ids))
@@ -118,7 +113,7 @@ def test_every_cylinder_within_d_plus_is_tracked_with_a_stable_identity(paper):
     assert switches <= 1
 
 
-def test_implausible_fits_are_rejected_on_a_low_wide_cylinder(paper):
+def test_implausible_fits_are_rejected_on_a_low_wide_cylinder(paper_ring):
     """A wide, low cylinder (radius 0.42 m, height 0.35 m) on which an unchecked fit
     finds concave circles behind M (d_av far below zero). 40 drives towards and past
     it with 2 cm range noise, tracked: no period within 0.75 m of the cylinder is off
@@ -126,7 +121,7 @@ def test_implausible_fits_are_rejected_on_a_low_wide_cylinder(paper):
     0.35 m: nearer, the sensors' ranges fall below range_min (0.15 m) and are
     clamped there, and no fit of them is exact (up to 0.36 m off at 0.28 m)."""
     cyl = CylinderCfg(2.0, 0.0, 0.42, 0.35)
-    sc = replace(paper, sensors=replace(paper.sensors, sonar=replace(paper.sensors.sonar, noise_m=0.02)),
+    sc = replace(paper_ring, sensors=replace(paper_ring.sensors, sonar=replace(paper_ring.sensors.sonar, noise_m=0.02)),
                  start=StartCfg(0.0, 0.0, 0.0, 0.0), obstacles=[cyl])
     rng = np.random.default_rng(1)
     worst, periods = 0.0, 0

@@ -146,7 +146,7 @@ def _figures(name, e):
 @pytest.mark.pybullet
 @pytest.mark.slow
 def test_sonar_borders_against_the_rendered_depth_image():
-    """PyBullet's rendered depth image and its ray-cast ring, on the two missions with
+    """PyBullet's rendered depth image and its sonar ring, on the two missions with
     an occluder in view. The projection on the exact circles agrees with the depth
     image's borders within half a pixel (a wrong sign of b moves them 7-20 px at these
     depths, φ ignored tens); the tracked circles, from 1-4 echoes of 25° beams of five
@@ -154,7 +154,9 @@ def test_sonar_borders_against_the_rendered_depth_image():
     is within their error)."""
     sonar, exact = [], []
     for name, seconds in (("occlusion_only", 40.0), ("paper", 60.0)):
-        s, e, alone = _recorded_borders(load_scenario(SCENARIO_DIR / f"{name}.yaml"), seconds)
+        sc = load_scenario(SCENARIO_DIR / f"{name}.yaml")
+        sc = replace(sc, sensors=replace(sc.sensors, sonar=replace(sc.sensors.sonar, model="ring")))
+        s, e, alone = _recorded_borders(sc, seconds)
         sonar.append(s)
         exact.append(e)
         print(f"\n{name}: {alone} periods with the depth image's occluder alone\n" + _figures(f"{name} sonar", s)
@@ -213,8 +215,8 @@ def test_robot_runs_occlusion_avoidance_from_the_sonar(occluded, tmp_path_factor
     "blocked at 65 s: a single front echo of the 0.40 m cylinder at 3 m places its circle 0.4 m off laterally, "
     "its silhouette covers the target (μ_oa = 1 where the depth image's occluder gives 0), and a wrong fit "
     "retained while the base stands still stays an occluder"))), "depth"])
-def test_paper_mission_rendered_with_occluders_from(paper, occluders):
+def test_paper_mission_rendered_with_occluders_from(paper_ring, occluders):
     from harness.run import simulate
 
-    r = simulate(with_control(paper, {"occluders": occluders}, "test"), "pybullet", {"sensors": "rendered"})
+    r = simulate(with_control(paper_ring, {"occluders": occluders}, "test"), "pybullet", {"sensors": "rendered"})
     assert r.summary["success"] and not r.summary["collision"], r.summary["stopped_by"]

@@ -198,7 +198,7 @@ _row(S, "impairments_rendered_camera_model_stage_ms", "ms", "the camera model's 
 
 S = "The sonar ring in exact geometry (--sonar-ring: harness.sonar_ring, 16 sensors)"
 _row(S, "sonar_ring_(paper|room)_ms", "ms", "a period's ring on the {0} scene", _at_most(0.3, "ms", " a period"))
-_row(S, "sonar_ring_(paper|room)_obstacles", "", "{0} scene: circles and faces")
+_row(S, "sonar_ring_(paper|room)_obstacles", "", "{0} scene: circles, faces and edges")
 
 S = "A rendered campaign worker's memory (--worker-memory N: N short runs on one PyBullet client)"
 _row(S, "worker_memory_runs", "", "short rendered runs (0.6 s) on one client, each way")
