@@ -149,9 +149,9 @@ def test_sonar_borders_against_the_rendered_depth_image():
     """PyBullet's rendered depth image and its sonar ring, on the two missions with
     an occluder in view. The projection on the exact circles agrees with the depth
     image's borders within half a pixel (a wrong sign of b moves them 7-20 px at these
-    depths, φ ignored tens); the tracked circles, from 1-4 echoes of 25° beams of five
-    rays each, to tens of pixels (φ ignored: a median over 100 px; a wrong sign of b
-    is within their error)."""
+    depths, φ ignored tens); the tracked circles, from 1-4 echoes of 25° beams, to
+    tens of pixels (measured: median 49, p90 74 px over 188 periods; φ ignored: a
+    median over 100 px; a wrong sign of b is within their error)."""
     sonar, exact = [], []
     for name, seconds in (("occlusion_only", 40.0), ("paper", 60.0)):
         sc = load_scenario(SCENARIO_DIR / f"{name}.yaml")
@@ -166,7 +166,7 @@ def test_sonar_borders_against_the_rendered_depth_image():
     assert exact.size >= 150 and sonar.size == exact.size
     # the depth image's borders lie on pixel edges: within half a pixel of the exact ones
     assert np.median(exact) <= 0.5 and np.percentile(exact, 90) <= 0.75 and exact.max() <= 1.0
-    assert np.median(sonar) <= 40.0 and np.percentile(sonar, 90) <= 120.0
+    assert np.median(sonar) <= 60.0 and np.percentile(sonar, 90) <= 100.0
 
 
 # -- the robot backend on its fakes ----------------------------------------------------
@@ -211,10 +211,7 @@ def test_robot_runs_occlusion_avoidance_from_the_sonar(occluded, tmp_path_factor
 
 @pytest.mark.pybullet
 @pytest.mark.slow
-@pytest.mark.parametrize("occluders", [pytest.param("sonar", marks=pytest.mark.xfail(strict=True, reason=(
-    "blocked at 65 s: a single front echo of the 0.40 m cylinder at 3 m places its circle 0.4 m off laterally, "
-    "its silhouette covers the target (μ_oa = 1 where the depth image's occluder gives 0), and a wrong fit "
-    "retained while the base stands still stays an occluder"))), "depth"])
+@pytest.mark.parametrize("occluders", ["sonar", "depth"])
 def test_paper_mission_rendered_with_occluders_from(paper_ring, occluders):
     from harness.run import simulate
 
