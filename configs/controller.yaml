@@ -55,6 +55,7 @@ desired_features: model
 # The occluder of eq. 8-13 (its borders Y_obs-, Y_obs+ and their depths): `depth` finds it in
 # the depth image (an RGB-D camera; the geometric backends give it exactly); `sonar`
 # projects the sonar ring's tracked obstacles into the image through the camera's pose
-# on the base (harness.perception.sonar_occluder), for a camera without depth. The
-# robot's service runs with `sonar` (configs/systemd/harness-robot.service).
+# on the base (harness.perception.sonar_occluder), for a camera without depth; it needs
+# the ring (sensors.sonar.model: ring). The robot's service keeps `depth` (none there):
+# the tracked borders are still tens of pixels off the depth image's (docs/backends.md).
 occluders: depth

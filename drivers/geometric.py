@@ -69,7 +69,7 @@ def simulated_ring(sc, desc) -> tuple[SimulatedRing, SonarLayout]:
     layout = SonarLayout.from_frames(F, cfg)
     z = desc.base_height + float(F[:, 2, 3].mean())
     ring = SimulatedRing(layout.x, layout.y, layout.yaw, z, cfg, sc.sonar_obstacles,
-                         np.random.default_rng([sc.seed, SONAR_STREAM]))
+                         [sc.seed, SONAR_STREAM])
     return ring, layout
 
 

@@ -281,10 +281,10 @@ class ImpairedDriver(Driver):
         """The obstacle readings ``sonar_age_s`` old. Their firing times are shifted by
         the age: the receiver cannot know how long they took to reach it."""
         if self.sonar_periods:
-            self.sonar_past.append((obs.t, obs.sonar, obs.sonar_t, obs.obstacle, obs.obstacles))
-            t, sonar, sonar_t, obstacle, obstacles = self.sonar_past[0]
-            if sonar_t is not None:
-                sonar_t = sonar_t + (obs.t - t)
+            self.sonar_past.append((obs.sonar, obs.sonar_t, obs.obstacle, obs.obstacles))
+            sonar, sonar_t, obstacle, obstacles = self.sonar_past[0]
+            if sonar_t is not None:         # by whole periods: a firing's stamp stays one number
+                sonar_t = sonar_t + (len(self.sonar_past) - 1) * self.scenario.Ts
             obs = replace(obs, sonar=sonar, sonar_t=sonar_t, obstacle=obstacle, obstacles=obstacles)
         return obs
 

@@ -417,6 +417,7 @@ def scenario_from_dict(data, path: Path, check: bool = True) -> Scenario:
     sc = replace(sc, robot=robot, control=_include(sc.control, ControlParams, path, "control"), path=str(path))
     check_period(sc.control, sc.Ts, where, prefix)
     _check_d_minus(sc, where, f"{prefix}d_minus")
+    _check_occluders(sc, where, prefix)
     if check:
         check_scope(sc)
     return sc
@@ -440,7 +441,16 @@ def with_control(sc: Scenario, control: dict, where, prefix: str = "") -> Scenar
     sc = replace(sc, control=from_dict(ControlParams, merged, where, prefix.rstrip(".")))
     check_period(sc.control, sc.Ts, where, prefix)
     _check_d_minus(sc, where, f"{prefix}d_minus")     # and d_safe: the footprint's reach
+    _check_occluders(sc, where, prefix)
     return sc
+
+
+def _check_occluders(sc: Scenario, where, prefix: str) -> None:
+    """``occluders: sonar`` projects the ring's tracked obstacles: without a ring
+    (``sensors.sonar.model: exact``) there would be no occluder, silently."""
+    if sc.control.occluders == "sonar" and sc.sensors.sonar.model == "exact":
+        raise ConfigError(where, f"{prefix}occluders", "sonar needs the sonar ring, but sensors.sonar.model is exact "
+                          f"in {sc.path} (use occluders: depth, or model: ring)")
 
 
 D_MINUS_MARGIN = 0.05      # m between ξ− and the robot's farthest point from M

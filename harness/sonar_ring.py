@@ -281,7 +281,7 @@ class SimulatedRing:
     ``z`` their height above the floor; ``cfg``: the scenario's ``sensors.sonar``;
     ``obstacles``: Circles and Segments in the world."""
 
-    def __init__(self, x, y, yaw, z: float, cfg, obstacles, rng: np.random.Generator):
+    def __init__(self, x, y, yaw, z: float, cfg, obstacles, seed):
         self.bx, self.by, self.byaw = (np.asarray(v, float) for v in (x, y, yaw))
         self.z, self.cfg, self.beam = float(z), cfg, cfg.beam
         self.obstacles = tuple(obstacles)
@@ -295,7 +295,8 @@ class SimulatedRing:
             (0.5 * (o.x0 + o.x1), 0.5 * (o.y0 + o.y1), 0.5 * math.hypot(o.x1 - o.x0, o.y1 - o.y0)) for o in faces]
         self._bound = np.array(bound, float).reshape(-1, 3)
         self._scenes: dict[bytes, _Scene] = {}
-        self.rng = rng
+        self.seed = seed
+        self.rng = np.random.default_rng(seed)
         n = len(self.bx)
         self.n_groups = max(1, min(int(cfg.groups), n))
         self.members = [np.arange(g, n, self.n_groups) for g in range(self.n_groups)]
@@ -306,6 +307,7 @@ class SimulatedRing:
     def start(self, x: float, y: float, theta: float) -> None:
         """A whole cycle fired from the start pose, its last group at t = 0 (the
         ring runs before the mission does)."""
+        self.rng = np.random.default_rng(self.seed)      # the same run from the same seed, each activation
         self.ranges[:] = np.inf
         self.stamps[:] = np.nan
         self.fire_all([(n, x, y, theta) for n in range(1 - self.n_groups, 1)])

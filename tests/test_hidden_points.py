@@ -187,7 +187,7 @@ def _low_cylinder_at_marker(sc, i: int, t: float = 0.5, radius: float = 0.04):
 
 def _start_hidden(nominal, markers=(3,), occlusion="both"):
     # the estimate under test, on the obstacle's exact model: a 4 cm post straight
-    # ahead falls between the ring's cones within 0.5 m (tests/test_sonar_wiring.py)
+    # ahead falls between the ring's cones within 0.5 m of M
     sc = dataclasses.replace(nominal, start=StartCfg(0.0, 0.0, 0.0, 0.0),
                              sensors=dataclasses.replace(nominal.sensors, sonar=dataclasses.replace(
                                  nominal.sensors.sonar, model="exact")))

@@ -1,7 +1,9 @@
 """Several obstacles through the sonar: every cylinder within
-d+ tracked with a stable identity, and implausible circle fits rejected, on ranges
-ray-cast by PyBullet's ring (5 rays a cone, 1–2 cm noise) against the exact cylinder
-geometry. The fitter's own beam model is never the reference."""
+d+ tracked with a stable identity, and implausible circle fits rejected, on the ring's
+ranges on PyBullet's world (1–2 cm noise) against the exact cylinder geometry. The
+fitter's own beam model is never the reference; which cylinder an echo is of comes
+from the ring on each cylinder alone (the ring itself is checked against PyBullet's
+ray cast in tests/test_sonar_wiring.py)."""
 
 from __future__ import annotations
 
@@ -19,9 +21,9 @@ from harness.scenario import CylinderCfg, StartCfg
 pytestmark = [pytest.mark.pybullet, pytest.mark.slow]
 
 D_PLUS = 0.70
-#: d_av against the exact cylinder: the worst over the six drives below was 3.9 cm
-#: (p95 1.0 cm; a low wide cylinder seen by its cones' edge rays), with 1 cm range
-#: noise; 6 cm is that worst case with half again as margin
+#: d_av against the exact cylinder: the worst over the six drives below, on the
+#: earlier 5-ray ring, was 3.9 cm (p95 1.0 cm); 6 cm is that worst case with half
+#: again as margin, and the ring keeps within it
 TOL_D = 0.06
 
 

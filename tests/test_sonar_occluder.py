@@ -33,12 +33,16 @@ def _to_robot(st: world.RobotState, x: float, y: float) -> tuple[float, float]:
     return c * (x - st.x) + s * (y - st.y), -s * (x - st.x) + c * (y - st.y)
 
 
-def test_occluders_key_is_strict(paper):
+def test_occluders_key_is_strict(paper, paper_ring):
     assert paper.control.occluders == "depth"                   # simulation's default
-    assert with_control(paper, {"occluders": "sonar"}, "here").control.occluders == "sonar"
+    assert with_control(paper_ring, {"occluders": "sonar"}, "here").control.occluders == "sonar"
     with pytest.raises(ConfigError) as ei:
-        with_control(paper, {"occluders": "lidar"}, "here")
+        with_control(paper_ring, {"occluders": "lidar"}, "here")
     assert ei.value.key == "occluders" and "depth" in ei.value.reason and "sonar" in ei.value.reason
+    # without a ring there is nothing to project: refused, not an occluder never found
+    with pytest.raises(ConfigError) as e:
+        with_control(paper, {"occluders": "sonar"}, "here")
+    assert e.value.key == "occluders" and "sensors.sonar.model is exact" in e.value.reason
 
 
 @pytest.mark.parametrize("seed", range(6))

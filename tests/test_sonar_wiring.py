@@ -143,7 +143,7 @@ def _rates_ring(**kw):
     # faces the wall at 1.3 m (a concave circle: the ring hears its inside)
     ang = np.arange(16) * 2 * math.pi / 16
     ring = SimulatedRing(0.2 * np.cos(ang), 0.2 * np.sin(ang), ang, 0.3, cfg,
-                         [Circle(0.0, 0.0, 0.9), Circle(2.4, 0.0, 0.4)], np.random.default_rng(1))
+                         [Circle(0.0, 0.0, 0.9), Circle(2.4, 0.0, 0.4)], 1)
     return ring, cfg
 
 
@@ -176,8 +176,7 @@ def test_range_noise_grows_with_range():
     3,000 draws is about ±6 %)."""
     for dist in (0.6, 2.4):
         cfg = replace(SonarCfg(), noise_m=0.005, noise_per_m=0.02)
-        ring = SimulatedRing([0.0], [0.0], [0.0], 0.3, replace(cfg, groups=1), [Circle(dist + 0.3, 0.0, 0.3)],
-                             np.random.default_rng(2))
+        ring = SimulatedRing([0.0], [0.0], [0.0], 0.3, replace(cfg, groups=1), [Circle(dist + 0.3, 0.0, 0.3)], 2)
         r = []
         for n in range(3000):
             ring.fire_all([(n, 0.0, 0.0, 0.0)])
@@ -185,6 +184,30 @@ def test_range_noise_grows_with_range():
         sigma = cfg.noise_m + cfg.noise_per_m * dist
         assert np.std(r) == pytest.approx(sigma, rel=0.08)
         assert np.mean(r) == pytest.approx(dist, abs=4 * sigma / math.sqrt(3000))
+
+
+def test_the_same_seed_gives_the_same_readings_after_reactivation(nominal):
+    """The ring's draws restart with each activation, as the pixel noise's do: a
+    driver activated again reads what a fresh one reads."""
+    sc = _ring(replace(nominal, obstacles=[CylinderCfg(1.0, 1.6, 0.3, 1.5)]), dropout=0.3, crosstalk=0.1)
+
+    def readings(d):
+        out = []
+        for _ in range(6):
+            d.write(Command(0.2, 0.1, 0.0))
+            d.advance(sc.Ts)
+            out.append(d.read().sonar)
+        return np.array(out)
+    with drivers.create("kinematic", sc) as d:
+        first = readings(d)
+        d.deactivate()
+        d.activate()
+        again = readings(d)
+    with drivers.create("kinematic", replace(sc, seed=sc.seed + 1)) as d:
+        other = readings(d)
+    np.testing.assert_array_equal(first, again)
+    assert not np.array_equal(np.isfinite(first), np.isfinite(other)) or not np.allclose(
+        np.where(np.isfinite(first), first, 0), np.where(np.isfinite(other), other, 0))
 
 
 def test_exact_obstacles_are_an_explicit_choice(nominal):

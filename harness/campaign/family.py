@@ -369,6 +369,10 @@ def draw_scenario(fam: Family, base: Scenario, seed: int, index: int) -> Drawn:
     if fam.sonar != SonarDraw():                # a stream of its own, as the impairments' (spawn key 1)
         sonar_rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(index, 2)))
         sensors = replace(sensors, sonar=fam.sonar.apply(sensors.sonar, sonar_rng))
+        try:                                    # the draws together (dropout + crosstalk + multipath < 1)
+            sensors.sonar.validate()
+        except ConfigError as exc:
+            why = why or f"sonar.{exc.key}: {exc.reason}"
     imp = base.impairments
     if fam.impairments is not None:             # a stream of its own: the layouts stay those drawn without it
         imp = draw_block(fam.impairments, imp, base.Ts, seed, index, fam.path)

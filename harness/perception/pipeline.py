@@ -22,8 +22,9 @@ from harness.sensors import SonarLayout
 
 
 # observations whose odometry places the sonar's readings: a ring cycle of up to
-# this many periods (np.interp holds the oldest's for anything older)
-ODOMETRY_KEPT = 16
+# this many periods (np.interp holds the oldest's for anything older; the longest
+# cycle a family draws, 8 groups × 60 ms, is 4 periods)
+ODOMETRY_KEPT = 64
 
 
 class Percept(NamedTuple):
@@ -163,11 +164,12 @@ class Perception:
                                                self.camera_height,
                                                point_depths=depths_at(obs.depth_image, features.points_px))
             t0 = self._t("occluder", t0)
+        fired = self._fired_from(obs) if obs.sonar is not None and self.sonar_layout is not None else None
         if obs.sonar is not None and obstacle is None and self.sonar_layout is not None:
-            sonar = self.tracker(obs.sonar, obs.l, obs.heading, self._fired_from(obs), obs.sonar_t)
+            sonar = self.tracker(obs.sonar, obs.l, obs.heading, fired, obs.sonar_t)
             obstacle, obstacles = sonar.model, tuple(sonar.models)
             t0 = self._t("sonar_fit", t0)
         if self.sonar_occluder is not None and obs.sonar is not None:
-            occluder = self.sonar_occluder(obs.sonar, obs.l, obs.heading, obs.phi, features)
+            occluder = self.sonar_occluder(obs.sonar, obs.l, obs.heading, obs.phi, features, fired, obs.sonar_t)
             self._t("occluder", t0)
         return Percept(features, occluder, obstacle, obstacles, sonar)

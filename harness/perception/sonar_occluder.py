@@ -85,9 +85,12 @@ class SonarOccluder:
         self.pose = (Dx, a, b, camera_height)
 
     def __call__(self, ranges: np.ndarray, l: float, heading: float | None, phi: float,
-                 features: TargetFeatures | None) -> OccluderPx | None:
-        """Updates the tracks (every period, with or without features), then the occluder."""
-        self.tracker(ranges, l, heading)
+                 features: TargetFeatures | None, layout: SonarLayout | None = None,
+                 stamps: np.ndarray | None = None) -> OccluderPx | None:
+        """Updates the tracks (every period, with or without features), then the
+        occluder. ``layout``, ``stamps``: where and when each reading was taken
+        (``ObstacleTracker``)."""
+        self.tracker(ranges, l, heading, layout, stamps)
         if heading is None or features is None:
             return None
         C, R = camera_in_robot(*self.pose, phi)
