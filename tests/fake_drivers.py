@@ -57,7 +57,14 @@ class DiesOnceDriver(KinematicDriver):
 
 
 class HangingDriver(KinematicDriver):
-    """Never finishes a period of scenario index 1 (mod 5)."""
+    """Never finishes a period of scenario index 1 (mod 5). The others run on exact
+    obstacle models: well inside the test's 2 s timeout on a loaded machine."""
+
+    def _on_configure(self):
+        from dataclasses import replace
+        sc = self.scenario
+        self.scenario = replace(sc, sensors=replace(sc.sensors, sonar=replace(sc.sensors.sonar, model="exact")))
+        super()._on_configure()
 
     def _read(self):
         if _index(self.scenario) % 5 == 1:

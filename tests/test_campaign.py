@@ -549,7 +549,8 @@ def test_a_run_past_its_timeout_is_killed_retried_then_recorded(tmp_path):
     assert hung
     for i in hung:
         assert ran[i]["outcome"] == "error" and "still running after 2 s" in ran[i]["reason"]
-    assert all(ran[i]["outcome"] == "success" for i in ran if i not in hung)
+    # the others ran to their end (their outcome is the controller's: success or a failure class)
+    assert all(ran[i]["outcome"] not in ("error", "rejected") for i in ran if i not in hung)
 
 
 def test_a_folder_whose_runs_came_from_other_code_is_refused(tmp_path, monkeypatch, capsys):

@@ -230,6 +230,11 @@ def test_a_robot_following_a_pair_of_obstacles_leaves_them_for_the_target():
     assert not s["collision"] and s["min_clearance_m"] > 0.05
 
 
+def _exact(sc):
+    return dataclasses.replace(sc, sensors=dataclasses.replace(sc.sensors, sonar=dataclasses.replace(
+        sc.sensors.sonar, model="exact")))
+
+
 def _paper_like(name: str, clutter: str):
     sc = load_scenario(SCENARIO_DIR / f"{name}.yaml")
     return dataclasses.replace(sc, control=dataclasses.replace(sc.control, clutter=clutter))
@@ -275,11 +280,13 @@ def test_a_robot_ringed_in_ends_blocked_without_collision():
     0.52 m wide): the target, seen over them, cannot be reached. The paper's law
     alone fails; with the barrier the robot never enters ξ−, and the run ends as
     ``blocked`` (it circles the ring's inside) well before the duration."""
-    base = _paper_like("nominal", "barrier")
+    # the barrier under test, on each obstacle's exact model (the sonar ring's own
+    # campaigns are the clutter families)
+    base = _exact(_paper_like("nominal", "barrier"))
     ring = _ring(base.start.x, base.start.y, 1.0, 14, 0.2, 0.3)
     out = {}
     for mode in ("paper", "barrier"):
-        sc = dataclasses.replace(_paper_like("nominal", mode), obstacles=ring, duration=90.0)
+        sc = dataclasses.replace(_exact(_paper_like("nominal", mode)), obstacles=ring, duration=90.0)
         out[mode] = simulate(sc, "kinematic").summary
     b = out["barrier"]
     assert b["stopped_by"] == "blocked" and not b["collision"] and b["min_clearance_m"] > 0.05, b
