@@ -57,6 +57,7 @@ target: {{position: [6.0, 0.0, 0.70], yaw: 3.141592653589793, size: 0.30}}
 desired: {{distance: 1.0, lateral: 0.0}}
 start: {{x: 4.4, y: 0.15, theta: -0.05, pan: 0.06}}
 obstacles: []
+sensors: {{sonar: {{model: exact}}}}
 """
 
 
