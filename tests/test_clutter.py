@@ -117,41 +117,19 @@ def test_every_controller_command_meets_the_barrier(seq):
                 assert out.mu_ob == 1.0
 
 
-def test_a_start_too_close_to_turn_is_out_of_scope(tmp_path):
-    """A start with M closer to a cylinder than the footprint's reach plus 5 cm
-    (0.31 m) could not turn on the spot without touching it: rejected with the
-    obstacle's key and the numbers, even where the body itself is clear."""
+def _check_start_gap(tmp_path, sonar: dict, cases, words: str) -> None:
+    """nominal.yaml with one cylinder beside M (the wheel side) at each d_av of
+    ``cases`` ((d_av, in scope)); one out of scope is refused naming obstacles[0],
+    its distance and ``words``."""
     import pytest
     import yaml
 
     from harness.config import ConfigError
     doc = yaml.safe_load((SCENARIO_DIR / "nominal.yaml").read_text())
     doc.update(robot=str(SCENARIO_DIR.parent / "robot.yaml"), control=str(SCENARIO_DIR.parent / "controller.yaml"),
-               sensors={"sonar": {"model": "exact"}})        # the ring's blind zone reaches farther (below)
+               sensors={"sonar": sonar})
     sx, sy = doc["start"]["x"], doc["start"]["y"]
-    for d_av, ok in ((0.29, False), (0.33, True)):
-        doc["obstacles"] = [{"x": sx, "y": sy + d_av + 0.2, "radius": 0.2, "height": 0.5}]   # beside M: the wheel side
-        (tmp_path / "s.yaml").write_text(yaml.safe_dump(doc))
-        if ok:
-            load_scenario(tmp_path / "s.yaml")
-            continue
-        with pytest.raises(ConfigError) as e:
-            load_scenario(tmp_path / "s.yaml")
-        assert e.value.key == "obstacles[0]" and "0.290 m from M" in e.value.reason and "turn on the spot" in e.value.reason
-
-
-def test_a_start_with_an_obstacle_the_ring_cannot_hear_is_out_of_scope(tmp_path):
-    """With the sonar ring, an obstacle nearer M than the sensors' distance (0.20 m)
-    plus the blanking range (0.15 m) and 5 cm gives no echo at the start: rejected,
-    naming it; just beyond, it is in scope."""
-    import pytest
-    import yaml
-
-    from harness.config import ConfigError
-    doc = yaml.safe_load((SCENARIO_DIR / "nominal.yaml").read_text())
-    doc.update(robot=str(SCENARIO_DIR.parent / "robot.yaml"), control=str(SCENARIO_DIR.parent / "controller.yaml"))
-    sx, sy = doc["start"]["x"], doc["start"]["y"]
-    for d_av, ok in ((0.39, False), (0.41, True)):
+    for d_av, ok in cases:
         doc["obstacles"] = [{"x": sx, "y": sy + d_av + 0.2, "radius": 0.2, "height": 0.5}]
         (tmp_path / "s.yaml").write_text(yaml.safe_dump(doc))
         if ok:
@@ -159,7 +137,22 @@ def test_a_start_with_an_obstacle_the_ring_cannot_hear_is_out_of_scope(tmp_path)
             continue
         with pytest.raises(ConfigError) as e:
             load_scenario(tmp_path / "s.yaml")
-        assert e.value.key == "obstacles[0]" and "0.390 m from M" in e.value.reason and "cannot hear" in e.value.reason
+        assert e.value.key == "obstacles[0]" and f"{d_av:.3f} m from M" in e.value.reason and words in e.value.reason
+
+
+def test_a_start_too_close_to_turn_is_out_of_scope(tmp_path):
+    """A start with M closer to a cylinder than the footprint's reach plus 5 cm
+    (0.31 m) could not turn on the spot without touching it: rejected with the
+    obstacle's key and the numbers, even where the body itself is clear (exact
+    obstacles: the ring's blind zone reaches farther, below)."""
+    _check_start_gap(tmp_path, {"model": "exact"}, ((0.29, False), (0.33, True)), "turn on the spot")
+
+
+def test_a_start_with_an_obstacle_the_ring_cannot_hear_is_out_of_scope(tmp_path):
+    """With the sonar ring, an obstacle nearer M than the sensors' distance (0.20 m)
+    plus the blanking range (0.15 m) and 5 cm gives no echo at the start: rejected,
+    naming it; just beyond, it is in scope."""
+    _check_start_gap(tmp_path, {"model": "ring"}, ((0.39, False), (0.41, True)), "cannot hear")
 
 
 def test_discrete_steps_never_cross_the_safety_distance():
