@@ -63,18 +63,25 @@ def _plausible(layout: SonarLayout, cx: float, cy: float, rho: float, sigma: int
 SILENCE_SLACK = 0.1
 
 
+def facing_echoes(layout: SonarLayout, cx: float, cy: float, rho: float) -> np.ndarray:
+    """Each sensor's echo from a convex circle whose centre lies inside its cone (its
+    nearest point faces the sensor, whatever the radius): the range to it; inf for
+    a sensor whose cone the centre is not in."""
+    wx, wy = cx - layout.x, cy - layout.y
+    dist = np.hypot(wx, wy)
+    facing = np.cos(layout.yaw) * wx + np.sin(layout.yaw) * wy >= math.cos(layout.half_beam) * dist
+    return np.where(facing, dist - rho, np.inf)
+
+
 def _silenced(layout: SonarLayout, r: np.ndarray, cx: float, cy: float, rho: float) -> bool:
     """Whether a silent sensor contradicts a convex circle: one that heard nothing
     though the circle's centre lies inside its cone (its nearest point would face it,
     and echo) at a range well inside the ring's limits. One echo, or two on adjacent
     sensors, fit a circle of almost any radius; a large one reaches into cones that
     heard nothing, and is not the obstacle."""
-    wx, wy = cx - layout.x, cy - layout.y
-    dist = np.hypot(wx, wy)
-    facing = np.cos(layout.yaw) * wx + np.sin(layout.yaw) * wy >= math.cos(layout.half_beam) * dist
-    expected = dist - rho
+    expected = facing_echoes(layout, cx, cy, rho)
     silent = ~(np.asarray(r, float) < layout.range_max)
-    return bool(np.any(facing & silent & (expected - SILENCE_SLACK >= layout.range_min)
+    return bool(np.any(silent & (expected - SILENCE_SLACK >= layout.range_min)
                        & (expected + SILENCE_SLACK < layout.range_max)))
 
 

@@ -11,7 +11,7 @@ import numpy as np
 from harness.perception.sonar_fit import CirclePrior, _cholesky3, _inv3_spd
 from harness.control import ObstacleModel
 from harness.perception.sonar_objects import (SonarEstimate, SonarObject, _estimate, _sonar_objects,
-                                              obstacle_from_sonar)
+                                              facing_echoes, obstacle_from_sonar)
 from harness.sensors import SonarLayout, beam_ranges
 
 
@@ -322,10 +322,7 @@ class ObstacleTracker:
         # the sensors facing the circle's centre (it lies inside their cone): their
         # echo would come from its nearest point, whatever its fitted radius; a cone
         # that only grazes a circle whose radius is uncertain proves nothing
-        wx, wy = cx - layout.x, cy - layout.y
-        dist = np.hypot(wx, wy)
-        facing = np.cos(layout.yaw) * wx + np.sin(layout.yaw) * wy >= math.cos(layout.half_beam) * dist
-        expected = np.where(facing, dist - rho, np.inf)
+        expected = facing_echoes(layout, cx, cy, rho)
         # an echo expected within D_SLACK (the fit's error) of a range limit may lie
         # beyond it: its absence says nothing
         hears = (expected - self.D_SLACK >= layout.range_min) & (expected + self.D_SLACK < layout.range_max)
