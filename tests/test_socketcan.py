@@ -91,7 +91,9 @@ def test_socketcan_suite(tmp_path):
     results = tmp_path / "junit.xml"
     started = Path(f"{results}.started")
     for attempt in (1, 2):
-        proc = run_in_vm(["-m", "socketcan", *GROUP_FILES, "-o", "addopts=-ra"], timeout=900,
+        # 30 min: the group takes about 15 in emulation on an idle machine (Python there about
+        # 50x slower) and more on a loaded one; the limit guards against a hung guest only
+        proc = run_in_vm(["-m", "socketcan", *GROUP_FILES, "-o", "addopts=-ra", "--durations=0"], timeout=1800,
                          results=results, rwdir=tmp_path, verbose=attempt == 2)
         if started.exists() or attempt == 2:
             break

@@ -38,6 +38,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
 
 @dataclass(frozen=True)
 class BarrierResult:
@@ -62,9 +64,27 @@ def v_bounds(obstacles, d_safe: float, gamma: float) -> tuple[float, float]:
     return lo, hi
 
 
-def apply_barrier(v: float, obstacles, d_safe: float, gamma: float) -> BarrierResult:
-    """``v`` clipped into the barrier's interval; 0 when the interval is empty."""
+def point_bounds(points, d_safe: float, gamma: float) -> tuple[float, float]:
+    """(v_lo, v_hi) of the same constraint on points (N, 2) of the robot frame, each
+    an obstacle of radius 0 (the sonar's echoes, ``harness.perception.echoes``):
+    d_i = |p_i|, cos n_i = −p_x/|p_i|."""
+    p = np.asarray(points, float).reshape(-1, 2)
+    d = np.hypot(p[:, 0], p[:, 1])
+    ok = d > 1e-9
+    c, b = -p[ok, 0] / d[ok], gamma * np.maximum(d[ok] - d_safe, 0.0)
+    ahead, behind = c < -1e-9, c > 1e-9
+    hi = float(np.min(b[ahead] / -c[ahead])) if ahead.any() else math.inf
+    lo = float(np.max(-b[behind] / c[behind])) if behind.any() else -math.inf
+    return lo, hi
+
+
+def apply_barrier(v: float, obstacles, d_safe: float, gamma: float, points=None) -> BarrierResult:
+    """``v`` clipped into the barrier's interval (the obstacles' and the ``points``');
+    0 when the interval is empty."""
     lo, hi = v_bounds(obstacles, d_safe, gamma)
+    if points is not None and len(points):
+        plo, phi = point_bounds(points, d_safe, gamma)
+        lo, hi = max(lo, plo), min(hi, phi)
     if lo > hi:
         return BarrierResult(0.0, lo, hi, v != 0.0)
     out = min(max(v, lo), hi)

@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from harness.control import laws
-from harness.control.barrier import apply_barrier, v_bounds
+from harness.control.barrier import apply_barrier, point_bounds, v_bounds
 from harness.control.backlash import BacklashCompensator
 from harness.control.deadband import DeadbandCompensator
 from harness.control.estimation import FeatureEstimate, FeatureEstimator, board_model
@@ -59,6 +59,7 @@ class ControlInput:
     obstacles: tuple = ()                      # every obstacle perceived (ObstacleModel), closest first
     heading: float = math.nan                  # odometry: the base's heading turned since the start (rad)
     fault: str | None = None                   # perception failed this period: the robot stops
+    echoes: np.ndarray | None = None           # (N, 2) the sonar's echoes as points, robot frame: the barrier's too
 
 
 @dataclass
@@ -377,15 +378,16 @@ class Controller:
         fault = None
         if not np.isfinite(q).all():
             q, fault = zero, "non-finite command replaced by zero"
-        if p.clutter == "barrier" and near:
-            q = self._barrier_law(q, near, mu_ob, ag, q_ob, e_ob)
+        echoes = inp.echoes if inp.echoes is not None and len(inp.echoes) else None
+        if p.clutter == "barrier" and (near or echoes is not None):
+            q = self._barrier_law(q, near, echoes, mu_ob, ag, q_ob, e_ob)
         cmd = self.saturate(q)
         if self.deadband is not None:
             cmd = self.deadband(cmd)
         barrier = blocked = False
         if p.clutter == "barrier":
-            if near:
-                cmd, barrier, blocked = self._barrier(cmd, near, mu_ob)
+            if near or echoes is not None:
+                cmd, barrier, blocked = self._barrier(cmd, near, echoes, mu_ob)
             else:
                 self._held_s = self._turned = 0.0       # nothing within d+: the episode is over
         self._held_back = barrier
@@ -426,7 +428,7 @@ class Controller:
         hi, i = min((v_bounds([o], self.p.d_safe, self.p.barrier_gamma)[1], i) for i, o in enumerate(near))
         return near[i] if hi < v else near[0]
 
-    def _barrier_law(self, q: np.ndarray, near: list, mu_ob: float, ag, q_ob, e_ob) -> np.ndarray:
+    def _barrier_law(self, q: np.ndarray, near: list, echoes, mu_ob: float, ag, q_ob, e_ob) -> np.ndarray:
         """Eq. 18's q with v clipped by the barrier, and the avoidance law re-solved
         for ω at that v. Eq. 16 turns the base through v as much as through ω
         (ė_av,2 = (sin α + kχ cos α) v + sense·k·ω, W_av's second row): with v
@@ -437,7 +439,7 @@ class Controller:
         the target in view. Only a base slowed down (0 ≤ v < eq. 18's) is re-solved:
         one the barrier leaves backing away keeps eq. 18's ω."""
         p = self.p
-        res = apply_barrier(float(q[0]), near, p.d_safe, p.barrier_gamma)
+        res = apply_barrier(float(q[0]), near, p.d_safe, p.barrier_gamma, echoes)
         if not res.active:
             return q
         slowed = 0.0 <= res.v < q[0]          # held back, not driven backwards out of d_safe
@@ -451,7 +453,7 @@ class Controller:
             q[2] -= dw
         return q
 
-    def _barrier(self, cmd: np.ndarray, near: list, mu_ob: float) -> tuple[np.ndarray, bool, bool]:
+    def _barrier(self, cmd: np.ndarray, near: list, echoes, mu_ob: float) -> tuple[np.ndarray, bool, bool]:
         """The saturated command's v clipped by the barrier once more (the
         acceleration bound may have kept it above: safety before comfort), and
         whether the robot is blocked: the desired pose cannot be reached without
@@ -461,8 +463,8 @@ class Controller:
         it by less than π): circling an obstacle or a ring of them. A blocked robot
         is commanded to zero."""
         p = self.p
-        res = apply_barrier(float(cmd[0]), near, p.d_safe, p.barrier_gamma)
-        held_back = res.active or self._pre_clipped(cmd, near)
+        res = apply_barrier(float(cmd[0]), near, p.d_safe, p.barrier_gamma, echoes)
+        held_back = res.active or self._pre_clipped(cmd, near, echoes)
         if res.active:
             cmd = cmd.copy()
             cmd[0] = min(max(res.v, -self._vmax[0]), self._vmax[0])     # the wheels' limit wins
@@ -474,8 +476,11 @@ class Controller:
             return np.zeros(3), True, True
         return cmd, held_back, False
 
-    def _pre_clipped(self, cmd: np.ndarray, near: list) -> bool:
+    def _pre_clipped(self, cmd: np.ndarray, near: list, echoes) -> bool:
         """The barrier binds at the command's v (it clipped eq. 18's q before the
         saturation, which then met it exactly)."""
         lo, hi = v_bounds(near, self.p.d_safe, self.p.barrier_gamma)
+        if echoes is not None:
+            plo, phi = point_bounds(echoes, self.p.d_safe, self.p.barrier_gamma)
+            lo, hi = max(lo, plo), min(hi, phi)
         return cmd[0] >= hi - 1e-9 or cmd[0] <= lo + 1e-9

@@ -13,6 +13,7 @@ import numpy as np
 
 from harness.control import ControlInput, Intrinsics, ObstacleModel, Occluder
 from harness.messages import Observation, OccluderPx, TargetFeatures
+from harness.perception.echoes import EchoMemory
 from harness.perception.occluder import depths_at, occluder_from_depth, target_depth_from_image
 from harness.perception.sonar_occluder import SonarOccluder
 from harness.perception.target import TargetDetector
@@ -38,6 +39,7 @@ class Percept(NamedTuple):
     obstacle: ObstacleModel | None = None
     obstacles: tuple = ()                    # every obstacle's model, closest first
     sonar: SonarEstimate | None = None
+    echoes: np.ndarray | None = None         # (N, 2) the ring's confirmed echoes as points (``EchoMemory``)
 
 
 def passed_through(obs: Observation) -> Percept:
@@ -60,7 +62,7 @@ def control_input(obs: Observation, seen: Percept, intr: Intrinsics) -> ControlI
         occ = Occluder(Y_minus=(intr.cx - o.u_right) / intr.fx, Y_plus=(intr.cx - o.u_left) / intr.fx,
                        z_minus=o.z_right, z_plus=o.z_left)
     return ControlInput(obs.t, X, Y, z, obs.phi, obs.l, occ, seen.obstacle, seen.obstacles,
-                        obs.heading if obs.heading is not None else math.nan)
+                        obs.heading if obs.heading is not None else math.nan, echoes=seen.echoes)
 
 
 def perceive(obs: Observation, intr: Intrinsics) -> ControlInput:
@@ -79,8 +81,11 @@ class Perception:
 
     def __init__(self, intr: Intrinsics, target_size: float | None = None, camera_height: float | None = None,
                  sonar_layout: SonarLayout | None = None, stages=None, distortion=None, track_within: float = 0.70,
-                 occluders: str = "depth", camera_pose: tuple | None = None):
+                 occluders: str = "depth", camera_pose: tuple | None = None, echoes_within: float | None = None):
         self.intr = intr
+        # the clutter barrier's echo points: None, none kept (the barrier is off)
+        self.echoes = EchoMemory(within=echoes_within) if echoes_within is not None and sonar_layout is not None \
+            else None
         self.sonar_occluder = None
         if occluders == "sonar" and sonar_layout is not None:
             self.sonar_occluder = SonarOccluder(sonar_layout, intr, *camera_pose, camera_height)
@@ -107,7 +112,8 @@ class Perception:
         return cls(sc.camera, sc.target.size, sc.robot.camera_height,
                    getattr(driver, "sonar_layout", None), stages, getattr(driver, "distortion", None),
                    sc.control.d_plus,      # every obstacle the clutter barrier may need: those within d+
-                   sc.control.occluders, (sc.robot.Dx, sc.robot.a, sc.robot.b))
+                   sc.control.occluders, (sc.robot.Dx, sc.robot.a, sc.robot.b),
+                   sc.control.d_plus if sc.control.clutter == "barrier" else None)
 
     def _fired_from(self, obs: Observation) -> SonarLayout | None:
         """Where each sonar reading was taken from, in the robot frame of now, when
@@ -150,7 +156,7 @@ class Perception:
     def _perceive(self, obs: Observation) -> Percept:
         by_sonar = self.occluders == "sonar"
         features, occluder = obs.features, None if by_sonar else obs.occluder
-        obstacle, obstacles, sonar = obs.obstacle, tuple(obs.obstacles), None
+        obstacle, obstacles, sonar, echoes = obs.obstacle, tuple(obs.obstacles), None, None
         t0 = time.perf_counter()
         if obs.image is not None and features is None and self.detector is not None:
             features = self.detector.detect(obs.image)
@@ -168,8 +174,11 @@ class Perception:
         if obs.sonar is not None and obstacle is None and self.sonar_layout is not None:
             sonar = self.tracker(obs.sonar, obs.l, obs.heading, fired, obs.sonar_t)
             obstacle, obstacles = sonar.model, tuple(sonar.models)
+            if self.echoes is not None and self.tracker.confirmed is not None:
+                echoes = self.echoes(self.tracker.confirmed, fired if fired is not None else self.sonar_layout,
+                                     self.sonar_layout, obs.t, obs.l, obs.heading)
             t0 = self._t("sonar_fit", t0)
         if self.sonar_occluder is not None and obs.sonar is not None:
             occluder = self.sonar_occluder(obs.sonar, obs.l, obs.heading, obs.phi, features, fired, obs.sonar_t)
             self._t("occluder", t0)
-        return Percept(features, occluder, obstacle, obstacles, sonar)
+        return Percept(features, occluder, obstacle, obstacles, sonar, echoes)

@@ -161,6 +161,8 @@ class ObstacleTracker:
         self.odo: tuple[float, float] | None = None
         self._firing = None                    # each sensor's latest firing: stamp, range, l, heading
         self._before = None                    # and the one before: range, l, heading (``_confirmed``)
+        self.confirmed = None                  # this period's readings less the unconfirmed echoes
+        self._new = None                       # which of them are of a new firing
 
     def predicted(self, l: float, heading: float) -> CirclePrior | None:
         """The closest object's track's circle in the current robot frame, as a prior."""
@@ -229,7 +231,7 @@ class ObstacleTracker:
             return obstacle_from_sonar(ranges, layout)
         l, heading = float(l), float(heading)
         heard = np.asarray(ranges, float)
-        ranges = self._confirmed(heard, stamps, l, heading, layout)
+        ranges = self.confirmed = self._confirmed(heard, stamps, l, heading, layout)
         before = self.tracks
         if self.within is not None:     # a track carried beyond fit_within cannot be fitted again: it goes
             self.tracks = [t for t in self.tracks if _d_carried(t, l, heading) <= self.fit_within]
