@@ -77,19 +77,20 @@ class Beam:
     range_max: float        # m
 
 
-def _crossings(obstacles) -> list[tuple[float, float]]:
+def _crossings(obstacles) -> list[tuple[float, float, int, int]]:
     """Where two obstacles' outlines cross (obstacles may overlap: a post against a
-    wall): a ray's first surface changes there too."""
+    wall), and which two (their indices): a ray's first surface changes there too."""
     pts = []
     for i, a in enumerate(obstacles):
-        for b in obstacles[i + 1:]:
+        for j, b in enumerate(obstacles[i + 1:], i + 1):
             if isinstance(a, Segment) and isinstance(b, Segment):
-                pts += _seg_seg(a, b)
+                found = _seg_seg(a, b)
             elif isinstance(a, Circle) and isinstance(b, Circle):
-                pts += _circle_circle(a, b)
+                found = _circle_circle(a, b)
             else:
                 c, f = (a, b) if isinstance(a, Circle) else (b, a)
-                pts += _circle_seg(c, f)
+                found = _circle_seg(c, f)
+            pts += [(x, y, i, j) for x, y in found]
     return pts
 
 
@@ -136,6 +137,7 @@ class _Scene:
     heights: np.ndarray     # (m + q,)
     bottoms: np.ndarray     # (m + q,)
     crossings: np.ndarray   # (p, 2)
+    crossed: np.ndarray     # (p, 2) int: the two obstacles (in the order of ``heights``) that cross there
 
 
 @functools.lru_cache(maxsize=64)
@@ -151,7 +153,8 @@ def _scene(obstacles: tuple) -> _Scene:
     face = np.array(rows, float).reshape(-1, 9)
     heights = np.array([o.height for o in circles + faces], float)
     bottoms = np.array([o.bottom for o in circles + faces], float)
-    return _Scene(circ, face, heights, bottoms, np.array(_crossings(circles + faces), float).reshape(-1, 2))
+    cross = np.array(_crossings(circles + faces), float).reshape(-1, 4)
+    return _Scene(circ, face, heights, bottoms, cross[:, :2], cross[:, 2:].astype(int))
 
 
 #: a circle this thin is a point (a box's edge): the ray to its centre is the only one
@@ -285,15 +288,12 @@ class SimulatedRing:
         self.bx, self.by, self.byaw = (np.asarray(v, float) for v in (x, y, yaw))
         self.z, self.cfg, self.beam = float(z), cfg, cfg.beam
         self.obstacles = tuple(obstacles)
-        # the whole world as arrays once (circles, then faces, as _Scene orders them),
-        # and each obstacle's bounding circle (centre, radius): a batch of firings is
-        # evaluated on the obstacles within the ring's reach whose surface can face it
+        # the whole world as arrays once (circles, then faces, as _Scene orders them): a
+        # batch of firings is evaluated on the obstacles within the ring's reach whose
+        # surface can face it (``_near``)
         circles = [o for o in self.obstacles if isinstance(o, Circle)]
         faces = [o for o in self.obstacles if not isinstance(o, Circle)]
         self._full = _scene(tuple(circles + faces)) if self.obstacles else None
-        bound = [(o.x, o.y, o.radius) for o in circles] + [
-            (0.5 * (o.x0 + o.x1), 0.5 * (o.y0 + o.y1), 0.5 * math.hypot(o.x1 - o.x0, o.y1 - o.y0)) for o in faces]
-        self._bound = np.array(bound, float).reshape(-1, 3)
         self._scenes: dict[bytes, _Scene] = {}
         self.seed = seed
         self.rng = np.random.default_rng(seed)
@@ -347,29 +347,34 @@ class SimulatedRing:
 
     def _near(self, px: np.ndarray, py: np.ndarray) -> _Scene | None:
         """The world some sensor at (px, py) may hear: the obstacles whose bounding
-        circle comes within range_max of the sensors' bounding circle, less the faces
-        that turn their back on every sensor (a ray from outside a box meets a front
-        face first: a back face is never the first hit). Subsets are kept by their
-        members; where outlines cross is the whole world's (an extra crossing is only
-        an extra bearing to try)."""
+        circle (a face: its nearest point) comes within range_max of the sensors'
+        bounding circle, less the faces that turn their back on every sensor (a ray
+        from outside a box meets a front face first: a back face is never the first
+        hit), and where two kept outlines cross (a crossing on a culled one is out of
+        reach, or on a face turned away, in its own box's shadow). Subsets are kept
+        by their members."""
         full = self._full
         if full is None:
             return None
         cx, cy = 0.5 * (px.min() + px.max()), 0.5 * (py.min() + py.max())
-        spread = 0.5 * math.hypot(px.max() - px.min(), py.max() - py.min())
-        b = self._bound
-        keep = np.hypot(b[:, 0] - cx, b[:, 1] - cy) - b[:, 2] <= self.beam.range_max + spread
+        reach = self.beam.range_max + 0.5 * math.hypot(px.max() - px.min(), py.max() - py.min())
         m = len(full.circ)
-        f = full.face
-        front = ((px[:, None] - f[:, 0]) * f[:, 7] + (py[:, None] - f[:, 1]) * f[:, 8] > 0.0).any(axis=0)
-        keep[m:] &= front
+        c, f = full.circ, full.face
+        keep = np.empty(len(full.heights), bool)
+        keep[:m] = np.hypot(c[:, 0] - cx, c[:, 1] - cy) - c[:, 2] <= reach
+        # a face by its nearest point to the batch's centre (a wall's bounding circle is the room)
+        t = np.clip((cx - f[:, 0]) * f[:, 4] + (cy - f[:, 1]) * f[:, 5], 0.0, f[:, 6])
+        keep[m:] = np.hypot(f[:, 0] + t * f[:, 4] - cx, f[:, 1] + t * f[:, 5] - cy) <= reach
+        keep[m:] &= ((px[:, None] - f[:, 0]) * f[:, 7] + (py[:, None] - f[:, 1]) * f[:, 8] > 0.0).any(axis=0)
+        # a crossing on a face turned away is inside that box's shadow (a box is convex)
+        near_x = keep[full.crossed].all(axis=1)
         key = keep.tobytes()
         sc = self._scenes.get(key)
         if sc is None:
             if len(self._scenes) > 256:
                 self._scenes.clear()
-            sc = self._scenes[key] = _Scene(full.circ[keep[:m]], f[keep[m:]], full.heights[keep],
-                                            full.bottoms[keep], full.crossings)
+            sc = self._scenes[key] = _Scene(c[keep[:m]], f[keep[m:]], full.heights[keep], full.bottoms[keep],
+                                            full.crossings[near_x], np.empty((0, 2), int))
         return sc
 
     def _imperfect(self, r: np.ndarray) -> np.ndarray:

@@ -180,3 +180,44 @@ def test_an_obstacle_behind_another_is_not_heard():
     assert ring_ranges([0.0], [0.0], [0.0], 0.22, BEAM, [post])[0] == pytest.approx(1.4)
     assert not np.isfinite(ring_ranges([0.0], [0.0], [0.0], 0.22, BEAM, wall + [post])[0])
     assert not np.isfinite(dense_ranges([0.0], [0.0], [0.0], BEAM, wall + [post])[0])
+
+
+def _room(rng) -> list:
+    """A room of walls that overlap at the corners (thin boxes), with a box pushed
+    into a wall and a post against another: outlines that cross."""
+    w, h = rng.uniform(3.0, 8.0), rng.uniform(3.0, 5.0)
+    obs = box_faces(0.0, -h / 2 - 0.05, w + 0.2, 0.1, 0.0) + box_faces(0.0, h / 2 + 0.05, w + 0.2, 0.1, 0.0)
+    obs += box_faces(-w / 2 - 0.05, 0.0, 0.1, h + 0.2, 0.0) + box_faces(w / 2 + 0.05, 0.0, 0.1, h + 0.2, 0.0)
+    obs += box_faces(rng.uniform(-w / 3, w / 3), h / 2 - 0.1, *rng.uniform(0.3, 0.9, 2), rng.uniform(-0.6, 0.6))
+    obs.append(Circle(-w / 2 + 0.05, rng.uniform(-h / 3, h / 3), float(rng.uniform(0.1, 0.3))))
+    return obs
+
+
+def test_the_simulated_ring_in_rooms_is_the_dense_ray_cast():
+    """SimulatedRing evaluates each batch of firings on the obstacles within its reach
+    that can face it, and the crossings between those: in 30 rooms, from 4 poses each
+    (every group fired from its own), every sensor's reading is the dense cast's on
+    the whole room, within 2 mm."""
+    from dataclasses import replace
+
+    from harness.scenario import SonarCfg
+    from harness.sonar_ring import SimulatedRing
+    rng = np.random.default_rng(7)
+    cfg = replace(SonarCfg(), noise_m=0.0, noise_per_m=0.0, cutoff_deg=20.0, beam_deg=25.0, beam_vertical_deg=8.0)
+    heard = compared = 0
+    for _ in range(30):
+        obs = _room(rng)
+        ring = SimulatedRing(*SENSORS, 0.22, cfg, obs, 0)
+        for _ in range(4):
+            x, y, th = rng.uniform(-1.0, 1.0), rng.uniform(-0.8, 0.8), rng.uniform(-math.pi, math.pi)
+            ring.fire_all([(n, x, y, th) for n in range(ring.n_groups)])
+            got = ring.reading()[0]
+            c, s = math.cos(th), math.sin(th)
+            sx, sy = x + c * SENSORS[0] - s * SENSORS[1], y + s * SENSORS[0] + c * SENSORS[1]
+            dense = dense_ranges(sx, sy, SENSORS[2] + th, cfg.beam, obs, n=4000)
+            np.testing.assert_array_equal(np.isfinite(got), np.isfinite(dense), err_msg=f"{obs} {x, y, th}")
+            both = np.isfinite(got)
+            assert np.all(np.abs(got[both] - dense[both]) <= 2e-3)
+            heard += int(both.sum())
+            compared += len(got)
+    assert heard > 0.3 * compared          # the walls are heard, not mostly glanced off
