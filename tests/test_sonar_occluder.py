@@ -246,3 +246,39 @@ def test_paper_mission_rendered_with_occluders_from_sonar():
 def paper_ring_of(seed: int):
     paper = load_scenario(SCENARIO_DIR / "paper.yaml")
     return replace(paper, seed=seed, sensors=replace(paper.sensors, sonar=replace(paper.sensors.sonar, model="ring")))
+
+
+@pytest.mark.pybullet
+@pytest.mark.slow
+def test_robot_backend_drives_closed_loop_through_the_rendered_world(paper_ring, tmp_path):
+    """The robot backend on its fakes with RenderedCamera: each frame is rendered at
+    the pose the fake motor node's wheels and pan reached, so the base drives through
+    the scenario's world. Every detection lies where the exact projection of the
+    target from that pose puts it (within 1.5 px), and the base has moved."""
+    from drivers.robot.fakes import FakeNodes, RenderedCamera, start_frame_circles, write_scenario_calibration
+    from harness.run import run_scenario
+
+    sc = with_control(replace(paper_ring, duration=6.0), {"occluders": "sonar"}, "test")
+    cal = write_scenario_calibration(sc, tmp_path / "cal.yaml")
+    ch = f"cl-{uuid.uuid4().hex[:6]}"
+    with FakeNodes(ch, "virtual", sc.robot.urdf, start_frame_circles(sc)) as nodes:
+        nodes.motor.pos[2] = sc.start.pan           # the pan encoder is absolute
+        cam = RenderedCamera(sc, nodes.motor)
+        s = run_scenario(sc, "robot", tmp_path / "run", plots=False,
+                         driver_options={"interface": "virtual", "channel": ch, "camera": cam,
+                                         "calibration": str(cal)})
+    rows = list(csv.DictReader(open(tmp_path / "run" / "trace.csv")))
+    poses = cam.poses[1:]                           # the first frame is the activation's
+    assert len(poses) == len(rows) == s["steps"] and s["lost_steps"] == 0
+    worst = 0.0
+    seen = [(r, p) for r, p in zip(rows, poses) if int(r["visible"]) == 4]     # (else partly hidden)
+    assert len(seen) > 0.8 * len(rows)
+    for r, (x, y, th, pan) in seen:
+        f = _features(sc, world.RobotState(x, y, th, pan))
+        got = np.array([[float(r[f"u{i}"]), float(r[f"v{i}"])] for i in range(4)])
+        worst = max(worst, float(np.abs(got - f.points_px).max()))
+    assert worst <= 1.5, worst
+    # and the view followed the base: it moved, and the target moved in the image
+    assert math.hypot(poses[-1][0] - poses[0][0], poses[-1][1] - poses[0][1]) > 0.05
+    u0 = [float(r["u0"]) for r, _ in seen]
+    assert max(u0) - min(u0) > 20.0, (min(u0), max(u0))

@@ -308,6 +308,15 @@ class PyBulletDriver(Driver):
         self.ring.fire_all([(g, x, y, yaw) for g in range(self.ring.n_groups)])
         return self.ring.reading()[0]
 
+    def render_at(self, st: world.RobotState) -> np.ndarray:
+        """The camera's RGB image with the robot put at ``st`` (the robot backend's
+        closed-loop fake camera, ``drivers.robot.fakes.RenderedCamera``). Active only."""
+        self._require_active("render_at")
+        self._place(st)
+        _, C, R, _, _ = self._state()
+        rgb, _ = self.renderer.render(self.intr, C, R, self.proj)
+        return rgb
+
     def _on_close(self) -> None:
         if self.client is not None:             # the shared connection outlives the run
             self.cid = None

@@ -99,7 +99,10 @@ class RobotDriver(Driver):
         if not (self.camera_timeout > 0 and self.sonar_timeout > 0):
             raise DriverConfigurationError(f"robot: the sensor timeouts must be > 0, got camera "
                                            f"{self.camera_timeout} s, sonar {self.sonar_timeout} s")
-        self.camera = CameraStream(o.get("camera", 0), self.cal.width, self.cal.height)
+        cam = o.get("camera", 0)
+        # a stand-in with CameraStream's interface (open, start, latest, close), from
+        # Python only: drivers.robot.fakes.RenderedCamera
+        self.camera = cam if hasattr(cam, "latest") else CameraStream(cam, self.cal.width, self.cal.height)
         self.camera.open()
         self.link = CanLink("robot", sc, o.get("channel", "can0"), o.get("interface"),
                             o.get("bitrate"), o.get("log"), float(o.get("lead_ms", 30.0)),

@@ -5,11 +5,15 @@
   calibration file; ``VideoCapture`` plays it as the camera.
 - ``FakeNodes``: the motor node and a sonar node on the same bus (vcan0, or the
   in-process virtual bus), each with its own handle, as separate boards would be.
+- ``RenderedCamera``: a camera that closes the loop, rendering the scenario's world
+  from the pose the fake motor node has driven to.
 """
 
 from __future__ import annotations
 
+import math
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -42,6 +46,82 @@ def record_camera_video(sc, path: str | Path, frames: int = 60, fps: float = 30.
     tmp.replace(path)
     write_calibration(calibration_path(path), camera_matrix(sc.camera), np.zeros(5), w, h)
     return path
+
+
+class RenderedCamera:
+    """A camera for ``--driver robot`` off the robot that closes the loop: each frame
+    is rendered by the PyBullet backend's camera from the pose the fake motor node's
+    wheels and pan have reached (its wheel positions integrated from the scenario's
+    start, the pan at the node's pan position), so the robot backend drives through
+    the scenario's world. Pass it as the ``camera`` driver option, from Python, with
+    ``write_scenario_calibration``'s file as ``calibration``. A frame is rendered
+    when the loop asks for one (the loop's period, not a camera's 30 Hz)."""
+
+    def __init__(self, sc, motor, renderer: str = "auto"):
+        self.sc, self.motor, self.renderer = sc, motor, renderer
+        self.spec = f"rendered from the fake motor node's odometry ({sc.name})"
+        self.fps, self.cap, self.frames = 1.0 / sc.Ts, None, 0
+        self.poses: list[tuple] = []        # each frame's (x, y, θ, pan), in the order rendered
+        self._sim = None
+
+    def open(self) -> None:
+        import drivers
+        from harness import world
+
+        self._sim = drivers.create("pybullet", self.sc, sensors="rendered", renderer=self.renderer).__enter__()
+        st = self.sc.start_state()
+        self._pose = [st.x, st.y, st.theta]
+        self._wheels = None
+        self._world = world
+
+    def start(self) -> None:
+        pass
+
+    def _odometry(self) -> tuple[float, float, float, float]:
+        """The base pose (world) and the pan angle from the node's encoders."""
+        from drivers.can.codec import body_velocity
+
+        with self.motor._lock:
+            left, right, pan = self.motor.pos
+        if self._wheels is not None:
+            g = self.sc.robot
+            ds, dth = body_velocity(left - self._wheels[0], right - self._wheels[1], g.wheel_radius,
+                                    g.wheel_separation)
+            mid = self._pose[2] + 0.5 * dth
+            self._pose = [self._pose[0] + ds * math.cos(mid), self._pose[1] + ds * math.sin(mid),
+                          self._pose[2] + dth]
+        self._wheels = (left, right)
+        return (*self._pose, pan)
+
+    def latest(self, timeout_s: float) -> tuple[np.ndarray, float]:
+        x, y, theta, pan = self._odometry()
+        rgb = self._sim.render_at(self._world.RobotState(x, y, theta, pan))
+        self.frames += 1
+        self.poses.append((x, y, theta, pan))
+        return np.ascontiguousarray(rgb), time.monotonic()
+
+    def close(self) -> None:
+        if self._sim is not None:
+            self._sim.close()
+            self._sim = None
+
+
+def write_scenario_calibration(sc, path: str | Path) -> Path:
+    """The scenario's intrinsics (no distortion) as the robot backend's calibration file."""
+    from drivers.robot.camera import write_calibration
+    from harness.sensors import camera_matrix
+
+    write_calibration(path, camera_matrix(sc.camera), np.zeros(5), sc.camera.width, sc.camera.height)
+    return Path(path)
+
+
+def start_frame_circles(sc) -> list[tuple[float, float, float]]:
+    """The scenario's cylinders in the robot frame of its start (the fake sonar board's
+    world, which it keeps fixed by the wheels' odometry)."""
+    st = sc.start_state()
+    c, s = math.cos(st.theta), math.sin(st.theta)
+    return [(c * (o.x - st.x) + s * (o.y - st.y), -s * (o.x - st.x) + c * (o.y - st.y), o.radius)
+            for o in sc.obstacles]
 
 
 def calibration_path(video: str | Path) -> Path:
