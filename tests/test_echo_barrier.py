@@ -51,27 +51,35 @@ def test_carried_points_are_the_world_points_seen_from_the_new_pose(seed):
 
 def test_memory_keeps_what_the_ring_cannot_hear_and_drops_what_it_can(sonar_layout):
     """A point heard at 0.30 m ahead stays once the base has driven to within the
-    blanking range of it, for keep_s; an echo the ring could hear again and did not
-    is gone the next period."""
+    blanking range of it, however long the base stands there, until it has driven
+    keep_m; an echo the ring could hear again and did not is gone the next period."""
     n = len(sonar_layout.x)
     front = int(np.argmin(np.abs(sonar_layout.yaw)))
     r = np.full(n, np.inf)
     r[front] = 0.30
-    mem = EchoMemory(keep_s=3.0, within=0.7)
-    first = mem(r, sonar_layout, sonar_layout, 0.0, 0.0, 0.0)
+    mem = EchoMemory(keep_m=1.0, within=0.7)
+    first = mem(r, sonar_layout, sonar_layout, 0.0, 0.0)
     assert len(first) == ARC_POINTS
     none = np.full(n, np.inf)
     # 0.2 m on: the points are 0.10 m from the front sensor, inside its 0.15 m blanking range
-    kept = mem(none, sonar_layout, sonar_layout, 0.15, 0.20, 0.0)
+    kept = mem(none, sonar_layout, sonar_layout, 0.20, 0.0)
     assert len(kept) == ARC_POINTS and not audible(kept, sonar_layout, EchoMemory.MARGIN).any()
     np.testing.assert_allclose(kept[:, 0], first[:, 0] - 0.20, atol=1e-12)
-    assert len(mem(none, sonar_layout, sonar_layout, 3.0, 0.20, 0.0)) == ARC_POINTS
-    assert len(mem(none, sonar_layout, sonar_layout, 3.2, 0.20, 0.0)) == 0          # older than keep_s
+    for _ in range(100):                            # standing still: 15 s of periods
+        assert len(mem(none, sonar_layout, sonar_layout, 0.20, 0.0)) == ARC_POINTS
+    # turning on the spot, 0.3 rad one way and back (0.15 m of path each at TURN_M): the
+    # points stay blind, and go once the path since they were heard passes keep_m
+    path, heading = 0.20, 0.0
+    while path + 0.15 <= 1.0:
+        heading = 0.3 - heading
+        path += 0.15
+        assert len(mem(none, sonar_layout, sonar_layout, 0.20, heading)) == ARC_POINTS, path
+    assert len(mem(none, sonar_layout, sonar_layout, 0.20, 0.3 - heading)) == 0
     # heard at 0.40 m and not again: the ring hears there, and the point goes
     r[front] = 0.40
     mem.reset()
-    assert len(mem(r, sonar_layout, sonar_layout, 0.0, 0.0, 0.0)) == ARC_POINTS
-    assert len(mem(none, sonar_layout, sonar_layout, 0.15, 0.0, 0.0)) == 0
+    assert len(mem(r, sonar_layout, sonar_layout, 0.0, 0.0)) == ARC_POINTS
+    assert len(mem(none, sonar_layout, sonar_layout, 0.0, 0.0)) == 0
 
 
 @pytest.mark.parametrize("seed", range(8))

@@ -64,21 +64,25 @@ def audible(points: np.ndarray, layout: SonarLayout, margin: float) -> np.ndarra
 class EchoMemory:
     """Each sensor's latest confirmed echo as arc points, and the earlier points that
     now lie where no sensor can hear them (the blanking range, between cones),
-    carried on the odometry for at most ``keep_s``; those within ``within`` of M (m).
-    An earlier point that some sensor can hear is the business of that sensor's
-    latest reading: a surface still there echoes again (or faces away from it)."""
+    carried on the odometry while the base has driven less than ``keep_m`` since
+    they were heard (obstacles are static: a base standing still keeps them, one
+    that drives accumulates the odometry's error on them); those within ``within``
+    of M (m). An earlier point that some sensor can hear is the business of that
+    sensor's latest reading: a surface still there echoes again (or faces away)."""
 
     MARGIN = 0.05       # m: a point this close to the blanking range may not be heard (the range's noise)
+    TURN_M = 0.5        # m of path a radian of turn counts for (a point half a metre from M)
 
-    def __init__(self, keep_s: float = 3.0, within: float = 0.7):
-        self.keep_s, self.within = float(keep_s), float(within)
+    def __init__(self, keep_m: float = 1.0, within: float = 0.7):
+        self.keep_m, self.within = float(keep_m), float(within)
         self.reset()
 
     def reset(self) -> None:
-        self._pts, self._born, self._odo = np.empty((0, 2)), np.empty(0), None
+        # the points, the path driven when each was heard, the odometry then, the path so far
+        self._pts, self._born, self._odo, self._path = np.empty((0, 2)), np.empty(0), None, 0.0
 
-    def __call__(self, ranges: np.ndarray, layout: SonarLayout, now: SonarLayout, t: float,
-                 l: float, heading: float | None) -> np.ndarray:
+    def __call__(self, ranges: np.ndarray, layout: SonarLayout, now: SonarLayout, l: float,
+                 heading: float | None) -> np.ndarray:
         """This period's confirmed ``ranges`` (inf: none, or unconfirmed) from sensors
         at ``layout`` (where each fired, in the current robot frame); ``now``: the
         ring where it is now. Returns the points (N, 2), robot frame."""
@@ -87,13 +91,15 @@ class EchoMemory:
             self.reset()
             return fresh
         old, born = self._pts, self._born
+        if self._odo is not None:
+            self._path += abs(l - self._odo[0]) + self.TURN_M * abs(heading - self._odo[1])
         if len(old):
             old = carry(old, self._odo, l, heading)
-            keep = (t - born <= self.keep_s + 1e-9) & (np.hypot(old[:, 0], old[:, 1]) <= self.within)
+            keep = (self._path - born <= self.keep_m + 1e-9) & (np.hypot(old[:, 0], old[:, 1]) <= self.within)
             keep &= ~audible(old, now, self.MARGIN)
             old, born = old[keep], born[keep]
         fresh = fresh[np.hypot(fresh[:, 0], fresh[:, 1]) <= self.within]
         self._pts = np.concatenate([old, fresh])
-        self._born = np.concatenate([born, np.full(len(fresh), t)])
+        self._born = np.concatenate([born, np.full(len(fresh), self._path)])
         self._odo = (l, heading)
         return self._pts

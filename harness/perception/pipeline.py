@@ -176,7 +176,7 @@ class Perception:
             obstacle, obstacles = sonar.model, tuple(sonar.models)
             if self.echoes is not None and self.tracker.confirmed is not None:
                 echoes = self.echoes(self.tracker.confirmed, fired if fired is not None else self.sonar_layout,
-                                     self.sonar_layout, obs.t, obs.l, obs.heading)
+                                     self.sonar_layout, obs.l, obs.heading)
             t0 = self._t("sonar_fit", t0)
         if self.sonar_occluder is not None and obs.sonar is not None:
             occluder = self.sonar_occluder(obs.sonar, obs.l, obs.heading, obs.phi, features, fired, obs.sonar_t)
