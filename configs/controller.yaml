@@ -20,6 +20,7 @@ d_occ_min_px: 1.0      # e_occ saturation
 # barrier on every obstacle within d+ (ḋ_i ≥ −γ (d_i − d_safe)) and the blocked stop.
 clutter: barrier
 d_safe: 0.36           # m from M: the footprint reaches 0.26 m
+d_safe_echo: 0.335     # m from M: the same barrier on the sonar's echoes (0.26 m + 7.5 cm)
 barrier_gamma: 2.0     # 1/s (γ·Ts < 1)
 blocked_after_s: 5.0   # s the barrier may hold the base still before the run ends blocked
 # Occlusion (docs/reference.md, "Occlusions"): `avoid` is the paper alone (eq. 8-13, μ_oa; a

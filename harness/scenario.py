@@ -465,11 +465,13 @@ def _check_d_minus(sc: Scenario, where: Path, key: str) -> None:
                           f"{reach:.3f} m (its collision geometry), plus a margin of {D_MINUS_MARGIN} m: "
                           f"d_minus must be at least {reach + D_MINUS_MARGIN:.3f} m")
     # the clutter barrier's distance: the body must stay clear of every obstacle at it
-    if sc.control.clutter == "barrier" and sc.control.d_safe < reach + D_MINUS_MARGIN:
-        safe_key = key.rsplit("d_minus", 1)[0] + "d_safe"
-        raise ConfigError(where, safe_key, f"{sc.control.d_safe} m is less than the robot's reach from M, "
-                          f"{reach:.3f} m, plus a margin of {D_MINUS_MARGIN} m: the barrier would let the body touch "
-                          f"an obstacle (d_safe must be at least {reach + D_MINUS_MARGIN:.3f} m)")
+    for name in ("d_safe", "d_safe_echo"):
+        d = getattr(sc.control, name)
+        if sc.control.clutter == "barrier" and d < reach + D_MINUS_MARGIN - 1e-9:
+            safe_key = key.rsplit("d_minus", 1)[0] + name
+            raise ConfigError(where, safe_key, f"{d} m is less than the robot's reach from M, "
+                              f"{reach:.3f} m, plus a margin of {D_MINUS_MARGIN} m: the barrier would let the body "
+                              f"touch an obstacle ({name} must be at least {reach + D_MINUS_MARGIN:.3f} m)")
 
 
 def resolve_scenario(name: str | None) -> Path:

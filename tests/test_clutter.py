@@ -304,15 +304,18 @@ def test_a_d_safe_inside_the_footprint_is_a_configuration_error(tmp_path):
 
     from harness.config import ConfigError
     ctrl = yaml.safe_load((SCENARIO_DIR.parent / "controller.yaml").read_text())
-    for clutter, fails in (("barrier", True), ("paper", False)):
-        (tmp_path / "controller.yaml").write_text(yaml.safe_dump({**ctrl, "d_safe": 0.28, "clutter": clutter}))
+    cases = (("barrier", {"d_safe": 0.28, "d_safe_echo": 0.28}, "d_safe"),
+             ("barrier", {"d_safe_echo": 0.28}, "d_safe_echo"),
+             ("paper", {"d_safe": 0.28, "d_safe_echo": 0.28}, None))
+    for clutter, bad, key in cases:
+        (tmp_path / "controller.yaml").write_text(yaml.safe_dump({**ctrl, **bad, "clutter": clutter}))
         sc = yaml.safe_load((SCENARIO_DIR / "nominal.yaml").read_text())
         sc.update(robot=str(SCENARIO_DIR.parent / "robot.yaml"), control="controller.yaml")
         (tmp_path / "s.yaml").write_text(yaml.safe_dump(sc))
-        if fails:
+        if key is not None:
             with pytest.raises(ConfigError) as e:
                 load_scenario(tmp_path / "s.yaml")
-            assert str(tmp_path / "controller.yaml") in str(e.value) and "d_safe" in str(e.value) \
+            assert str(tmp_path / "controller.yaml") in str(e.value) and e.value.key == key \
                 and "0.26" in str(e.value), str(e.value)
         else:
             load_scenario(tmp_path / "s.yaml")
@@ -349,7 +352,8 @@ def test_bad_clutter_settings_name_their_key():
     from harness.control import ParameterError
     base = dataclasses.asdict(_SC.control)
     for key, value, why in (("clutter", "walls", "must be one of"), ("barrier_gamma", 7.0, "γ·Ts must be < 1"),
-                            ("d_safe", 0.45, "inside ξ−"), ("blocked_after_s", 0.0, "must be a finite number > 0")):
+                            ("d_safe", 0.45, "inside ξ−"), ("blocked_after_s", 0.0, "must be a finite number > 0"),
+                            ("d_safe_echo", 0.40, "must not exceed d_safe")):
         with pytest.raises(ParameterError) as e:
             type(_SC.control)(**{**base, key: value}).check_period(_SC.Ts)
         assert e.value.name == key and why in str(e.value), (key, str(e.value))

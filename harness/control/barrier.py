@@ -78,12 +78,13 @@ def point_bounds(points, d_safe: float, gamma: float) -> tuple[float, float]:
     return lo, hi
 
 
-def apply_barrier(v: float, obstacles, d_safe: float, gamma: float, points=None) -> BarrierResult:
-    """``v`` clipped into the barrier's interval (the obstacles' and the ``points``');
-    0 when the interval is empty."""
+def apply_barrier(v: float, obstacles, d_safe: float, gamma: float, points=None,
+                  d_safe_points: float | None = None) -> BarrierResult:
+    """``v`` clipped into the barrier's interval (the obstacles' at ``d_safe``, the
+    ``points``' at ``d_safe_points``, default ``d_safe``); 0 when the interval is empty."""
     lo, hi = v_bounds(obstacles, d_safe, gamma)
     if points is not None and len(points):
-        plo, phi = point_bounds(points, d_safe, gamma)
+        plo, phi = point_bounds(points, d_safe if d_safe_points is None else d_safe_points, gamma)
         lo, hi = max(lo, plo), min(hi, phi)
     if lo > hi:
         return BarrierResult(0.0, lo, hi, v != 0.0)

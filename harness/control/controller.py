@@ -439,7 +439,7 @@ class Controller:
         the target in view. Only a base slowed down (0 ≤ v < eq. 18's) is re-solved:
         one the barrier leaves backing away keeps eq. 18's ω."""
         p = self.p
-        res = apply_barrier(float(q[0]), near, p.d_safe, p.barrier_gamma, echoes)
+        res = apply_barrier(float(q[0]), near, p.d_safe, p.barrier_gamma, echoes, p.d_safe_echo)
         if not res.active:
             return q
         slowed = 0.0 <= res.v < q[0]          # held back, not driven backwards out of d_safe
@@ -463,7 +463,7 @@ class Controller:
         it by less than π): circling an obstacle or a ring of them. A blocked robot
         is commanded to zero."""
         p = self.p
-        res = apply_barrier(float(cmd[0]), near, p.d_safe, p.barrier_gamma, echoes)
+        res = apply_barrier(float(cmd[0]), near, p.d_safe, p.barrier_gamma, echoes, p.d_safe_echo)
         held_back = res.active or self._pre_clipped(cmd, near, echoes)
         if res.active:
             cmd = cmd.copy()
@@ -481,6 +481,6 @@ class Controller:
         saturation, which then met it exactly)."""
         lo, hi = v_bounds(near, self.p.d_safe, self.p.barrier_gamma)
         if echoes is not None:
-            plo, phi = point_bounds(echoes, self.p.d_safe, self.p.barrier_gamma)
+            plo, phi = point_bounds(echoes, self.p.d_safe_echo, self.p.barrier_gamma)
             lo, hi = max(lo, plo), min(hi, phi)
         return cmd[0] >= hi - 1e-9 or cmd[0] <= lo + 1e-9

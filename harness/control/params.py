@@ -93,6 +93,8 @@ class ControlParams:
     clutter: Literal["paper", "barrier"] = "barrier"    # the paper's law alone, or a barrier on every
                                                         # obstacle within d+ (docs/clutter.md)
     d_safe: float = 0.36            # m from M: the barrier's distance, inside ξ− and clear of the footprint
+    d_safe_echo: float = 0.335      # m from M: the barrier's distance from the sonar's echoes (a surface heard,
+                                    # not a fitted circle: the footprint's reach and the margin alone)
     barrier_gamma: float = 2.0      # 1/s: the barrier's rate γ (ḋ ≥ −γ (d − d_safe)); γ·Ts < 1
     blocked_after_s: float = 5.0    # s the barrier may hold the base still before the run ends blocked
     occlusion: Literal["avoid", "accept", "both"] = "both"  # avoid occlusions (the paper), accept them and
@@ -115,7 +117,7 @@ class ControlParams:
 
     def __post_init__(self) -> None:
         for n in ("lambda_vs", "lambda_oa", "lambda_ob", "beta_oa", "beta_ob", "k", "v_r",
-                  "leave_tolerance", "d_occ_min_px", "d_safe", "barrier_gamma", "blocked_after_s", "max_estimate_age_s",
+                  "leave_tolerance", "d_occ_min_px", "d_safe", "d_safe_echo", "barrier_gamma", "blocked_after_s", "max_estimate_age_s",
                   "reanchor_warn_px"):
             _positive(n, getattr(self, n))
         for n in ("D_minus", "D_0", "D_plus", "d_minus", "d_0", "d_plus"):
@@ -135,6 +137,9 @@ class ControlParams:
         if self.d_safe >= self.d_minus:
             raise ParameterError("d_safe", f"the barrier's distance must lie inside ξ− (below d- = {self.d_minus}), "
                                  f"got {self.d_safe}")
+        if self.d_safe_echo > self.d_safe:
+            raise ParameterError("d_safe_echo", f"the echoes' distance must not exceed d_safe = {self.d_safe}, "
+                                 f"got {self.d_safe_echo}")
         if self.clutter not in CLUTTER:
             raise ParameterError("clutter", f"must be one of {CLUTTER}, got {self.clutter!r}")
         if self.occlusion not in OCCLUSION:
