@@ -21,6 +21,7 @@ import math
 
 import numpy as np
 
+from harness.perception.tracker import _motion
 from harness.sensors import SonarLayout
 
 ARC_POINTS = 5          # points across a cone's arc (its edges, its axis and between)
@@ -28,12 +29,9 @@ ARC_POINTS = 5          # points across a cone's arc (its edges, its axis and be
 
 def carry(points: np.ndarray, odo: tuple, l: float, heading: float) -> np.ndarray:
     """Points (N, 2) in the robot frame at odometry ``odo`` = (l, heading) carried to
-    the robot frame at (l, heading): the base drove an arc of length Δl turning by
-    Δθ, whose chord lies along the mean heading."""
-    dl, dth = l - odo[0], heading - odo[1]
-    chord = dl * (math.sin(0.5 * dth) / (0.5 * dth) if abs(dth) > 1e-9 else 1.0)
-    x = points[:, 0] - chord * math.cos(0.5 * dth)
-    y = points[:, 1] - chord * math.sin(0.5 * dth)
+    the robot frame at (l, heading), by the tracker's arc (``tracker._motion``)."""
+    _, dth, (dx, dy) = _motion(odo, l, heading)
+    x, y = points[:, 0] - dx, points[:, 1] - dy
     c, s = math.cos(dth), math.sin(dth)
     return np.column_stack([c * x + s * y, -s * x + c * y])
 
