@@ -253,9 +253,13 @@ def paper_ring_of(seed: int):
 def test_robot_backend_drives_closed_loop_through_the_rendered_world(paper_ring, tmp_path):
     """The robot backend on its fakes with RenderedCamera: each frame is rendered at
     the pose the fake motor node's wheels and pan reached, so the base drives through
-    the scenario's world. Every detection lies where the exact projection of the
-    target from that pose puts it (within 1.5 px), and the base has moved."""
+    the scenario's world. Wherever the exact view from that pose has every marker
+    whole in the image and unhidden, the detector reports the 4 points, where the
+    exact projection puts them (within 1.5 px); and the base has moved. (How far it
+    gets in 6 s of wall time depends on the host's load, so the frames are judged
+    against their own poses, not counted.)"""
     from drivers.robot.fakes import FakeNodes, RenderedCamera, start_frame_circles, write_scenario_calibration
+    from harness import board
     from harness.run import run_scenario
 
     sc = with_control(replace(paper_ring, duration=6.0), {"occluders": "sonar"}, "test")
@@ -270,13 +274,20 @@ def test_robot_backend_drives_closed_loop_through_the_rendered_world(paper_ring,
     rows = list(csv.DictReader(open(tmp_path / "run" / "trace.csv")))
     poses = cam.poses[1:]                           # the first frame is the activation's
     assert len(poses) == len(rows) == s["steps"] and s["lost_steps"] == 0
-    worst = 0.0
-    seen = [(r, p) for r, p in zip(rows, poses) if int(r["visible"]) == 4]     # (else partly hidden)
-    assert len(seen) > 0.8 * len(rows)
-    for r, (x, y, th, pan) in seen:
-        f = _features(sc, world.RobotState(x, y, th, pan))
+    t = sc.target
+    marks = board.markers(t.position, t.yaw, t.size)
+    worst, seen = 0.0, []
+    for r, (x, y, th, pan) in zip(rows, poses):
+        C, R = world.camera_pose(world.RobotState(x, y, th, pan), sc.robot.Dx, sc.robot.a, sc.robot.b,
+                                 sc.robot.camera_height)
+        view = world.observe_target(sc.points, C, R, sc.cylinders, sc.camera, marks, sc.boxes_world)
+        if not (view.in_image.all() and not view.occluded.any()):
+            continue                                # partly hidden: the detector may see fewer
+        assert int(r["visible"]) == 4, (r["t"], r["visible"])
+        seen.append((r, (x, y, th, pan)))
         got = np.array([[float(r[f"u{i}"]), float(r[f"v{i}"])] for i in range(4)])
-        worst = max(worst, float(np.abs(got - f.points_px).max()))
+        worst = max(worst, float(np.abs(got - np.column_stack([view.u, view.v])).max()))
+    assert len(seen) >= 10, len(seen)
     assert worst <= 1.5, worst
     # and the view followed the base: it moved, and the target moved in the image
     assert math.hypot(poses[-1][0] - poses[0][0], poses[-1][1] - poses[0][1]) > 0.05
