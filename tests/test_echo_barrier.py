@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from harness import world
-from harness.control.barrier import apply_barrier, point_bounds
+from harness.control.barrier import ABEAM_DEG, apply_barrier, point_bounds
 from harness.perception.echoes import ARC_POINTS, EchoMemory, arc_points, audible, carry
 
 
@@ -90,8 +90,10 @@ def test_point_bounds_against_finite_differences(seed):
     rng = np.random.default_rng(seed)
     d_safe, gamma, h = 0.36, 2.0, 1e-7
     pts = rng.uniform(-0.8, 0.8, (12, 2))
-    # outside d_safe (inside it the interval can close to [0, 0]: the next test)
-    pts = pts[np.hypot(pts[:, 0], pts[:, 1]) > d_safe + 0.02]
+    # outside d_safe (inside it the interval can close to [0, 0]: the next test), and
+    # out of the abeam band, which does not bind (test_points_abeam_do_not_bind)
+    d = np.hypot(pts[:, 0], pts[:, 1])
+    pts = pts[(d > d_safe + 0.02) & (np.abs(pts[:, 0]) > math.sin(math.radians(ABEAM_DEG + 1)) * d)]
     lo, hi = point_bounds(pts, d_safe, gamma)
 
     def meets(v):
@@ -107,6 +109,42 @@ def test_points_on_either_side_inside_d_safe_hold_the_base():
     res = apply_barrier(0.3, [], 0.36, 2.0, np.array([[0.3, 0.0], [-0.3, 0.0]]))
     assert res.v == 0.0 and res.active
     assert apply_barrier(0.3, [], 0.36, 2.0, np.array([[2.0, 0.0]])).v == 0.3       # far: nothing binds
+
+
+def test_points_abeam_do_not_bind():
+    """Inside d_safe, a point 14° ahead of abeam leaves v alone (a base sliding past
+    an obstacle is not held beside it); at 16° ahead it holds the base still."""
+    def at(deg, d=0.3):
+        a = math.radians(90.0 - deg)                # bearing from the heading
+        return np.array([[d * math.cos(a), d * math.sin(a)]])
+    assert apply_barrier(0.3, [], 0.36, 2.0, at(ABEAM_DEG - 1)).v == 0.3
+    assert apply_barrier(0.3, [], 0.36, 2.0, at(ABEAM_DEG + 1)).v == 0.0
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_a_base_driving_under_the_barrier_keeps_d_cos15_from_every_point(seed):
+    """A base asked to drive straight on at 0.3 m/s (and to turn at a random rate)
+    past random points, its v clipped by the barrier each 150 ms period and its pose
+    integrated exactly: no point ever comes nearer than min(d_0, d_safe)·cos 15°
+    (d_0: its distance at the start), however the abeam band lets it pass."""
+    rng = np.random.default_rng(seed)
+    d_safe, gamma, T = 0.36, 2.0, 0.15
+    pts = rng.uniform(-1.2, 1.2, (40, 2))
+    pts = pts[np.hypot(pts[:, 0], pts[:, 1]) > 0.15]
+    floor = np.minimum(np.hypot(pts[:, 0], pts[:, 1]), d_safe) * math.cos(math.radians(ABEAM_DEG))
+    x = y = th = 0.0
+    worst = np.inf
+    for _ in range(200):
+        c, s_ = math.cos(th), math.sin(th)
+        rel = np.column_stack([c * (pts[:, 0] - x) + s_ * (pts[:, 1] - y), -s_ * (pts[:, 0] - x) + c * (pts[:, 1] - y)])
+        v = apply_barrier(0.3, [], d_safe, gamma, rel).v
+        w = float(rng.uniform(-0.6, 0.6))
+        for _ in range(30):                          # the period's motion, finely
+            x, y, th = x + v * math.cos(th) * T / 30, y + v * math.sin(th) * T / 30, th + w * T / 30
+            worst = min(worst, float(np.min(np.hypot(pts[:, 0] - x, pts[:, 1] - y) - floor)))
+    # the period's discretisation: a point may leave the band within a period of 4.5 cm
+    # of travel and 5° of turn, closing by at most 4.5·sin 20° ≈ 1.5 cm; seen: 5 mm
+    assert worst >= -0.01, worst
 
 
 @pytest.mark.slow

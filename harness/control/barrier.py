@@ -64,13 +64,23 @@ def v_bounds(obstacles, d_safe: float, gamma: float) -> tuple[float, float]:
     return lo, hi
 
 
+ABEAM_DEG = 15.0        # points this close to abeam do not bind (see point_bounds)
+
+
 def point_bounds(points, d_safe: float, gamma: float) -> tuple[float, float]:
     """(v_lo, v_hi) of the same constraint on points (N, 2) of the robot frame, each
     an obstacle of radius 0 (the sonar's echoes, ``harness.perception.echoes``):
-    d_i = |p_i|, cos n_i = −p_x/|p_i|."""
+    d_i = |p_i|, cos n_i = −p_x/|p_i|.
+
+    Points within ``ABEAM_DEG`` of abeam are left out. An echo's arc spreads over the
+    cone, so a base sliding past an obstacle always has arc points just ahead of
+    abeam; inside d_safe each bounds v by 0 and holds the base still beside the
+    obstacle. Left out, such a point comes no closer than d·cos 15° (0.966 d, the
+    closest approach of a straight line passing it at 75° off the heading), and a turn
+    towards it brings it out of the band and back under the barrier."""
     p = np.asarray(points, float).reshape(-1, 2)
     d = np.hypot(p[:, 0], p[:, 1])
-    ok = d > 1e-9
+    ok = (d > 1e-9) & (np.abs(p[:, 0]) >= math.sin(math.radians(ABEAM_DEG)) * d)
     c, b = -p[ok, 0] / d[ok], gamma * np.maximum(d[ok] - d_safe, 0.0)
     ahead, behind = c < -1e-9, c > 1e-9
     hi = float(np.min(b[ahead] / -c[ahead])) if ahead.any() else math.inf
