@@ -77,7 +77,8 @@ UNDISTORT_CRITERIA = (3, 50, 1e-9)      # cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRI
 @dataclass(frozen=True)
 class SonarLayout:
     """Sensor positions (x, y) and axis directions ``yaw`` in the robot frame (M at
-    the origin, x forward), horizontal half-beam, and range limits."""
+    the origin, x forward), horizontal half-beam, range limits, and the specular
+    cut-off (rad: a surface seen farther off its normal gives no echo; π/2: any)."""
 
     x: np.ndarray
     y: np.ndarray
@@ -86,6 +87,7 @@ class SonarLayout:
     range_min: float
     range_max: float
     noise_m: float = 0.01
+    cutoff: float = math.pi / 2
 
     def __post_init__(self):
         # the sensor positions as Python floats, for the per-fit plausibility test
@@ -100,7 +102,7 @@ class SonarLayout:
         F = np.asarray(frames, float)
         return cls(x=F[:, 0, 3].copy(), y=F[:, 1, 3].copy(), yaw=np.arctan2(F[:, 1, 0], F[:, 0, 0]),
                    half_beam=math.radians(cfg.beam_deg) / 2, range_min=cfg.range_min, range_max=cfg.range_max,
-                   noise_m=cfg.noise_m)
+                   noise_m=cfg.noise_m, cutoff=math.radians(getattr(cfg, "cutoff_deg", 90.0)))
 
 
 _MISS_SLOPE = 10.0        # fit surrogate for a cone the circle misses (see _predicted_ranges)

@@ -73,15 +73,41 @@ def facing_echoes(layout: SonarLayout, cx: float, cy: float, rho: float) -> np.n
     return np.where(facing, dist - rho, np.inf)
 
 
+#: m: how far inside a cone's echoing reach a circle must come for that cone's
+#: silence to contradict it (the fitted centre's error across the beam)
+GRAZE_MARGIN = 0.03
+
+
+def grazing_echoes(layout: SonarLayout, cx: float, cy: float, rho: float, margin: float = 0.0) -> np.ndarray:
+    """Each sensor's echo from a convex circle on the ring's rule (``harness.sonar_ring``:
+    the nearest point in the cone whose normal lies within ``layout.cutoff`` of the
+    direction back to the sensor); inf where none. The ray of the cone nearest the
+    centre lies φ = max(ψ − half-beam, 0) off the centre's direction (ψ: the centre's
+    bearing off the axis); it meets the circle at incidence asin(dist·sin φ / ρ), so
+    it echoes when dist·sin φ ≤ ρ·sin(cutoff) − ``margin``, at range dist·cos φ −
+    √(ρ² − dist² sin² φ). With the centre inside the cone (φ = 0) it always does, at
+    dist − ρ, whatever the margin.""" 
+    wx, wy = cx - layout.x, cy - layout.y
+    dist = np.hypot(wx, wy)
+    cos_psi = np.clip((np.cos(layout.yaw) * wx + np.sin(layout.yaw) * wy) / np.maximum(dist, 1e-12), -1.0, 1.0)
+    phi = np.maximum(np.arccos(cos_psi) - layout.half_beam, 0.0)
+    miss = dist * np.sin(phi)
+    heard = (phi == 0.0) | ((phi < 0.5 * math.pi) & (miss <= rho * math.sin(layout.cutoff) - margin))
+    return np.where(heard, dist * np.cos(phi) - np.sqrt(np.maximum(rho * rho - miss * miss, 0.0)), np.inf)
+
+
 def _silenced(layout: SonarLayout, r: np.ndarray, cx: float, cy: float, rho: float) -> bool:
     """Whether a silent sensor contradicts a convex circle: one that heard nothing
-    though the circle's centre lies inside its cone (its nearest point would face it,
-    and echo) at a range well inside the ring's limits. One echo, or two on adjacent
-    sensors, fit a circle of almost any radius; a large one reaches into cones that
-    heard nothing, and is not the obstacle."""
-    expected = facing_echoes(layout, cx, cy, rho)
+    though the circle would echo into its cone (``grazing_echoes``, by
+    ``GRAZE_MARGIN`` inside the cone's reach) at a range well inside the ring's
+    limits. One echo, or two on adjacent sensors, fit a circle of almost any radius;
+    a large one reaches into cones that heard nothing, and is not the obstacle."""
+    expected = grazing_echoes(layout, cx, cy, rho, GRAZE_MARGIN)
     silent = ~(np.asarray(r, float) < layout.range_max)
-    return bool(np.any(silent & (expected - SILENCE_SLACK >= layout.range_min)
+    # near the blanking range the slack is the range's own noise (3σ): a circle that
+    # close is fitted to ranges that precise
+    near = min(SILENCE_SLACK, 3.0 * layout.noise_m)
+    return bool(np.any(silent & (expected - near >= layout.range_min)
                        & (expected + SILENCE_SLACK < layout.range_max)))
 
 
@@ -222,33 +248,29 @@ def _object_model(layout: SonarLayout, g: list[int], r: np.ndarray, pxy: np.ndar
                 tracked = fit is not None and _consistent(layout, idx, rg, fit, tprior, gate_m)
                 if tracked:
                     break
-        if not tracked:
+        verdict = _accepted(layout, fit, dist, r, t, bounds, max_radius) if tracked else None
+        if not tracked or verdict == "silenced":
+            # a track whose circle the ring's silent cones contradict (a radius grown
+            # while one sensor alone heard it, and drifting round the base as it
+            # turns) starts again from its echoes
             if tracked_only:
                 return None
-            fit = _fit_circle(layout, idx, rg, noise)
+            tracked, fit = False, _fit_circle(layout, idx, rg, noise)
+            verdict = _accepted(layout, fit, dist, r, t, bounds, max_radius)
     elif tracked_only:
         return None
-    if fit is not None and fit[1] <= max_radius:
-        c, rho, info = fit
-        rc = math.hypot(*c)
-        sigma = 1 if rc > float(np.mean(dist)) else -1
-        d_av = rc - rho if sigma > 0 else rho - rc
-        if _plausible(layout, float(c[0]), float(c[1]), rho, sigma) \
-                and (t is None or not len(bounds) or bounds[t][0] <= d_av <= bounds[t][1]) \
-                and not (sigma > 0 and _silenced(layout, r, float(c[0]), float(c[1]), rho)):
-            normal = math.atan2(-c[1], -c[0]) if sigma > 0 else math.atan2(c[1], c[0])
-            model, centre = ObstacleModel(d_av, normal, rho, sigma), c
-            fit = (np.array([c[0], c[1], math.log(rho)]), info) if sigma > 0 else None   # concave: no track
-        else:
-            fit, rejected = None, True
     else:
-        fit = None
+        verdict = None
+    if isinstance(verdict, tuple):
+        model, centre, fit = verdict
+    else:
+        fit, rejected = None, verdict is not None
     tracked = tracked and fit is not None
     if tracked_only and not tracked:
         return None
     if model is None and rejected and tprior is not None:
         pm = _predicted_model(layout, tprior)
-        if pm is not None:
+        if pm is not None and not _silenced(layout, r, float(pm[1][0]), float(pm[1][1]), pm[0].radius):
             (model, centre), coasted = pm, True
     if model is None:
         # flat: the plane through the echoes (one echo: normal along its sensor axis)
@@ -259,6 +281,27 @@ def _object_model(layout: SonarLayout, g: list[int], r: np.ndarray, pxy: np.ndar
             d_av = -(nx * float(pts[0, 0]) + ny * float(pts[0, 1]))
         model = ObstacleModel(d_av, math.atan2(ny, nx), math.inf, 1)
     return SonarObject(model, tuple(g), centre, fit, tracked, t, coasted, rejected)
+
+
+def _accepted(layout: SonarLayout, fit, dist: np.ndarray, r: np.ndarray, t: int | None, bounds,
+              max_radius: float):
+    """A fit's (model, centre, track state) where it stands; else why not: None (no fit,
+    or beyond ``max_radius``: flat), "implausible" (``_plausible``, or a d_av outside
+    the track's ``bounds``), "silenced" (``_silenced``)."""
+    if fit is None or fit[1] > max_radius:
+        return None
+    c, rho, info = fit
+    rc = math.hypot(*c)
+    sigma = 1 if rc > float(np.mean(dist)) else -1
+    d_av = rc - rho if sigma > 0 else rho - rc
+    if not _plausible(layout, float(c[0]), float(c[1]), rho, sigma) \
+            or not (t is None or not len(bounds) or bounds[t][0] <= d_av <= bounds[t][1]):
+        return "implausible"
+    if sigma > 0 and _silenced(layout, r, float(c[0]), float(c[1]), rho):
+        return "silenced"
+    normal = math.atan2(-c[1], -c[0]) if sigma > 0 else math.atan2(c[1], c[0])
+    state = (np.array([c[0], c[1], math.log(rho)]), info) if sigma > 0 else None   # concave: no track
+    return ObstacleModel(d_av, normal, rho, sigma), c, state
 
 
 def _flat_fit(pts: list) -> tuple[float, float, float]:
