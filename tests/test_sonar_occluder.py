@@ -293,3 +293,37 @@ def test_robot_backend_drives_closed_loop_through_the_rendered_world(paper_ring,
     assert math.hypot(poses[-1][0] - poses[0][0], poses[-1][1] - poses[0][1]) > 0.05
     u0 = [float(r["u0"]) for r, _ in seen]
     assert max(u0) - min(u0) > 20.0, (min(u0), max(u0))
+
+
+@pytest.mark.pybullet
+@pytest.mark.slow
+def test_paper_mission_on_the_robot_fakes_with_occluders_from_the_sonar(paper_ring, tmp_path):
+    """The robot backend on its fakes, each frame rendered where the fake motor node's
+    wheels and pan put the camera (RenderedCamera), occluders from the sonar as the
+    robot runs them: the paper mission converges with occlusion avoidance on (the
+    second cylinder, tracked by the sonar, projected into the image as the occluder)
+    and without a collision in the scenario's world (the base's footprint against its cylinders, at every frame's
+    pose). Real time: 90 s of mission at most."""
+    from drivers.robot.fakes import FakeNodes, RenderedCamera, start_frame_circles, write_scenario_calibration
+    from harness.run import run_scenario
+    from harness.urdf import robot_footprint
+
+    sc = with_control(replace(paper_ring, duration=90.0), {"occluders": "sonar"}, "test")
+    cal = write_scenario_calibration(sc, tmp_path / "cal.yaml")
+    ch = f"pm-{uuid.uuid4().hex[:6]}"
+    with FakeNodes(ch, "virtual", sc.robot.urdf, start_frame_circles(sc)) as nodes:
+        nodes.motor.pos[2] = sc.start.pan
+        cam = RenderedCamera(sc, nodes.motor)
+        s = run_scenario(sc, "robot", tmp_path / "run", plots=False,
+                         driver_options={"interface": "virtual", "channel": ch, "camera": cam,
+                                         "calibration": str(cal)})
+    rows = list(csv.DictReader(open(tmp_path / "run" / "trace.csv")))
+    assert s["success"] and s["stopped_by"] == "converged", (s["stopped_by"], s.get("settled_feature_error_px"))
+    # the sonar's occluder in the image (a d_occ) for part of the approach; whether μ_oa
+    # then rises depends on the path, which real time varies (measured: 0 to 1)
+    seen = [r for r in rows if r["d_occ_px"] not in ("", "nan") and math.isfinite(float(r["d_occ_px"]))]
+    assert len(seen) >= 10, (len(seen), max(float(r["mu_oa"]) for r in rows))
+    fp = robot_footprint(sc.robot)
+    clear = min(world.footprint_clearance(world.RobotState(x, y, th, pan), sc.cylinders, fp)
+                for x, y, th, pan in cam.poses)
+    assert clear > 0.0, clear

@@ -25,10 +25,15 @@ from drivers.can.sender import is_socketcan
 
 class SonarNode:
     def __init__(self, bus, layout, circles=(), period_s: float = 0.1, codec: Codec | None = None,
-                 wheels: tuple[float, float] | None = None):
+                 wheels: tuple[float, float] | None = None, beam=None, z: float = 0.0):
         """``wheels``: (radius, separation) to keep the circles fixed in the world by
-        wheel odometry; None keeps them fixed in the robot frame."""
+        wheel odometry; None keeps them fixed in the robot frame. ``beam``
+        (``harness.sonar_ring.Beam``), with the sensors at height ``z``: each range by
+        the ring's rules (the nearest point in the cone facing the sensor within the
+        cut-off, the blanking range); None: the sonar fit's own beam model, at any
+        incidence (``harness.sensors.beam_ranges``)."""
         self.bus = bus
+        self.beam, self.z = beam, float(z)
         self.codec = codec or Codec()
         self.period = period_s
         self.layout = layout
@@ -54,9 +59,15 @@ class SonarNode:
         return [(c * (cx - x) + s * (cy - y), -s * (cx - x) + c * (cy - y), rho) for cx, cy, rho in self.circles]
 
     def _ranges(self, local) -> np.ndarray:
-        from harness.sensors import beam_ranges
+        if self.beam is None:
+            from harness.sensors import beam_ranges
 
-        r = beam_ranges(self.layout, local)
+            r = beam_ranges(self.layout, local)
+        else:
+            from harness.sonar_ring import Circle, ring_ranges
+
+            lay = self.layout
+            r = ring_ranges(lay.x, lay.y, lay.yaw, self.z, self.beam, [Circle(cx, cy, rho) for cx, cy, rho in local])
         return np.where(np.isfinite(r), np.minimum(r, SONAR_NO_ECHO - 0.001), SONAR_NO_ECHO)
 
     def on_wheel_positions(self, left: float, right: float) -> None:

@@ -157,9 +157,11 @@ class FakeNodes:
         runners = [self.motor.run]
         if self.sonar:
             desc = load_robot_description(self.urdf)
-            layout = SonarLayout.from_frames(desc.sonar_frames, SonarCfg())
+            cfg = SonarCfg()                # the ring's defaults (harness.scenario.SonarCfg's sources)
+            layout = SonarLayout.from_frames(desc.sonar_frames, cfg)
             self.sonar_node = SonarNode(bus(), layout, self.circles,
-                                        wheels=(desc.wheel_radius, desc.wheel_separation))
+                                        wheels=(desc.wheel_radius, desc.wheel_separation), beam=cfg.beam,
+                                        z=float(np.mean(desc.sonar_frames[:, 2, 3])))
             runners.append(self.sonar_node.run)
         for run in runners:
             t = threading.Thread(target=run, args=(self.stop,), daemon=True, name="fake-node")
