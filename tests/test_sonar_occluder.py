@@ -70,6 +70,43 @@ def test_carried_track_projects_to_the_exact_silhouette(paper, sonar_layout, see
                        [want.u_left, want.u_right, want.z_left, want.z_right], rtol=0, atol=1e-9)
 
 
+def test_a_circle_the_camera_sees_the_target_through_is_seen_over(paper):
+    """From a pose facing the target, against the exact projection: a 0.25 m circle
+    2 m ahead on the line of sight to the target (its silhouette covers the target's
+    points, which the camera nonetheless sees) is seen over; the same circle 0.6 m
+    to the side (its silhouette beside the points) and one beyond the target are not."""
+    from harness.perception.sonar_occluder import seen_over
+
+    g, intr = paper.robot, paper.camera
+    st = world.RobotState(3.0, 0.0, 0.0, 0.0)
+    f = _features(paper, st)
+    Cr, Rr = camera_in_robot(g.Dx, g.a, g.b, g.camera_height, 0.0)
+    C, R = world.camera_pose(st, g.Dx, g.a, g.b, g.camera_height)
+    ahead = C[:2] + 2.0 * R[2, :2]
+    on_line = _to_robot(st, float(ahead[0]), float(ahead[1])) + (0.25,)
+    beside = _to_robot(st, float(ahead[0]), float(ahead[1]) + 0.6) + (0.25,)
+    beyond = _to_robot(st, 7.5, 0.0) + (0.25,)
+    assert seen_over(on_line, Cr, Rr, intr, f)
+    assert not seen_over(beside, Cr, Rr, intr, f) and not seen_over(beyond, Cr, Rr, intr, f)
+
+
+@pytest.mark.slow
+def test_a_low_cylinder_before_the_target_is_no_occluder_once_seen_over():
+    """isolated seed 0 #27: a 0.4 m-high cylinder (below the line of sight: the
+    camera is at 0.6 m, the target at 0.7 m) 3 m ahead, its silhouette over the target
+    from the start. The sonar gives no height: taken for an occluder, it held the
+    base beside it with the target out of view for 110 s (not converged). Seen over,
+    the run converges, as with occluders from depth."""
+    from harness.campaign.family import draw_scenario, load_family, resolve_family
+    from harness.run import simulate
+
+    fam, base = load_family(resolve_family("isolated"))
+    sc = draw_scenario(fam, base, 0, 27).scenario
+    assert sc is not None and sc.obstacles[0].height < sc.robot.camera_height
+    s = simulate(with_control(sc, {"occluders": "sonar"}, "test"), "kinematic", {}).summary
+    assert s["success"] and not s["collision"], s["stopped_by"]
+
+
 def test_the_target_own_echo_and_a_farther_circle_are_no_occluder(paper):
     """A circle at the target's board (the ring echoes its post) and one beyond the
     target are not occluders; one in front of it is."""

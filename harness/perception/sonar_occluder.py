@@ -20,6 +20,9 @@ from harness.sensors import Intrinsics, SonarLayout
 #: m: a circle whose surface comes this close to a target point is the target's own
 #: (its board, its post), not an occluder: occluder_from_depth's depth margin
 TARGET_MARGIN = 0.25
+#: px: how far inside a circle's silhouette a target point seen marks the circle as
+#: seen over (``seen_over``): a few pixels of the silhouette's error
+SEEN_OVER_PX = 5.0
 #: m: a track is kept while the odometry's position error since its last fit stays
 #: below it (ObstacleTracker.retain_sigma): about 2 m of travel at 5 % of the distance
 RETAIN_SIGMA = 0.10
@@ -51,13 +54,40 @@ def occluder_from_circles(circles, C: np.ndarray, R: np.ndarray, intr: Intrinsic
     if not found.any() or not circles:
         return None
     Y, z = (intr.cx - px[found, 0]) / intr.fx, z[found]
-    # the points on the floor plane: C + z z_C + Y z y_C
-    tx = C[0] + z * R[2, 0] + Y * z * R[1, 0]
-    ty = C[1] + z * R[2, 1] + Y * z * R[1, 1]
     cyls = [world.Cylinder(cx, cy, rho, math.inf) for cx, cy, rho in circles
-            if float(np.min(np.hypot(tx - cx, ty - cy))) - rho > TARGET_MARGIN]
+            if not _targets_own(Y, z, C, R, cx, cy, rho)]
     sil = world.nearest_silhouette(Y, float(z.min()), C, R, cyls, intr)
     return None if sil is None else occluder_px(sil, intr)
+
+
+def _targets_own(Y: np.ndarray, z: np.ndarray, C: np.ndarray, R: np.ndarray, cx: float, cy: float,
+                 rho: float) -> bool:
+    """Whether the circle lies within ``TARGET_MARGIN`` of a target point (placed on the
+    floor plane from its ordinate Y and depth z: C + z z_C + Y z y_C)."""
+    tx = C[0] + z * R[2, 0] + Y * z * R[1, 0]
+    ty = C[1] + z * R[2, 1] + Y * z * R[1, 1]
+    return float(np.min(np.hypot(tx - cx, ty - cy))) - rho <= TARGET_MARGIN
+
+
+def seen_over(circle, C: np.ndarray, R: np.ndarray, intr: Intrinsics, features: TargetFeatures,
+              margin_px: float = SEEN_OVER_PX) -> bool:
+    """Whether the camera sees a target point through the circle's silhouette: a
+    point found more than ``margin_px`` inside its borders and farther than the circle.
+    Were the obstacle as tall as the line of sight, that point would be hidden; the
+    sonar gives no height, so this is how a low obstacle (or a circle the fit put
+    where nothing stands) shows itself."""
+    px = np.asarray(features.points_px, float)
+    z = np.asarray(features.depths, float)
+    found = np.isfinite(px).all(axis=1) & np.isfinite(z)
+    if not found.any():
+        return False
+    cx, cy, rho = circle
+    sil = world.silhouette(C, R, world.Cylinder(cx, cy, rho, math.inf), 0, intr.Y_min, intr.Y_max)
+    if sil is None:
+        return False
+    u = px[found, 0]
+    lo, hi = intr.cx - intr.fx * sil.Y_plus + margin_px, intr.cx - intr.fx * sil.Y_minus - margin_px
+    return bool(np.any((u > lo) & (u < hi) & (z[found] > sil.range)))
 
 
 def _axes_chord(layout: SonarLayout) -> float:
@@ -75,7 +105,9 @@ class SonarOccluder:
     cylinder in two beams gives echoes farther apart than ``join_gap``), and retaining
     tracks the odometry can still carry (``RETAIN_SIGMA``); then its circles'
     occluder. Flat objects (walls, a fit beyond ``max_radius``) have no circle, so
-    they are no occluder here. Without the odometry's heading nothing is tracked."""
+    they are no occluder here. A track the camera has once seen the target through
+    (``seen_over``: a low obstacle, or a misplaced circle) is no occluder from then on.
+    Without the odometry's heading nothing is tracked."""
 
     def __init__(self, layout: SonarLayout, intr: Intrinsics, Dx: float, a: float, b: float, camera_height: float,
                  retain_sigma: float = RETAIN_SIGMA):
@@ -83,6 +115,7 @@ class SonarOccluder:
                                        retain_sigma=retain_sigma, join_spread=_axes_chord(layout))
         self.intr = intr
         self.pose = (Dx, a, b, camera_height)
+        self.low: set[int] = set()      # the tracks the camera has seen the target over (``seen_over``)
 
     def __call__(self, ranges: np.ndarray, l: float, heading: float | None, phi: float,
                  features: TargetFeatures | None, layout: SonarLayout | None = None,
@@ -94,4 +127,6 @@ class SonarOccluder:
         if heading is None or features is None:
             return None
         C, R = camera_in_robot(*self.pose, phi)
-        return occluder_from_circles(self.tracker.circles(float(l), float(heading)), C, R, self.intr, features)
+        circles = self.tracker.identified_circles(float(l), float(heading))
+        self.low |= {k for k, c in circles if k not in self.low and seen_over(c, C, R, self.intr, features)}
+        return occluder_from_circles([c for k, c in circles if k not in self.low], C, R, self.intr, features)

@@ -301,11 +301,15 @@ class ObstacleTracker:
         the live tracks', then the retained ones' (the least uncertain first) that
         overlap none before them (one obstacle tracked twice: the live track, or the
         later fit, stands)."""
-        out = [_carried(t, l, heading) for t in self.tracks]
+        return [c for _, c in self.identified_circles(l, heading)]
+
+    def identified_circles(self, l: float, heading: float) -> list[tuple[int, tuple]]:
+        """``circles`` with each one's track identity: (id, (cx, cy, ρ))."""
+        out = [(t.id, _carried(t, l, heading)) for t in self.tracks]
         for t in sorted(self.retained, key=lambda t: self._sigma_since(t, l, heading)):
             x, y, r = _carried(t, l, heading)
-            if all(math.hypot(x - cx, y - cy) >= r + cr for cx, cy, cr in out):
-                out.append((x, y, r))
+            if all(math.hypot(x - cx, y - cy) >= r + cr for _, (cx, cy, cr) in out):
+                out.append((t.id, (x, y, r)))
         return out
 
     def _unheard(self, t: _Track, ranges: np.ndarray, layout: SonarLayout, l: float, heading: float) -> bool:
