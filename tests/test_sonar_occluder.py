@@ -191,8 +191,12 @@ def test_sonar_borders_against_the_rendered_depth_image():
     an occluder in view. The projection on the exact circles agrees with the depth
     image's borders within half a pixel (a wrong sign of b moves them 7-20 px at these
     depths, φ ignored tens); the tracked circles, from 1-4 echoes of 25° beams, to
-    tens of pixels (measured: median 49, p90 74 px over 188 periods; φ ignored: a
-    median over 100 px; a wrong sign of b is within their error)."""
+    tens of pixels (measured: median 55, p90 104 px over 188 periods; φ ignored: a
+    median over 100 px; a wrong sign of b is within their error). Without the
+    seen-over rule (``seen_over``), which takes a circle the camera sees the target
+    through for a low obstacle, the figures were median 49, p90 74 px: a tracked
+    circle misplaced over the target is then no occluder, and the sonar picks
+    another."""
     sonar, exact = [], []
     for name, seconds in (("occlusion_only", 40.0), ("paper", 60.0)):
         sc = load_scenario(SCENARIO_DIR / f"{name}.yaml")
@@ -207,7 +211,7 @@ def test_sonar_borders_against_the_rendered_depth_image():
     assert exact.size >= 150 and sonar.size == exact.size
     # the depth image's borders lie on pixel edges: within half a pixel of the exact ones
     assert np.median(exact) <= 0.5 and np.percentile(exact, 90) <= 0.75 and exact.max() <= 1.0
-    assert np.median(sonar) <= 60.0 and np.percentile(sonar, 90) <= 100.0
+    assert np.median(sonar) <= 60.0 and np.percentile(sonar, 90) <= 110.0
 
 
 # -- the robot backend on its fakes ----------------------------------------------------

@@ -108,7 +108,7 @@ def test_a_lone_echo_stands_once_the_next_firing_repeats_it(sonar_layout):
 @pytest.mark.parametrize("seed", [0, 1, 2, 3])
 def test_tracking_holds_the_obstacle_model_on_the_pybullet_ring(paper_ring, seed):
     """Driving past a cylinder, the ring on PyBullet's world (1 cm + 1 % noise) through
-    the tracker gives the normal at Q within 0.1 rad (measured 0.078 at worst over the
+    the tracker gives the normal at Q within 0.1 rad (measured 0.084 at worst over the
     four seeds) and d_av within 2.5 cm of the exact geometry in every period inside ξ+. One scan alone gives 0.1–0.19 rad with
     this seed set; on the paper mission such errors, up to 0.8 rad, turned the base
     off its path around the first obstacle (see docs/reference.md, "The PyBullet backend")."""

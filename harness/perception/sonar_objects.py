@@ -75,7 +75,11 @@ def facing_echoes(layout: SonarLayout, cx: float, cy: float, rho: float) -> np.n
 
 #: m: how far inside a cone's echoing reach a circle must come for that cone's
 #: silence to contradict it (the fitted centre's error across the beam)
-GRAZE_MARGIN = 0.03
+GRAZE_MARGIN = 0.06
+#: m: the grazing rule holds for circles this near M (where eq. 14-17 and the barrier
+#: act); farther, a cone spans over a metre and the fitted centre's error across it
+#: exceeds the margin, so only a cone the centre lies in is sure to echo
+GRAZE_WITHIN = 1.2
 
 
 def grazing_echoes(layout: SonarLayout, cx: float, cy: float, rho: float, margin: float = 0.0) -> np.ndarray:
@@ -99,10 +103,11 @@ def grazing_echoes(layout: SonarLayout, cx: float, cy: float, rho: float, margin
 def _silenced(layout: SonarLayout, r: np.ndarray, cx: float, cy: float, rho: float) -> bool:
     """Whether a silent sensor contradicts a convex circle: one that heard nothing
     though the circle would echo into its cone (``grazing_echoes``, by
-    ``GRAZE_MARGIN`` inside the cone's reach) at a range well inside the ring's
-    limits. One echo, or two on adjacent sensors, fit a circle of almost any radius;
+    ``GRAZE_MARGIN`` inside the cone's reach; beyond ``GRAZE_WITHIN``, only where its
+    centre lies in the cone) at a range well inside the ring's limits. One echo, or two on adjacent sensors, fit a circle of almost any radius;
     a large one reaches into cones that heard nothing, and is not the obstacle."""
-    expected = grazing_echoes(layout, cx, cy, rho, GRAZE_MARGIN)
+    expected = grazing_echoes(layout, cx, cy, rho, GRAZE_MARGIN) if math.hypot(cx, cy) - rho <= GRAZE_WITHIN \
+        else facing_echoes(layout, cx, cy, rho)
     silent = ~(np.asarray(r, float) < layout.range_max)
     # near the blanking range the slack is the range's own noise (3σ): a circle that
     # close is fitted to ranges that precise
@@ -249,7 +254,7 @@ def _object_model(layout: SonarLayout, g: list[int], r: np.ndarray, pxy: np.ndar
                 if tracked:
                     break
         verdict = _accepted(layout, fit, dist, r, t, bounds, max_radius) if tracked else None
-        if not tracked or verdict == "silenced":
+        if not tracked or (verdict == "silenced" and _near(fit)):
             # a track whose circle the ring's silent cones contradict (a radius grown
             # while one sensor alone heard it, and drifting round the base as it
             # turns) starts again from its echoes
@@ -270,7 +275,9 @@ def _object_model(layout: SonarLayout, g: list[int], r: np.ndarray, pxy: np.ndar
         return None
     if model is None and rejected and tprior is not None:
         pm = _predicted_model(layout, tprior)
-        if pm is not None and not _silenced(layout, r, float(pm[1][0]), float(pm[1][1]), pm[0].radius):
+        # a near prediction the silent cones contradict is not coasted on
+        if pm is not None and not (pm[0].d_av <= GRAZE_WITHIN
+                                   and _silenced(layout, r, float(pm[1][0]), float(pm[1][1]), pm[0].radius)):
             (model, centre), coasted = pm, True
     if model is None:
         # flat: the plane through the echoes (one echo: normal along its sensor axis)
@@ -281,6 +288,11 @@ def _object_model(layout: SonarLayout, g: list[int], r: np.ndarray, pxy: np.ndar
             d_av = -(nx * float(pts[0, 0]) + ny * float(pts[0, 1]))
         model = ObstacleModel(d_av, math.atan2(ny, nx), math.inf, 1)
     return SonarObject(model, tuple(g), centre, fit, tracked, t, coasted, rejected)
+
+
+def _near(fit) -> bool:
+    """Whether a fit (centre, ρ, …) lies within ``GRAZE_WITHIN`` of M."""
+    return math.hypot(float(fit[0][0]), float(fit[0][1])) - float(fit[1]) <= GRAZE_WITHIN
 
 
 def _accepted(layout: SonarLayout, fit, dist: np.ndarray, r: np.ndarray, t: int | None, bounds,

@@ -71,8 +71,10 @@ def _targets_own(Y: np.ndarray, z: np.ndarray, C: np.ndarray, R: np.ndarray, cx:
 
 def seen_over(circle, C: np.ndarray, R: np.ndarray, intr: Intrinsics, features: TargetFeatures,
               margin_px: float = SEEN_OVER_PX) -> bool:
-    """Whether the camera sees a target point through the circle's silhouette: a
-    point found more than ``margin_px`` inside its borders and farther than the circle.
+    """Whether the camera sees the target through the circle's silhouette: every
+    point found more than ``margin_px`` inside its borders and farther than the circle
+    (a circle a few tens of pixels off a tall occluder beside the target, as the
+    tracked ones are, seldom covers all of them).
     Were the obstacle as tall as the line of sight, that point would be hidden; the
     sonar gives no height, so this is how a low obstacle (or a circle the fit put
     where nothing stands) shows itself."""
@@ -87,7 +89,7 @@ def seen_over(circle, C: np.ndarray, R: np.ndarray, intr: Intrinsics, features: 
         return False
     u = px[found, 0]
     lo, hi = intr.cx - intr.fx * sil.Y_plus + margin_px, intr.cx - intr.fx * sil.Y_minus - margin_px
-    return bool(np.any((u > lo) & (u < hi) & (z[found] > sil.range)))
+    return bool(np.all((u > lo) & (u < hi) & (z[found] > sil.range)))
 
 
 def _axes_chord(layout: SonarLayout) -> float:
