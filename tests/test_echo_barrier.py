@@ -150,11 +150,13 @@ def test_a_base_driving_under_the_barrier_keeps_d_cos15_from_every_point(seed):
 @pytest.mark.slow
 def test_a_box_the_circle_fit_misplaces_is_not_hit(monkeypatch):
     """room seed 0 #115: a 0.55 m box against the side wall, passed by its corner.
-    The circle fitted to the box's edge and the wall put it 0.6 m away as the
-    footprint touched it: without the echo points the run collides (measured
-    clearance −7 cm); with them it keeps clear of every box."""
+    Under the silence rule that counts only cones holding a circle's centre
+    (``GRAZE_WITHIN`` < 0), the circle fitted to the box's edge and the wall put it
+    0.6 m away as the footprint touched it: without the echo points the run collides
+    (measured clearance −3 cm), with them it keeps clear (10 cm). The shipped rule
+    keeps it clear as well."""
     from harness.campaign.family import draw_scenario, load_family, resolve_family
-    from harness.perception import echoes
+    from harness.perception import echoes, sonar_objects
     from harness.run import simulate
 
     fam, base = load_family(resolve_family("room"))
@@ -162,6 +164,9 @@ def test_a_box_the_circle_fit_misplaces_is_not_hit(monkeypatch):
     assert sc is not None and sc.sensors.sonar.model == "ring" and len(sc.boxes) == 7
     s = simulate(sc, "kinematic", {}).summary
     assert not s["collision"] and s["min_clearance_m"] > 0.05, s["min_clearance_m"]
+    monkeypatch.setattr(sonar_objects, "GRAZE_WITHIN", -1.0)
+    s_centre = simulate(sc, "kinematic", {}).summary
+    assert not s_centre["collision"] and s_centre["min_clearance_m"] > 0.05, s_centre["min_clearance_m"]
     monkeypatch.setattr(echoes.EchoMemory, "__call__", lambda self, *a: np.empty((0, 2)))
     s_off = simulate(sc, "kinematic", {}).summary
     assert s_off["collision"] and s_off["min_clearance_m"] < -0.02, s_off["min_clearance_m"]
