@@ -60,6 +60,11 @@ def exact_obstacles(st: world.RobotState, cylinders, within: float, boxes=()) ->
 SONAR_STREAM = 0x5050      # the ring's own random stream beside the seed's (pixel noise keeps its draws)
 
 
+def ring_height(desc) -> float:
+    """The ring's height above the floor: the URDF's sonar frames (base_link) on the base."""
+    return desc.base_height + float(np.asarray(desc.sonar_frames, float)[:, 2, 3].mean())
+
+
 def simulated_ring(sc, desc) -> tuple[SimulatedRing, SonarLayout]:
     """The scenario's ultrasonic ring on the URDF ``desc``'s sonar frames (its layout
     for the sonar fit, and the ring that fires in the simulated world), seeded from
@@ -67,8 +72,7 @@ def simulated_ring(sc, desc) -> tuple[SimulatedRing, SonarLayout]:
     cfg = sc.sensors.sonar
     F = np.asarray(desc.sonar_frames, float)
     layout = SonarLayout.from_frames(F, cfg)
-    z = desc.base_height + float(F[:, 2, 3].mean())
-    ring = SimulatedRing(layout.x, layout.y, layout.yaw, z, cfg, sc.sonar_obstacles,
+    ring = SimulatedRing(layout.x, layout.y, layout.yaw, ring_height(desc), cfg, sc.sonar_obstacles,
                          [sc.seed, SONAR_STREAM])
     return ring, layout
 

@@ -144,6 +144,7 @@ class FakeNodes:
 
         from drivers.can.motor_node import MotorNode
         from drivers.can.sonar_node import SonarNode
+        from drivers.geometric import ring_height
         from harness.sensors import SonarLayout
         from harness.scenario import SonarCfg
         from harness.urdf import load_robot_description
@@ -161,7 +162,7 @@ class FakeNodes:
             layout = SonarLayout.from_frames(desc.sonar_frames, cfg)
             self.sonar_node = SonarNode(bus(), layout, self.circles,
                                         wheels=(desc.wheel_radius, desc.wheel_separation), beam=cfg.beam,
-                                        z=float(np.mean(desc.sonar_frames[:, 2, 3])))
+                                        z=ring_height(desc))
             runners.append(self.sonar_node.run)
         for run in runners:
             t = threading.Thread(target=run, args=(self.stop,), daemon=True, name="fake-node")

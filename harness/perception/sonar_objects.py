@@ -90,7 +90,7 @@ def grazing_echoes(layout: SonarLayout, cx: float, cy: float, rho: float, margin
     bearing off the axis); it meets the circle at incidence asin(dist·sin φ / ρ), so
     it echoes when dist·sin φ ≤ ρ·sin(cutoff) − ``margin``, at range dist·cos φ −
     √(ρ² − dist² sin² φ). With the centre inside the cone (φ = 0) it always does, at
-    dist − ρ, whatever the margin.""" 
+    dist − ρ, whatever the margin."""
     wx, wy = cx - layout.x, cy - layout.y
     dist = np.hypot(wx, wy)
     cos_psi = np.clip((np.cos(layout.yaw) * wx + np.sin(layout.yaw) * wy) / np.maximum(dist, 1e-12), -1.0, 1.0)
@@ -104,8 +104,9 @@ def _silenced(layout: SonarLayout, r: np.ndarray, cx: float, cy: float, rho: flo
     """Whether a silent sensor contradicts a convex circle: one that heard nothing
     though the circle would echo into its cone (``grazing_echoes``, by
     ``GRAZE_MARGIN`` inside the cone's reach; beyond ``GRAZE_WITHIN``, only where its
-    centre lies in the cone) at a range well inside the ring's limits. One echo, or two on adjacent sensors, fit a circle of almost any radius;
-    a large one reaches into cones that heard nothing, and is not the obstacle."""
+    centre lies in the cone) at a range well inside the ring's limits. One echo, or
+    two on adjacent sensors, fit a circle of almost any radius; a large one reaches
+    into cones that heard nothing, and is not the obstacle."""
     expected = grazing_echoes(layout, cx, cy, rho, GRAZE_MARGIN) if math.hypot(cx, cy) - rho <= GRAZE_WITHIN \
         else facing_echoes(layout, cx, cy, rho)
     silent = ~(np.asarray(r, float) < layout.range_max)
