@@ -57,6 +57,6 @@ desired_features: model
 # the depth image (an RGB-D camera; the geometric backends give it exactly); `sonar`
 # projects the sonar ring's tracked obstacles into the image through the camera's pose
 # on the base (harness.perception.sonar_occluder), for a camera without depth; it needs
-# the ring (sensors.sonar.model: ring). The robot's service keeps `depth` (none there):
-# the tracked borders are still tens of pixels off the depth image's (docs/backends.md).
+# the ring (sensors.sonar.model: ring). The robot's service runs `sonar` (--control
+# occluders=sonar): there is no depth image there, and with `depth` no occluder.
 occluders: depth

@@ -223,6 +223,29 @@ def test_a_robot_following_a_pair_of_obstacles_leaves_them_for_the_target():
     assert not s["collision"] and s["min_clearance_m"] > 0.05
 
 
+def test_an_avoidance_slowed_by_the_blend_does_not_wind_its_reference_up():
+    """Campaign ``isolated`` seed 0 #418 (kinematic, the ring): one cylinder, passed on
+    ξ0; near the goal the visual servoing asks the base back (v < 0) while μ_ob ramps
+    down, so the base crawls. The paper's reference l_ref = v_r t kept running ahead
+    of l, and q̇_ob's v with it (1.03 m/s, past v_max), which drove the base round the
+    cylinder again until the full-circle rule ended the run as ``blocked``. With
+    l_ref at most v_r/λ_ob ahead of l, eq. 16's v stays within v_r wherever μ_ob > 0
+    (the trace, against v_r), and the run succeeds (within success_px at 120 s)."""
+    from harness.campaign import draw_scenario, load_family, resolve_family
+
+    fam, base = load_family(resolve_family("isolated"))
+    sc = draw_scenario(fam, base, 0, 418).scenario
+    res = simulate(sc, "kinematic", trace=True)
+    rows = res.trace.rows()
+    col = {c: i for i, c in enumerate(TRACE_COLUMNS)}
+    ob_v = [float(r[col["ob_v"]]) for r in rows if float(r[col["mu_ob"]]) > 0.0]
+    assert len(ob_v) > 50
+    assert max(ob_v) <= sc.control.v_r + 1e-9, max(ob_v)
+    s = res.summary
+    assert s["success"] and s["stopped_by"] != "blocked", s
+    assert not s["collision"]
+
+
 def _exact(sc):
     return dataclasses.replace(sc, sensors=dataclasses.replace(sc.sensors, sonar=dataclasses.replace(
         sc.sensors.sonar, model="exact")))

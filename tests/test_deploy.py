@@ -46,7 +46,12 @@ def test_robot_unit_runs_the_robot_driver_on_can0():
     assert args.command == "run" and args.driver == "robot" and args.channel == "can0"
     assert args.interface == "socketcan" and args.camera == env["HARNESS_CAMERA"]
     assert args.calibration == env["HARNESS_CALIBRATION"]
-    assert Path(SYSTEMD.parents[1] / env["HARNESS_SCENARIO"]).is_file()
+    # all three of the paper's controllers: the occluder from the sonar ring (no depth
+    # on the robot's camera), which the scenario must hear obstacles through
+    from harness.scenario import load_scenario
+    assert args.control == ["occluders=sonar"]
+    sc = load_scenario(SYSTEMD.parents[1] / env["HARNESS_SCENARIO"])
+    assert sc.sensors.sonar.model == "ring"
     # SIGTERM is the clean stop (stop frames, exit 143); 1 is a mission that failed; a
     # crash of the harness (4), a bad input (2) or a driver error (3) fails the unit
     from harness.cli import INTERNAL_ERROR

@@ -338,7 +338,7 @@ def test_robot_guide_check_before_driving(tmp_path):
     with a recorded video as the camera and the motor and sonar nodes on python-can's
     in-process bus (``--interface virtual`` added: the robot's can0 is SocketCAN,
     python-can's default there), stopped with Ctrl-C as the guide says (the still
-    camera never lets it converge; paper.yaml runs 120 s), then the guide's
+    camera never lets it converge; the mission runs 120 s), then the guide's
     check-frames, which must report no violation.
 
     Not run: step 1 (apt-get, useradd, the clone, ``make setup-robot``, install,

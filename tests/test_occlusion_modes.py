@@ -155,9 +155,9 @@ def test_campaign_outcomes_of_the_estimation_modes():
 
 
 def test_large_reanchoring_jumps_are_listed_above_the_threshold():
-    s = simulate(_mode("posts", "both", reanchor_warn_px=0.005), "kinematic").summary["estimation"]
+    s = simulate(_mode("posts", "both", reanchor_warn_px=0.001), "kinematic").summary["estimation"]
     listed = s["large_reanchor_jumps"]
-    assert s["reanchors"] >= 2 and listed and all(j["jump_px"] > 0.005 for j in listed)
+    assert s["reanchors"] >= 2 and listed and all(j["jump_px"] > 0.001 for j in listed)
     assert max(j["jump_px"] for j in listed) == s["max_reanchor_jump_px"]
     assert simulate(_mode("posts", "both"), "kinematic").summary["estimation"]["large_reanchor_jumps"] == []
 

@@ -1,7 +1,7 @@
 # The paper mission (paper.yaml) with two periods of dead time between the sensors and
 # the motors, and the HIL motor node's velocity loop: the shipped controller (no
-# compensation) ends blocked; with --control dead_time_s=0.3 it succeeds
-# (docs/impairments.md).
+# compensation) passes the obstacles with 13 cm of clearance; with --control
+# dead_time_s=0.3, 18 cm (17 without dead time; docs/impairments.md).
 name: paper_dead_time
 seed: 0
 driver: kinematic

@@ -343,9 +343,9 @@ class Controller:
             ag = laws.avoidance_geometry(d_av, obs.normal_angle, radius, self._sense, p.d_0, obs.sigma)
             alpha = ag.alpha
             l_ref = self._l_ref0 + p.v_r * (inp.t - self._t0)
-            if self._held_back:      # the barrier held v back: e_av's reference waits for l (anti-windup)
-                l_ref = min(l_ref, inp.l + p.v_r / p.lambda_ob)
-                self._l_ref0 = l_ref - p.v_r * (inp.t - self._t0)
+            # e_av's reference waits for l (anti-windup)
+            l_ref = min(l_ref, inp.l + p.v_r / p.lambda_ob)
+            self._l_ref0 = l_ref - p.v_r * (inp.t - self._t0)
             e_ob = laws.e_av(inp.l, l_ref, ag, p.k)
             # h_occ keeps the target off both the occluder and the image side (target
             # loss): the paper's 1/d_occ when only one exists; with both, a p-norm of the
