@@ -78,6 +78,27 @@ def test_bad_family_exits_2_before_writing(tmp_path, capsys):
     assert not out.exists()
 
 
+def test_occluders_from_the_sonar_need_the_ring_the_draws_hear_through(tmp_path, capsys):
+    """paper_like's base (paper.yaml) takes each obstacle's exact model, its draws the
+    ring (the family's ``sonar.model``): ``--control occluders=sonar`` is accepted and
+    every drawn scenario has both. A family on exact models is refused, naming the key,
+    before anything is written."""
+    camp = Campaign(Spec(str(resolve_family("paper_like")), 0, 3, None, "kinematic",
+                         control=("occluders=sonar",)), tmp_path / "a")
+    sc = camp.base
+    assert sc.control.occluders == "sonar" and sc.sensors.sonar.model == "ring"
+    fam, base = load_family(resolve_family("paper_like"))
+    drawn = [d.scenario for d in (draw_scenario(fam, base, 0, i) for i in range(10)) if d.scenario is not None]
+    assert drawn and all(d.sensors.sonar.model == "ring" for d in drawn)
+    p = tmp_path / "exact.yaml"
+    p.write_text("name: exact\nextends: paper_like\nsonar: {model: exact}\n")
+    out = tmp_path / "b"
+    assert main(["campaign", str(p), "--control", "occluders=sonar", "--out", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "occluders" in err and "model is exact" in err
+    assert not out.exists()
+
+
 def test_draw_is_a_pure_function_of_family_seed_and_index():
     fam, base = load_family(resolve_family("clutter"))
     alone = draw_scenario(fam, base, 3, 17)

@@ -215,6 +215,8 @@ def _load(path: Path, chain: tuple[Path, ...]) -> tuple[Family, Scenario, dict]:
     if fam.impairments is not None:
         check_block(fam.impairments, base.impairments, base.Ts, path)
     _check_sonar(fam.sonar, base.sensors.sonar, path)
+    if fam.sonar.model is not None:     # every draw's model: what a campaign's --control is checked on
+        base = replace(base, sensors=replace(base.sensors, sonar=replace(base.sensors.sonar, model=fam.sonar.model)))
     if fam.control:
         base = with_control(base, fam.control, path, "control.")
     return fam, base, data
