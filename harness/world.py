@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import functools
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -382,6 +382,68 @@ def _side_depth(C: np.ndarray, R: np.ndarray, box: Box, Y: float) -> float:
     return max((box.x - C[0]) * R[2, 0] + (box.y - C[1]) * R[2, 1], 1e-3)
 
 
+OCCLUDER_MARGIN = 0.25     # m: an occluder's pixels are nearer than the target's by this (the depth image's rule)
+NEAR_SAMPLES = 64          # columns a backdrop's silhouette is sampled at for its near part
+
+
+def _ray_depth(C: np.ndarray, R: np.ndarray, shape, Y: float) -> float:
+    """Depth along the optical axis where the horizontal ray of ordinate Y first meets the object."""
+    return _side_depth(C, R, shape, Y) if isinstance(shape, Box) else _cylinder_depth(C, R, shape, Y)
+
+
+def _behind(C: np.ndarray, R: np.ndarray, shape, Y: np.ndarray, z: np.ndarray) -> bool:
+    """Whether the object lies beyond each depth ``z`` along the horizontal ray of ordinate ``Y``."""
+    return all(_ray_depth(C, R, shape, float(y)) > float(zk) for y, zk in zip(Y, z))
+
+
+def _near_part(C: np.ndarray, R: np.ndarray, shape, sil: Silhouette, Y: np.ndarray,
+               z_max: float) -> Silhouette | None:
+    """The run of the silhouette's columns where the object is nearer than ``z_max``,
+    the one closest to the features' ordinates ``Y``; its inner border found by
+    bisection to 1e-6. None where no column is."""
+    ys = np.linspace(sil.Y_minus, sil.Y_plus, NEAR_SAMPLES)
+    near = np.array([_ray_depth(C, R, shape, float(y)) < z_max for y in ys])
+    if not near.any():
+        return None
+    starts = np.flatnonzero(near & ~np.r_[False, near[:-1]])
+    ends = np.flatnonzero(near & ~np.r_[near[1:], False])
+    gap = [min(abs(Y - ys[a]).min(), abs(Y - ys[b]).min()) for a, b in zip(starts, ends)]
+    a, b = starts[int(np.argmin(gap))], ends[int(np.argmin(gap))]
+    lo = ys[a] if a == 0 else _crossing(C, R, shape, float(ys[a - 1]), float(ys[a]), z_max)
+    hi = ys[b] if b == NEAR_SAMPLES - 1 else _crossing(C, R, shape, float(ys[b + 1]), float(ys[b]), z_max)
+    z_lo = sil.z_minus if a == 0 else _ray_depth(C, R, shape, lo)
+    z_hi = sil.z_plus if b == NEAR_SAMPLES - 1 else _ray_depth(C, R, shape, hi)
+    return replace(sil, Y_minus=float(lo), Y_plus=float(hi), z_minus=float(z_lo), z_plus=float(z_hi))
+
+
+def _crossing(C: np.ndarray, R: np.ndarray, shape, far: float, near: float, z_max: float) -> float:
+    """The ordinate between ``far`` (beyond z_max) and ``near`` (nearer) where the object's depth is z_max."""
+    for _ in range(40):
+        mid = 0.5 * (far + near)
+        if abs(near - far) < 1e-6:
+            break
+        if _ray_depth(C, R, shape, mid) < z_max:
+            near = mid
+        else:
+            far = mid
+    return near
+
+
+def _cylinder_depth(C: np.ndarray, R: np.ndarray, cyl: Cylinder, Y: float) -> float:
+    """Depth along the optical axis where the horizontal ray of ordinate Y first meets
+    the cylinder's circle (0 from inside it; inf where it misses)."""
+    dx, dy = R[2, 0] + Y * R[1, 0], R[2, 1] + Y * R[1, 1]        # the ray's direction, unit depth
+    wx, wy = C[0] - cyl.x, C[1] - cyl.y
+    a, b, c = dx * dx + dy * dy, wx * dx + wy * dy, wx * wx + wy * wy - cyl.radius ** 2
+    if c <= 0.0:
+        return 0.0
+    disc = b * b - a * c
+    if disc < 0.0:
+        return math.inf
+    t = (-b - math.sqrt(disc)) / a
+    return t if t > 0.0 else math.inf
+
+
 def nearest_obstacle(st: RobotState, cylinders: list[Cylinder], boxes: list[Box] = ()):
     """(d_av, normal_angle, radius, index) of the closest obstacle to M, or None.
     normal_angle is the direction of Q→M in the robot frame; a box's radius is inf
@@ -646,15 +708,20 @@ def select_occluder(view: View, C, R, cylinders: list[Cylinder], intr, min_heigh
     to the features (on a tie, the first: cylinders before boxes)."""
     if not (view.z > 0).all():
         return None
-    return nearest_silhouette(view.Y, float(view.z.min()), C, R, cylinders, intr, min_height, boxes)
+    return nearest_silhouette(view.Y, float(view.z.min()), C, R, cylinders, intr, min_height, boxes, view.z)
 
 
 def nearest_silhouette(Y: np.ndarray, dist_target: float, C, R, cylinders: list[Cylinder], intr,
-                       min_height: float = 0.0, boxes: list[Box] = ()) -> Silhouette | None:
+                       min_height: float = 0.0, boxes: list[Box] = (), z: np.ndarray | None = None) -> Silhouette | None:
     """``select_occluder``'s rule on the features' ordinates ``Y`` and the target's
     distance ``dist_target``: among the cylinders and boxes taller than ``min_height`` whose
     silhouette is in the image and whose closest point is nearer than the target,
-    the one closest in the image to the features (0 where a feature lies inside)."""
+    the one closest in the image to the features (0 where a feature lies inside).
+    With the features' depths ``z``, an object behind every feature whose column its
+    silhouette covers is the target's backdrop (the wall the board hangs on, seen
+    obliquely, comes nearer than the board at one end, yet no line of sight to the
+    board crosses it): it counts by its part nearer than the board by
+    ``OCCLUDER_MARGIN``, as the depth image's rule finds it (``_near_part``)."""
     best, best_d = None, math.inf
     candidates = [(silhouette, c, i) for i, c in enumerate(cylinders)] + \
                  [(box_silhouette, b, k) for k, b in enumerate(boxes)]
@@ -664,7 +731,13 @@ def nearest_silhouette(Y: np.ndarray, dist_target: float, C, R, cylinders: list[
         sil = shape(C, R, c, i, intr.Y_min, intr.Y_max)
         if sil is None or sil.range >= dist_target:
             continue
-        inside = ((Y >= sil.Y_minus) & (Y <= sil.Y_plus)).any()
+        over = (Y >= sil.Y_minus) & (Y <= sil.Y_plus)
+        if over.any() and z is not None and _behind(C, R, c, Y[over], z[over]):
+            sil = _near_part(C, R, c, sil, Y, float(np.mean(z)) - OCCLUDER_MARGIN)    # the board's centre
+            if sil is None:
+                continue
+            over = (Y >= sil.Y_minus) & (Y <= sil.Y_plus)
+        inside = bool(over.any())
         d = 0.0 if inside else float(min(np.abs(Y - sil.Y_minus).min(), np.abs(Y - sil.Y_plus).min()))
         if d < best_d:
             best, best_d = sil, d

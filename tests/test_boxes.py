@@ -275,6 +275,76 @@ def test_box_occluder_borders_match_the_depth_image(paper, k):
     assert occ.z_right == pytest.approx(exact.z_right, rel=0.01)
 
 
+def _board_on_a_wall(paper, y: float, pan: float):
+    """The paper's board on a wall 8 cm behind it (its face 5 cm behind the board),
+    seen obliquely from 1.5 m before the wall and ``y`` m aside, the camera turned
+    ``pan`` rad towards the board."""
+    wall = BoxCfg(6.13, 0.0, 0.0, 0.1, 5.0, 1.2)
+    return replace(paper, obstacles=[], boxes=[wall], start=StartCfg(4.5, y, 0.0, pan))
+
+
+@pytest.mark.parametrize("y, pan", [(-1.0, 0.55), (-1.3, 0.7), (1.1, -0.6)])
+def test_a_backdrop_wall_occludes_from_where_it_is_nearer_than_the_board(paper, y, pan):
+    """The wall behind the board, in the exact rule: its inner border is the ordinate
+    whose ray meets the wall's face (the plane x = 6.08) at the board's centre depth
+    less OCCLUDER_MARGIN, solved by hand; the border beyond is the image side."""
+    sc = _board_on_a_wall(paper, y, pan)
+    st = world.RobotState(sc.start.x, sc.start.y, sc.start.theta, sc.start.pan)
+    r = sc.robot
+    C, R = world.camera_pose(st, r.Dx, r.a, r.b, r.camera_height)
+    view = world.observe_target(sc.points, C, R, [], sc.camera, None, sc.boxes_world)
+    sil = world.select_occluder(view, C, R, [], sc.camera, 0.5, sc.boxes_world)
+    assert sil is not None and sil.kind == "box"
+    z_max = float(np.mean(view.z)) - world.OCCLUDER_MARGIN
+    # depth t along the ray of ordinate Y: C_x + t (R[2,0] + Y R[1,0]) = 6.08
+    y_star = ((6.08 - C[0]) / z_max - R[2, 0]) / R[1, 0]
+    # Y grows to the image's left (u = cx − fx Y): from y < 0 the near end is on the right
+    inner, outer = (sil.Y_plus, sil.Y_minus) if y < 0 else (sil.Y_minus, sil.Y_plus)
+    assert inner == pytest.approx(y_star, abs=1e-5)
+    assert outer == pytest.approx(sc.camera.Y_min if y < 0 else sc.camera.Y_max, abs=1e-12)
+    assert (view.Y > sil.Y_plus).all() or (view.Y < sil.Y_minus).all()      # clear of the board
+
+
+@pytest.mark.pybullet
+@pytest.mark.parametrize("y, pan", [(-1.0, 0.55), (-1.3, 0.7), (1.1, -0.6)])
+def test_the_wall_a_board_hangs_on_occludes_by_its_near_part_only(paper, y, pan):
+    """Seen obliquely, the wall's near end comes nearer the camera than the board and
+    its silhouette covers the whole image; yet no line of sight to the board crosses
+    it. The rendered depth image (``occluder_from_depth``) finds the occluder in the
+    wall's columns nearer than the board by its margin, clear of the board; the exact
+    rule (``world.select_occluder``) must find the same, where it took the whole
+    silhouette and fed eq. 8-13 d_occ = 0 (the room family's runs that did not
+    converge, the pan banging between the image sides). A post between the camera
+    and the board is still the occluder."""
+    from harness.perception import Perception
+    sc = _board_on_a_wall(paper, y, pan)
+    with drivers.create("pybullet", sc, sensors="geometric") as dg:
+        obs = dg.read()
+        _, C, R, _, _ = dg._state()
+        view = dg._marker_view()
+    assert obs.features is not None and np.isfinite(obs.features.points_px).all()
+    sil = world.box_silhouette(C, R, sc.boxes_world[0], 0, sc.camera.Y_min, sc.camera.Y_max)
+    assert sil is not None and sil.range < float(view.z.min())      # nearer than the board, around it
+    assert sil.Y_minus <= view.Y.min() and view.Y.max() <= sil.Y_plus
+    exact = obs.occluder
+    with drivers.create("pybullet", sc) as dr:
+        seen, _ = Perception.for_run(sc, dr)(dr.read())
+    image = seen.occluder
+    assert exact is not None and image is not None and seen.features is not None
+    u = obs.features.points_px[:, 0]
+    for occ in (exact, image):           # clear of the board, on one side of it
+        assert occ.u_left > u.max() + 50 or occ.u_right < u.min() - 50, (occ, u)
+    print(f"\nwall at y {y}: exact u {exact.u_left:.1f} .. {exact.u_right:.1f}, depth image "
+          f"{image.u_left} .. {image.u_right}")
+    assert exact.u_left == pytest.approx(image.u_left, abs=6.0)
+    assert exact.u_right == pytest.approx(image.u_right, abs=6.0)
+    # a post halfway to the board, beside its line of sight: the occluder
+    mid = 0.5 * (C[:2] + np.asarray(sc.target.position[:2]))
+    post = world.Cylinder(float(mid[0]), float(mid[1]) + 0.35, 0.1, 1.5)
+    occ = world.select_occluder(view, C, R, [post], sc.camera, 0.5, sc.boxes_world)
+    assert occ is not None and occ.kind == "cylinder"
+
+
 # -- scenarios ------------------------------------------------------------------------------------
 
 def _paper_with(text: str) -> str:

@@ -8,6 +8,7 @@ import math
 import numpy as np
 
 from harness.messages import OccluderPx
+from harness.world import OCCLUDER_MARGIN
 from harness.sensors import Intrinsics
 
 
@@ -114,7 +115,7 @@ def _candidate_depth(u_t: np.ndarray, z_t: np.ndarray | None, target_depth: floa
 
 
 def occluder_from_depth(depth: np.ndarray, intr: Intrinsics, target_px: np.ndarray, target_depth: float,
-                        camera_height: float, margin: float = 0.25, min_height: float = 0.05,
+                        camera_height: float, margin: float = OCCLUDER_MARGIN, min_height: float = 0.05,
                         split_jump: float = 0.30, point_depths: np.ndarray | None = None) -> OccluderPx | None:
     """Borders of the object most likely to occlude the target, from a linear depth
     image (distance along the optical axis, m).
