@@ -9,10 +9,11 @@
   from an OpenCV calibration file, which is the camera's single source of truth:
   the run's intrinsics (and so s*) come from it, not from the scenario.
 
-The camera gives no depth: with controller.yaml's ``occluders: sonar`` the occluder's borders of eq. 8–13 come from the sonar ring's
-tracked obstacles projected into the image (``harness.perception.sonar_occluder``)
-and occlusion avoidance runs; with ``occluders: depth`` there are none and it stays
-inactive. Tested here against fakes (a recorded
+The camera gives no depth: with ``occluders: sonar`` (``--control occluders=sonar``,
+as the robot's service runs it) the occluder's borders of eq. 8–13 come from the
+sonar ring's tracked obstacles projected into the image
+(``harness.perception.sonar_occluder``) and occlusion avoidance runs; with
+``occluders: depth`` there are none and it stays inactive. Tested here against fakes (a recorded
 video file as the camera, a motor node and a sonar node on vcan or the virtual
 bus): see ``drivers/robot/fakes.py``.
 """
