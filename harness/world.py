@@ -363,8 +363,15 @@ def box_silhouette(C: np.ndarray, R: np.ndarray, box: Box, index: int, Y_min: fl
 
 def _side_depth(C: np.ndarray, R: np.ndarray, box: Box, Y: float) -> float:
     """Depth along the optical axis where the horizontal ray of ordinate Y (an image
-    side) first meets the box's outline (slab test in its frame); the centre's depth
-    where it misses it (the border is then not on that side)."""
+    side) first meets the box's outline; the centre's depth where it misses it (the
+    border is then not on that side)."""
+    t = _box_depth(C, R, box, Y)
+    return t if math.isfinite(t) else max((box.x - C[0]) * R[2, 0] + (box.y - C[1]) * R[2, 1], 1e-3)
+
+
+def _box_depth(C: np.ndarray, R: np.ndarray, box: Box, Y: float) -> float:
+    """Depth along the optical axis where the horizontal ray of ordinate Y first meets
+    the box's outline (slab test in its frame); inf where it misses it."""
     ray = R[2, :2] + Y * R[1, :2]                      # the ray's direction, unit depth
     c, s = math.cos(box.yaw), math.sin(box.yaw)
     w = (C[0] - box.x, C[1] - box.y)
@@ -377,9 +384,7 @@ def _side_depth(C: np.ndarray, R: np.ndarray, box: Box, Y: float) -> float:
             continue
         t1, t2 = sorted(((-h - p0) / dp, (h - p0) / dp))
         lo, hi = max(lo, t1), min(hi, t2)
-    if lo < hi:
-        return max(lo, 1e-3)
-    return max((box.x - C[0]) * R[2, 0] + (box.y - C[1]) * R[2, 1], 1e-3)
+    return max(lo, 1e-3) if lo < hi else math.inf
 
 
 OCCLUDER_MARGIN = 0.25     # m: an occluder's pixels are nearer than the target's by this (the depth image's rule)
@@ -387,8 +392,9 @@ NEAR_SAMPLES = 64          # columns a backdrop's silhouette is sampled at for i
 
 
 def _ray_depth(C: np.ndarray, R: np.ndarray, shape, Y: float) -> float:
-    """Depth along the optical axis where the horizontal ray of ordinate Y first meets the object."""
-    return _side_depth(C, R, shape, Y) if isinstance(shape, Box) else _cylinder_depth(C, R, shape, Y)
+    """Depth along the optical axis where the horizontal ray of ordinate Y first meets
+    the object (inf where it misses)."""
+    return _box_depth(C, R, shape, Y) if isinstance(shape, Box) else _cylinder_depth(C, R, shape, Y)
 
 
 def _behind(C: np.ndarray, R: np.ndarray, shape, Y: np.ndarray, z: np.ndarray) -> bool:
@@ -399,8 +405,9 @@ def _behind(C: np.ndarray, R: np.ndarray, shape, Y: np.ndarray, z: np.ndarray) -
 def _near_part(C: np.ndarray, R: np.ndarray, shape, sil: Silhouette, Y: np.ndarray,
                z_max: float) -> Silhouette | None:
     """The run of the silhouette's columns where the object is nearer than ``z_max``,
-    the one closest to the features' ordinates ``Y``; its inner border found by
-    bisection to 1e-6. None where no column is."""
+    the one closest to the features' ordinates ``Y``; its borders found by bisection
+    to 1e-6. None where no column is: a near part narrower than one of the
+    ``NEAR_SAMPLES`` columns (1/63 of the silhouette) is not found."""
     ys = np.linspace(sil.Y_minus, sil.Y_plus, NEAR_SAMPLES)
     near = np.array([_ray_depth(C, R, shape, float(y)) < z_max for y in ys])
     if not near.any():

@@ -276,7 +276,7 @@ def test_box_occluder_borders_match_the_depth_image(paper, k):
 
 
 def _board_on_a_wall(paper, y: float, pan: float):
-    """The paper's board on a wall 8 cm behind it (its face 5 cm behind the board),
+    """The paper's board 8 cm before a wall's face (the 0.1 m wall's centre 13 cm behind it),
     seen obliquely from 1.5 m before the wall and ``y`` m aside, the camera turned
     ``pan`` rad towards the board."""
     wall = BoxCfg(6.13, 0.0, 0.0, 0.1, 5.0, 1.2)
@@ -303,6 +303,11 @@ def test_a_backdrop_wall_occludes_from_where_it_is_nearer_than_the_board(paper, 
     assert inner == pytest.approx(y_star, abs=1e-5)
     assert outer == pytest.approx(sc.camera.Y_min if y < 0 else sc.camera.Y_max, abs=1e-12)
     assert (view.Y > sil.Y_plus).all() or (view.Y < sil.Y_minus).all()      # clear of the board
+    # a post halfway to the board, beside its line of sight: the occluder
+    mid = 0.5 * (C[:2] + np.asarray(sc.target.position[:2]))
+    post = world.Cylinder(float(mid[0]), float(mid[1]) + 0.35, 0.1, 1.5)
+    occ = world.select_occluder(view, C, R, [post], sc.camera, 0.5, sc.boxes_world)
+    assert occ is not None and occ.kind == "cylinder"
 
 
 @pytest.mark.pybullet
@@ -314,8 +319,7 @@ def test_the_wall_a_board_hangs_on_occludes_by_its_near_part_only(paper, y, pan)
     wall's columns nearer than the board by its margin, clear of the board; the exact
     rule (``world.select_occluder``) must find the same, where it took the whole
     silhouette and fed eq. 8-13 d_occ = 0 (the room family's runs that did not
-    converge, the pan banging between the image sides). A post between the camera
-    and the board is still the occluder."""
+    converge, the pan banging between the image sides)."""
     from harness.perception import Perception
     sc = _board_on_a_wall(paper, y, pan)
     with drivers.create("pybullet", sc, sensors="geometric") as dg:
@@ -338,11 +342,6 @@ def test_the_wall_a_board_hangs_on_occludes_by_its_near_part_only(paper, y, pan)
           f"{image.u_left} .. {image.u_right}")
     assert exact.u_left == pytest.approx(image.u_left, abs=6.0)
     assert exact.u_right == pytest.approx(image.u_right, abs=6.0)
-    # a post halfway to the board, beside its line of sight: the occluder
-    mid = 0.5 * (C[:2] + np.asarray(sc.target.position[:2]))
-    post = world.Cylinder(float(mid[0]), float(mid[1]) + 0.35, 0.1, 1.5)
-    occ = world.select_occluder(view, C, R, [post], sc.camera, 0.5, sc.boxes_world)
-    assert occ is not None and occ.kind == "cylinder"
 
 
 # -- scenarios ------------------------------------------------------------------------------------

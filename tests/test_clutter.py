@@ -240,6 +240,9 @@ def test_an_avoidance_slowed_by_the_blend_does_not_wind_its_reference_up():
     col = {c: i for i, c in enumerate(TRACE_COLUMNS)}
     ob_v = [float(r[col["ob_v"]]) for r in rows if float(r[col["mu_ob"]]) > 0.0]
     assert len(ob_v) > 50
+    # the case in question: periods where eq. 16 acts on a base going well below v_r
+    slowed = [r for r in rows if float(r[col["mu_ob"]]) > 0.0 and float(r[col["v"]]) < 0.5 * sc.control.v_r]
+    assert len(slowed) >= 10, len(slowed)
     assert max(ob_v) <= sc.control.v_r + 1e-9, max(ob_v)
     s = res.summary
     assert s["success"] and s["stopped_by"] != "blocked", s

@@ -52,6 +52,13 @@ def test_robot_unit_runs_the_robot_driver_on_can0():
     assert args.control == ["occluders=sonar"]
     sc = load_scenario(SYSTEMD.parents[1] / env["HARNESS_SCENARIO"])
     assert sc.sensors.sonar.model == "ring"
+    # the paper's mission, heard through the ring: paper.yaml but for its name and sonar model
+    from dataclasses import replace
+
+    from harness.scenario import SCENARIO_DIR
+    paper = load_scenario(SCENARIO_DIR / "paper.yaml")
+    assert replace(sc, name=paper.name, path=paper.path, sensors=paper.sensors) == paper
+    assert replace(sc.sensors, sonar=paper.sensors.sonar) == paper.sensors
     # SIGTERM is the clean stop (stop frames, exit 143); 1 is a mission that failed; a
     # crash of the harness (4), a bad input (2) or a driver error (3) fails the unit
     from harness.cli import INTERNAL_ERROR

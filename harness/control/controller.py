@@ -145,7 +145,6 @@ class Controller:
         self._t0 = 0.0
         self._held_s = 0.0       # the barrier has held v at 0 this long (s)
         self._turned = 0.0       # the base's turn since obstacles came within d+ (rad)
-        self._held_back = False  # the barrier held v back last period
         self._odo: tuple | None = None    # (t, l, heading, φ) of the last period: the motion applied since
         self._seen_ever: np.ndarray | None = None    # occlusion avoid: each point seen at least once
         if self.estimator is not None:
@@ -390,7 +389,6 @@ class Controller:
                 cmd, barrier, blocked = self._barrier(cmd, near, echoes, mu_ob)
             else:
                 self._held_s = self._turned = 0.0       # nothing within d+: the episode is over
-        self._held_back = barrier
         self.prev_command = cmd
         platform = None
         if self.backlash is not None:

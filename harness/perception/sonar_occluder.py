@@ -4,7 +4,8 @@ the sonar sees. Each tracked obstacle's circle (``ObstacleTracker``, robot frame
 a vertical cylinder whose silhouette (its tangent lines from the optical centre C,
 ``world.silhouette``) is taken with the camera's pose on the base (eq. 2: D_x, a, b,
 the camera's height, the pan angle φ); the occluder is chosen by
-``world.select_occluder``'s rule. Pure numpy."""
+``world.nearest_silhouette``'s rule without the features' depths: a circle behind
+the board is told by ``seen_over`` and ``_targets_own`` instead. Pure numpy."""
 
 from __future__ import annotations
 
@@ -19,7 +20,7 @@ from harness.sensors import Intrinsics, SonarLayout
 
 #: m: a circle whose surface comes this close to a target point is the target's own
 #: (its board, its post), not an occluder: occluder_from_depth's depth margin
-TARGET_MARGIN = 0.25
+TARGET_MARGIN = world.OCCLUDER_MARGIN
 #: px: how far inside a circle's silhouette a target point seen marks the circle as
 #: seen over (``seen_over``): a few pixels of the silhouette's error
 SEEN_OVER_PX = 5.0
@@ -43,7 +44,7 @@ def occluder_from_circles(circles, C: np.ndarray, R: np.ndarray, intr: Intrinsic
                           features: TargetFeatures) -> OccluderPx | None:
     """The occluder among ``circles`` (cx, cy, ρ) in the frame of (C, R): nearer than the
     target (the nearest of the features' depths) and closest in the image to the
-    features found (``world.select_occluder``'s rule). The ring also echoes the
+    features found (``world.nearest_silhouette``'s rule, without the backdrop test). The ring also echoes the
     target's board and post: a circle within ``TARGET_MARGIN`` of a target point
     (placed from its ordinate and depth) is the target's own. The sonar does not
     give an obstacle's height: each circle is a cylinder reaching above the line of
