@@ -5,6 +5,7 @@ one beam model."""
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -95,6 +96,15 @@ class SonarLayout:
         object.__setattr__(self, "_ring", ring)
         object.__setattr__(self, "_reach", max((math.hypot(x, y) for x, y in ring), default=0.0))
 
+    @functools.cached_property
+    def beam_table(self) -> np.ndarray:
+        """(8, n): each sensor's x, y, its axis's cosine and sine, and its cone's edges'
+        (yaw + half-beam, then yaw − half-beam): the beam model's constants, once per
+        layout (the fit and the gates evaluate the same sensors many times a period)."""
+        yaw, hb = np.asarray(self.yaw, float), self.half_beam
+        return np.array([np.asarray(self.x, float), np.asarray(self.y, float), np.cos(yaw), np.sin(yaw),
+                         np.cos(yaw + hb), np.sin(yaw + hb), np.cos(yaw - hb), np.sin(yaw - hb)])
+
     @classmethod
     def from_frames(cls, frames: np.ndarray, cfg) -> "SonarLayout":
         """From the URDF's sonar frames (base frame, (S, 4, 4)) and the scenario's
@@ -111,10 +121,8 @@ _MISS_SLOPE = 10.0        # fit surrogate for a cone the circle misses (see _pre
 def _beams(layout: SonarLayout, idx: np.ndarray):
     """What ``_predicted_ranges`` needs of the sensors ``idx``: x, y, the axis's
     cosine and sine, and the directions of the cone's two edges (yaw ± half-beam),
-    computed once per fit, not once per evaluation."""
-    yaw, hb = layout.yaw[idx], layout.half_beam
-    return (layout.x[idx], layout.y[idx], np.cos(yaw), np.sin(yaw),
-            np.cos(yaw + hb), np.sin(yaw + hb), np.cos(yaw - hb), np.sin(yaw - hb))
+    from the layout's table (``SonarLayout.beam_table``), not once per evaluation."""
+    return tuple(layout.beam_table[:, idx])
 
 
 def _predicted_ranges(layout: SonarLayout, idx: np.ndarray, c: np.ndarray, rho, no_echo=None,
@@ -153,7 +161,8 @@ def beam_ranges(layout: SonarLayout, circles) -> np.ndarray:
     """Every sensor's first echo (m; inf: none within range) from circles
     ``(x, y, radius)`` in the robot frame, on the beam model the sonar fit uses."""
     idx = np.arange(len(layout.x))
-    r = np.full(len(idx), np.inf)
-    for cx, cy, rho in circles:
-        r = np.minimum(r, _predicted_ranges(layout, idx, np.array([cx, cy], float), float(rho), no_echo=np.inf))
+    C = np.array(circles, float).reshape(-1, 3)
+    if not len(C):
+        return np.full(len(idx), np.inf)
+    r = _predicted_ranges(layout, idx, C[:, :2], C[:, 2], no_echo=np.inf).min(axis=0)     # (circles, sensors)
     return np.where((r >= layout.range_min) & (r < layout.range_max), r, np.inf)

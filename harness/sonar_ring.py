@@ -172,35 +172,68 @@ def _critical(sx: np.ndarray, sy: np.ndarray, sc: _Scene, cutoff: float) -> tupl
     unimodal with its minimum at the nearest point: the ring's nearest echo lies on one
     of them, or just either side of a jump."""
     sx, sy = sx[:, None], sy[:, None]
-    jumps = [np.arctan2(sc.crossings[:, 1] - sy, sc.crossings[:, 0] - sx)]
-    cx, cy, rho = sc.circ.T
-    wx, wy = cx - sx, cy - sy
-    dist = np.maximum(np.hypot(wx, wy), rho)
-    c = np.arctan2(wy, wx)
-    wide = rho > POINT_RADIUS
-    edge, cut = np.arcsin(rho / dist), np.arcsin(rho * math.sin(cutoff) / dist)
-    smooth = [c, np.where(wide, c - cut, np.nan), np.where(wide, c + cut, np.nan)]
-    jumps += [np.where(wide, c - edge, np.nan), np.where(wide, c + edge, np.nan)]
-    x0, y0, _, _, ux, uy, length, nx, ny = sc.face.T
-    d_perp = (sx - x0) * nx + (sy - y0) * ny
-    t_foot = (sx - x0) * ux + (sy - y0) * uy
-    w = np.abs(d_perp) * math.tan(cutoff)
-
-    def bearing(t):
-        t = np.where((t >= 0.0) & (t <= length), t, np.nan)
-        return np.arctan2(y0 + t * uy - sy, x0 + t * ux - sx)
-    jumps += [bearing(np.zeros_like(t_foot)), bearing(np.broadcast_to(length, t_foot.shape))]
-    smooth += [bearing(t_foot), bearing(t_foot - w), bearing(t_foot + w)]
+    smooth, jumps = [], []
+    if len(sc.crossings):
+        jumps.append(np.arctan2(sc.crossings[:, 1] - sy, sc.crossings[:, 0] - sx))
+    if len(sc.circ):
+        s, j = _circle_bearings(sx, sy, sc.circ, cutoff)
+        smooth.append(s)
+        jumps.append(j)
+    if len(sc.face):
+        s, j = _face_bearings(sx, sy, sc.face, cutoff)
+        smooth.append(s)
+        jumps.append(j)
     return np.concatenate(smooth, axis=1), np.concatenate(jumps, axis=1)
 
 
-def _first_hits(ox, oy, dx, dy, sc: _Scene, passed):
+def _circle_bearings(sx, sy, circ: np.ndarray, cutoff: float):
+    """``_critical``'s bearings on circles: (the nearest point and the cut-off's two;
+    the silhouette's edges), NaN on a point-thin circle but its centre's."""
+    cx, cy, rho = circ.T
+    wx, wy = cx - sx, cy - sy
+    dist = np.maximum(np.hypot(wx, wy), rho)
+    c = np.arctan2(wy, wx)
+    off = np.arcsin(np.stack([rho * math.sin(cutoff), rho])[:, None, :] / dist)     # (2, sensors, circles)
+    side = np.where(rho > POINT_RADIUS, c + np.stack([-off, off], axis=1), np.nan)   # (2, 2, …)
+    return np.concatenate([c, side[0, 0], side[0, 1]], axis=1), np.concatenate([side[1, 0], side[1, 1]], axis=1)
+
+
+def _face_bearings(sx, sy, face: np.ndarray, cutoff: float):
+    """``_critical``'s bearings on faces: (the foot of the perpendicular and the
+    cut-off's two points; the ends), NaN where a point lies off the face."""
+    x0, y0, _, _, ux, uy, length, nx, ny = face.T
+    d_perp = (sx - x0) * nx + (sy - y0) * ny
+    t_foot = (sx - x0) * ux + (sy - y0) * uy
+    w = np.abs(d_perp) * math.tan(cutoff)
+    t = np.stack([np.zeros_like(t_foot), np.broadcast_to(length, t_foot.shape), t_foot, t_foot - w, t_foot + w])
+    t = np.where((t >= 0.0) & (t <= length), t, np.nan)
+    b = np.arctan2(y0 + t * uy - sy, x0 + t * ux - sx)
+    return np.concatenate(b[2:], axis=1), np.concatenate(b[:2], axis=1)
+
+
+def _first_hits(ox, oy, dx, dy, sc: _Scene, z: float, tan_v: float):
     """Each ray's (from (ox, oy) along unit (dx, dy), arrays) first hit: its distance
     (inf: none), the cosine of the angle off the hit surface's normal back along the
     ray (negative on a face's back) and the obstacle's index (circles, then faces).
-    ``passed`` (rays × obstacles, bool): the obstacles each ray looks past."""
+    A ray looks past an obstacle lower than the beam's lowest edge (z − t·tan_v) where
+    it meets it, or whose bottom is above the highest (z + t·tan_v): the sound passes
+    over or under it, and what lies behind is what the ray meets first."""
     ox, oy, dx, dy = ox[:, None], oy[:, None], dx[:, None], dy[:, None]
-    cx, cy, rho = sc.circ.T
+    hits = [h(ox, oy, dx, dy, arr) for h, arr in ((_circle_hits, sc.circ), (_face_hits, sc.face)) if len(arr)]
+    t = np.concatenate([h[0] for h in hits], axis=1) if len(hits) > 1 else hits[0][0]
+    cos_all = np.concatenate([h[1] for h in hits], axis=1) if len(hits) > 1 else hits[0][1]
+    with np.errstate(invalid="ignore"):                # inf · 0 where tan_v is 0
+        past = (sc.heights < z - t * tan_v) | (sc.bottoms > z + t * tan_v)
+    t = np.where(past, np.inf, t)
+    k = np.argmin(t, axis=1)
+    rows = np.arange(len(t))
+    return t[rows, k], cos_all[rows, k], k
+
+
+def _circle_hits(ox, oy, dx, dy, circ: np.ndarray):
+    """Rays (columns) against circles: the distance to the near crossing (inf: none
+    ahead) and the cosine there off the outward normal, back along the ray."""
+    cx, cy, rho = circ.T
     fx, fy = ox - cx, oy - cy
     b = fx * dx + fy * dy
     disc = b * b - (fx * fx + fy * fy - rho * rho)
@@ -208,19 +241,20 @@ def _first_hits(ox, oy, dx, dy, sc: _Scene, passed):
         tc = np.where(disc > 0.0, -b - np.sqrt(np.maximum(disc, 0.0)), np.inf)
     tc = np.where(tc > 0.0, tc, np.inf)
     hit = np.where(np.isfinite(tc), tc, 0.0)          # no hit: its cosine is never read
-    cos_c = -((fx + hit * dx) * dx + (fy + hit * dy) * dy) / rho
-    x0, y0, x1, y1, _, _, _, nx, ny = sc.face.T
+    return tc, -((fx + hit * dx) * dx + (fy + hit * dy) * dy) / rho
+
+
+def _face_hits(ox, oy, dx, dy, face: np.ndarray):
+    """Rays against faces: the distance to the crossing (inf: none ahead) and the
+    cosine off the face's outward normal, back along the ray (negative: its back)."""
+    x0, y0, x1, y1, _, _, _, nx, ny = face.T
     ex, ey = x1 - x0, y1 - y0
     den = dx * ey - dy * ex
     with np.errstate(divide="ignore", invalid="ignore"):
         tf = ((x0 - ox) * ey - (y0 - oy) * ex) / den
         u = ((x0 - ox) * dy - (y0 - oy) * dx) / den
     tf = np.where((tf > 0.0) & (u >= 0.0) & (u <= 1.0) & np.isfinite(tf), tf, np.inf)
-    cos_f = np.broadcast_to(-(nx * dx + ny * dy), tf.shape)
-    t = np.where(passed, np.inf, np.concatenate([tc, tf], axis=1))
-    k = np.argmin(t, axis=1)
-    rows = np.arange(len(t))
-    return t[rows, k], np.concatenate([cos_c, cos_f], axis=1)[rows, k], k
+    return tf, np.broadcast_to(-(nx * dx + ny * dy), tf.shape)
 
 
 # the bearings either side of a critical one a ray is also cast at: a silhouette's
@@ -250,21 +284,8 @@ def ring_ranges(x, y, yaw, z: float, beam: Beam, obstacles, scene: _Scene | None
     ok = np.abs(rel) <= beam.half_beam + _EPS                            # NaN: none there
     sensor, col = np.nonzero(ok)
     ang = yaw[sensor] + np.clip(rel[sensor, col], -beam.half_beam, beam.half_beam)
-    ox, oy, dx, dy = x[sensor], y[sensor], np.cos(ang), np.sin(ang)
-    tan_v = math.tan(beam.half_vertical)
-    passed = np.zeros((len(ang), len(sc.heights)), bool)
-    t, cos_inc, k = _first_hits(ox, oy, dx, dy, sc, passed)
-    rows = np.arange(len(ang))
-    for _ in range(len(sc.heights)):
-        # a hit under the beam's lowest edge there, or above its highest: that ray
-        # looks past the obstacle, and only those rays are cast again
-        tr, kr = t[rows], k[rows]
-        low = np.isfinite(tr) & ((sc.heights[kr] < z - tr * tan_v) | (sc.bottoms[kr] > z + tr * tan_v))
-        if not low.any():
-            break
-        rows = rows[low]
-        passed[rows, kr[low]] = True
-        t[rows], cos_inc[rows], k[rows] = _first_hits(ox[rows], oy[rows], dx[rows], dy[rows], sc, passed[rows])
+    ox, oy = x[sensor], y[sensor]
+    t, cos_inc, _ = _first_hits(ox, oy, np.cos(ang), np.sin(ang), sc, z, math.tan(beam.half_vertical))
     echo = np.isfinite(t) & (cos_inc >= math.cos(beam.cutoff) - 1e-12)
     out = np.full(n, np.inf)
     np.minimum.at(out, sensor[echo], t[echo])

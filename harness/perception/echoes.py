@@ -17,6 +17,7 @@ blanking range, where it gives no echo, or between two cones.
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -36,12 +37,20 @@ def carry(points: np.ndarray, odo: tuple, l: float, heading: float) -> np.ndarra
     return np.column_stack([c * x + s * y, -s * x + c * y])
 
 
+@functools.lru_cache(maxsize=8)
+def _spread(half_beam: float) -> np.ndarray:
+    """The arc's ``ARC_POINTS`` bearings off a sensor's axis (read-only: shared)."""
+    a = np.linspace(-half_beam, half_beam, ARC_POINTS)
+    a.flags.writeable = False
+    return a
+
+
 def arc_points(ranges: np.ndarray, layout: SonarLayout) -> np.ndarray:
     """Each finite reading's arc as ``ARC_POINTS`` points (robot frame, (N, 2))."""
     i = np.flatnonzero(np.isfinite(ranges))
     if not len(i):
         return np.empty((0, 2))
-    spread = np.linspace(-layout.half_beam, layout.half_beam, ARC_POINTS)
+    spread = _spread(layout.half_beam)
     ang = layout.yaw[i, None] + spread[None, :]
     r = ranges[i, None]
     return np.column_stack([(layout.x[i, None] + r * np.cos(ang)).ravel(),

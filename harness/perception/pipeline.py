@@ -5,6 +5,7 @@ paper's normalized (X, Y) for the controller."""
 from __future__ import annotations
 
 import collections
+import itertools
 import math
 import time
 from typing import NamedTuple
@@ -130,7 +131,13 @@ class Perception:
         stamps = np.where(np.isfinite(obs.sonar_t), obs.sonar_t, obs.t)
         if np.all(stamps >= obs.t):
             return None
-        t, l, h = (np.array(col, float) for col in zip(*hist))
+        # the history from the last observation at or before the oldest stamp (the rest
+        # of it np.interp would not read)
+        first = float(stamps.min())
+        k = len(hist) - 1
+        while k > 0 and hist[k][0] > first:
+            k -= 1
+        t, l, h = (np.array(col, float) for col in zip(*itertools.islice(hist, k, None)))
         return layout_at(self.sonar_layout, np.interp(stamps, t, l), np.interp(stamps, t, h), obs.l, obs.heading)
 
     def _t(self, name: str, t0: float) -> float:

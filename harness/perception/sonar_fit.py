@@ -168,20 +168,23 @@ def _fit_circle(layout: SonarLayout, idx: np.ndarray, r: np.ndarray, noise: floa
     half_cos = math.cos(layout.half_beam)
     rl = [float(v) for v in r]
     mean = [float(v) for v in prior.mean]
-    S = prior.S.tolist()
+    S = [tuple(s) for s in prior.S.tolist()]
 
     def rows(x):                             # residuals and Jacobian: the echoes, then the prior
         res, jac = _echo_rows(beams, half_cos, x[0], x[1], x[2], rl, noise)
-        dx = [x[0] - mean[0], x[1] - mean[1], x[2] - mean[2]]
-        res += [s[0] * dx[0] + s[1] * dx[1] + s[2] * dx[2] for s in S]
-        return res, jac + [tuple(s) for s in S]
+        d0, d1, d2 = x[0] - mean[0], x[1] - mean[1], x[2] - mean[2]
+        for s0, s1, s2 in S:
+            res.append(s0 * d0 + s1 * d1 + s2 * d2)
+        return res, jac + S
 
     best = None
     for x in starts:
         lam = 1e-3
         A, g, cost = _normal_equations(*rows(x))
         for _ in range(15):
-            M = [[A[a][b] + (lam * (A[a][a] + 1e-12) if a == b else 0.0) for b in range(3)] for a in range(3)]
+            (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = A     # LM's damping on the diagonal
+            M = [[a00 + lam * (a00 + 1e-12), a01, a02], [a10, a11 + lam * (a11 + 1e-12), a12],
+                 [a20, a21, a22 + lam * (a22 + 1e-12)]]
             step = _solve3_py(M, [-g[0], -g[1], -g[2]])
             trial = [x[0] + step[0], x[1] + step[1], x[2] + step[2]]
             At, gt, new = _normal_equations(*rows(trial))

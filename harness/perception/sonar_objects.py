@@ -69,7 +69,8 @@ def facing_echoes(layout: SonarLayout, cx: float, cy: float, rho: float) -> np.n
     a sensor whose cone the centre is not in."""
     wx, wy = cx - layout.x, cy - layout.y
     dist = np.hypot(wx, wy)
-    facing = np.cos(layout.yaw) * wx + np.sin(layout.yaw) * wy >= math.cos(layout.half_beam) * dist
+    _, _, ca, sa = layout.beam_table[:4]
+    facing = ca * wx + sa * wy >= math.cos(layout.half_beam) * dist
     return np.where(facing, dist - rho, np.inf)
 
 
@@ -93,7 +94,8 @@ def grazing_echoes(layout: SonarLayout, cx: float, cy: float, rho: float, margin
     dist − ρ, whatever the margin."""
     wx, wy = cx - layout.x, cy - layout.y
     dist = np.hypot(wx, wy)
-    cos_psi = np.clip((np.cos(layout.yaw) * wx + np.sin(layout.yaw) * wy) / np.maximum(dist, 1e-12), -1.0, 1.0)
+    _, _, ca, sa = layout.beam_table[:4]
+    cos_psi = np.clip((ca * wx + sa * wy) / np.maximum(dist, 1e-12), -1.0, 1.0)
     phi = np.maximum(np.arccos(cos_psi) - layout.half_beam, 0.0)
     miss = dist * np.sin(phi)
     heard = (phi == 0.0) | ((phi < 0.5 * math.pi) & (miss <= rho * math.sin(layout.cutoff) - margin))
@@ -392,14 +394,15 @@ def _scores(layout: SonarLayout, groups: list[list[int]], r: np.ndarray, prior: 
     innov = np.abs(pred_all[0] - r[every])
     ok_all = (innov <= np.maximum(gate_m, n_sigma * spread)).tolist()
     z_all = ((innov / spread) ** 2).tolist()
+    if need_echo:               # which sensors' cones the circle lies in
+        echo_all = np.isfinite(_predicted_ranges(layout, every, X[0, :2], math.exp(X[0, 2]), no_echo=np.inf)).tolist()
     out = []
     k0 = 0
     for g in groups:
         k1 = k0 + len(g)
         ok = all(ok_all[k0:k1])
         if ok and need_echo:
-            ok = bool(np.isfinite(_predicted_ranges(layout, every[k0:k1], X[0, :2], math.exp(X[0, 2]),
-                                                    no_echo=np.inf)).any())
+            ok = any(echo_all[k0:k1])
         out.append(math.fsum(z_all[k0:k1]) / len(g) if ok else math.inf)
         k0 = k1
     return out

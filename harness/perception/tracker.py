@@ -276,7 +276,8 @@ class ObstacleTracker:
             tol = self.CONFIRM_M + np.abs(l_f - l_b) + layout._reach * np.abs(h_f - h_b)
             ok = np.abs(r - r_b) <= tol
             # or a neighbour's latest echo at the same range: one surface in two cones
-            ok |= (np.abs(r - np.roll(r, 1)) <= self.CONFIRM_M) | (np.abs(r - np.roll(r, -1)) <= self.CONFIRM_M)
+            prev, succ = np.concatenate([r[-1:], r[:-1]]), np.concatenate([r[1:], r[:1]])     # the ring's neighbours
+            ok |= (np.abs(r - prev) <= self.CONFIRM_M) | (np.abs(r - succ) <= self.CONFIRM_M)
         if self.tracks:
             expected = beam_ranges(layout, [_carried(t, l, heading) for t in self.tracks])
             with np.errstate(invalid="ignore"):
