@@ -377,7 +377,7 @@ def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     c = sub.add_parser("campaign", help="run a scenario family by the hundred or thousand, with statistics; "
                        "'campaign compare A B' lists changed outcomes")
     c.add_argument("family", help="family file or shipped name (configs/campaigns/NAME.yaml: isolated, clutter, paper_like, posts, each also "
-                   "as NAME_robot_like; room; clutter_sonar_imperfect), or 'compare'")
+                   "as NAME_robot_like; room; clutter_sonar_imperfect, room_sonar_imperfect), or 'compare'")
     c.add_argument("others", nargs="*", help=argparse.SUPPRESS)
     c.add_argument("--n", type=int, default=None, help="scenarios to draw: indices 0..N-1 (default 100)")
     c.add_argument("--in-scope", type=int, default=None, metavar="N",

@@ -189,3 +189,17 @@ def test_a_family_without_the_block_keeps_its_digest_and_one_with_it_differs(tmp
     assert b["control"].pop("pan_backlash") == 0.0 and b["control"].pop("desired_features") == "model"
     assert b["control"].pop("vs_damping") == 0.0
     assert family_digest(fam, base) == hashlib.sha256(json.dumps([doc, b], sort_keys=True).encode()).hexdigest()[:16]
+
+
+def test_the_imperfect_ring_families_are_their_plain_families_plus_one_sonar_block():
+    """clutter_sonar_imperfect and room_sonar_imperfect draw the ring the same way, and
+    each is its plain family but for that block (so a comparison is the ring alone)."""
+    blocks = []
+    for family in ("clutter", "room"):
+        plain, _ = load_family(resolve_family(family))
+        imp, _ = load_family(resolve_family(f"{family}_sonar_imperfect"))
+        same = {"name": family, "description": "", "sonar": None, "path": ""}
+        assert to_dict(replace(imp, **same)) == to_dict(replace(plain, **same))
+        assert imp.sonar is not None and imp.sonar != plain.sonar
+        blocks.append(to_dict(imp.sonar))
+    assert blocks[0] == blocks[1]

@@ -115,3 +115,32 @@ def test_an_orbited_obstacle_one_sensor_hears_stays_where_it_is(paper_ring, grou
     d.close()
     e = np.array(err)
     assert abs(e.mean()) < 0.03 and e.std() < 0.08, (e.mean(), e.std())
+
+
+def test_a_track_predicted_behind_its_echoes_is_not_coasted_on(sonar_layout):
+    """Room seed 0 #451 at t = 3.75 s (the recorded period): the base beside a box's
+    face, which sensors 12-14 hear at 0.18-0.21 m; the one track lies 0.86 m away (a
+    circle from earlier echoes, its centre barely determined). That group's fresh fit
+    is implausible, and coasting on the track's prediction put the box 0.47 m farther
+    than it is: the base stood still against the echo barrier until the run was
+    called blocked. An echo at r from a sensor at S bounds d_av by |S| + r, so the
+    group's model is the flat surface through its echoes, checked against the box's
+    exact distance from the true pose."""
+    from harness.perception.sonar_fit import CirclePrior
+    from harness.perception.sonar_objects import _sonar_objects
+
+    inf = math.inf
+    ranges = np.array([2.548, inf, inf, 1.431, 1.319, 1.33, inf, 2.1, 1.969, 2.052, inf, inf, 0.181, 0.181, 0.214,
+                       inf])
+    S = np.array([[9.444336531144007, -19.553522080131728, -6.509148370592132],
+                  [0.0, 7.270906741467482e-05, 1.9625733297251587e-05], [0.0, 0.0, 1.427988695324891]])
+    prior = CirclePrior(np.array([0.26911440299532985, -1.1265730095824587, -1.2039728043259361]), S)
+    objects = _sonar_objects(ranges, sonar_layout, priors=[prior], bounds=[(0.532, 1.244)], merge=True)
+    [ob] = [o for o in objects if 13 in o.sensors]
+    assert ob.sensors == (12, 13, 14) and ob.track == 0 and ob.rejected      # the coasting branch
+    assert not ob.coasted and math.isinf(ob.model.radius)
+    box = world.Box(1.573009443397563, 0.38853094474012284, 0.19857827093818425, 0.8097607531822323,
+                    0.5230539317148805, 0.9)
+    d_av, normal = world.box_model(world.RobotState(1.179564074, 0.969987713, -0.12219498, 0.0), box)
+    assert d_av == pytest.approx(0.386, abs=1e-3)
+    assert abs(ob.model.d_av - d_av) < 0.03 and abs(ob.model.normal_angle - normal) < 0.05

@@ -278,9 +278,11 @@ def _object_model(layout: SonarLayout, g: list[int], r: np.ndarray, pxy: np.ndar
         return None
     if model is None and rejected and tprior is not None:
         pm = _predicted_model(layout, tprior)
-        # a near prediction the silent cones contradict is not coasted on
+        # a near prediction the silent cones contradict is not coasted on, nor one
+        # farther than the echoes it was given
         if pm is not None and not (pm[0].d_av <= GRAZE_WITHIN
-                                   and _silenced(layout, r, float(pm[1][0]), float(pm[1][1]), pm[0].radius)):
+                                   and _silenced(layout, r, float(pm[1][0]), float(pm[1][1]), pm[0].radius)) \
+                and not _behind_echoes(layout, idx, rg, pm[0].d_av, gate_m):
             (model, centre), coasted = pm, True
     if model is None:
         # flat: the plane through the echoes (one echo: normal along its sensor axis)
@@ -291,6 +293,17 @@ def _object_model(layout: SonarLayout, g: list[int], r: np.ndarray, pxy: np.ndar
             d_av = -(nx * float(pts[0, 0]) + ny * float(pts[0, 1]))
         model = ObstacleModel(d_av, math.atan2(ny, nx), math.inf, 1)
     return SonarObject(model, tuple(g), centre, fit, tracked, t, coasted, rejected)
+
+
+def _behind_echoes(layout: SonarLayout, idx: np.ndarray, rg: np.ndarray, d_av: float, gate_m: float) -> bool:
+    """Whether an obstacle model at ``d_av`` lies farther than some echo of its group
+    allows: an echo at range r from a sensor at S comes from a surface point within
+    |S| + r of M, and an obstacle's d_av is at most any of its points' distance from
+    M. A track's prediction that far (``gate_m`` past it) is not the object echoing
+    (a coasted circle behind a box's face the sensors hear at 0.2 m), and coasting
+    on it would put the obstacle farther than the ring says."""
+    bound = np.hypot(layout.x[idx], layout.y[idx]) + rg
+    return d_av > float(np.min(bound)) + gate_m
 
 
 def _near(fit) -> bool:
