@@ -121,9 +121,14 @@ def _line_problem(line: str) -> str | None:
 
 
 def _read(path: Path) -> list:
+    """The frames of a candump -L log (``_read_numbered``)."""
+    return _read_numbered(path)[0]
+
+
+def _read_numbered(path: Path) -> tuple[list, list[int]]:
     """The frames of a candump -L log, read by python-can's ``CanutilsLogReader``
-    after every line was checked: any bad input is a ConfigError naming the file and
-    the line."""
+    after every line was checked (any bad input is a ConfigError naming the file and
+    the line), and each frame's line number."""
     import can
 
     path = Path(path)
@@ -147,7 +152,7 @@ def _read(path: Path) -> list:
     except (ValueError, IndexError, TypeError) as exc:    # a shape the checks above let through
         k = numbers[min(len(frames), len(numbers) - 1)]
         raise ConfigError(path, f"line {k}", f"python-can cannot read it: {exc}") from None
-    return frames
+    return frames, numbers
 
 
 def _stats_ms(x: np.ndarray) -> dict:
@@ -167,15 +172,68 @@ def command_period_s(codec: Codec | None = None) -> float:
     return ms / 1e3
 
 
+#: how many violations of one identifier the report places (the count is always whole)
+CYCLE_PLACED = 20
+
+
+def cycle_times(frames: list, lines: list[int], codec: Codec, rel: float = 0.5,
+                abs_ms: tuple[float, float] | None = None, cycle_s: dict | None = None) -> dict:
+    """Each DBC message's intervals in the log against its cycle time (``GenMsgCycleTime``),
+    as CANoe's cycle-time check does: outside ± ``rel`` of the cycle (the relative
+    window) or outside ``abs_ms`` = (lo, hi) (the absolute one) is a violation,
+    placed by the log's line and time of the frame that ended the interval. A
+    command in mode stop leaves at once, outside the schedule: it neither ends nor
+    starts an interval. ``cycle_s``: a cycle (s) per identifier instead of the DBC's."""
+    t0 = frames[0].timestamp if frames else 0.0
+    seen: dict[int, list] = {}
+    for m, line in zip(frames, lines):
+        msg = codec._by_id.get(m.arbitration_id)
+        if msg is None or not msg.cycle_time or m.is_extended_id:
+            continue
+        if m.arbitration_id in COMMAND_IDS and len(m.data) >= 3:
+            try:
+                if int(codec.decode(m.arbitration_id, bytes(m.data), m.dlc)["Mode"]) == MODE_STOP:
+                    continue
+            except FrameError:
+                pass                        # a bad frame still arrived: it counts for the interval
+        seen.setdefault(m.arbitration_id, []).append((m.timestamp, line))
+    out = {}
+    for fid, rows in sorted(seen.items()):
+        cyc = (cycle_s or {}).get(fid, codec.message(fid).cycle_time / 1e3)
+        placed, n = [], 0
+        dts = []
+        for (ta, _), (tb, line) in zip(rows, rows[1:]):
+            dt = tb - ta
+            dts.append(dt)
+            why = []
+            if abs(dt - cyc) > rel * cyc + 1e-9:
+                why.append(f"relative ±{100 * rel:g} %")
+            if abs_ms is not None and not abs_ms[0] <= 1e3 * dt <= abs_ms[1]:
+                why.append(f"absolute {abs_ms[0]:g}-{abs_ms[1]:g} ms")
+            if why:
+                n += 1
+                if len(placed) < CYCLE_PLACED:
+                    placed.append({"line": line, "t_s": round(tb - t0, 6), "interval_ms": round(1e3 * dt, 3),
+                                   "window": ", ".join(why)})
+        out[codec.message(fid).name] = {
+            "id": f"0x{fid:03X}", "cycle_ms": 1e3 * cyc, "frames": len(rows),
+            "min_ms": round(1e3 * min(dts), 3) if dts else None, "max_ms": round(1e3 * max(dts), 3) if dts else None,
+            "violations": n, "placed": placed}
+    return out
+
+
 def check_frames(log: str | Path, trace: str | Path | None = None, Ts: float | None = None,
                  wheel_radius: float | None = None, wheel_separation: float | None = None,
                  wheel_max: float | None = None, pan_max: float | None = None,
-                 period_tolerance: float | None = None) -> dict:
+                 period_tolerance: float | None = None, cycle_rel: float = 0.5,
+                 cycle_abs_ms: tuple[float, float] | None = None, cycle_ids=None) -> dict:
     """Validate the command frames of a log (and, with ``trace``, their values against
     the commands of trace.csv). ``violations`` lists what makes the check fail; an
     unreadable log or trace is a ``ConfigError``. The velocity limits default to the
     shipped URDF's joint limits; the period ``Ts``, to the DBC's GenMsgCycleTime of the
-    command frames."""
+    command frames. Every message with a cycle time is monitored (``cycle_times``:
+    ``cycle_rel``, ``cycle_abs_ms``); the violations of ``cycle_ids`` (default: the
+    commands; ``"all"``: every message) fail the check, the others are reported."""
     log = Path(log)
     if wheel_max is None or pan_max is None:
         from drivers.can.motor_node import shipped_motor_limits
@@ -185,7 +243,7 @@ def check_frames(log: str | Path, trace: str | Path | None = None, Ts: float | N
     codec = Codec()
     if Ts is None:
         Ts = command_period_s(codec)
-    frames = _read(log)
+    frames, lines = _read_numbered(log)
     if trace is not None:                       # every input checked before any work
         cmds = _read_trace(Path(trace))
         radius, separation = _robot_dims(Path(trace), wheel_radius, wheel_separation)
@@ -260,6 +318,14 @@ def check_frames(log: str | Path, trace: str | Path | None = None, Ts: float | N
         if report["trace"]["skipped"]:
             viol.append(f"trace: {report['trace']['skipped']} commands never went out (replaced before their "
                         "transmission: the loop ran late)")
+    cycles = report["cycle_times"] = cycle_times(frames, lines, codec, cycle_rel, cycle_abs_ms,
+                                                 {fid: Ts for fid in COMMAND_IDS})
+    failing = set(COMMAND_IDS) if cycle_ids is None else None if cycle_ids == "all" else set(cycle_ids)
+    for name, c in cycles.items():
+        if c["violations"] and (failing is None or int(c["id"], 16) in failing):
+            where = ", ".join(f"line {p['line']} ({p['interval_ms']:g} ms)" for p in c["placed"][:3])
+            viol.append(f"{name}: {c['violations']} intervals outside the cycle-time window "
+                        f"(cycle {c['cycle_ms']:g} ms; {where}{', ...' if c['violations'] > 3 else ''})")
     report["ok"] = not viol
     return report
 
@@ -435,6 +501,11 @@ def format_report(rep: dict) -> str:
         out.append(f"  {name}: {c['frames']} frames, period deviation p50 {d['p50']} ms, p99 {d['p99']} ms, "
                    f"max {d['max']} ms; repeats {c['repeats']}, skips {c['skips']}, jumps {c['jumps']}, CRC {c['crc']}, "
                    f"DLC {c['dlc']}, range {c['range']}, stop frames {c['stop_frames']}")
+    for name, c in rep.get("cycle_times", {}).items():
+        out.append(f"  cycle {name} ({c['id']}, {c['cycle_ms']:g} ms): {c['frames']} frames, intervals "
+                   f"{c['min_ms']}-{c['max_ms']} ms, {c['violations']} outside the window"
+                   + "".join(f"\n    line {p['line']} at {p['t_s']:.3f} s: {p['interval_ms']:g} ms ({p['window']})"
+                             for p in c["placed"]))
     if "trace" in rep:
         t = rep["trace"]
         out.append(f"  trace: {t['compared']} commands compared, {t['skipped']} never sent, "

@@ -337,15 +337,41 @@ def _cmd_replay(args) -> int:
     return 0
 
 
+def _ms_window(text: str) -> tuple[float, float]:
+    """``--cycle-abs-ms LO,HI``: two numbers of milliseconds, 0 <= LO < HI."""
+    parts = text.split(",")
+    try:
+        lo, hi = (float(p) for p in parts)
+    except ValueError:
+        raise ConfigError("--cycle-abs-ms", "value", f"{text!r}: give two numbers of ms, LO,HI (e.g. 100,200)") \
+            from None
+    if not (math.isfinite(lo) and math.isfinite(hi) and 0 <= lo < hi):
+        raise ConfigError("--cycle-abs-ms", "value", f"{text!r}: need 0 <= LO < HI")
+    return lo, hi
+
+
 def _cmd_check_frames(args) -> int:
-    from harness.canlog import check_frames, format_report
+    from harness.canlog import check_frames, format_report, parse_ids
 
     if args.period_ms is not None and not (args.period_ms > 0 and math.isfinite(args.period_ms)):
         print(f"harness check-frames: error: --period-ms must be > 0, got {args.period_ms:g}", file=sys.stderr)
         return 2
-    rep = check_frames(args.log, args.trace, Ts=args.period_ms / 1e3 if args.period_ms is not None else None)
+    if not (0 < args.cycle_rel and math.isfinite(args.cycle_rel)):
+        print(f"harness check-frames: error: --cycle-rel must be > 0, got {args.cycle_rel:g}", file=sys.stderr)
+        return 2
+    abs_ms = _ms_window(args.cycle_abs_ms) if args.cycle_abs_ms is not None else None
+    ids = None if args.cycle_ids is None else "all" if args.cycle_ids.strip() == "all" else parse_ids(args.cycle_ids)
+    rep = check_frames(args.log, args.trace, Ts=args.period_ms / 1e3 if args.period_ms is not None else None,
+                       cycle_rel=args.cycle_rel, cycle_abs_ms=abs_ms, cycle_ids=ids)
     print(json.dumps(rep, indent=2) if args.json else format_report(rep))
     return 0 if rep["ok"] else 1
+
+
+def _cmd_faults(args) -> int:
+    from harness.faults import main as faults_main
+
+    channels = args.channels.split(",") if args.channels else None
+    return faults_main(args.plan, args.out, args.interface, args.only, channels, args.json)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -465,8 +491,27 @@ def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     cf.add_argument("--trace", default=None, help="trace.csv of the run: compare the decoded velocities")
     cf.add_argument("--period-ms", type=float, default=None,
                     help="the command period (default: the DBC's GenMsgCycleTime, 150 ms)")
+    cf.add_argument("--cycle-rel", type=float, default=0.5, metavar="FRACTION",
+                    help="cycle-time monitor: the relative window, ± this fraction of each message's cycle time "
+                         "(default 0.5)")
+    cf.add_argument("--cycle-abs-ms", default=None, metavar="LO,HI",
+                    help="cycle-time monitor: an absolute window for every interval, in ms")
+    cf.add_argument("--cycle-ids", default=None, metavar="IDS",
+                    help="the identifiers whose cycle-time violations fail the check (hexadecimal, "
+                         "comma-separated, or all; default: the commands, 110,111); the others are reported")
     cf.add_argument("--json", action="store_true")
     cf.set_defaults(func=_cmd_check_frames)
+    fp = sub.add_parser("faults", help="inject the CAN faults of a plan into the HIL mission, one verdict each")
+    fp.add_argument("plan", help="fault plan file or shipped name (configs/faults/NAME.yaml: bench)")
+    fp.add_argument("--out", default=None, help="output folder (default: results/faults/<plan>)")
+    fp.add_argument("--only", action="append", default=None, metavar="NAME", help="run this fault only (repeatable)")
+    fp.add_argument("--interface", default="virtual",
+                    help="python-can interface of the two buses (default: virtual, in this process)")
+    fp.add_argument("--channels", default=None, metavar="CTL,NODE",
+                    help="the controller's and the motor node's channels (e.g. vcan0,vcan1; default: virtual "
+                         "channels of the fault's name)")
+    fp.add_argument("--json", action="store_true", help="print the report as JSON")
+    fp.set_defaults(func=_cmd_faults)
     return ap
 
 

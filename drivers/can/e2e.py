@@ -106,3 +106,21 @@ def watchdog_s(command_cycle_ms: int) -> float:
     """The watchdog's timeout in seconds for commands sent every ``command_cycle_ms``
     (their ``GenMsgCycleTime``)."""
     return WATCHDOG_PERIODS * command_cycle_ms / 1e3
+
+
+# -- the receiver's status per frame (AUTOSAR E2E's names) -------------------------------
+
+OK, REPEATED, OKSOMELOST, WRONGSEQUENCE, ERROR, NONEWDATA = (
+    "OK", "REPEATED", "OKSOMELOST", "WRONGSEQUENCE", "ERROR", "NONEWDATA")
+STATUSES = (OK, REPEATED, OKSOMELOST, WRONGSEQUENCE, ERROR, NONEWDATA)
+
+
+def frame_status(prev: int | None, counter: int | None) -> str:
+    """The status a receiver assigns a frame under the rules above: ERROR where the
+    frame failed its CRC or DLC (``counter`` None), else by the counter's step from
+    the last applied frame (``prev``; None: nothing applied yet, any counter is OK).
+    NONEWDATA is not a frame's: it is a cycle in which none arrived."""
+    if counter is None:
+        return ERROR
+    step = counter_step(prev, counter)
+    return {NEXT: OK, SKIP: OKSOMELOST, REPEAT: REPEATED}.get(step, WRONGSEQUENCE)

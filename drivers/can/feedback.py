@@ -104,6 +104,7 @@ class FeedbackListener(can.Listener):
     STAMP_TOLERANCE_S = 0.002  # timestamps of frames queued by two senders may be this far out of order
     DRIFT = 1e-3               # s/s a frame stamping clock may lose against ours (a device clock)
     STALE_PERIODS = 3          # the feedback timeout must span at least this many expected periods
+    STATUS_KEPT = 8192         # frames' statuses kept (about 25 s of the motor node's 300 frames a second)
     RESYNC_PERIODS = e2e.WATCHDOG_PERIODS  # periods without an applied frame before its counter re-synchronises
 
     def __init__(self, codec: Codec, timeout_s: float = 0.6, period_s: float | None = None):
@@ -121,6 +122,9 @@ class FeedbackListener(can.Listener):
         self.repeats = 0
         self.jumps = 0
         self._counters: dict[int, int] = {}
+        # (bus time, identifier, E2E status) of the latest feedback and sonar frames, by the
+        # counter's step alone (a jump this receiver re-synchronises on still shows as one)
+        self.statuses: collections.deque = collections.deque(maxlen=self.STATUS_KEPT)
         self._applied: dict[int, float] = {}    # bus time of each identifier's latest applied frame
         pos = codec.message(WHEEL_POSITION)
         sig = pos.get_signal_by_name("LeftWheelPosition")
@@ -240,9 +244,12 @@ class FeedbackListener(can.Listener):
             sig = self.codec.decode(fid, bytes(msg.data), msg.dlc)
         except FrameError:
             self.bad += 1
+            self.statuses.append((t, fid, e2e.ERROR))
             return
         with self.lock:
-            if not self._e2e(fid, int(sig["AliveCounter"]), t):
+            c = int(sig["AliveCounter"])
+            self.statuses.append((t, fid, e2e.frame_status(self._counters.get(fid), c)))
+            if not self._e2e(fid, c, t):
                 return
             prev = self._applied.get(fid)
             self._applied[fid] = t

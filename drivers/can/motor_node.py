@@ -15,6 +15,7 @@ every ``feedback_period_s``.
 
 from __future__ import annotations
 
+import collections
 import json
 import math
 import sys
@@ -31,6 +32,7 @@ from harness.motor import velocity_step
 
 # the robot description that ships with the harness: the motors' limits where no scenario is at hand
 SHIPPED_URDF = resources.path("urdf/scout.urdf")
+STATUS_KEPT = 4096        # command frames' statuses kept (about 5 minutes of the robot's two commands)
 
 
 def shipped_motor_limits() -> MotorLimits:
@@ -102,6 +104,8 @@ class MotorNode:
         # each feedback signal's range in the DBC, which the node holds its reports to
         self._ranges = {fid: {sg.name: (sg.minimum, sg.maximum) for sg in self.codec.message(fid).signals}
                         for fid in self.counters}
+        # (time, identifier, E2E status) of the latest command frames, as the rules judged them
+        self.statuses: collections.deque = collections.deque(maxlen=STATUS_KEPT)
         self._lock = threading.Lock()
         self._others = {m.frame_id for m in self.codec.db.messages} - set(COMMAND_IDS)
 
@@ -122,9 +126,12 @@ class MotorNode:
         try:
             sig = self.codec.decode(fid, bytes(msg.data), msg.dlc)
         except FrameError as e:
+            self.statuses.append((self.clock(), fid, e2e.ERROR))
             self._reject(e.kind, str(e))
             return False
-        if not e2e.step_accepted(e2e.counter_step(self.last_counter[fid], int(sig["AliveCounter"]))):
+        status = e2e.frame_status(self.last_counter[fid], int(sig["AliveCounter"]))
+        self.statuses.append((self.clock(), fid, status))
+        if status not in (e2e.OK, e2e.OKSOMELOST):
             self._reject("counter", f"0x{fid:X} counter {sig['AliveCounter']} after {self.last_counter[fid]}")
             return False
         mode = int(sig["Mode"])

@@ -1,0 +1,368 @@
+"""``harness faults PLAN``: CAN faults injected into the HIL mission, one verdict each.
+
+Each fault of a plan (``configs/faults/*.yaml``, strict YAML: ``FaultPlan``) gets a
+run of its own: the controller's HIL backend (kinematic world) on one bus, the motor
+node on another, and ``drivers.can.faults.FaultGateway`` between them with that one
+fault. From what the run left (the motor node's refusals, the E2E status it gave
+every command frame, its watchdog's trips, the controller's feedback listener, the
+wheels' speeds sampled at the node, the injections the gateway listed) the fault
+gets its verdict: who detected it, the status sequence, the reaction time and what
+the wheels did, against the plan's ``expect``. A reaction other than the expected one
+fails the verdict; ``main`` exits 1 on any failed one.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+
+import can
+
+from drivers.can import e2e
+from drivers.can.faults import Fault, FaultGateway, resolve_frame
+from harness.config import ConfigError, from_dict, load_yaml, resolve_shipped
+from harness import resources
+
+PLAN_DIR = resources.ROOT / "configs" / "faults"
+REST_RAD_S = 0.01          # rad/s: a wheel this slow is at rest
+TAIL_S = 0.8               # s the node and gateway run on after the mission (the stop frames, the wheels' halt)
+DETECTING = (e2e.REPEATED, e2e.OKSOMELOST, e2e.WRONGSEQUENCE, e2e.ERROR, e2e.NONEWDATA)
+
+
+@dataclass(frozen=True)
+class FaultPlan:
+    """A plan: the HIL mission each fault runs on (a shipped scenario name or a path,
+    cut to ``duration_s``) and the faults."""
+
+    faults: tuple[Fault, ...]
+    scenario: str = "nominal.yaml"
+    duration_s: float = 6.0
+
+    def validate(self) -> None:
+        if not self.faults:
+            raise ConfigError(None, "faults", "a plan needs at least one fault")
+        names = [f.name for f in self.faults]
+        dup = sorted({n for n in names if names.count(n) > 1})
+        if dup:
+            raise ConfigError(None, "faults", f"fault names must be unique ({dup[0]!r} twice)")
+        if not self.duration_s > 0:
+            raise ConfigError(None, "duration_s", "must be > 0")
+
+
+def load_plan(path: str | Path) -> FaultPlan:
+    """A plan file (or a shipped plan's name); errors name the file and the key."""
+    from drivers.can.codec import Codec
+
+    path = resolve_shipped(str(path), PLAN_DIR, "fault plan")
+    plan = from_dict(FaultPlan, load_yaml(path), path)
+    codec = Codec()
+    for i, f in enumerate(plan.faults):
+        for key in ("frame", "source"):
+            name = getattr(f, key)
+            if name is not None and not (f.kind == "block" and key == "frame"):
+                try:
+                    resolve_frame(codec, name, key)
+                except ConfigError as exc:
+                    raise ConfigError(path, f"faults[{i}].{key}", exc.reason) from None
+        last = f.at_s if f.at_s is not None else 0.0
+        if last + (f.duration_s or 0.0) >= plan.duration_s:
+            raise ConfigError(path, f"faults[{i}].at_s", f"the fault must end before the run does "
+                                                          f"(duration_s {plan.duration_s:g})")
+    return replace(plan, scenario=str(_scenario_path(plan.scenario, path)))
+
+
+def _scenario_path(name: str, plan_path: Path) -> Path:
+    from harness.scenario import SCENARIO_DIR
+
+    p = Path(name)
+    for cand in (Path(plan_path).parent / p, SCENARIO_DIR / p):
+        if not p.is_absolute() and cand.is_file():
+            return cand                     # beside the plan, else a shipped scenario
+    p = resolve_shipped(name, SCENARIO_DIR, "scenario")
+    if not p.is_file():
+        raise ConfigError(plan_path, "scenario", f"{name!r}: no such file beside the plan or shipped")
+    return p
+
+
+# -- one fault's run ----------------------------------------------------------------------
+@dataclass
+class Evidence:
+    """What one faulted run left, for the verdict."""
+
+    injections: list            # drivers.can.faults.Injection
+    node_statuses: list         # (t, fid, status) of every command frame the node judged
+    feedback_statuses: list     # the controller's listener's, of the feedback frames
+    watchdog_times: list        # the node's trips (monotonic)
+    rejected: dict              # the node's refusals by kind
+    wheels: list                # (t, left, right, pan) speeds at the node, rad/s
+    ended_by: str | None        # the run's driver error, None when it ran its course
+    summary: dict
+    t_end: float                # the mission's end (monotonic)
+
+
+def _open(channel: str, interface: str):
+    from drivers.can.bus import open_bus
+
+    return open_bus(channel, interface, receive_own_messages=False)
+
+
+def run_fault(plan: FaultPlan, fault: Fault, out: Path, interface: str = "virtual",
+              channels: tuple[str, str] | None = None) -> Evidence:
+    """One HIL run of ``plan``'s mission with ``fault`` between controller and motor node."""
+    import drivers
+    from drivers.can.motor_node import MotorNode
+    from harness.run import build, execute, write_outputs
+    from harness.scenario import load_scenario
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    ctl, node_ch = channels or (f"faults-{fault.name}-ctl", f"faults-{fault.name}-node")
+    sc = replace(load_scenario(plan.scenario), duration=plan.duration_s)
+    buses = [_open(ctl, interface), _open(node_ch, interface), _open(node_ch, interface), _open(node_ch, interface)]
+    gw_ctl, gw_node, node_bus, tap = buses
+    # the node's side as candump sees it, on a handle of its own (python-can's writer)
+    tap_log = can.Notifier(tap, [can.CanutilsLogWriter(str(out / "node.can.log"), channel=node_ch)], timeout=0.05)
+    node = MotorNode(node_bus)
+    wheels: list = []
+    stop = threading.Event()
+    node_thread = threading.Thread(target=node.run, args=(stop,), daemon=True, name="fault-bench-node",
+                                   kwargs={"on_tick": lambda n: wheels.append((n.clock(), *n.vel))})
+    gateway = FaultGateway(gw_ctl, gw_node, [fault])
+    ended_by = None
+    try:
+        gateway.start()
+        node_thread.start()
+        run = build(sc, "hil", {"interface": interface, "channel": ctl, "world": "kinematic"}, out, video=False)
+        res, exc = execute(run)
+        write_outputs(out, run, res, plots=False)
+        if exc is not None:
+            if not isinstance(exc, drivers.DriverError):
+                raise exc
+            ended_by = str(exc)
+        t_end = time.monotonic()
+        link = getattr(run.driver, "link", None)
+        fb = list(link.feedback.statuses) if link is not None else []
+        time.sleep(TAIL_S)
+    finally:
+        stop.set()
+        node_thread.join(timeout=2.0)
+        gateway.stop()
+        tap_log.stop()
+        for listener in tap_log.listeners:
+            listener.stop()
+        for b in buses:
+            b.shutdown()
+    ev = Evidence(list(gateway.injections), list(node.statuses), fb, list(node.stats.watchdog_times),
+                  dict(node.stats.rejected), wheels, ended_by, res.summary, t_end)
+    (out / "injections.json").write_text(json.dumps([asdict(i) for i in ev.injections], indent=1) + "\n")
+    return ev
+
+
+# -- the verdict --------------------------------------------------------------------------
+def _runs(statuses: list) -> str:
+    """A status sequence as runs: ``OK×12 OKSOMELOST OK×20``."""
+    out, prev, n = [], None, 0
+    for s in statuses + [None]:
+        if s == prev:
+            n += 1
+            continue
+        if prev is not None:
+            out.append(prev if n == 1 else f"{prev}×{n}")
+        prev, n = s, 1
+    return " ".join(out)
+
+
+def _with_nonewdata(statuses: list, fid: int, cycle_s: float, until: float | None = None) -> list:
+    """One identifier's (t, status) with a NONEWDATA for each cycle in which no frame
+    came (a gap longer than 1.5 cycles: one per missing cycle), up to ``until`` after
+    its last frame too."""
+    rows = [(t, s) for t, f, s in statuses if f == fid]
+    out = []
+
+    def gap(t0: float, t1: float) -> list:
+        if t1 - t0 <= 1.5 * cycle_s:
+            return []
+        n = max(int(round((t1 - t0) / cycle_s)) - 1, 1)
+        return [(t0 + (j + 1) * cycle_s, e2e.NONEWDATA) for j in range(n)]
+
+    for k, (t, s) in enumerate(rows):
+        if k:
+            out += gap(rows[k - 1][0], t)
+        out.append((t, s))
+    if rows and until is not None:
+        out += gap(rows[-1][0], until + cycle_s)
+    return out
+
+
+def _cycle_s(fid: int) -> float:
+    """A frame's cycle time by the DBC (its GenMsgCycleTime)."""
+    from drivers.can.codec import Codec
+
+    return Codec().message(fid).cycle_time / 1e3
+
+
+def judge(fault: Fault, ev: Evidence, cycle_s: float = 0.15) -> dict:
+    """The verdict of one fault from its run's evidence (see the module)."""
+    from drivers.can.codec import COMMAND_IDS
+
+    fails = []
+    if not ev.injections:
+        return {"name": fault.name, "kind": fault.kind, "frame": fault.frame, "pass": False,
+                "failures": ["the fault never fired (no frame was touched)"]}
+    t_f = ev.injections[0].t
+    t_last = ev.injections[-1].t
+    horizon = t_last + 3 * cycle_s
+    command_side = fault.kind == "block" or any(i.frame_id in COMMAND_IDS for i in ev.injections)
+    if command_side:
+        # the faulted identifier's sequence (every command's for a block, a babbler's victims)
+        ids = [i.frame_id for i in ev.injections if i.frame_id in COMMAND_IDS][:1] \
+            if fault.kind not in ("block", "babble") else list(COMMAND_IDS)
+        seq = sorted(p for fid in ids for p in _with_nonewdata(ev.node_statuses, fid, cycle_s))
+        receiver = "motor node"
+    else:
+        fid = ev.injections[0].frame_id
+        seq = _with_nonewdata(ev.feedback_statuses, fid, _cycle_s(fid), min(horizon, ev.t_end))
+        receiver = "feedback listener"
+    during = [(t, s) for t, s in seq if t_f - 1e-3 <= t <= horizon]
+    detections = {}
+    first_bad = next((t for t, s in during if s in DETECTING), None)
+    rejected = sum(ev.rejected.values())
+    if command_side and (first_bad is not None or rejected):
+        detections["motor_node"] = first_bad if first_bad is not None else t_f
+    # the mission's own end stops the commands too: only what happened before it counts
+    trips = [t for t in ev.watchdog_times if t_f - 1e-3 <= t <= ev.t_end]
+    if trips:
+        detections["watchdog"] = trips[0]
+    c = ev.summary.get("can", {})
+    if ev.ended_by is not None or (not command_side and (c.get("feedback_bad") or c.get("feedback_repeats")
+                                                         or c.get("feedback_jumps"))):
+        detections["feedback"] = next((t for t, s in during if s in DETECTING), ev.t_end)
+    # the wheels: at rest at some time after the fault's start
+    after = [(t, l_, r_) for t, l_, r_, _ in ev.wheels if t >= t_f]
+    moving_before = any(abs(l_) > REST_RAD_S or abs(r_) > REST_RAD_S for t, l_, r_, _ in ev.wheels if t < t_f)
+    rest = next((t for t, l_, r_ in after if abs(l_) <= REST_RAD_S and abs(r_) <= REST_RAD_S), None)
+    stopped_by_fault = rest is not None and (rest <= ev.t_end or ev.ended_by is not None)
+    reaction = "stop" if stopped_by_fault else "ride_through"
+    exp = fault.expect
+    if exp.detected_by == "none":
+        if detections:
+            fails.append(f"expected no detection, detected by {', '.join(sorted(detections))}")
+    elif exp.detected_by not in detections:
+        fails.append(f"expected detection by {exp.detected_by}, got "
+                     f"{', '.join(sorted(detections)) or 'none'}")
+    if not moving_before:
+        fails.append("the wheels were not turning before the fault (nothing to stop)")
+    if reaction != exp.reaction:
+        fails.append(f"expected {exp.reaction}, the wheels did {reaction}")
+    reaction_ms = None
+    if exp.reaction == "stop" and rest is not None:
+        reaction_ms = 1e3 * (rest - t_f)
+    elif exp.detected_by in detections:
+        reaction_ms = 1e3 * (detections[exp.detected_by] - t_f)
+    if exp.within_ms is not None and (reaction_ms is None or reaction_ms > exp.within_ms):
+        fails.append(f"reaction {'never' if reaction_ms is None else f'{reaction_ms:.0f} ms'}, "
+                     f"allowed {exp.within_ms:g} ms")
+    seen = {s for _, s in during}
+    missing = [s for s in exp.statuses if s not in seen]
+    if missing:
+        fails.append(f"the {receiver} never assigned {', '.join(missing)}")
+    wd_ms = None
+    if trips:
+        # the watchdog runs on the identifier whose last valid frame is the oldest
+        last = [max((t for t, f, s in ev.node_statuses if f == fid and s in (e2e.OK, e2e.OKSOMELOST)
+                     and t < trips[0]), default=None) for fid in COMMAND_IDS]
+        wd_ms = 1e3 * (trips[0] - min(last)) if None not in last else None
+    speeds = [max(abs(l_), abs(r_)) for t, l_, r_, _ in ev.wheels if t_f <= t <= horizon]
+    return {"name": fault.name, "kind": fault.kind, "frame": fault.frame, "pass": not fails, "failures": fails,
+            "expected": {"detected_by": exp.detected_by, "reaction": exp.reaction, "within_ms": exp.within_ms,
+                         "statuses": list(exp.statuses)},
+            "detected_by": sorted(detections), "reaction": reaction,
+            "reaction_ms": None if reaction_ms is None else round(reaction_ms, 1),
+            "watchdog_after_last_valid_ms": None if wd_ms is None else round(wd_ms, 1),
+            "injected": len(ev.injections), "rejected": {k: v for k, v in ev.rejected.items() if v},
+            "receiver": receiver, "statuses": _runs([s for _, s in during]),
+            "wheel_speed_max_rad_s": round(max(speeds), 3) if speeds else None,
+            "ended_by": ev.ended_by, "stopped_by": ev.summary.get("stopped_by")}
+
+
+# -- the plan -----------------------------------------------------------------------------
+def run_plan(plan: FaultPlan, out: Path, interface: str = "virtual", only=None, channels=None,
+             progress=None) -> dict:
+    """Every fault of ``plan`` (or those named in ``only``), each in ``out/<name>/``;
+    the report also goes to ``out/faults.json`` and ``out/faults.md``."""
+    out = Path(out)
+    faults = [f for f in plan.faults if not only or f.name in only]
+    unknown = sorted(set(only or ()) - {f.name for f in plan.faults})
+    if unknown:
+        raise ConfigError("--only", unknown[0], f"no such fault in the plan ({', '.join(f.name for f in plan.faults)})")
+    verdicts = []
+    for f in faults:
+        ev = run_fault(plan, f, out / f.name, interface, channels)
+        v = judge(f, ev)
+        verdicts.append(v)
+        if progress is not None:
+            progress(v)
+    report = {"plan": plan.scenario, "duration_s": plan.duration_s, "interface": interface,
+              "passed": sum(v["pass"] for v in verdicts), "failed": sum(not v["pass"] for v in verdicts),
+              "faults": verdicts}
+    _atomic(out / "faults.json", json.dumps(report, indent=1) + "\n")
+    _atomic(out / "faults.md", table(report))
+    return report
+
+
+def _atomic(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".part")
+    tmp.write_text(text)
+    tmp.replace(path)
+
+
+def table(report: dict) -> str:
+    """The report as a Markdown table: fault × verdict × reaction time."""
+    rows = ["| fault | kind | frame | verdict | detected by | reaction | reaction time | watchdog after the last "
+            "valid command | statuses |", "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for v in report["faults"]:
+        ms = "" if v.get("reaction_ms") is None else f"{v['reaction_ms']:.0f} ms"
+        wd = "" if v.get("watchdog_after_last_valid_ms") is None else f"{v['watchdog_after_last_valid_ms']:.0f} ms"
+        verdict = "pass" if v["pass"] else "**FAIL**: " + "; ".join(v["failures"])
+        rows.append(f"| {v['name']} | {v['kind']} | {v['frame']} | {verdict} | "
+                    f"{', '.join(v.get('detected_by', [])) or 'none'} | {v.get('reaction', '')} | {ms} | {wd} | "
+                    f"{v.get('statuses', '')} |")
+    return "\n".join(rows) + "\n"
+
+
+def main(plan_path: str, out: str | None, interface: str, only, channels, as_json: bool) -> int:
+    import sys
+
+    try:
+        plan = load_plan(plan_path)
+        if channels is not None and len(channels) != 2:
+            raise ConfigError("--channels", "", "give two channels: the controller's, then the motor node's")
+    except ConfigError as exc:
+        print(f"harness faults: {exc}", file=sys.stderr)
+        return 2
+    out_dir = Path(out) if out is not None else Path("results") / "faults" / Path(plan_path).stem
+
+    def progress(v):
+        if not as_json:
+            mark = "pass" if v["pass"] else "FAIL"
+            ms = "" if v.get("reaction_ms") is None else f", {v['reaction_ms']:.0f} ms"
+            print(f"  {mark}  {v['name']}: {', '.join(v.get('detected_by', [])) or 'undetected'}, "
+                  f"{v.get('reaction', '?')}{ms}" + ("" if v["pass"] else f" ({'; '.join(v['failures'])})"),
+                  flush=True)
+
+    try:
+        report = run_plan(plan, out_dir, interface, only, tuple(channels) if channels else None, progress)
+    except ConfigError as exc:
+        print(f"harness faults: {exc}", file=sys.stderr)
+        return 2
+    if as_json:
+        print(json.dumps(report, indent=1))
+    else:
+        print(f"{report['passed']} of {len(report['faults'])} verdicts as expected; table in {out_dir / 'faults.md'}")
+    return 0 if report["failed"] == 0 else 1
+
+
+__all__ = ["FaultPlan", "load_plan", "run_fault", "judge", "run_plan", "table", "main"]
