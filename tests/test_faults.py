@@ -299,18 +299,6 @@ faults:
     assert "**FAIL**" in (tmp_path / "out" / "faults.md").read_text()
 
 
-@pytest.mark.slow
-def test_the_shipped_plan_passes_in_process(tmp_path):
-    """``harness faults bench`` on python-can's virtual bus: every verdict as the plan
-    expects, the report in the folder."""
-    from harness.cli import main
-
-    assert main(["faults", "bench", "--out", str(tmp_path)]) == 0
-    rep = json.loads((tmp_path / "faults.json").read_text())
-    assert rep["failed"] == 0 and rep["passed"] == len(rep["faults"]) >= 20
-    assert (tmp_path / "faults.md").read_text().count("| pass |") == rep["passed"]
-
-
 # -- the cycle-time monitor of check-frames -------------------------------------------------
 def test_the_cycle_time_monitor_places_every_violation_in_the_log(tmp_path, codec):
     """A log written by python-can's writer with the commands every 150 ms but one

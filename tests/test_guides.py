@@ -1,5 +1,5 @@
 """The commands of the task guides (docs/guide-campaign.md, docs/guide-vcan.md,
-docs/guide-robot.md) and of the README's task sections, read from those files at test
+docs/guide-faults.md, docs/guide-robot.md) and of the README's task sections, read from those files at test
 time and run as a user types them, each checked for its exit status and for the files
 the guide says it writes. A command the test does not know how to run fails the test,
 so a guide cannot change without its test following.
@@ -509,3 +509,31 @@ def test_vcan_guide_runs_top_to_bottom(tmp_path):
     node = json.loads((work / _opt(next(w for w in cmd.values() if w[:2] == ["harness", "motor-node"]),
                                    "--report")).read_text())
     assert node["accepted"] >= s["steps"] and node["rejected"]["crc"] == node["rejected"]["dlc"] == 0, node
+
+
+@slow
+def test_faults_guide_and_readme_block(tmp_path):
+    """docs/guide-faults.md's block from an empty folder, as typed: three faults, the
+    table, check-frames on the faulted side (exit 1: its gap is a violation), the
+    whole shipped plan (exit 0: every verdict as expected); the README's "Inject CAN
+    faults" command is that last one."""
+    (block,) = guide_blocks(DOCS / "guide-faults.md")
+    lines = command_lines(block)
+    (readme,) = readme_blocks("### Inject CAN faults, one verdict each")
+    assert [words(ln) for ln in command_lines(readme)] == [words(lines[-1])]
+    want = {"check-frames": 1}
+    for line in lines:
+        w = words(line)
+        if w[0] == "cat":
+            text = (tmp_path / w[1]).read_text()
+            assert text.startswith("| fault |") and text.count("| pass |") == 3, text
+            continue
+        done = harness(w, tmp_path, timeout=900)
+        assert done.returncode == want.get(w[1], 0), f"{line}\n{done.stdout[-3000:]}\n{done.stderr[-3000:]}"
+        if w[1] == "check-frames":
+            assert "outside the cycle-time window" in done.stdout
+    rep = json.loads((tmp_path / "results" / "faults" / "bench" / "faults.json").read_text())
+    assert rep["failed"] == 0 and rep["passed"] == len(rep["faults"]) >= 20, rep
+    assert (tmp_path / "results" / "faults" / "bench" / "faults.md").read_text().count("| pass |") == rep["passed"]
+    for v in rep["faults"]:
+        assert (tmp_path / "results" / "faults" / "bench" / v["name"] / "node.can.log").is_file()

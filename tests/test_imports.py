@@ -96,7 +96,8 @@ LAYERS = (
     ("perception", ("harness.perception", "harness.perception.sonar_occluder")),
     ("drivers", ("drivers",)),
     ("runtime", ("harness.loop", "harness.run", "harness.summary", "harness.video", "harness.run_plots")),
-    ("tools", ("drivers.conformance", "harness.campaign", "harness.tools", "harness.canlog", "harness.cli",
+    ("tools", ("drivers.conformance", "harness.campaign", "harness.tools", "harness.canlog", "harness.faults",
+               "harness.cli",
                "harness.__main__")),
 )
 _RANK = {prefix: i for i, (_, prefixes) in enumerate(LAYERS) for prefix in prefixes}
