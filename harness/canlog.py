@@ -172,8 +172,8 @@ def command_period_s(codec: Codec | None = None) -> float:
     return ms / 1e3
 
 
-#: how many violations of one identifier the report places (the count is always whole)
-CYCLE_PLACED = 20
+#: how many of one message's placed violations the text report prints (the JSON holds every one)
+CYCLE_PRINTED = 20
 
 
 def cycle_times(frames: list, lines: list[int], codec: Codec, rel: float = 0.5,
@@ -212,9 +212,8 @@ def cycle_times(frames: list, lines: list[int], codec: Codec, rel: float = 0.5,
                 why.append(f"absolute {abs_ms[0]:g}-{abs_ms[1]:g} ms")
             if why:
                 n += 1
-                if len(placed) < CYCLE_PLACED:
-                    placed.append({"line": line, "t_s": round(tb - t0, 6), "interval_ms": round(1e3 * dt, 3),
-                                   "window": ", ".join(why)})
+                placed.append({"line": line, "t_s": round(tb - t0, 6), "interval_ms": round(1e3 * dt, 3),
+                               "window": ", ".join(why)})
         out[codec.message(fid).name] = {
             "id": f"0x{fid:03X}", "cycle_ms": 1e3 * cyc, "frames": len(rows),
             "min_ms": round(1e3 * min(dts), 3) if dts else None, "max_ms": round(1e3 * max(dts), 3) if dts else None,
@@ -505,7 +504,9 @@ def format_report(rep: dict) -> str:
         out.append(f"  cycle {name} ({c['id']}, {c['cycle_ms']:g} ms): {c['frames']} frames, intervals "
                    f"{c['min_ms']}-{c['max_ms']} ms, {c['violations']} outside the window"
                    + "".join(f"\n    line {p['line']} at {p['t_s']:.3f} s: {p['interval_ms']:g} ms ({p['window']})"
-                             for p in c["placed"]))
+                             for p in c["placed"][:CYCLE_PRINTED])
+                   + (f"\n    ... {len(c['placed']) - CYCLE_PRINTED} more (--json lists every one)"
+                      if len(c["placed"]) > CYCLE_PRINTED else ""))
     if "trace" in rep:
         t = rep["trace"]
         out.append(f"  trace: {t['compared']} commands compared, {t['skipped']} never sent, "

@@ -30,6 +30,7 @@ PLAN_DIR = resources.ROOT / "configs" / "faults"
 REST_RAD_S = 0.01          # rad/s: a wheel this slow is at rest
 TAIL_S = 0.8               # s the node and gateway run on after the mission (the stop frames, the wheels' halt)
 DETECTING = (e2e.REPEATED, e2e.OKSOMELOST, e2e.WRONGSEQUENCE, e2e.ERROR, e2e.NONEWDATA)
+HORIZON_PERIODS = 4        # command periods after a fault's last frame in which its effects count
 
 
 @dataclass(frozen=True)
@@ -67,10 +68,14 @@ def load_plan(path: str | Path) -> FaultPlan:
                     resolve_frame(codec, name, key)
                 except ConfigError as exc:
                     raise ConfigError(path, f"faults[{i}].{key}", exc.reason) from None
-        last = f.at_s if f.at_s is not None else 0.0
-        if last + (f.duration_s or 0.0) >= plan.duration_s:
-            raise ConfigError(path, f"faults[{i}].at_s", f"the fault must end before the run does "
-                                                          f"(duration_s {plan.duration_s:g})")
+        # the fault and the periods its effects are judged in must lie within the run
+        cycle = codec.message(resolve_frame(codec, f.frame)).cycle_time / 1e3 if f.kind != "block" else 0.15
+        start = f.at_s if f.at_s is not None else f.at_frame * cycle
+        end = start + (f.duration_s if f.duration_s is not None else f.frames * cycle) + HORIZON_PERIODS * 0.15
+        if end >= plan.duration_s:
+            raise ConfigError(path, f"faults[{i}].{'at_s' if f.at_s is not None else 'at_frame'}",
+                              f"the fault and the {HORIZON_PERIODS} periods after it (until {end:.2f} s) must end "
+                              f"before the run does (duration_s {plan.duration_s:g})")
     return replace(plan, scenario=str(_scenario_path(plan.scenario, path)))
 
 
@@ -96,11 +101,11 @@ class Evidence:
     node_statuses: list         # (t, fid, status) of every command frame the node judged
     feedback_statuses: list     # the controller's listener's, of the feedback frames
     watchdog_times: list        # the node's trips (monotonic)
-    rejected: dict              # the node's refusals by kind
+    refusals: list              # (t, kind) of every frame the node refused
     wheels: list                # (t, left, right, pan) speeds at the node, rad/s
     ended_by: str | None        # the run's driver error, None when it ran its course
     summary: dict
-    t_end: float                # the mission's end (monotonic)
+    t_end: float                # the loop's last period's end (monotonic): the stop frames come after
 
 
 def _open(channel: str, interface: str):
@@ -121,42 +126,50 @@ def run_fault(plan: FaultPlan, fault: Fault, out: Path, interface: str = "virtua
     out.mkdir(parents=True, exist_ok=True)
     ctl, node_ch = channels or (f"faults-{fault.name}-ctl", f"faults-{fault.name}-node")
     sc = replace(load_scenario(plan.scenario), duration=plan.duration_s)
-    buses = [_open(ctl, interface), _open(node_ch, interface), _open(node_ch, interface), _open(node_ch, interface)]
-    gw_ctl, gw_node, node_bus, tap = buses
-    # the node's side as candump sees it, on a handle of its own (python-can's writer)
-    tap_log = can.Notifier(tap, [can.CanutilsLogWriter(str(out / "node.can.log"), channel=node_ch)], timeout=0.05)
-    node = MotorNode(node_bus)
+    buses, threads, stop, gateway, tap_log = [], [], threading.Event(), None, None
     wheels: list = []
-    stop = threading.Event()
-    node_thread = threading.Thread(target=node.run, args=(stop,), daemon=True, name="fault-bench-node",
-                                   kwargs={"on_tick": lambda n: wheels.append((n.clock(), *n.vel))})
-    gateway = FaultGateway(gw_ctl, gw_node, [fault])
+    ticks: list = []
     ended_by = None
     try:
+        for ch in (ctl, node_ch, node_ch, node_ch):
+            buses.append(_open(ch, interface))
+        gw_ctl, gw_node, node_bus, tap = buses
+        # the node's side as candump sees it, on a handle of its own (python-can's writer)
+        tap_log = can.Notifier(tap, [can.CanutilsLogWriter(str(out / "node.can.log"), channel=node_ch)],
+                               timeout=0.05)
+        node = MotorNode(node_bus, announce=False)          # its trips are the verdict's to report
+        threads.append(threading.Thread(target=node.run, args=(stop,), daemon=True, name="fault-bench-node",
+                                        kwargs={"on_tick": lambda n: wheels.append((n.clock(), *n.vel))}))
+        gateway = FaultGateway(gw_ctl, gw_node, [fault])
         gateway.start()
-        node_thread.start()
+        threads[0].start()
         run = build(sc, "hil", {"interface": interface, "channel": ctl, "world": "kinematic"}, out, video=False)
+        run.observers.append(lambda *_: ticks.append(time.monotonic()))
         res, exc = execute(run)
         write_outputs(out, run, res, plots=False)
         if exc is not None:
             if not isinstance(exc, drivers.DriverError):
                 raise exc
             ended_by = str(exc)
-        t_end = time.monotonic()
         link = getattr(run.driver, "link", None)
         fb = list(link.feedback.statuses) if link is not None else []
         time.sleep(TAIL_S)
     finally:
         stop.set()
-        node_thread.join(timeout=2.0)
-        gateway.stop()
-        tap_log.stop()
-        for listener in tap_log.listeners:
-            listener.stop()
+        for t in threads:
+            t.join(timeout=2.0)
+        if gateway is not None:
+            gateway.stop()
+        if tap_log is not None:
+            tap_log.stop()
+            for listener in tap_log.listeners:
+                listener.stop()
         for b in buses:
             b.shutdown()
+    # the loop's last period ends Ts after its last tick; its stop frames follow
+    t_end = (ticks[-1] + sc.Ts) if ticks else time.monotonic()
     ev = Evidence(list(gateway.injections), list(node.statuses), fb, list(node.stats.watchdog_times),
-                  dict(node.stats.rejected), wheels, ended_by, res.summary, t_end)
+                  list(node.refusals), wheels, ended_by, res.summary, t_end)
     (out / "injections.json").write_text(json.dumps([asdict(i) for i in ev.injections], indent=1) + "\n")
     return ev
 
@@ -204,55 +217,57 @@ def _cycle_s(fid: int) -> float:
     return Codec().message(fid).cycle_time / 1e3
 
 
-def judge(fault: Fault, ev: Evidence, cycle_s: float = 0.15) -> dict:
-    """The verdict of one fault from its run's evidence (see the module)."""
+def judge(fault: Fault, ev: Evidence) -> dict:
+    """The verdict of one fault from its run's evidence (see the module). Only what
+    happened from the fault's first frame to ``HORIZON_PERIODS`` command periods after
+    its last counts, and before the mission's end (its stop frames stop the wheels
+    too); a detection is a real event: a frame the node refused or flagged (not a
+    NONEWDATA, which the bench infers from the frames' times), a watchdog trip, or
+    the controller's listener refusing feedback or ending the run."""
     from drivers.can.codec import COMMAND_IDS
 
-    fails = []
+    base = {"name": fault.name, "kind": fault.kind, "frame": "every frame" if fault.kind == "block" else fault.frame}
     if not ev.injections:
-        return {"name": fault.name, "kind": fault.kind, "frame": fault.frame, "pass": False,
-                "failures": ["the fault never fired (no frame was touched)"]}
-    t_f = ev.injections[0].t
-    t_last = ev.injections[-1].t
-    horizon = t_last + 3 * cycle_s
-    command_side = fault.kind == "block" or any(i.frame_id in COMMAND_IDS for i in ev.injections)
+        return {**base, "pass": False, "failures": ["the fault never fired (no frame was touched)"]}
+    cycle_s = _cycle_s(COMMAND_IDS[0])
+    t_f, t_last = ev.injections[0].t, ev.injections[-1].t
+    horizon = min(t_last + HORIZON_PERIODS * cycle_s, ev.t_end)
+    if ev.ended_by is not None:
+        horizon = ev.t_end                          # the run ended on the fault: its end is the reaction
+    ids = sorted({i.frame_id for i in ev.injections})
+    command_side = fault.kind in ("block", "babble") or any(f in COMMAND_IDS for f in ids)
     if command_side:
-        # the faulted identifier's sequence (every command's for a block, a babbler's victims)
-        ids = [i.frame_id for i in ev.injections if i.frame_id in COMMAND_IDS][:1] \
-            if fault.kind not in ("block", "babble") else list(COMMAND_IDS)
-        seq = sorted(p for fid in ids for p in _with_nonewdata(ev.node_statuses, fid, cycle_s))
+        ids = list(COMMAND_IDS) if fault.kind in ("block", "babble") else [f for f in ids if f in COMMAND_IDS]
+        seq = sorted(p for fid in ids for p in _with_nonewdata(ev.node_statuses, fid, cycle_s, horizon))
         receiver = "motor node"
     else:
-        fid = ev.injections[0].frame_id
-        seq = _with_nonewdata(ev.feedback_statuses, fid, _cycle_s(fid), min(horizon, ev.t_end))
+        seq = _with_nonewdata(ev.feedback_statuses, ids[0], _cycle_s(ids[0]), horizon)
         receiver = "feedback listener"
-    during = [(t, s) for t, s in seq if t_f - 1e-3 <= t <= horizon]
+    during = [(t, st) for t, st in seq if t_f - 1e-3 <= t <= horizon]
+    flagged = [t for t, st in during if st in DETECTING and st != e2e.NONEWDATA]
+    refused = [(t, k) for t, k in ev.refusals if t_f - 1e-3 <= t <= horizon]
     detections = {}
-    first_bad = next((t for t, s in during if s in DETECTING), None)
-    rejected = sum(ev.rejected.values())
-    if command_side and (first_bad is not None or rejected):
-        detections["motor_node"] = first_bad if first_bad is not None else t_f
-    # the mission's own end stops the commands too: only what happened before it counts
-    trips = [t for t in ev.watchdog_times if t_f - 1e-3 <= t <= ev.t_end]
+    if command_side and (flagged or refused):
+        detections["motor_node"] = min(flagged[:1] + [t for t, _ in refused[:1]])
+    trips = [t for t in ev.watchdog_times if t_f - 1e-3 <= t <= horizon]
     if trips:
         detections["watchdog"] = trips[0]
-    c = ev.summary.get("can", {})
-    if ev.ended_by is not None or (not command_side and (c.get("feedback_bad") or c.get("feedback_repeats")
-                                                         or c.get("feedback_jumps"))):
-        detections["feedback"] = next((t for t, s in during if s in DETECTING), ev.t_end)
-    # the wheels: at rest at some time after the fault's start
-    after = [(t, l_, r_) for t, l_, r_, _ in ev.wheels if t >= t_f]
+    if ev.ended_by is not None:
+        detections["feedback"] = ev.t_end
+    elif not command_side and flagged:
+        detections["feedback"] = flagged[0]
+    # the wheels: at rest between the fault's start and the horizon (a stop the fault caused)
     moving_before = any(abs(l_) > REST_RAD_S or abs(r_) > REST_RAD_S for t, l_, r_, _ in ev.wheels if t < t_f)
-    rest = next((t for t, l_, r_ in after if abs(l_) <= REST_RAD_S and abs(r_) <= REST_RAD_S), None)
-    stopped_by_fault = rest is not None and (rest <= ev.t_end or ev.ended_by is not None)
-    reaction = "stop" if stopped_by_fault else "ride_through"
-    exp = fault.expect
+    rest = next((t for t, l_, r_, _ in ev.wheels
+                 if t_f <= t <= horizon + TAIL_S * (ev.ended_by is not None)
+                 and abs(l_) <= REST_RAD_S and abs(r_) <= REST_RAD_S), None)
+    reaction = "stop" if rest is not None else "ride_through"
+    exp, fails = fault.expect, []
     if exp.detected_by == "none":
         if detections:
             fails.append(f"expected no detection, detected by {', '.join(sorted(detections))}")
     elif exp.detected_by not in detections:
-        fails.append(f"expected detection by {exp.detected_by}, got "
-                     f"{', '.join(sorted(detections)) or 'none'}")
+        fails.append(f"expected detection by {exp.detected_by}, got {', '.join(sorted(detections)) or 'none'}")
     if not moving_before:
         fails.append("the wheels were not turning before the fault (nothing to stop)")
     if reaction != exp.reaction:
@@ -265,25 +280,27 @@ def judge(fault: Fault, ev: Evidence, cycle_s: float = 0.15) -> dict:
     if exp.within_ms is not None and (reaction_ms is None or reaction_ms > exp.within_ms):
         fails.append(f"reaction {'never' if reaction_ms is None else f'{reaction_ms:.0f} ms'}, "
                      f"allowed {exp.within_ms:g} ms")
-    seen = {s for _, s in during}
-    missing = [s for s in exp.statuses if s not in seen]
+    missing = [st for st in exp.statuses if st not in {x for _, x in during}]
     if missing:
         fails.append(f"the {receiver} never assigned {', '.join(missing)}")
     wd_ms = None
     if trips:
         # the watchdog runs on the identifier whose last valid frame is the oldest
-        last = [max((t for t, f, s in ev.node_statuses if f == fid and s in (e2e.OK, e2e.OKSOMELOST)
+        last = [max((t for t, f, st in ev.node_statuses if f == fid and st in (e2e.OK, e2e.OKSOMELOST)
                      and t < trips[0]), default=None) for fid in COMMAND_IDS]
         wd_ms = 1e3 * (trips[0] - min(last)) if None not in last else None
     speeds = [max(abs(l_), abs(r_)) for t, l_, r_, _ in ev.wheels if t_f <= t <= horizon]
-    return {"name": fault.name, "kind": fault.kind, "frame": fault.frame, "pass": not fails, "failures": fails,
+    kinds = {}
+    for _, k in refused:
+        kinds[k] = kinds.get(k, 0) + 1
+    return {**base, "pass": not fails, "failures": fails,
             "expected": {"detected_by": exp.detected_by, "reaction": exp.reaction, "within_ms": exp.within_ms,
                          "statuses": list(exp.statuses)},
-            "detected_by": sorted(detections), "reaction": reaction,
+            "detected_by": sorted(detections, key=detections.get), "reaction": reaction,
             "reaction_ms": None if reaction_ms is None else round(reaction_ms, 1),
             "watchdog_after_last_valid_ms": None if wd_ms is None else round(wd_ms, 1),
-            "injected": len(ev.injections), "rejected": {k: v for k, v in ev.rejected.items() if v},
-            "receiver": receiver, "statuses": _runs([s for _, s in during]),
+            "injected": len(ev.injections), "rejected": kinds, "receiver": receiver,
+            "statuses": _runs([x for _, x in during]),
             "wheel_speed_max_rad_s": round(max(speeds), 3) if speeds else None,
             "ended_by": ev.ended_by, "stopped_by": ev.summary.get("stopped_by")}
 
@@ -336,10 +353,15 @@ def table(report: dict) -> str:
 def main(plan_path: str, out: str | None, interface: str, only, channels, as_json: bool) -> int:
     import sys
 
+    from drivers.errors import DriverError
+
     try:
         plan = load_plan(plan_path)
-        if channels is not None and len(channels) != 2:
-            raise ConfigError("--channels", "", "give two channels: the controller's, then the motor node's")
+        if channels is not None and (len(channels) != 2 or channels[0] == channels[1] or not all(channels)):
+            raise ConfigError("--channels", "value", "give two different channels: the controller's, then the "
+                                                     "motor node's (e.g. vcan0,vcan1)")
+        if channels is None and interface != "virtual":
+            raise ConfigError("--channels", "value", f"on {interface}, name the two channels (e.g. vcan0,vcan1)")
     except ConfigError as exc:
         print(f"harness faults: {exc}", file=sys.stderr)
         return 2
@@ -358,6 +380,9 @@ def main(plan_path: str, out: str | None, interface: str, only, channels, as_jso
     except ConfigError as exc:
         print(f"harness faults: {exc}", file=sys.stderr)
         return 2
+    except DriverError as exc:          # a bus that does not open, a motor node that never answers
+        print(f"harness faults: {exc}", file=sys.stderr)
+        return 3
     if as_json:
         print(json.dumps(report, indent=1))
     else:

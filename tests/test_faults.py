@@ -16,7 +16,7 @@ import pytest
 
 from drivers.can import e2e
 from drivers.can.codec import COMMAND_IDS, PAN_COMMAND, WHEEL_COMMAND, WHEEL_SPEED, Codec
-from drivers.can.faults import BUS_FRAME_S, Expect, Fault, FaultGateway
+from drivers.can.faults import Expect, Fault, FaultGateway
 from harness.config import ConfigError
 
 
@@ -150,7 +150,6 @@ def test_block_stops_both_ways_and_a_babbler_starves_lower_priorities(codec):
     got, back, _ = _through(codec, Fault("bus_off", "block", Expect("watchdog", "stop"), at_frame=2, duration_s=5.0),
                             [_wheel(codec, k) for k in range(5)], feedback=feedback)
     assert [c for c, _ in _counters(codec, got)] == [0, 1] and back == []
-    assert 5000 * BUS_FRAME_S >= 1.0            # the rate the shipped plan uses fills the bus
     babble = Fault("babble", "babble", Expect("watchdog", "stop"), at_s=0.0, duration_s=5.0, rate_hz=5000,
                    babble_id=0x010)
     got, _, _ = _through(codec, babble, [_wheel(codec, k) for k in range(5)], wait_s=0.2)
@@ -253,6 +252,8 @@ faults:
      expect: {detected_by: watchdog, reaction: stop}}
   - {name: dup, kind: duplicate, at_frame: 12, frames: 4,
      expect: {detected_by: motor_node, reaction: ride_through, statuses: [REPEATED]}}
+  - {name: crc, kind: corrupt, target: crc, at_frame: 12, frames: 1,
+     expect: {detected_by: motor_node, reaction: ride_through, statuses: [ERROR]}}
 """)
     plan = load_plan(tmp_path / "plan.yaml")
     # dropped: the controller's 12th and 13th WheelCommand are not on the node's side
@@ -275,8 +276,15 @@ faults:
     node = [c for _, fid, c, _ in _decode_log(codec, tmp_path / "dup" / "node.can.log") if fid == WHEEL_COMMAND]
     repeats = sum(1 for a, b in zip(node, node[1:]) if a == b)
     assert repeats == 4 == len(ev.injections)
-    assert ev.summary["can"]["node_rejected_frames"] == 4 and ev.rejected["counter"] == 4
+    assert ev.summary["can"]["node_rejected_frames"] == 4 and [k for _, k in ev.refusals] == ["counter"] * 4
     assert judge(plan.faults[1], ev)["pass"]
+    # a corrupted CRC: the 12th frame on the node's side fails its CRC, and the node counts one refusal
+    ev = run_fault(plan, plan.faults[2], tmp_path / "crc")
+    after = bytes.fromhex(ev.injections[0].after)
+    node = [c for _, fid, c, _ in _decode_log(codec, tmp_path / "crc" / "node.can.log") if fid == WHEEL_COMMAND]
+    assert node[12] is None and None not in node[:12] + node[13:20] and after[7] != codec.crc(WHEEL_COMMAND, after)
+    assert ev.summary["can"]["node_rejected_frames"] == 1 == len(ev.injections)
+    assert judge(plan.faults[2], ev)["pass"]
 
 
 @pytest.mark.slow
@@ -290,13 +298,20 @@ duration_s: 4.0
 faults:
   - {name: crc_accepted, kind: corrupt, target: crc, at_s: 1.5, frames: 1,
      expect: {detected_by: none, reaction: ride_through}}
+  - {name: burst_ridden_through, kind: drop, at_s: 1.5, duration_s: 0.9,
+     expect: {detected_by: watchdog, reaction: ride_through}}
+  - {name: crc_repeated, kind: corrupt, target: crc, at_s: 1.5, frames: 1,
+     expect: {detected_by: motor_node, reaction: ride_through, statuses: [REPEATED]}}
 """)
     assert main(["faults", str(tmp_path / "plan.yaml"), "--out", str(tmp_path / "out")]) == 1
     rep = json.loads((tmp_path / "out" / "faults.json").read_text())
-    [v] = rep["faults"]
-    assert not v["pass"] and v["detected_by"] == ["motor_node"] and v["rejected"] == {"crc": 1}
-    assert "expected no detection, detected by motor_node" in v["failures"][0]
-    assert "**FAIL**" in (tmp_path / "out" / "faults.md").read_text()
+    v = {f["name"]: f for f in rep["faults"]}
+    assert rep["failed"] == 3 and not any(f["pass"] for f in rep["faults"])
+    assert v["crc_accepted"]["detected_by"] == ["motor_node"] and v["crc_accepted"]["rejected"] == {"crc": 1}
+    assert v["crc_accepted"]["failures"] == ["expected no detection, detected by motor_node"]
+    assert v["burst_ridden_through"]["failures"] == ["expected ride_through, the wheels did stop"]
+    assert v["crc_repeated"]["failures"] == ["the motor node never assigned REPEATED"]
+    assert (tmp_path / "out" / "faults.md").read_text().count("**FAIL**") == 3
 
 
 # -- the cycle-time monitor of check-frames -------------------------------------------------

@@ -90,16 +90,16 @@ faults:
     recompute_crc: true        # one that knows the E2E scheme: this frame's counter, a valid CRC
     at_s: 2.0
     frames: 1
-    # accepted by design; the pan's bytes read as a wheel command in mode stop, which the node applies
-    expect: {detected_by: none, reaction: stop}
+    # accepted by design: the pan's velocity reads as the left wheel's and its Reserved bytes as the
+    # right wheel's zero, in run mode; the node applies it and the wheels slow to rest within the period
+    expect: {detected_by: none, reaction: stop, within_ms: 300}
   - name: insert_foreign
     kind: insert
-    counter: random
+    counter: repeat            # a sender replaying the bus's counter: each of its frames a repeat
     rate_hz: 20
-    at_s: 2.0
+    at_s: 2.02                 # 20 ms and more from every one of the controller's frames
     duration_s: 0.5
-    seed: 5
-    expect: {detected_by: motor_node, reaction: ride_through}
+    expect: {detected_by: motor_node, reaction: ride_through, statuses: [REPEATED]}
   - name: babbling_idiot
     kind: babble
     babble_id: 0x010

@@ -23,8 +23,9 @@ a frame of that message, for a number of frames or a duration:
 - ``masquerade``: the frame carries ``source``'s latest payload (its CRC is then
   wrong for this identifier); with ``recompute_crc``, a masquerader that knows the
   E2E scheme: the payload's values with this frame's own counter and a valid CRC;
-- ``insert``: a foreign sender's frame of this message (mode stop, a valid CRC, the
-  counter one past the bus's latest or a random one) at ``rate_hz``;
+- ``insert``: a foreign sender's frame of this message (a command in mode stop, a
+  valid CRC, the counter one past the bus's latest, the latest itself or a random
+  one) at ``rate_hz``;
 - ``babble``: a babbling idiot on identifier ``babble_id`` at ``rate_hz``; at a rate
   whose frames fill the bus (``BUS_FRAME_S`` each at 500 kbit/s) every frame of a
   lower priority (a higher identifier) is lost meanwhile, as arbitration starves it
@@ -107,7 +108,7 @@ class Fault:
     source: str | None = None
     rate_hz: float = 0.0
     babble_id: int = 0x010
-    counter: Literal["next", "random"] = "next"
+    counter: Literal["next", "repeat", "random"] = "next"
     seed: int = 0
 
     def validate(self) -> None:
@@ -115,8 +116,9 @@ class Fault:
             raise ConfigError(None, "at_s", "give exactly one of at_s and at_frame")
         if (self.frames is None) == (self.duration_s is None):
             raise ConfigError(None, "frames", "give exactly one of frames and duration_s")
-        if self.kind in ("insert", "babble") and self.duration_s is None:
-            raise ConfigError(None, "duration_s", f"{self.kind} sends frames of its own: give duration_s")
+        if self.kind in ("insert", "babble") and (self.duration_s is None or self.at_s is None):
+            raise ConfigError(None, "duration_s" if self.duration_s is None else "at_frame",
+                              f"{self.kind} sends frames of its own: give at_s and duration_s")
         for key in ("at_s", "duration_s", "delay_ms", "jitter_ms"):
             v = getattr(self, key)
             if v is not None and v < 0:
@@ -211,6 +213,8 @@ class FaultGateway:
         self.codec = codec or Codec()
         self.clock = clock
         self.active = [self._activate(f) for f in faults]
+        # the DBC's frames the motor node and the sonar board send (the rest are commands)
+        self._feedback_ids = {m.frame_id for m in self.codec.db.messages} - set(COMMAND_IDS)
         self.injections: list[Injection] = []
         self.forwarded = {"command": 0, "feedback": 0}
         self.t0: float | None = None     # the first command frame through
@@ -278,7 +282,9 @@ class FaultGateway:
             for t, _, bus, msg, direction in due:
                 self._put(bus, msg, direction)
             for msg in gen:
-                self._put(self.b, msg, "command")
+                # a command goes to the motor node, a feedback frame to the controller
+                to_node = msg.arbitration_id in COMMAND_IDS or msg.arbitration_id not in self._feedback_ids
+                self._put(self.b if to_node else self.a, msg, "command" if to_node else "feedback")
             with self._lock:
                 nxt = self._queue[0][0] - self.clock() if self._queue else self.TICK_S
             self._stop.wait(min(max(nxt, 0.0), self.TICK_S))
@@ -314,13 +320,15 @@ class FaultGateway:
         """The frames (send time, message) that ``msg`` becomes (see the module)."""
         fid = msg.arbitration_id
         out = [(now, msg)]
-        if self._starved(fid, now):
-            self.injections.append(Injection("babble", now, fid, "lost to arbitration", bytes(msg.data).hex(), None))
+        starved_by = self._starved(fid, now)
+        if starved_by is not None:
+            self.injections.append(Injection(starved_by, now, fid, "lost to arbitration", bytes(msg.data).hex(),
+                                             None))
             return []
         for f in self.active:
+            if f.spec.kind in ("insert", "babble"):
+                continue                          # they send frames of their own (_generated)
             if f.fid is not None and f.fid != fid:
-                continue
-            if f.fid is None and f.spec.kind != "block":
                 continue
             if not f.window_open(now, self.t0):
                 if f.start is None:
@@ -417,25 +425,26 @@ class FaultGateway:
         return out
 
     def _foreign(self, f: _Active) -> can.Message:
-        """A foreign sender's stop command for the fault's message: a valid CRC, and
-        the counter one past the bus's latest, or a random one."""
+        """A foreign sender's frame of the fault's message (a command: in mode stop;
+        its other signals zero) with a valid CRC and the counter ``counter`` says: one
+        past the bus's latest (``next``), the latest itself (``repeat``), or random."""
         last = self.latest.get(f.fid)
-        if f.spec.counter == "next" and last is not None:
-            counter = e2e.next_counter(e2e.counter_in(last))
-        else:
+        c = e2e.counter_in(last) if last is not None else 0
+        counter = {"next": e2e.next_counter(c), "repeat": c}.get(f.spec.counter)
+        if counter is None:
             counter = int(f.rng.integers(0, e2e.COUNTER_MODULUS))
-        sig = {"Mode": MODE_STOP}
-        data = self.codec.encode(f.fid, sig, counter)
+        names = {sg.name for sg in self.codec.message(f.fid).signals}
+        data = self.codec.encode(f.fid, {"Mode": MODE_STOP} if "Mode" in names else {}, counter)
         return can.Message(arbitration_id=f.fid, data=data, is_extended_id=False)
 
-    def _starved(self, fid: int, now: float) -> bool:
-        """Whether a babbler of a higher priority fills the bus now."""
+    def _starved(self, fid: int, now: float) -> str | None:
+        """The babbler of a higher priority that fills the bus now (its name), if any."""
         for f in self.active:
             s = f.spec
             if s.kind == "babble" and s.rate_hz * BUS_FRAME_S >= 1.0 and s.babble_id < fid \
                     and f.start is not None and not f.closed and now - f.start < (s.duration_s or math.inf):
-                return True
-        return False
+                return s.name
+        return None
 
     def report(self) -> dict:
         with self._lock:

@@ -85,11 +85,12 @@ class MotorNode:
     """Three motors (left wheel, right wheel, pan) behind the E2E check."""
 
     def __init__(self, bus, codec: Codec | None = None, cfg: MotorNodeCfg | None = None, verbose: bool = False,
-                 clock=time.monotonic):
+                 clock=time.monotonic, announce: bool = True):
         self.bus = bus
         self.codec = codec or Codec()
         self.cfg = cfg if cfg is not None else MotorNodeCfg()      # built here: the URDF is read when needed
         self.verbose = verbose
+        self.announce = announce            # a watchdog trip said on stderr (a bench that reports it itself: off)
         self.clock = clock
         self.ref = [0.0, 0.0, 0.0]
         self.vel = [0.0, 0.0, 0.0]
@@ -106,12 +107,14 @@ class MotorNode:
                         for fid in self.counters}
         # (time, identifier, E2E status) of the latest command frames, as the rules judged them
         self.statuses: collections.deque = collections.deque(maxlen=STATUS_KEPT)
+        self.refusals: collections.deque = collections.deque(maxlen=STATUS_KEPT)    # (time, kind) of each
         self._lock = threading.Lock()
         self._others = {m.frame_id for m in self.codec.db.messages} - set(COMMAND_IDS)
 
     # -- commands -------------------------------------------------------------------
     def _reject(self, kind: str, detail: str) -> None:
         self.stats.rejected[kind] += 1
+        self.refusals.append((self.clock(), kind))
         if self.verbose:
             print(f"motor-node: rejected ({kind}) {detail}", file=sys.stderr, flush=True)
 
@@ -181,8 +184,9 @@ class MotorNode:
             self.stats.watchdog_times.append(now)
             self.ref = [0.0, 0.0, 0.0]
             self.last_counter = {k: None for k in COMMAND_IDS}     # re-synchronise on the next valid frame
-            print(f"motor-node: watchdog: no valid command for {self.cfg.watchdog_s * 1e3:.0f} ms, "
-                  "motors stopped", file=sys.stderr, flush=True)
+            if self.announce:
+                print(f"motor-node: watchdog: no valid command for {self.cfg.watchdog_s * 1e3:.0f} ms, "
+                      "motors stopped", file=sys.stderr, flush=True)
 
     def step(self, dt: float, now: float | None = None) -> None:
         now = self.clock() if now is None else now
