@@ -358,7 +358,10 @@ EMULATED_TIMING = (re.compile(r"^(WheelCommand|PanCommand): \d+ (repeats|skips)$
                    re.compile(r"^(WheelCommand|PanCommand): a period deviates by [\d.]+ ms from \d+ ms "
                               r"\(tolerance \d+ ms\)$"),
                    re.compile(r"^trace: \d+ commands never went out \(replaced before their transmission: "
-                              r"the loop ran late\)$"))
+                              r"the loop ran late\)$"),
+                   # the cycle-time monitor's view of the same late periods
+                   re.compile(r"^(WheelCommand|PanCommand): \d+ intervals outside the cycle-time window "
+                              r"\(cycle \d+ ms; .*\)$"))
 
 
 def _frames_carry_the_trace(rep: dict) -> None:
