@@ -13,6 +13,7 @@ fails the verdict; ``main`` exits 1 on any failed one.
 
 from __future__ import annotations
 
+import functools
 import json
 import threading
 import time
@@ -210,8 +211,9 @@ def _with_nonewdata(statuses: list, fid: int, cycle_s: float, until: float | Non
     return out
 
 
+@functools.lru_cache(maxsize=None)
 def _cycle_s(fid: int) -> float:
-    """A frame's cycle time by the DBC (its GenMsgCycleTime)."""
+    """A frame's cycle time by the DBC (its GenMsgCycleTime), the DBC parsed once."""
     from drivers.can.codec import Codec
 
     return Codec().message(fid).cycle_time / 1e3

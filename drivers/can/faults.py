@@ -283,7 +283,7 @@ class FaultGateway:
                 self._put(bus, msg, direction)
             for msg in gen:
                 # a command goes to the motor node, a feedback frame to the controller
-                to_node = msg.arbitration_id in COMMAND_IDS or msg.arbitration_id not in self._feedback_ids
+                to_node = msg.arbitration_id not in self._feedback_ids
                 self._put(self.b if to_node else self.a, msg, "command" if to_node else "feedback")
             with self._lock:
                 nxt = self._queue[0][0] - self.clock() if self._queue else self.TICK_S
