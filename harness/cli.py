@@ -360,7 +360,10 @@ def _cmd_check_frames(args) -> int:
         print(f"harness check-frames: error: --cycle-rel must be > 0, got {args.cycle_rel:g}", file=sys.stderr)
         return 2
     abs_ms = _ms_window(args.cycle_abs_ms) if args.cycle_abs_ms is not None else None
-    ids = None if args.cycle_ids is None else "all" if args.cycle_ids.strip() == "all" else parse_ids(args.cycle_ids)
+    try:
+        ids = None if args.cycle_ids is None else "all" if args.cycle_ids.strip() == "all" else parse_ids(args.cycle_ids)
+    except ConfigError as exc:          # parse_ids names replay's --ids
+        raise ConfigError("--cycle-ids", exc.key, exc.reason) from None
     rep = check_frames(args.log, args.trace, Ts=args.period_ms / 1e3 if args.period_ms is not None else None,
                        cycle_rel=args.cycle_rel, cycle_abs_ms=abs_ms, cycle_ids=ids)
     print(json.dumps(rep, indent=2) if args.json else format_report(rep))

@@ -363,3 +363,26 @@ def test_the_cycle_time_monitor_places_every_violation_in_the_log(tmp_path, code
     assert wide["cycle_times"]["WheelCommand"]["violations"] == 1      # the 20 ms interval alone
     assert wide["cycle_times"]["WheelSpeedFeedback"]["violations"] == len(t_fb) - 1     # 10 ms: outside
     assert main(["check-frames", str(log), "--cycle-abs-ms", "5,1"]) == 2
+
+
+def test_bad_command_line_values_are_refused_with_their_option(tmp_path, capsys):
+    """check-frames' cycle options and faults' channels: exit 2, the option named,
+    nothing run."""
+    from harness.cli import main
+
+    log = tmp_path / "can.log"
+    log.write_text("(1000.000000) vcan0 110#0000000000000000\n")
+    assert main(["check-frames", str(log), "--cycle-rel", "0"]) == 2
+    assert "--cycle-rel must be > 0" in capsys.readouterr().err
+    assert main(["check-frames", str(log), "--cycle-abs-ms", "a,b"]) == 2
+    assert "--cycle-abs-ms" in capsys.readouterr().err
+    assert main(["check-frames", str(log), "--cycle-ids", "110,zz"]) == 2
+    assert "--cycle-ids: value: 'zz' is not a hexadecimal CAN identifier" in capsys.readouterr().err
+    out = tmp_path / "out"
+    assert main(["faults", "bench", "--channels", "vcan0,vcan0", "--out", str(out)]) == 2
+    assert "two different channels" in capsys.readouterr().err
+    assert main(["faults", "bench", "--interface", "socketcan", "--out", str(out)]) == 2
+    assert "name the two channels" in capsys.readouterr().err
+    assert main(["faults", "bench", "--only", "no_such_fault", "--out", str(out)]) == 2
+    assert "no such fault" in capsys.readouterr().err
+    assert not out.exists()
