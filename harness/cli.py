@@ -374,7 +374,15 @@ def _cmd_faults(args) -> int:
     from harness.faults import main as faults_main
 
     channels = args.channels.split(",") if args.channels else None
-    return faults_main(args.plan, args.out, args.interface, args.only, channels, args.json)
+    link = {}
+    for flag, value, key in (("--can-lead-ms", args.can_lead_ms, "lead_ms"),
+                             ("--feedback-timeout-ms", args.feedback_timeout_ms, "feedback_timeout_s")):
+        if value is None:
+            continue
+        if not math.isfinite(value) or value <= 0:
+            raise ConfigError(flag, "value", f"must be a number of ms > 0, got {value:g}")
+        link[key] = value if key == "lead_ms" else value / 1e3
+    return faults_main(args.plan, args.out, args.interface, args.only, channels, args.json, link)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -513,6 +521,11 @@ def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     fp.add_argument("--channels", default=None, metavar="CTL,NODE",
                     help="the controller's and the motor node's channels (e.g. vcan0,vcan1; default: virtual "
                          "channels of the fault's name)")
+    fp.add_argument("--can-lead-ms", type=float, default=None,
+                    help="the controller link's lead before each transmission (default 30; wider on a slow host)")
+    fp.add_argument("--feedback-timeout-ms", type=float, default=None,
+                    help="the controller's limit on a feedback frame's age (default 600; the feedback faults' "
+                         "verdicts assume it)")
     fp.add_argument("--json", action="store_true", help="print the report as JSON")
     fp.set_defaults(func=_cmd_faults)
     return ap

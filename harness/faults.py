@@ -116,8 +116,9 @@ def _open(channel: str, interface: str):
 
 
 def run_fault(plan: FaultPlan, fault: Fault, out: Path, interface: str = "virtual",
-              channels: tuple[str, str] | None = None) -> Evidence:
-    """One HIL run of ``plan``'s mission with ``fault`` between controller and motor node."""
+              channels: tuple[str, str] | None = None, link: dict | None = None) -> Evidence:
+    """One HIL run of ``plan``'s mission with ``fault`` between controller and motor node;
+    ``link``: the controller link's options (``lead_ms``, ``feedback_timeout_s``)."""
     import drivers
     from drivers.can.motor_node import MotorNode
     from harness.run import build, execute, write_outputs
@@ -144,7 +145,8 @@ def run_fault(plan: FaultPlan, fault: Fault, out: Path, interface: str = "virtua
         gateway = FaultGateway(gw_ctl, gw_node, [fault])
         gateway.start()
         threads[0].start()
-        run = build(sc, "hil", {"interface": interface, "channel": ctl, "world": "kinematic"}, out, video=False)
+        run = build(sc, "hil", {"interface": interface, "channel": ctl, "world": "kinematic", **(link or {})}, out,
+                    video=False)
         run.observers.append(lambda *_: ticks.append(time.monotonic()))
         res, exc = execute(run)
         write_outputs(out, run, res, plots=False)
@@ -292,6 +294,7 @@ def judge(fault: Fault, ev: Evidence) -> dict:
                      and t < trips[0]), default=None) for fid in COMMAND_IDS]
         wd_ms = 1e3 * (trips[0] - min(last)) if None not in last else None
     speeds = [max(abs(l_), abs(r_)) for t, l_, r_, _ in ev.wheels if t_f <= t <= horizon]
+    turned = _wheel_turns(ev.wheels, t_f, horizon)
     kinds = {}
     for _, k in refused:
         kinds[k] = kinds.get(k, 0) + 1
@@ -304,12 +307,24 @@ def judge(fault: Fault, ev: Evidence) -> dict:
             "injected": len(ev.injections), "rejected": kinds, "receiver": receiver,
             "statuses": _runs([x for _, x in during]),
             "wheel_speed_max_rad_s": round(max(speeds), 3) if speeds else None,
+            "wheel_turn_rad": [round(a, 3) for a in turned],
             "ended_by": ev.ended_by, "stopped_by": ev.summary.get("stopped_by")}
+
+
+def _wheel_turns(wheels: list, t0: float, t1: float) -> tuple[float, float]:
+    """How far each wheel turned (rad, left and right) from ``t0`` to ``t1``: the
+    plant's wheel speeds at the node's ticks, integrated by the trapezoid rule."""
+    rows = [(t, l_, r_) for t, l_, r_, _ in wheels if t0 <= t <= t1]
+    turn = [0.0, 0.0]
+    for (ta, la, ra), (tb, lb, rb) in zip(rows, rows[1:]):
+        turn[0] += 0.5 * (la + lb) * (tb - ta)
+        turn[1] += 0.5 * (ra + rb) * (tb - ta)
+    return turn[0], turn[1]
 
 
 # -- the plan -----------------------------------------------------------------------------
 def run_plan(plan: FaultPlan, out: Path, interface: str = "virtual", only=None, channels=None,
-             progress=None) -> dict:
+             progress=None, link: dict | None = None) -> dict:
     """Every fault of ``plan`` (or those named in ``only``), each in ``out/<name>/``;
     the report also goes to ``out/faults.json`` and ``out/faults.md``."""
     out = Path(out)
@@ -319,12 +334,12 @@ def run_plan(plan: FaultPlan, out: Path, interface: str = "virtual", only=None, 
         raise ConfigError("--only", unknown[0], f"no such fault in the plan ({', '.join(f.name for f in plan.faults)})")
     verdicts = []
     for f in faults:
-        ev = run_fault(plan, f, out / f.name, interface, channels)
+        ev = run_fault(plan, f, out / f.name, interface, channels, link)
         v = judge(f, ev)
         verdicts.append(v)
         if progress is not None:
             progress(v)
-    report = {"plan": plan.scenario, "duration_s": plan.duration_s, "interface": interface,
+    report = {"plan": plan.scenario, "duration_s": plan.duration_s, "interface": interface, "link": dict(link or {}),
               "passed": sum(v["pass"] for v in verdicts), "failed": sum(not v["pass"] for v in verdicts),
               "faults": verdicts}
     _atomic(out / "faults.json", json.dumps(report, indent=1) + "\n")
@@ -341,18 +356,21 @@ def _atomic(path: Path, text: str) -> None:
 def table(report: dict) -> str:
     """The report as a Markdown table: fault × verdict × reaction time."""
     rows = ["| fault | kind | frame | verdict | detected by | reaction | reaction time | watchdog after the last "
-            "valid command | statuses |", "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+            "valid command | wheels turned (left, right) | statuses |",
+            "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for v in report["faults"]:
         ms = "" if v.get("reaction_ms") is None else f"{v['reaction_ms']:.0f} ms"
         wd = "" if v.get("watchdog_after_last_valid_ms") is None else f"{v['watchdog_after_last_valid_ms']:.0f} ms"
         verdict = "pass" if v["pass"] else "**FAIL**: " + "; ".join(v["failures"])
+        turn = ", ".join(f"{a:.2f}" for a in v["wheel_turn_rad"]) + " rad" if v.get("wheel_turn_rad") else ""
         rows.append(f"| {v['name']} | {v['kind']} | {v['frame']} | {verdict} | "
                     f"{', '.join(v.get('detected_by', [])) or 'none'} | {v.get('reaction', '')} | {ms} | {wd} | "
-                    f"{v.get('statuses', '')} |")
+                    f"{turn} | {v.get('statuses', '')} |")
     return "\n".join(rows) + "\n"
 
 
-def main(plan_path: str, out: str | None, interface: str, only, channels, as_json: bool) -> int:
+def main(plan_path: str, out: str | None, interface: str, only, channels, as_json: bool,
+         link: dict | None = None) -> int:
     import sys
 
     from drivers.errors import DriverError
@@ -378,7 +396,7 @@ def main(plan_path: str, out: str | None, interface: str, only, channels, as_jso
                   flush=True)
 
     try:
-        report = run_plan(plan, out_dir, interface, only, tuple(channels) if channels else None, progress)
+        report = run_plan(plan, out_dir, interface, only, tuple(channels) if channels else None, progress, link)
     except ConfigError as exc:
         print(f"harness faults: {exc}", file=sys.stderr)
         return 2

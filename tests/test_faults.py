@@ -386,3 +386,16 @@ def test_bad_command_line_values_are_refused_with_their_option(tmp_path, capsys)
     assert main(["faults", "bench", "--only", "no_such_fault", "--out", str(out)]) == 2
     assert "no such fault" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_wheel_turns_integrate_the_node_speeds_over_the_window():
+    """Constant speeds for 1 s, then a linear ramp to rest over 0.5 s: each wheel's
+    turn over a window is the exact integral (the trapezoid rule is exact on both)."""
+    from harness.faults import _wheel_turns
+
+    ticks = [(0.01 * k, 2.0, -1.0, 0.0) for k in range(101)]
+    ticks += [(1.0 + 0.01 * k, 2.0 * (1 - k / 50), -1.0 * (1 - k / 50), 0.0) for k in range(1, 51)]
+    left, right = _wheel_turns(ticks, 0.5, 2.0)
+    assert left == pytest.approx(2.0 * 0.5 + 0.5 * 2.0 * 0.5, abs=1e-9)
+    assert right == pytest.approx(-1.0 * 0.5 - 0.5 * 1.0 * 0.5, abs=1e-9)
+    assert _wheel_turns(ticks, 3.0, 4.0) == (0.0, 0.0)

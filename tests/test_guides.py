@@ -533,7 +533,7 @@ def test_faults_guide_and_readme_block(tmp_path):
         if w[1] == "check-frames":
             assert "outside the cycle-time window" in done.stdout
     rep = json.loads((tmp_path / "results" / "faults" / "bench" / "faults.json").read_text())
-    assert rep["failed"] == 0 and rep["passed"] == len(rep["faults"]) >= 20, rep
+    assert rep["failed"] == 0 and rep["passed"] == len(rep["faults"]) >= 26, rep
     assert (tmp_path / "results" / "faults" / "bench" / "faults.md").read_text().count("| pass |") == rep["passed"]
     for v in rep["faults"]:
         assert (tmp_path / "results" / "faults" / "bench" / v["name"] / "node.can.log").is_file()

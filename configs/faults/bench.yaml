@@ -138,3 +138,39 @@ faults:
     at_s: 2.0
     duration_s: 1.0
     expect: {detected_by: none, reaction: ride_through}
+  - name: feedback_delay
+    kind: delay
+    frame: WheelPositionFeedback
+    at_s: 2.0
+    duration_s: 1.0
+    delay_ms: 300              # within the 0.6 s age limit
+    # the onset is a gap (NONEWDATA), the window's end overtakes the late frames (WRONGSEQUENCE,
+    # refused); the odometry runs 300 ms late meanwhile, which the controller does not know
+    expect: {detected_by: feedback, reaction: ride_through, statuses: [NONEWDATA, WRONGSEQUENCE]}
+  - name: feedback_duplicate
+    kind: duplicate
+    frame: WheelPositionFeedback
+    at_s: 2.0
+    frames: 4
+    expect: {detected_by: feedback, reaction: ride_through, statuses: [REPEATED]}
+  - name: feedback_reorder
+    kind: reorder
+    frame: WheelPositionFeedback
+    at_s: 2.0
+    frames: 4
+    expect: {detected_by: feedback, reaction: ride_through, statuses: [OKSOMELOST, WRONGSEQUENCE]}
+  - name: feedback_masquerade
+    kind: masquerade
+    frame: WheelPositionFeedback
+    source: WheelSpeedFeedback
+    at_s: 2.0
+    frames: 1
+    expect: {detected_by: feedback, reaction: ride_through, statuses: [ERROR]}
+  - name: feedback_masquerade_consistent
+    kind: masquerade
+    frame: WheelPositionFeedback
+    source: WheelSpeedFeedback
+    recompute_crc: true        # accepted by design: the speeds read as positions for one frame
+    at_s: 2.0
+    frames: 1
+    expect: {detected_by: none, reaction: ride_through}
