@@ -385,6 +385,9 @@ def test_bad_command_line_values_are_refused_with_their_option(tmp_path, capsys)
     assert "name the two channels" in capsys.readouterr().err
     assert main(["faults", "bench", "--only", "no_such_fault", "--out", str(out)]) == 2
     assert "no such fault" in capsys.readouterr().err
+    for flag, value in (("--can-lead-ms", "0"), ("--feedback-timeout-ms", "nan"), ("--feedback-timeout-ms", "-5")):
+        assert main(["faults", "bench", flag, value, "--out", str(out)]) == 2
+        assert f"{flag}: value: must be a number of ms > 0" in capsys.readouterr().err
     assert not out.exists()
 
 
