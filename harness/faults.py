@@ -115,11 +115,62 @@ def _open(channel: str, interface: str):
     return open_bus(channel, interface, receive_own_messages=False)
 
 
+class _StopWatch(can.Listener):
+    """The time (monotonic) of the first stop frame (mode 0) of the wheel command on
+    a bus: the controller's loop has ended there."""
+
+    def __init__(self):
+        from drivers.can.codec import COMMAND_IDS
+
+        self.fid, self.first_stop = COMMAND_IDS[0], None
+
+    def on_message_received(self, msg: can.Message) -> None:
+        if self.first_stop is None and msg.arbitration_id == self.fid and len(msg.data) == 8 \
+                and msg.data[6] >> 4 == 0:
+            self.first_stop = time.monotonic()
+
+
+def _controller_process(sc, out: Path, interface: str, channel: str, link: dict) -> tuple[dict, str | None]:
+    """The mission's controller as its own process (``harness run --driver hil``), as
+    on the robot: on a bus between processes the gateway and the node then share no
+    interpreter with it. Its summary, and its driver error (None: it ran its course)."""
+    import subprocess
+    import sys
+
+    import yaml
+
+    from harness.scenario import scenario_to_dict
+
+    path = out / "mission.yaml"
+    _atomic(path, yaml.safe_dump(scenario_to_dict(sc), sort_keys=False))
+    flags = []
+    if "lead_ms" in link:
+        flags += ["--can-lead-ms", f"{link['lead_ms']:g}"]
+    if "feedback_timeout_s" in link:
+        flags += ["--feedback-timeout-ms", f"{1e3 * link['feedback_timeout_s']:g}"]
+    proc = subprocess.run([sys.executable, "-m", "harness", "run", str(path), "--driver", "hil", "--channel", channel,
+                           "--interface", interface, "--world", "kinematic", "--out", str(out), "--quiet",
+                           "--no-plots", "--no-video", *flags], capture_output=True, text=True)
+    summary = out / "summary.json"
+    if proc.returncode not in (0, 1, 3) or not summary.exists():
+        from drivers.errors import DriverError
+
+        raise DriverError(f"the controller's run on {interface} {channel} (exit {proc.returncode}) left no summary: "
+                          f"{proc.stderr.strip()[-2000:]}")
+    err = [ln for ln in proc.stderr.splitlines() if "driver error" in ln]
+    return json.loads(summary.read_text()), (err[-1] if err else "driver error") if proc.returncode == 3 else None
+
+
 def run_fault(plan: FaultPlan, fault: Fault, out: Path, interface: str = "virtual",
               channels: tuple[str, str] | None = None, link: dict | None = None) -> Evidence:
     """One HIL run of ``plan``'s mission with ``fault`` between controller and motor node;
-    ``link``: the controller link's options (``lead_ms``, ``feedback_timeout_s``)."""
+    ``link``: the controller link's options (``lead_ms``, ``feedback_timeout_s``). On
+    python-can's virtual bus the controller runs in this process; on any other the
+    controller is a process of its own (``_controller_process``), and its side's
+    E2E statuses are those of a feedback listener on that bus, fed what it is fed."""
     import drivers
+    from drivers.can.codec import Codec
+    from drivers.can.feedback import FeedbackListener
     from drivers.can.motor_node import MotorNode
     from harness.run import build, execute, write_outputs
     from harness.scenario import load_scenario
@@ -128,7 +179,7 @@ def run_fault(plan: FaultPlan, fault: Fault, out: Path, interface: str = "virtua
     out.mkdir(parents=True, exist_ok=True)
     ctl, node_ch = channels or (f"faults-{fault.name}-ctl", f"faults-{fault.name}-node")
     sc = replace(load_scenario(plan.scenario), duration=plan.duration_s)
-    buses, threads, stop, gateway, tap_log = [], [], threading.Event(), None, None
+    buses, threads, stop, gateway, tap_log, notifiers = [], [], threading.Event(), None, None, []
     wheels: list = []
     ticks: list = []
     ended_by = None
@@ -145,34 +196,46 @@ def run_fault(plan: FaultPlan, fault: Fault, out: Path, interface: str = "virtua
         gateway = FaultGateway(gw_ctl, gw_node, [fault])
         gateway.start()
         threads[0].start()
-        run = build(sc, "hil", {"interface": interface, "channel": ctl, "world": "kinematic", **(link or {})}, out,
-                    video=False)
-        run.observers.append(lambda *_: ticks.append(time.monotonic()))
-        res, exc = execute(run)
-        write_outputs(out, run, res, plots=False)
-        if exc is not None:
-            if not isinstance(exc, drivers.DriverError):
-                raise exc
-            ended_by = str(exc)
-        link = getattr(run.driver, "link", None)
-        fb = list(link.feedback.statuses) if link is not None else []
-        time.sleep(TAIL_S)
+        if interface != "virtual":
+            listener, watch = FeedbackListener(Codec()), _StopWatch()
+            buses.append(_open(ctl, interface))
+            notifiers.append(can.Notifier(buses[-1], [listener, watch], timeout=0.05))
+            summary, ended_by = _controller_process(sc, out, interface, ctl, link or {})
+            fb = list(listener.statuses)
+            time.sleep(TAIL_S)
+            ticks.append((watch.first_stop or time.monotonic()) - sc.Ts)
+        else:
+            run = build(sc, "hil", {"interface": interface, "channel": ctl, "world": "kinematic", **(link or {})},
+                        out, video=False)
+            run.observers.append(lambda *_: ticks.append(time.monotonic()))
+            res, exc = execute(run)
+            write_outputs(out, run, res, plots=False)
+            summary = res.summary
+            if exc is not None:
+                if not isinstance(exc, drivers.DriverError):
+                    raise exc
+                ended_by = str(exc)
+            ctl_link = getattr(run.driver, "link", None)
+            fb = list(ctl_link.feedback.statuses) if ctl_link is not None else []
+            time.sleep(TAIL_S)
     finally:
         stop.set()
         for t in threads:
             t.join(timeout=2.0)
         if gateway is not None:
             gateway.stop()
+        for n in notifiers:
+            n.stop()
         if tap_log is not None:
             tap_log.stop()
-            for listener in tap_log.listeners:
-                listener.stop()
+            for lst in tap_log.listeners:
+                lst.stop()
         for b in buses:
             b.shutdown()
     # the loop's last period ends Ts after its last tick; its stop frames follow
     t_end = (ticks[-1] + sc.Ts) if ticks else time.monotonic()
     ev = Evidence(list(gateway.injections), list(node.statuses), fb, list(node.stats.watchdog_times),
-                  list(node.refusals), wheels, ended_by, res.summary, t_end)
+                  list(node.refusals), wheels, ended_by, summary, t_end)
     (out / "injections.json").write_text(json.dumps([asdict(i) for i in ev.injections], indent=1) + "\n")
     return ev
 

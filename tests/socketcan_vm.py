@@ -70,6 +70,9 @@ def run_in_vm(pytest_args: list[str], timeout: float, results: Path, rwdir: Path
         ip link add dev vcan0 type vcan && ip link set up vcan0 || exit 90
         # a second bus, for the node made late on purpose (the group's node holds vcan0)
         ip link add dev vcan1 type vcan && ip link set up vcan1 || exit 91
+        # two more, the fault bench's controller and motor-node buses with its gateway between
+        ip link add dev vcan2 type vcan && ip link set up vcan2 || exit 92
+        ip link add dev vcan3 type vcan && ip link set up vcan3 || exit 93
         cd {REPO}
         export HARNESS_SOCKETCAN=vm PATH={py.parent}:$PATH PYTHONDONTWRITEBYTECODE=1 HARNESS_FIGURES={rwdir}/figures.json
         {knob}

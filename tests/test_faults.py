@@ -402,3 +402,28 @@ def test_wheel_turns_integrate_the_node_speeds_over_the_window():
     assert left == pytest.approx(2.0 * 0.5 + 0.5 * 2.0 * 0.5, abs=1e-9)
     assert right == pytest.approx(-1.0 * 0.5 - 0.5 * 1.0 * 0.5, abs=1e-9)
     assert _wheel_turns(ticks, 3.0, 4.0) == (0.0, 0.0)
+
+
+def test_the_stop_watch_times_the_first_stop_frame_of_the_wheel_command(codec):
+    """On a bus between processes the bench takes the controller's loop end from the
+    wire: the first wheel command in mode 0 (the stop frames), not a run frame, not
+    the pan's stop, not a later stop."""
+    from harness.faults import _StopWatch
+
+    def frame(fid, mode, k):
+        sig = {"LeftWheelVelocity": 0.0, "RightWheelVelocity": 0.0, "Mode": mode} if fid == 0x110 else \
+            {"PanVelocity": 0.0, "Mode": mode}
+        full = {s.name: 0 for s in codec.message(fid).signals if s.name not in ("AliveCounter", "CRC")}
+        return can.Message(arbitration_id=fid, data=codec.encode(fid, {**full, **sig}, k), is_extended_id=False)
+
+    watch = _StopWatch()
+    for k in range(3):
+        watch.on_message_received(frame(0x110, 1, k))
+    watch.on_message_received(frame(0x111, 0, 3))
+    assert watch.first_stop is None
+    t0 = time.monotonic()
+    watch.on_message_received(frame(0x110, 0, 4))
+    first = watch.first_stop
+    assert first is not None and first >= t0
+    watch.on_message_received(frame(0x110, 0, 5))
+    assert watch.first_stop == first

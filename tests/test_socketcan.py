@@ -545,6 +545,56 @@ def test_a_node_whose_watchdog_is_late_fails_the_watchdog_check(tmp_path):
     _figures({"late_node_check": str(late.value).splitlines()[0]})
 
 
+# two of the shipped plan's faults on the commands. In the emulated VM (Python about 50x
+# slower, no KVM) the controller's loop overruns its 150 ms period, its link repeats frames
+# whose update came late and the node's watchdog trips on the gaps: the verdicts there are
+# the emulation's, not the robot's, and are recorded, not asserted (the bench's verdicts are
+# asserted in-process, tests/test_guides.py). What is asserted is the wire.
+VCAN_FAULTS = ("corrupt_crc", "drop_burst")
+
+
+@socketcan
+def test_fault_bench_on_vcan(tmp_path):
+    """The bench on two SocketCAN buses, vcan2 the controller's (a process of its own)
+    and vcan3 the motor node's, the gateway between them, checked on candump's logs of
+    both: the corrupted command is the only frame on vcan3 whose CRC (computed here by
+    crccheck) is wrong, byte for byte as the injection says, and the node refused it
+    as its one CRC fault; vcan3 carries exactly the dropped commands fewer than vcan2;
+    every other command on vcan3 decodes by the DBC."""
+    if not (has_can_interface("vcan2") and has_can_interface("vcan3")):
+        pytest.skip("no vcan2 and vcan3 here (the VM brings them up): the bench needs two buses of its own")
+    from crccheck.crc import Crc8SaeJ1850
+
+    from drivers.can.codec import Codec
+
+    ctl_log, node_log, out = tmp_path / "vcan2.log", tmp_path / "vcan3.log", tmp_path / "bench"
+    only = [a for name in VCAN_FAULTS for a in ("--only", name)]
+    with Candump(ctl_log, "vcan2"), Candump(node_log, "vcan3"):
+        proc = subprocess.run(HARNESS + ["faults", "bench", "--interface", "socketcan", "--channels", "vcan2,vcan3",
+                                         "--out", str(out), "--json", *only, *LEAD],
+                              capture_output=True, text=True, timeout=1200)
+    rep = json.loads(proc.stdout) if proc.stdout.startswith("{") else None
+    assert rep is not None and proc.returncode in (0, 1), proc.stdout[-3000:] + proc.stderr[-3000:]
+    assert sorted(v["name"] for v in rep["faults"]) == sorted(VCAN_FAULTS)
+    _figures({"vcan_fault_bench_verdicts": [(v["name"], v["pass"], v["failures"], v.get("statuses"),
+                                             v.get("stopped_by")) for v in rep["faults"]]})
+    injected = {name: json.loads((out / name / "injections.json").read_text()) for name in VCAN_FAULTS}
+    # byte 7: CRC-8/SAE-J1850 over the identifier (low, high byte) and bytes 0-6 (the DBC's comment)
+    def bad_crc(frames):
+        return [(fid, d) for fid, d in frames if d[7] != Crc8SaeJ1850.calc(bytes([fid & 0xFF, fid >> 8]) + d[:7])]
+    sent, delivered = _frames(ctl_log, (0x110,)), _frames(node_log, (0x110,))
+    assert bad_crc(sent) == []
+    assert bad_crc(delivered) == [(0x110, bytes.fromhex(injected["corrupt_crc"][0]["after"]))], injected["corrupt_crc"]
+    crc = next(v for v in rep["faults"] if v["name"] == "corrupt_crc")
+    # (the emulation's late frames, repeated by the link, are refused too: as counter faults)
+    assert crc["injected"] == 1 and crc["rejected"].get("crc") == 1 and set(crc["rejected"]) <= {"crc", "counter"}, crc
+    dropped = len(injected["drop_burst"])
+    assert dropped >= 5 and len(sent) - len(delivered) == dropped, (len(sent), len(delivered), dropped)
+    codec = Codec()
+    good = [codec.decode(fid, d) for fid, d in delivered if (fid, d) not in bad_crc(delivered)]
+    assert len(good) == len(delivered) - 1 and all("AliveCounter" in g for g in good)
+
+
 def _killed_run(tmp_path: Path, channel: str) -> Path:
     """A HIL run on ``channel`` whose controller is SIGKILLed after 3 s of commands; the
     candump log of it, 1.5 s past the kill."""
