@@ -120,13 +120,20 @@ class _StopWatch(can.Listener):
     a bus: the controller's loop has ended there."""
 
     def __init__(self):
-        from drivers.can.codec import COMMAND_IDS
+        from drivers.can.codec import COMMAND_IDS, Codec
 
-        self.fid, self.first_stop = COMMAND_IDS[0], None
+        self.codec, self.fid, self.first_stop = Codec(), COMMAND_IDS[0], None
 
     def on_message_received(self, msg: can.Message) -> None:
-        if self.first_stop is None and msg.arbitration_id == self.fid and len(msg.data) == 8 \
-                and msg.data[6] >> 4 == 0:
+        from drivers.can.codec import MODE_STOP, FrameError
+
+        if self.first_stop is not None or msg.arbitration_id != self.fid:
+            return
+        try:
+            mode = self.codec.decode(self.fid, bytes(msg.data), msg.dlc)["Mode"]
+        except FrameError:              # a corrupted frame says nothing of the loop
+            return
+        if mode == MODE_STOP:
             self.first_stop = time.monotonic()
 
 
@@ -202,7 +209,6 @@ def run_fault(plan: FaultPlan, fault: Fault, out: Path, interface: str = "virtua
             notifiers.append(can.Notifier(buses[-1], [listener, watch], timeout=0.05))
             summary, ended_by = _controller_process(sc, out, interface, ctl, link or {})
             fb = list(listener.statuses)
-            time.sleep(TAIL_S)
             ticks.append((watch.first_stop or time.monotonic()) - sc.Ts)
         else:
             run = build(sc, "hil", {"interface": interface, "channel": ctl, "world": "kinematic", **(link or {})},
@@ -217,7 +223,7 @@ def run_fault(plan: FaultPlan, fault: Fault, out: Path, interface: str = "virtua
                 ended_by = str(exc)
             ctl_link = getattr(run.driver, "link", None)
             fb = list(ctl_link.feedback.statuses) if ctl_link is not None else []
-            time.sleep(TAIL_S)
+        time.sleep(TAIL_S)
     finally:
         stop.set()
         for t in threads:
@@ -377,12 +383,12 @@ def judge(fault: Fault, ev: Evidence) -> dict:
 def _wheel_turns(wheels: list, t0: float, t1: float) -> tuple[float, float]:
     """How far each wheel turned (rad, left and right) from ``t0`` to ``t1``: the
     plant's wheel speeds at the node's ticks, integrated by the trapezoid rule."""
-    rows = [(t, l_, r_) for t, l_, r_, _ in wheels if t0 <= t <= t1]
-    turn = [0.0, 0.0]
-    for (ta, la, ra), (tb, lb, rb) in zip(rows, rows[1:]):
-        turn[0] += 0.5 * (la + lb) * (tb - ta)
-        turn[1] += 0.5 * (ra + rb) * (tb - ta)
-    return turn[0], turn[1]
+    import numpy as np
+
+    rows = np.array([(t, l_, r_) for t, l_, r_, _ in wheels if t0 <= t <= t1], float).reshape(-1, 3)
+    if len(rows) < 2:
+        return 0.0, 0.0
+    return float(np.trapezoid(rows[:, 1], rows[:, 0])), float(np.trapezoid(rows[:, 2], rows[:, 0]))
 
 
 # -- the plan -----------------------------------------------------------------------------
