@@ -219,6 +219,36 @@ def _cmd_campaign(args) -> int:
     return 0
 
 
+def _cmd_falsify(args) -> int:
+    from harness.campaign import resolve_family
+    from harness.campaign.robustness import FAILURES
+    from harness.falsify import Falsify, FalsifySpec, format_report
+
+    if args.workers is not None and args.workers < 1:
+        print(f"harness falsify: error: --workers must be >= 1, got {args.workers}", file=sys.stderr)
+        return 2
+    if args.address is not None and args.backend != "ray":
+        print("harness falsify: error: --address needs --backend ray", file=sys.stderr)
+        return 2
+    _sigterm_raises()
+    fail_on = tuple(o.strip() for o in args.fail_on.split(",")) if args.fail_on else FAILURES
+    spec = FalsifySpec(str(resolve_family(args.family)), args.budget, args.seed, args.batch, args.driver,
+                       args.sensors, tuple(args.control), args.random, args.shrink_runs, fail_on)
+    f = Falsify(spec, args.out)
+    if not args.quiet:
+        print(f"harness: falsify {f.camp.family.name} seed {args.seed} on {f.camp.driver}, writing {f.out}/",
+              file=sys.stderr)
+    try:
+        rep = f.run(args.workers, args.backend, args.address, args.quiet)
+    except KeyboardInterrupt as exc:
+        what = "terminated" if isinstance(exc, Terminated) else "interrupted"
+        print(f"harness: falsify {what}; every finished run is kept in {f.out}/runs.csv "
+              "(the same command resumes)", file=sys.stderr)
+        return 143 if isinstance(exc, Terminated) else 130
+    print(json.dumps(rep, indent=2) if args.json else format_report(rep), end="" if not args.json else "\n")
+    return 0
+
+
 def _cmd_sweep(args, spec) -> int:
     from harness.campaign.sweep import format_sweep, level_campaigns, run_sweep
 
@@ -247,7 +277,8 @@ def _bench_command(args) -> str:
         if value:
             parts.append(flag)
     for flag, value, default in (("--hil-runs", args.hil_runs, None), ("--seeds", args.seeds, 0),
-                                 ("--campaign", args.campaign, 0), ("--worker-memory", args.worker_memory, 0)):
+                                 ("--campaign", args.campaign, 0), ("--worker-memory", args.worker_memory, 0),
+                                 ("--falsify", args.falsify, 0), ("--falsify-budget", args.falsify_budget, 0)):
         if value != default:
             parts.append(f"{flag} {value}")
     parts.append("--markdown" if args.markdown == "-" else f"--markdown {shlex.quote(args.markdown)}")
@@ -261,6 +292,10 @@ def _cmd_bench(args) -> int:
         print(f"harness bench: error: --worker-memory {args.worker_memory}: must be more than "
               f"{WORKER_MEMORY_WARMUP + 1} (runs after the first {WORKER_MEMORY_WARMUP} give the growth)",
               file=sys.stderr)
+        return 2
+    if args.falsify < 0 or args.falsify_budget < 0 or (args.falsify_budget and not args.falsify):
+        print("harness bench: error: --falsify N takes N >= 1 seeds, and --falsify-budget B >= 1 runs goes "
+              "with it", file=sys.stderr)
         return 2
     if args.markdown == "-" and args.json:
         print("harness bench: error: --markdown without a PATH prints the Markdown; --json would print over it "
@@ -281,7 +316,8 @@ def _cmd_bench(args) -> int:
         host = machine()                   # before the bench loads the machine itself
     res = run_bench(quick=args.quick, pybullet=not args.no_pybullet, hil_runs=args.hil_runs, seeds=args.seeds,
                     campaign=args.campaign, estimation=args.estimation, worker_memory_runs=args.worker_memory,
-                    impairments=args.impairments, sonar_ring=args.sonar_ring)
+                    impairments=args.impairments, sonar_ring=args.sonar_ring, falsify_seeds=args.falsify,
+                    falsify_budget=args.falsify_budget)
     if args.markdown is not None:
         md = render(res, _bench_command(args), host)
         if args.markdown == "-":
@@ -443,6 +479,34 @@ def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     c.add_argument("--quiet", action="store_true", help="no progress bar")
     c.add_argument("--json", action="store_true", help="compare: JSON output")
     c.set_defaults(func=_cmd_campaign)
+    f = sub.add_parser("falsify", help="search a family's draws for failures (cross-entropy), shrink and "
+                       "cluster them, and estimate the failure rate by importance sampling")
+    f.add_argument("family", help="family file or shipped name (as campaign's)")
+    f.add_argument("--budget", type=int, required=True, metavar="N", help="runs to spend on the search")
+    f.add_argument("--seed", type=int, default=0, help="the search's seed (default 0)")
+    f.add_argument("--batch", type=int, default=50, metavar="B",
+                   help="runs between two updates of the search's proposal (default 50)")
+    f.add_argument("--random", action="store_true",
+                   help="plain random sampling from the family instead: the baseline, in the same folder layout")
+    f.add_argument("--shrink-runs", type=int, default=30, metavar="N",
+                   help="re-runs to shrink each failure cluster's representative (default 30; 0: no shrinking)")
+    f.add_argument("--fail-on", default=None, metavar="OUTCOMES",
+                   help="the outcomes that count as a failure, a comma list of collision, blocked, occluded, lost, "
+                   "not_converged (default: all); the search then follows their margins alone, e.g. "
+                   "--fail-on collision searches the clearance")
+    f.add_argument("--driver", default=None, help="backend (default: the base scenario's)")
+    f.add_argument("--sensors", choices=("rendered", "geometric"), default=None,
+                   help="simulator sensors (default: the base scenario's, else the backend's)")
+    f.add_argument("--control", action="append", default=[], metavar="KEY=VALUE",
+                   help="a controller.yaml key for every run (repeatable)")
+    f.add_argument("--workers", type=int, default=None, help="local processes or local Ray CPUs (default: all cores)")
+    f.add_argument("--backend", choices=("local", "ray"), default="local")
+    f.add_argument("--address", default=None, help="ray: an existing cluster's address (default: a local instance)")
+    f.add_argument("--out", default=None, type=_folder,
+                   help="output folder (default results/falsify/<family>, with --random <family>-random)")
+    f.add_argument("--quiet", action="store_true", help="no progress bar")
+    f.add_argument("--json", action="store_true", help="print falsify.json instead of the table")
+    f.set_defaults(func=_cmd_falsify)
     b = sub.add_parser("bench", help="measure the control core, the kinematic and the pybullet missions")
     b.add_argument("--json", action="store_true")
     b.add_argument("--markdown", nargs="?", const="-", default=None, type=_file, metavar="PATH",
@@ -469,6 +533,11 @@ def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     b.add_argument("--sonar-ring", action="store_true",
                    help="only the sonar ring model's cost a period (harness.sonar_ring) on the paper mission's "
                         "cylinders and on a cluttered room")
+    b.add_argument("--falsify", type=int, default=0, metavar="N",
+                   help="only what harness falsify buys over random sampling: runs to the first failure over seeds "
+                        "0..N-1 on clutter and posts (kinematic), the search against --random")
+    b.add_argument("--falsify-budget", type=int, default=0, metavar="B",
+                   help="with --falsify: also the failure clusters each finds in B runs (seed 0)")
     b.set_defaults(func=_cmd_bench)
     m = sub.add_parser("motor-node", help="play the robot's motor controllers on a CAN bus")
     m.add_argument("--channel", required=True)

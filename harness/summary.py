@@ -40,6 +40,8 @@ class Recorder:
         self.mu_oa: list[float] = []
         self.mu_ob: list[float] = []
         self.clearance: list[float] = []
+        self.settled_px: list[float] = []           # each period's settled error (settled_error_px then)
+        self.border_px = math.inf                   # the true points' nearest approach to the image's edge
         self.collision = False
         self.occluded_steps = 0
         self.out_of_view_steps = 0
@@ -78,6 +80,22 @@ class Recorder:
     def feature_error_px(self, u, v) -> float:
         return float(np.hypot(u - self.u_star, v - self.v_star).max())
 
+    def _border_margin(self, px: np.ndarray) -> float:
+        """px: the true points' nearest distance to the image's edge, negative outside
+        (a point behind the camera, not projectable, counts as a whole image width out)."""
+        w, h = self.intrinsics.width, self.intrinsics.height
+        m = np.minimum(np.minimum(px[:, 0], w - px[:, 0]), np.minimum(px[:, 1], h - px[:, 1]))
+        return float(np.min(np.where(np.isfinite(m), m, -w)))
+
+    def settle_time_s(self, success_px: float) -> float | None:
+        """s: the time from which the settled error (the last SETTLE_S's mean points,
+        as success is judged) stayed within ``success_px`` (None when the last
+        period's did not)."""
+        bad = [i for i, e in enumerate(self.settled_px) if not e <= success_px]
+        if not self.settled_px or (bad and bad[-1] == len(self.settled_px) - 1):
+            return None
+        return float(self.t[bad[-1] + 1] if bad else self.t[0])
+
     def settled_error_px(self) -> float:
         """The feature error of each point's mean over the periods of the last
         SETTLE_S it was measured in, NaN unless every point was measured in the last
@@ -93,6 +111,7 @@ class Recorder:
         px = seen.features.points_px if seen.features is not None else np.full((4, 2), np.nan)
         self.last_error_px = self.feature_error_px(px[:, 0], px[:, 1])
         self.last_px.append(px)
+        self.settled_px.append(self.settled_error_px())
         if gt is not None:
             self.truth = True
             self.last_true_error_px = self.feature_error_px(gt.pixels[:, 0], gt.pixels[:, 1])
@@ -100,6 +119,7 @@ class Recorder:
             self.occluded_steps += gt.occluded > 0
             self.out_of_view_steps += gt.out_of_view > 0
             self.clearance.append(gt.clearance_m)
+            self.border_px = min(self.border_px, self._border_margin(gt.pixels))
             self.xy.append((gt.x, gt.y, gt.theta, gt.theta_pl))
         self.steps += 1
         self.lost_steps += out.lost
@@ -198,6 +218,8 @@ class Summary:
     tick_ms: float | None               # ms: the loop's mean wall time per period
     timing_ms_per_tick: dict            # ms per period of each stage (perception, control, logging, ...)
     video: str | None                   # camera.mp4 when written, else null
+    min_border_margin_px: float | None = None   # px, truth: the target points' nearest approach to the image's edge (negative: out)
+    settle_time_s: float | None = None  # s: from when the settled error stayed within success_px; null: not at the end
     sections: dict = field(default_factory=dict)    # the backend's own (``Driver.report``: can, ...)
     loop_errors: list | None = None     # what the loop could not do at the end (command zero)
     error: str | None = None            # the error that ended the run early
@@ -263,6 +285,8 @@ def summarise(run, stats: LoopStats | None, info: dict, wall: float, loop_wall: 
         tick_ms=1e3 * loop_wall / max(stages.ticks, 1) if math.isfinite(loop_wall) else None,
         timing_ms_per_tick=stages.per_tick_ms(),
         video="camera.mp4" if run.video is not None and run.video.kept else None,
+        min_border_margin_px=measured(_finite_or_none(round(rec.border_px, 3))),
+        settle_time_s=rec.settle_time_s(sc.success_px),
         sections=driver.report(),
     )
     s.warnings += loop_warnings(s)

@@ -537,3 +537,49 @@ def test_faults_guide_and_readme_block(tmp_path):
     assert (tmp_path / "results" / "faults" / "bench" / "faults.md").read_text().count("| pass |") == rep["passed"]
     for v in rep["faults"]:
         assert (tmp_path / "results" / "faults" / "bench" / v["name"] / "node.can.log").is_file()
+
+
+# -- falsification ---------------------------------------------------------------------------------
+
+def scaled_falsify(argv: list[str]) -> list[str]:
+    """A ``harness falsify`` command scaled down: ``--budget 20`` (the first batch then
+    holds every run: the same draws as ``--random``'s), 2 workers, 2 shrinking re-runs,
+    ``--quiet``."""
+    a = _drop(_drop(_drop(argv, "--budget"), "--workers"), "--shrink-runs")
+    return a + ["--budget", "20", "--workers", "2", "--shrink-runs", "2", "--quiet"]
+
+
+def _run_falsify_block(lines: list[str], work: Path) -> None:
+    """Each line from ``work``: a search writes the folder guide-falsify.md lists and
+    prints its falsify.md; ``harness run`` of a shrunk failure fails again (exit 1)."""
+    for line in lines:
+        argv = words(line)
+        if argv[:2] == ["harness", "run"]:
+            done = harness(argv, work)
+            assert done.returncode == 1, f"{line}: a shrunk failure must fail again\n{done.stdout[-2000:]}"
+            continue
+        assert argv[:2] == ["harness", "falsify"], f"not a falsify or run command; the test runs no other: {line}"
+        a = scaled_falsify(argv)
+        done = harness(a, work)
+        _ok(done, a)
+        out = work / (_opt(a, "--out") or f"results/falsify/{argv[2]}{'-random' if '--random' in a else ''}")
+        rep = json.loads((out / "falsify.json").read_text())
+        assert rep["runs"] == 20 and rep["search"] == ("random" if "--random" in a else "cross-entropy"), rep
+        assert (out / "falsify.md").read_text() == done.stdout and (out / "progress.png").is_file()
+        rows = list(csv.DictReader(open(out / "runs.csv", newline="")))
+        assert len(rows) == rep["draws"] and json.loads((out / "search.json").read_text())["budget"] == 20
+        for f in rep["failures"]:
+            assert Path(f["scenario"]).is_file()
+        for c in rep["clusters"]:
+            assert Path(c["shrunk"]["file"]).is_file()
+
+
+@slow
+def test_falsify_guide_commands(tmp_path):
+    """docs/guide-falsify.md's block, scaled down, top to bottom in one folder: the
+    search finds a failure in its 20 runs (seed 0 does) and its shrunk scenario fails
+    again under harness run."""
+    (block,) = guide_blocks(DOCS / "guide-falsify.md")
+    lines = command_lines(block)
+    assert any(words(ln)[:2] == ["harness", "run"] for ln in lines)
+    _run_falsify_block(lines, _checkout_dir(tmp_path))

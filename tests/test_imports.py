@@ -96,7 +96,8 @@ LAYERS = (
     ("perception", ("harness.perception", "harness.perception.sonar_occluder")),
     ("drivers", ("drivers",)),
     ("runtime", ("harness.loop", "harness.run", "harness.summary", "harness.video", "harness.run_plots")),
-    ("tools", ("drivers.conformance", "harness.campaign", "harness.tools", "harness.canlog", "harness.faults",
+    ("tools", ("drivers.conformance", "harness.campaign", "harness.falsify", "harness.tools", "harness.canlog",
+               "harness.faults",
                "harness.cli",
                "harness.__main__")),
 )

@@ -21,6 +21,7 @@ import yaml
 from harness.campaign.family import Drawn, draw_scenario, family_digest, load_family, nearest_spacing
 from harness.campaign.impdraw import set_key
 from harness.campaign.report import write_report
+from harness.campaign.robustness import COMPONENTS
 from harness.campaign.runner import OUTCOMES, Task, local_results, ray_results
 from harness.config import ConfigError, StrictLoader
 from harness.scenario import REPO, scenario_to_dict, with_control
@@ -28,10 +29,12 @@ from harness.trace import TRACE_COLUMNS, atomic_write
 
 RUN_COLUMNS = ["index", "scenario", "scenario_seed", "outcome", "reason", "obstacles", "nearest_spacing_m",
                "spacing_over_2dplus", "final_error_px", "min_clearance_m", "mu_oa_max", "mu_ob_max", "episodes",
-               "steps", "sim_time_s", "wall_time_s", "tick_ms", "harness_ms", "attempts"]
-# a runs.csv without the timing columns (an older campaign's): still read (by compare,
-# against a campaign with them), with those cells empty
-_BEFORE_TIMING = [c for c in RUN_COLUMNS if c not in ("tick_ms", "harness_ms")]
+               "steps", "sim_time_s", "wall_time_s", "tick_ms", "harness_ms", "attempts",
+               "robustness", *COMPONENTS]
+# a runs.csv without the timing or the robustness columns (an older campaign's): still
+# read (by compare, against a campaign with them), with those cells empty
+_BEFORE_ROBUSTNESS = RUN_COLUMNS[:RUN_COLUMNS.index("robustness")]
+_BEFORE_TIMING = [c for c in _BEFORE_ROBUSTNESS if c not in ("tick_ms", "harness_ms")]
 MAX_DRAWS_PER_RUN = 50          # --in-scope N draws at most 50·N scenarios
 
 
@@ -367,7 +370,7 @@ def read_runs(path: Path) -> dict[int, dict]:
     if not rows:
         return {}
     columns = rows[0]
-    if columns not in (RUN_COLUMNS, _BEFORE_TIMING):
+    if columns not in (RUN_COLUMNS, _BEFORE_ROBUSTNESS, _BEFORE_TIMING):
         raise CampaignError(path, "line 1", "not a runs.csv of this version (its header differs)")
     out: dict[int, dict] = {}
     for n, row in enumerate(rows[1:], start=2):

@@ -346,9 +346,11 @@ def _obstacles(rng, groups: list[ObstaclesDraw], start, target) -> tuple[list, l
     return cylinders, boxes, None
 
 
-def draw_scenario(fam: Family, base: Scenario, seed: int, index: int) -> Drawn:
-    """Scenario ``index`` of ``fam`` under campaign ``seed`` (see the module's doc)."""
-    rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(index,)))
+def draw_scenario(fam: Family, base: Scenario, seed: int, index: int, source=None) -> Drawn:
+    """Scenario ``index`` of ``fam`` under campaign ``seed`` (see the module's doc).
+    ``source``: every draw (layout, ring, impairments) from it instead, a generator's
+    ``uniform``/``integers`` answered from chosen numbers (harness.falsify)."""
+    rng = source or np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(index,)))
     t = fam.target
     tx, ty = draw(rng, t.x), draw(rng, t.y)
     tz = draw(rng, t.z) if t.z is not None else base.target.position[2]
@@ -369,7 +371,7 @@ def draw_scenario(fam: Family, base: Scenario, seed: int, index: int) -> Drawn:
         sensors = replace(sensors, sonar=replace(sensors.sonar, noise_m=draw(rng, fam.noise.sonar_noise_m)))
     sc_seed = int(rng.integers(2 ** 31))
     if fam.sonar != SonarDraw():                # a stream of its own, as the impairments' (spawn key 1)
-        sonar_rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(index, 2)))
+        sonar_rng = source or np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(index, 2)))
         sensors = replace(sensors, sonar=fam.sonar.apply(sensors.sonar, sonar_rng))
         try:                                    # the draws together (dropout + crosstalk + multipath < 1)
             sensors.sonar.validate()
@@ -377,7 +379,7 @@ def draw_scenario(fam: Family, base: Scenario, seed: int, index: int) -> Drawn:
             why = why or f"sonar.{exc.key}: {exc.reason}"
     imp = base.impairments
     if fam.impairments is not None:             # a stream of its own: the layouts stay those drawn without it
-        imp = draw_block(fam.impairments, imp, base.Ts, seed, index, fam.path)
+        imp = draw_block(fam.impairments, imp, base.Ts, seed, index, fam.path, source)
     sc = replace(base, impairments=imp, name=f"{fam.name}-s{seed}-{index:05d}", seed=sc_seed,
                  duration=fam.duration if fam.duration is not None else base.duration,
                  target=TargetCfg((tx, ty, tz), wrap(yaw), size),

@@ -138,10 +138,12 @@ def _show(d: Dist) -> str:
     return f"uniform: {list(d.uniform)}" if d.uniform is not None else f"choice: {d.choice}"
 
 
-def draw_block(block, base: Impairments | None, Ts: float, seed: int, index: int, path) -> Impairments:
+def draw_block(block, base: Impairments | None, Ts: float, seed: int, index: int, path,
+               source=None) -> Impairments:
     """Scenario ``index``'s impairments under campaign ``seed``: the base's (or the
-    ideal robot's) with the block's keys replaced, each distribution drawn once."""
-    rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(index, 1)))
+    ideal robot's) with the block's keys replaced, each distribution drawn once
+    (from ``source`` instead, where given: harness.falsify)."""
+    rng = source or np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(index, 1)))
     return _build(block, base, lambda k, d, integer: draw(rng, d, integer), path, Ts)
 
 

@@ -74,6 +74,7 @@ def _options(driver: str, options: dict) -> dict:
 def run_task(task: Task) -> dict:
     """Run one scenario; an exception inside the run is a result (``error`` with its
     traceback), never raised. Failures carry their trace rows and trajectory."""
+    from harness.campaign.robustness import robustness
     from harness.run import simulate
     from harness.scenario import REPO, scenario_from_dict
     from harness.timing import harness_ms
@@ -95,6 +96,7 @@ def run_task(task: Task) -> dict:
                tick_ms=s["tick_ms"], harness_ms=harness_ms(s["tick_ms"], s["timing_ms_per_tick"]),
                # what the shadow pass did: on, off or none ("on (it cannot be switched off here: …)" is on)
                shadow_pass=s["driver_info"].get("shadow_pass", "").split(" ", 1)[0] or None)
+    res.update(robustness(s, res["outcome"], sc.duration, sc.success_px))
     if res["outcome"] == "error":
         res["error"] = f"driver error after {s['steps']} periods: {s.get('error', 'unknown')}\n"
     if res["outcome"] != "success":
@@ -180,43 +182,55 @@ class _Worker:
         self.conn.close()
 
 
-def local_results(tasks, workers: int, retries: int = 1, timeout_s: float | None = None,
-                  max_runs: int | None = None):
-    """Yield each task's result as it finishes, on ``workers`` processes. A worker
-    that dies, or runs one task longer than ``timeout_s``, is replaced and its task
-    tried again, ``retries`` times, then recorded as an error. A worker that has run
-    ``max_runs`` tasks is replaced by a fresh process (``WORKER_MAX_RUNS``)."""
-    ctx = mp.get_context("spawn")
-    max_runs = WORKER_MAX_RUNS if max_runs is None else max_runs
-    pending = deque(tasks)
-    pool = [_Worker(ctx) for _ in range(max(1, min(workers, len(pending))))] if pending else []
+class LocalPool:
+    """Worker processes kept between batches of tasks (``results``): a search that
+    submits one batch after another pays their start-up once. A worker that dies, or
+    runs one task longer than ``timeout_s``, is replaced and its task tried again,
+    ``retries`` times, then recorded as an error. A worker that has run ``max_runs``
+    tasks is replaced by a fresh process (``WORKER_MAX_RUNS``)."""
 
-    def lost(i: int, why: str):
-        w = pool[i]
+    def __init__(self, workers: int, retries: int = 1, timeout_s: float | None = None,
+                 max_runs: int | None = None):
+        self.ctx = mp.get_context("spawn")
+        self.workers, self.retries, self.timeout_s = max(1, workers), retries, timeout_s
+        self.max_runs = WORKER_MAX_RUNS if max_runs is None else max_runs
+        self.pool: list[_Worker] = []
+
+    def _lost(self, pending: deque, i: int, why: str):
+        w = self.pool[i]
         task = w.task
         task.attempts += 1
         w.stop()
-        pool[i] = _Worker(ctx)
-        if task.attempts <= retries:
+        self.pool[i] = _Worker(self.ctx)
+        if task.attempts <= self.retries:
             pending.appendleft(task)
             return None
         return _died(task, why)
 
-    try:
-        while pending or any(w.task for w in pool):
-            for i, w in enumerate(pool):
-                if w.task is None and pending and w.runs >= max_runs:
-                    w.stop(grace_s=5.0)                 # its quota: a fresh process for the next task
-                    w = pool[i] = _Worker(ctx)
-                if w.task is None and pending and not w.give(pending.popleft()):
-                    pending.appendleft(w.task)
-                    w.task = None
-                    w.stop()
-                    pool[i] = _Worker(ctx)
-            busy = [w for w in pool if w.task is not None]
+    def _hand_out(self, pending: deque) -> None:
+        pool = self.pool
+        for i, w in enumerate(pool):
+            if w.task is None and pending and w.runs >= self.max_runs:
+                w.stop(grace_s=5.0)                 # its quota: a fresh process for the next task
+                w = pool[i] = _Worker(self.ctx)
+            if w.task is None and pending and not w.give(pending.popleft()):
+                pending.appendleft(w.task)
+                w.task = None
+                w.stop()
+                pool[i] = _Worker(self.ctx)
+
+    def results(self, tasks):
+        """Yield each task's result as it finishes."""
+        pending = deque(tasks)
+        while len(self.pool) < min(self.workers, len(pending)):
+            self.pool.append(_Worker(self.ctx))
+        timeout_s = self.timeout_s
+        while pending or any(w.task for w in self.pool):
+            self._hand_out(pending)
+            busy = [w for w in self.pool if w.task is not None]
             ready = wait([w.conn for w in busy] + [w.proc.sentinel for w in busy],
                          timeout=None if timeout_s is None else 1.0)
-            for i, w in enumerate(pool):
+            for i, w in enumerate(self.pool):
                 if w.task is None:
                     continue
                 out = None
@@ -228,59 +242,90 @@ def local_results(tasks, workers: int, retries: int = 1, timeout_s: float | None
                         yield res
                         continue
                     if not w.proc.is_alive():
-                        out = lost(i, f"died (exit code {w.proc.exitcode})")
+                        out = self._lost(pending, i, f"died (exit code {w.proc.exitcode})")
                         if out is None:
                             continue
                 if out is None and timeout_s is not None and time.monotonic() - w.since > timeout_s:
-                    out = lost(i, f"was still running after {timeout_s:g} s (killed)")
+                    out = self._lost(pending, i, f"was still running after {timeout_s:g} s (killed)")
                 if out is not None:
                     yield out
-    finally:
-        for w in pool:
+
+    def close(self) -> None:
+        for w in self.pool:
             w.stop(grace_s=1.0 if w.task is None else 0.0)
+        self.pool = []
+
+
+def local_results(tasks, workers: int, retries: int = 1, timeout_s: float | None = None,
+                  max_runs: int | None = None):
+    """Yield each task's result as it finishes, on ``workers`` processes (LocalPool)."""
+    pool = LocalPool(workers, retries, timeout_s, max_runs)
+    try:
+        yield from pool.results(tasks)
+    finally:
+        pool.close()
 
 
 # -- Ray ---------------------------------------------------------------------------
+class RayPool:
+    """Ray tasks: on the cluster at ``address``, or on a local instance of ``workers``
+    CPUs, Ray started once for every batch (``results``) and shut down by ``close``
+    (when this pool started it). Ray retries a task whose worker died ``retries``
+    times; then it is recorded as an error."""
+
+    def __init__(self, address: str | None, workers: int, retries: int = 1):
+        try:
+            import ray
+        except ImportError:
+            from drivers.errors import DriverConfigurationError
+            raise DriverConfigurationError("--backend ray needs Ray: pip install '.[cluster]'") from None
+        from harness.scenario import REPO
+
+        self.ray, self.retries = ray, retries
+        kwargs = {"include_dashboard": False, "logging_level": "ERROR", "log_to_driver": False}
+        if address is None:
+            kwargs["num_cpus"] = workers
+        elif (REPO / "pyproject.toml").exists():
+            # the cluster runs this checkout's code (uploaded once; .gitignore'd files stay here)
+            kwargs["runtime_env"] = {"working_dir": str(REPO), "excludes": [".git", ".venv", "results", "docs"]}
+        self.started = not ray.is_initialized()
+        if self.started:
+            ray.init(address=address, **kwargs)
+        # max_calls: Ray's own fresh worker process every WORKER_MAX_RUNS tasks (see there)
+        self.remote = ray.remote(num_cpus=1, max_retries=retries, retry_exceptions=False,
+                                 max_calls=WORKER_MAX_RUNS)(run_task)
+
+    def results(self, tasks):
+        """Yield each task's result as it finishes."""
+        ray = self.ray
+        refs = {}
+        try:
+            refs = {self.remote.remote(t): t for t in tasks}
+            while refs:
+                done, _ = ray.wait(list(refs), num_returns=1)
+                for ref in done:
+                    task = refs.pop(ref)
+                    try:
+                        yield ray.get(ref)
+                    except ray.exceptions.RayError as exc:
+                        task.attempts = self.retries + 1
+                        res = _died(task, f"died ({type(exc).__name__})")
+                        res["error"] += f"\n{exc}"
+                        yield res
+        finally:
+            for ref in refs:
+                ray.cancel(ref, force=True)
+
+    def close(self) -> None:
+        if self.started:
+            self.ray.shutdown()
+            self.started = False
+
+
 def ray_results(tasks, address: str | None, workers: int, retries: int = 1):
-    """Yield each task's result from Ray tasks: on the cluster at ``address``, or on
-    a local instance of ``workers`` CPUs. Ray retries a task whose worker died
-    ``retries`` times; then it is recorded as an error."""
+    """Yield each task's result from Ray tasks (RayPool)."""
+    pool = RayPool(address, workers, retries)
     try:
-        import ray
-    except ImportError:
-        from drivers.errors import DriverConfigurationError
-        raise DriverConfigurationError("--backend ray needs Ray: pip install '.[cluster]'") from None
-    from harness.scenario import REPO
-
-    kwargs = {"include_dashboard": False, "logging_level": "ERROR", "log_to_driver": False}
-    if address is None:
-        kwargs["num_cpus"] = workers
-    elif (REPO / "pyproject.toml").exists():
-        # the cluster runs this checkout's code (uploaded once; .gitignore'd files stay here)
-        kwargs["runtime_env"] = {"working_dir": str(REPO), "excludes": [".git", ".venv", "results", "docs"]}
-    started = not ray.is_initialized()
-    if started:
-        ray.init(address=address, **kwargs)
-    # max_calls: Ray's own fresh worker process every WORKER_MAX_RUNS tasks (see there)
-    remote = ray.remote(num_cpus=1, max_retries=retries, retry_exceptions=False,
-                        max_calls=WORKER_MAX_RUNS)(run_task)
-    refs = {}
-    try:
-        refs = {remote.remote(t): t for t in tasks}
-        while refs:
-            done, _ = ray.wait(list(refs), num_returns=1)
-            for ref in done:
-                task = refs.pop(ref)
-                try:
-                    yield ray.get(ref)
-                except ray.exceptions.RayError as exc:
-                    task.attempts = retries + 1
-                    res = _died(task, f"died ({type(exc).__name__})")
-                    res["error"] += f"\n{exc}"
-                    yield res
+        yield from pool.results(tasks)
     finally:
-        for ref in refs:
-            ray.cancel(ref, force=True)
-        if started:
-            ray.shutdown()
-
+        pool.close()

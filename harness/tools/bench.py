@@ -528,14 +528,19 @@ def sonar_ring_cost(sc, repeats: int) -> dict:
 
 def run_bench(quick: bool = False, pybullet: bool = True, hil_runs: int | None = None, seeds: int = 0,
               campaign: int = 0, estimation: bool = False, worker_memory_runs: int = 0,
-              impairments: bool = False, sonar_ring: bool = False) -> dict:
+              impairments: bool = False, sonar_ring: bool = False, falsify_seeds: int = 0,
+              falsify_budget: int = 0) -> dict:
     sc = load_scenario(SCENARIO_DIR / "paper.yaml")
     # heard through the sonar ring, as the robot hears it (paper.yaml's own mission
     # takes each obstacle's exact model)
     sc = replace(sc, sensors=replace(sc.sensors, sonar=replace(sc.sensors.sonar, model="ring")))
     res = {"machine": f"{platform.machine()} {platform.processor() or ''}".strip(),
            "python": platform.python_version()}
-    if sonar_ring:                     # its own figures: the rest of the bench is not re-run
+    if falsify_seeds:                  # its own figures: the rest of the bench is not re-run
+        from harness.tools.falsify_bench import efficiency
+        res.update(efficiency(falsify_seeds, cap=60 if quick else 150, budget=falsify_budget))
+        return res
+    if sonar_ring:                     # likewise
         res.update(sonar_ring_cost(sc, 3 if quick else 9))
         return res
     if estimation:                     # likewise

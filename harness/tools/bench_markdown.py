@@ -200,6 +200,20 @@ S = "The sonar ring in exact geometry (--sonar-ring: harness.sonar_ring, 16 sens
 _row(S, "sonar_ring_(paper|room)_ms", "ms", "a period's ring on the {0} scene", _at_most(0.3, "ms", " a period"))
 _row(S, "sonar_ring_(paper|room)_obstacles", "", "{0} scene: circles, faces and edges")
 
+S = ("harness falsify against random sampling (--falsify N: seeds 0..N-1, kinematic; each stopped after the "
+     "batch of its first failure)")
+_row(S, "falsify_driver", "", "backend")
+_row(S, "falsify_batch", "", "runs a batch (harness falsify --batch)")
+_row(S, "falsify_seeds", "", "seeds, each family and method")
+_row(S, "falsify_cap_runs", "", "runs at most a seed (a search without a failure by then counts as beyond it)")
+_row(S, "falsify_(\\w+?)_(random|search)_first_failure_runs", "", "{0}, {1}: runs to the first failure, seed by seed")
+_row(S, "falsify_(\\w+?)_(random|search)_first_failure_median", "runs", "{0}, {1}: median runs to the first failure")
+_row(S, "falsify_(\\w+?)_(random|search)_found", "", "{0}, {1}: seeds with a failure within the cap")
+_row(S, "falsify_(\\w+?)_first_failure_ratio", "×", "{0}: random's median over the search's",
+     _at_least(5.0, "×"))
+_row(S, "falsify_(\\w+?)_(random|search)_clusters_in_(\\d+)", "", "{0}, {1}: distinct failure clusters in {2} runs")
+_row(S, "falsify_(\\w+?)_(random|search)_failures_in_(\\d+)", "", "{0}, {1}: failures in {2} runs")
+
 S = "A rendered campaign worker's memory (--worker-memory N: N short runs on one PyBullet client)"
 _row(S, "worker_memory_runs", "", "short rendered runs (0.6 s) on one client, each way")
 _row(S, "worker_memory_(recycled|kept)_reconnect_every", "", "{0}: runs a connection (none: never reconnected)")
