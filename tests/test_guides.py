@@ -583,3 +583,12 @@ def test_falsify_guide_commands(tmp_path):
     lines = command_lines(block)
     assert any(words(ln)[:2] == ["harness", "run"] for ln in lines)
     _run_falsify_block(lines, _checkout_dir(tmp_path))
+
+
+@slow
+def test_readme_falsify_block(tmp_path):
+    """The README's "Search for failures" block, scaled down as the guide's."""
+    (block,) = readme_blocks("### Search for failures")
+    lines = command_lines(block)
+    assert lines and all(words(ln)[:2] == ["harness", "falsify"] for ln in lines)
+    _run_falsify_block(lines, _checkout_dir(tmp_path))

@@ -29,6 +29,8 @@ FIGURES = {
     "campaign_clutter_success_rate.png": Figure(
         ("campaign", "clutter", "--in-scope", "300", "--seed", "11", "--driver", "kinematic"),
         "plots/success_rate.png"),
+    "falsify_clutter_progress.png": Figure(
+        ("falsify", "clutter", "--budget", "300", "--driver", "kinematic"), "progress.png"),
     "estimated_points.png": Figure(
         ("run", "posts", "--driver", "pybullet", "--control", "occlusion=both"), "camera.mp4", t=16.2),
 }
