@@ -568,10 +568,10 @@ def _run_falsify_block(lines: list[str], work: Path) -> None:
         assert (out / "falsify.md").read_text() == done.stdout and (out / "progress.png").is_file()
         rows = list(csv.DictReader(open(out / "runs.csv", newline="")))
         assert len(rows) == rep["draws"] and json.loads((out / "search.json").read_text())["budget"] == 20
-        for f in rep["failures"]:
-            assert Path(f["scenario"]).is_file()
+        for f in rep["failures"]:                      # paths as the command was given them: from work
+            assert (work / f["scenario"]).is_file()
         for c in rep["clusters"]:
-            assert Path(c["shrunk"]["file"]).is_file()
+            assert (work / c["shrunk"]["file"]).is_file()
 
 
 @slow
