@@ -308,3 +308,21 @@ def test_the_search_is_the_same_on_ray_as_on_local_workers(tmp_path):
         rows[backend] = sorted((x["draw"], x["u"], x["outcome"], x["robustness"])
                                for x in csv.DictReader((tmp_path / backend / "runs.csv").open()))
     assert rows["local"] == rows["ray"] and len(rows["local"]) >= 10
+
+
+def test_a_rounded_scenario_offers_no_rounding_again():
+    """Rounding is a step once: the scenario it gives (angles back through wrap())
+    is not offered for rounding again, so a shrink can end at a local minimum."""
+    fam, base = load_family(resolve_family("clutter"))
+    steps = scenario_steps(fam, base)
+    seen = 0
+    for i in range(200):
+        sc = draw_scenario(fam, base, 0, i).scenario
+        if sc is None:
+            continue
+        rounded = dict(steps(sc)).get("every value rounded")
+        if rounded is None:
+            continue
+        seen += 1
+        assert "every value rounded" not in dict(steps(rounded))
+    assert seen >= 10

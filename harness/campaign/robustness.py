@@ -4,7 +4,7 @@ Each component is a margin scaled so that 1 is a comfortable one and 0 the edge 
 a failure; the run's robustness is the smallest. Its sign is the outcome's: each
 failure class holds its own component at or below 0 where the continuous margin did
 not already cross it (a contact reported at 1 mm of computed clearance, a point lost
-by the detector while truth still has it in view), so ``robustness < 0`` for every
+by the detector while truth still has it in view) below −1e-9, so ``robustness < 0`` for every
 failure and ``>= 0`` for every success. A search (``harness falsify``) minimises it.
 
 - ``rho_clearance``: the body's least clearance to an obstacle over 0.10 m (the
@@ -27,6 +27,7 @@ import math
 COMPONENTS = ("rho_clearance", "rho_convergence", "rho_visibility")
 CLEARANCE_SCALE_M = 0.10
 BORDER_SCALE_PX = 100.0
+FLOOR = 1e-9          # a failure's own component is at most −FLOOR
 FAILURES = ("collision", "blocked", "occluded", "lost", "not_converged")
 _OWN = {"collision": "rho_clearance", "blocked": "rho_convergence", "not_converged": "rho_convergence",
         "occluded": "rho_visibility", "lost": "rho_visibility"}
@@ -62,7 +63,8 @@ def robustness(summary: dict, outcome: str, duration: float, success_px: float) 
     comps = {"rho_clearance": clear, "rho_convergence": conv, "rho_visibility": vis}
     own = _OWN.get(outcome)
     if own is not None:
-        comps[own] = min(comps[own], 0.0) if math.isfinite(comps[own]) else 0.0
+        # strictly below 0, so that robustness < 0 for every failure
+        comps[own] = min(comps[own], -FLOOR) if math.isfinite(comps[own]) else -FLOOR
     finite = [v for v in comps.values() if not math.isnan(v)]
     rho = min(finite) if finite and outcome != "error" else math.nan
     if outcome == "success":
@@ -80,4 +82,4 @@ def targeted(res: dict, outcomes: tuple[str, ...]) -> float:
     if not vals or res.get("outcome") == "error":
         return math.nan
     rho = min(vals)
-    return min(rho, -1e-12) if res.get("outcome") in outcomes else max(rho, 0.0)
+    return min(rho, -FLOOR) if res.get("outcome") in outcomes else max(rho, 0.0)

@@ -6,9 +6,10 @@ clearance for a collision, the last period otherwise.
 
 - phase: which controllers were blended in then (eq. 18): ``vs`` (μ_oa = μ_ob = 0),
   ``oa``, ``ob`` or ``oa+ob``;
-- obstacle: the nearest one to the robot's body then, by kind (``cylinder``, ``box``,
-  ``wall``: a box of the base scenario) and by its rank along the start→target
-  line among the obstacles of that kind (``cylinder#1`` is the first met).
+- obstacle: the kind of the nearest one to the robot then (``cylinder``, ``box``,
+  ``wall``: a box of the base scenario; ``none``). Its rank along the start→target
+  line (``cylinder#2``: the second met) is recorded with each failure, not in the
+  key: one mechanism met at another obstacle of a layout is the same mechanism.
 """
 
 from __future__ import annotations
@@ -76,12 +77,18 @@ def mechanism(sc: Scenario, base_boxes: int, outcome: str, trace_rows) -> tuple[
     return (outcome, _phase(row), obstacle)
 
 
+def kind(obstacle: str) -> str:
+    """``cylinder#2`` → ``cylinder``."""
+    return obstacle.split("#", 1)[0]
+
+
 def clusters(failures: list[tuple[tuple, float, object]]) -> list[dict]:
     """Failures given as (mechanism, robustness, id) grouped by mechanism, most
     numerous first: {mechanism, count, ids, representative (the lowest robustness)}."""
     groups: dict[tuple, list] = {}
     for mech, rho, ident in failures:
-        groups.setdefault(tuple(mech), []).append((rho, ident))
+        outcome, phase, obstacle = mech
+        groups.setdefault((outcome, phase, kind(obstacle)), []).append((rho, ident))
     out = []
     for mech, members in groups.items():
         members.sort(key=lambda m: (m[0] if math.isfinite(m[0]) else math.inf))

@@ -36,7 +36,7 @@ from harness.campaign.robustness import COMPONENTS, FAILURES, targeted
 from harness.campaign.runner import RATED, LocalPool, RayPool
 from harness.campaign.stats import wilson
 from harness.config import ConfigError
-from harness.falsify.cluster import clusters, mechanism
+from harness.falsify.cluster import clusters, kind, mechanism
 from harness.falsify.proposal import Fit
 from harness.falsify.search import Draw, Search, estimate, search
 from harness.falsify.shrink import scenario_steps, shrink
@@ -46,6 +46,7 @@ from harness.trace import TRACE_COLUMNS, atomic_write
 # a drawn scenario's parameters, as runs.csv gives them (its obstacles: the failure's scenario file)
 PARAMS = ("target_x", "target_y", "target_yaw", "start_x", "start_y", "start_theta", "start_pan", "pixel_noise_px",
           "sonar_noise_m")
+SHRINK_BATCH = 2           # shrinking candidates run together
 ROW = ["draw", "iteration", "run", "outcome", "reason", "robustness", *COMPONENTS, "min_clearance_m",
        "final_error_px", "phase", "obstacle", "obstacles", *PARAMS, "scenario", "q", "u"]
 
@@ -87,7 +88,7 @@ def _fmt(x) -> str:
     if x is None:
         return ""
     if isinstance(x, float):
-        return repr(x) if math.isfinite(x) else ""
+        return "" if math.isnan(x) else repr(x)       # inf kept: a margin with nothing to keep from
     return str(x)
 
 
@@ -184,6 +185,12 @@ class Falsify:
             self._keep(d, res)
         return out
 
+    def _mechanism(self, sc, res: dict) -> tuple[str, str, str]:
+        if res["outcome"] not in self.spec.fail_on:
+            return (res["outcome"], "", "")
+        outcome, phase, obstacle = mechanism(sc, self.base_boxes, res["outcome"], res.get("trace") or [])
+        return (outcome, phase, kind(obstacle))
+
     def _result_of_row(self, row: dict) -> dict:
         num = {k: float(row[k]) if row[k] != "" else math.nan
                for k in ("robustness", *COMPONENTS, "min_clearance_m", "final_error_px")}
@@ -224,7 +231,13 @@ class Falsify:
         """Search, shrink each cluster, report; ``until_first_failure``: stop after the
         batch that finds the first failure (the runs-to-first-failure measurement)."""
         workers = workers or os.cpu_count() or 1
-        self.done = self._open()
+        # the pool first: --backend ray without Ray is refused before the folder is touched
+        self.pool = RayPool(address, workers) if backend == "ray" else LocalPool(workers)
+        try:
+            self.done = self._open()
+        except BaseException:
+            self.pool.close()
+            raise
         path = self.out / "runs.csv"
         drop_cut_line(path)                              # a last line cut short by a crash is redone
         new = not path.exists() or path.stat().st_size == 0
@@ -233,7 +246,6 @@ class Falsify:
         if new:
             self._csv.writeheader()
         logged = set(self.done)
-        self.pool = RayPool(address, workers) if backend == "ray" else LocalPool(workers)
         bar = _Progress(self.spec.budget, quiet)
         t0 = time.perf_counter()
 
@@ -274,13 +286,17 @@ class Falsify:
         steps = scenario_steps(self.camp.family, self.camp.base)
         for k, c in enumerate(self._clusters(s)):
             d = by[c["representative"]]
-            want = d.result["outcome"]
+
+            want = tuple(c["mechanism"])
 
             def fails(cands, want=want):
+                """Each candidate still fails by the cluster's mechanism (outcome, phase,
+                obstacle kind), not only its outcome."""
                 tasks = [self.camp._task(Drawn(j, sc)) for j, sc in enumerate(cands)]
-                res = {r["index"]: r["outcome"] for r in self.pool.results(tasks)}
-                return [res[j] == want for j in range(len(cands))]
-            r = shrink(d.candidate, steps, fails, self.spec.shrink_runs, max(1, workers))
+                res = {r["index"]: r for r in self.pool.results(tasks)}
+                return [self._mechanism(cands[j], res[j]) == want for j in range(len(cands))]
+            # a fixed batch, not the worker count: the same shrunk files on any pool
+            r = shrink(d.candidate, steps, fails, self.spec.shrink_runs, SHRINK_BATCH)
             name = f"cluster-{k + 1}"
             sc = replace(r.value, name=f"{self.camp.family.name}-falsify-{name}")
             head = (f"# {self.camp.family.name}, falsify seed {self.spec.seed}: cluster {k + 1} "

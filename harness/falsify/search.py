@@ -98,6 +98,8 @@ def search(problem: Problem, budget: int, seed: int, batch: int = 50, fit: Fit |
                 if len(new) == want:
                     break
         if not new:
+            if on_batch is not None:
+                on_batch(out)            # its out-of-scope draws are recorded all the same
             break                        # nothing in scope: the box cannot be searched
         for d in new:
             out.runs += 1
@@ -110,7 +112,7 @@ def search(problem: Problem, budget: int, seed: int, batch: int = 50, fit: Fit |
             break
         if adapt:
             w_all = mixture_weights(out)
-            ev = [d for d in out.evaluated() if math.isfinite(d.result["robustness"])]
+            ev = [d for d in out.evaluated() if not math.isnan(d.result["robustness"])]
             if ev:
                 rho = np.array([d.result["robustness"] for d in ev])
                 rho = np.where(np.array([d.result["failed"] for d in ev]), np.minimum(rho, -1e-12), rho)
@@ -142,7 +144,7 @@ def estimate(s: Search, upto: int | None = None) -> dict:
     if not draws:
         return {"rate": None, "ci95": [0.0, 1.0], "failures": 0, "runs": 0, "draws": 0, "ess": 0.0}
     w = mixture_weights(s, upto)
-    rated = np.array([d.result is not None and math.isfinite(d.result["robustness"]) for d in draws])
+    rated = np.array([d.result is not None and not math.isnan(d.result["robustness"]) for d in draws])
     fail = np.array([d.result is not None and bool(d.result["failed"]) for d in draws]) & rated
     ws, wf = w * rated, w * fail
     n, b = len(draws), float(np.mean(ws))

@@ -38,18 +38,19 @@ def shrink(x, steps: Callable[[Any], Iterable[tuple[str, Any]]],
     out = Shrunk(x)
     while out.runs < max_runs:
         cands = list(steps(out.value))
-        kept = None
+        kept, tried = None, 0
         for i in range(0, len(cands), batch):
             chunk = cands[i:i + batch][: max_runs - out.runs]
             if not chunk:
                 break
             verdicts = fails([c for _, c in chunk])
             out.runs += len(chunk)
+            tried += len(chunk)
             kept = next(((lab, c) for (lab, c), bad in zip(chunk, verdicts) if bad), None)
             if kept is not None or out.runs >= max_runs:
                 break
         if kept is None:
-            out.local_minimum = out.runs < max_runs or not cands
+            out.local_minimum = tried == len(cands)      # every candidate tried, none fails
             return out
         out.steps.append(kept[0])
         out.value = kept[1]
@@ -134,7 +135,10 @@ def _candidates(sc: Scenario, fam, base_boxes: int) -> Iterable[tuple[str, Scena
     rounded = {k: round(v / _GRID[k]) * _GRID[k] if nom.get(k) is not None else v for k, v in p.items()}
     cyl = [replace(c, x=round(c.x / _OBSTACLE_GRID) * _OBSTACLE_GRID, y=round(c.y / _OBSTACLE_GRID) * _OBSTACLE_GRID,
                    radius=max(0.01, round(c.radius, 2))) for c in sc.obstacles]
-    if rounded != p or cyl != list(sc.obstacles):
+    # already rounded: the angles come back from the scenario through wrap() a few ulps off
+    moved = any(abs(rounded[k] - p[k]) > 1e-9 for k in p) or any(
+        abs(a - b) > 1e-9 for c, o in zip(cyl, sc.obstacles) for a, b in ((c.x, o.x), (c.y, o.y), (c.radius, o.radius)))
+    if moved:
         yield "every value rounded", replace(_build(sc, fam, rounded), obstacles=cyl)
 
 

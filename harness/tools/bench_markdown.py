@@ -209,7 +209,7 @@ _row(S, "falsify_cap_runs", "", "runs at most a seed (a search without a failure
 _row(S, "falsify_(\\w+?)_(random|search)_first_failure_runs", "", "{0}, {1}: runs to the first failure, seed by seed")
 _row(S, "falsify_(\\w+?)_(random|search)_first_failure_median", "runs", "{0}, {1}: median runs to the first failure")
 _row(S, "falsify_(\\w+?)_(random|search)_found", "", "{0}, {1}: seeds with a failure within the cap")
-_row(S, "falsify_(\\w+?)_first_failure_ratio", "×", "{0}: random's median over the search's",
+_row(S, "falsify_(\\w+?)_first_failure_ratio", "×", "{0}: random's median over the search's (0: the search's beyond the cap)",
      _at_least(5.0, "×"))
 _row(S, "falsify_(\\w+?)_(random|search)_clusters_in_(\\d+)", "", "{0}, {1}: distinct failure clusters in {2} runs")
 _row(S, "falsify_(\\w+?)_(random|search)_failures_in_(\\d+)", "", "{0}, {1}: failures in {2} runs")

@@ -55,8 +55,8 @@ def efficiency(seeds: int, cap: int = 150, batch: int = 10, budget: int = 0, wor
                 out[f"falsify_{fam}_{method}_first_failure_median"] = _median_censored(f, cap)
                 out[f"falsify_{fam}_{method}_found"] = f"{sum(x is not None for x in f)} of {seeds}"
             r, s = out[f"falsify_{fam}_random_first_failure_median"], out[f"falsify_{fam}_search_first_failure_median"]
-            out[f"falsify_{fam}_first_failure_ratio"] = (round(r / s, 2) if math.isfinite(s) and s > 0
-                                                          and math.isfinite(r) else None)
+            # the search's median beyond the cap (inf) and random's within it: a ratio of 0
+            out[f"falsify_{fam}_first_failure_ratio"] = (round(r / s, 2) if math.isfinite(r) and s > 0 else None)
             if budget:
                 for method in ("random", "search"):
                     rep = _run(fam, 0, budget, 50, method == "random", tmp, workers, False, driver)
