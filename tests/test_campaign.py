@@ -477,8 +477,10 @@ def test_compare_lists_changes_and_fails_on_a_new_collision(tmp_path, capsys):
     rows = list(csv.DictReader(open(tmp_path / "b" / "runs.csv", newline="")))
     hit = next(r for r in rows if r["outcome"] == "success")
     hit["outcome"] = "collision"                      # B: one success became a collision
-    # B written as runs.csv was before its timing columns: a campaign of before a change compares
-    before = [k for k in rows[0] if k not in ("tick_ms", "harness_ms")]
+    # B written as runs.csv was before its timing and robustness columns: a campaign of
+    # before a change compares
+    before = [k for k in rows[0] if k not in ("tick_ms", "harness_ms", "robustness", "rho_clearance",
+                                              "rho_convergence", "rho_visibility")]
     with open(tmp_path / "b" / "runs.csv", "w", newline="") as fh:
         w = csv.DictWriter(fh, before, extrasaction="ignore")
         w.writeheader()

@@ -11,11 +11,19 @@ and nothing a change of behaviour moves: 1e-6 of each value, plus 1e-6 in its un
 missions are left out (the software renderer's rasterisation may differ across
 CPUs by more); their perception is checked against exact geometry elsewhere.
 
+PyBullet's contact dynamics amplify those few ulps: its missions' traces part by
+more than any tolerance between CPUs of different instruction sets (an AVX2 EPYC's
+paper mission moves by 4e-6 rad at row 32 and ends a row longer than the first
+recording's). So a PyBullet mission has one recording per instruction set seen,
+``NAME.ISA.csv.gz`` beside ``NAME.csv.gz`` (numpy's x86-64 level, ``x86_v3``), and
+its trace must equal one of them; a change of behaviour moves it off every one.
+
 A deliberate change of behaviour is recorded with
 
     HARNESS_UPDATE_GOLDEN=1 python -m pytest tests/test_golden_traces.py
 
-and its diff reviewed like code."""
+(a PyBullet mission's into this machine's ``NAME.ISA.csv.gz``; the others' stale
+recordings are removed) and its diff reviewed like code."""
 
 from __future__ import annotations
 
@@ -24,6 +32,7 @@ import gzip
 import io
 import math
 import os
+import platform
 from pathlib import Path
 
 import pytest
@@ -97,12 +106,33 @@ def test_the_comparison_sees_a_moved_value_a_flag_and_a_row():
     assert "columns differ" in first_difference("t,y,occlu\n0.0,1.0,0\n0.15,1.5,1\n", want)
 
 
+def isa() -> str:
+    """This machine's instruction-set level as numpy dispatches on it (x86_v4, x86_v3,
+    x86_v2), else its architecture."""
+    try:
+        from numpy._core._multiarray_umath import __cpu_features__ as feats
+    except ImportError:                                     # numpy < 2
+        from numpy.core._multiarray_umath import __cpu_features__ as feats
+    level = next((lv for lv in ("X86_V4", "X86_V3", "X86_V2") if feats.get(lv)), None)
+    return (level or platform.machine()).lower()
+
+
+def recordings(mission) -> list[Path]:
+    """The mission's recorded traces: its one, or a PyBullet mission's one per
+    instruction set."""
+    stem = _id(mission)
+    return sorted(GOLDEN.glob(f"{stem}.csv.gz")) + (sorted(GOLDEN.glob(f"{stem}.*.csv.gz"))
+                                                     if mission[1] == "pybullet" else [])
+
+
 @pytest.mark.parametrize("mission", MISSIONS, ids=_id)
 def test_a_shipped_missions_trace_is_the_recorded_one(mission, tmp_path):
     got = _trace(tmp_path, *mission)
-    path = GOLDEN / f"{_id(mission)}.csv.gz"
     if os.environ.get("HARNESS_UPDATE_GOLDEN") == "1":
         GOLDEN.mkdir(exist_ok=True)
+        path = GOLDEN / (f"{_id(mission)}.{isa()}.csv.gz" if mission[1] == "pybullet" else f"{_id(mission)}.csv.gz")
+        for old in recordings(mission):
+            old.unlink()
         path.write_bytes(gzip.compress(got.encode(), mtime=0))
-    want = gzip.decompress(path.read_bytes()).decode()
-    assert first_difference(got, want) is None, first_difference(got, want)
+    diffs = {p.name: first_difference(got, gzip.decompress(p.read_bytes()).decode()) for p in recordings(mission)}
+    assert diffs and any(d is None for d in diffs.values()), diffs
