@@ -176,6 +176,17 @@ def _cmd_run(args) -> int:
     return 0 if s["success"] else 1
 
 
+def _pool_options_refused(args, cmd: str) -> bool:
+    """``--workers`` below 1 or ``--address`` without ``--backend ray``: said, and True."""
+    if args.workers is not None and args.workers < 1:
+        print(f"harness {cmd}: error: --workers must be >= 1, got {args.workers}", file=sys.stderr)
+        return True
+    if args.address is not None and args.backend != "ray":
+        print(f"harness {cmd}: error: --address needs --backend ray", file=sys.stderr)
+        return True
+    return False
+
+
 def _cmd_campaign(args) -> int:
     if args.family == "compare":
         from harness.campaign.compare import compare, format_compare
@@ -192,11 +203,7 @@ def _cmd_campaign(args) -> int:
     from harness.campaign import Campaign, Spec, resolve_family
     from harness.campaign.report import format_summary
 
-    if args.workers is not None and args.workers < 1:
-        print(f"harness campaign: error: --workers must be >= 1, got {args.workers}", file=sys.stderr)
-        return 2
-    if args.address is not None and args.backend != "ray":
-        print("harness campaign: error: --address needs --backend ray", file=sys.stderr)
+    if _pool_options_refused(args, "campaign"):
         return 2
     _sigterm_raises()
     n = args.n if args.n is not None or args.in_scope is not None else 100
@@ -224,11 +231,7 @@ def _cmd_falsify(args) -> int:
     from harness.campaign.robustness import FAILURES
     from harness.falsify import Falsify, FalsifySpec, format_report
 
-    if args.workers is not None and args.workers < 1:
-        print(f"harness falsify: error: --workers must be >= 1, got {args.workers}", file=sys.stderr)
-        return 2
-    if args.address is not None and args.backend != "ray":
-        print("harness falsify: error: --address needs --backend ray", file=sys.stderr)
+    if _pool_options_refused(args, "falsify"):
         return 2
     _sigterm_raises()
     fail_on = tuple(o.strip() for o in args.fail_on.split(",")) if args.fail_on else FAILURES

@@ -214,7 +214,10 @@ def _falsify(*args, cwd=REPO):
 
 
 @pytest.mark.parametrize("args, key", [(["--budget", "0"], "--budget"), (["--budget", "10", "--batch", "2"], "--batch"),
-                                       (["--budget", "10", "--shrink-runs", "-1"], "--shrink-runs")])
+                                       (["--budget", "10", "--shrink-runs", "-1"], "--shrink-runs"),
+                                       (["--budget", "10", "--fail-on", "crash"], "--fail-on"),
+                                       (["--budget", "10", "--workers", "0"], "--workers"),
+                                       (["--budget", "10", "--address", "ray://x:1"], "--address")])
 def test_bad_options_exit_2_naming_the_option(tmp_path, args, key):
     r = _falsify("clutter", "--driver", "kinematic", "--out", str(tmp_path / "f"), *args)
     assert r.returncode == 2 and key in r.stderr
